@@ -1,0 +1,91 @@
+//! Form factors: the fraction of the energy leaving one patch that arrives
+//! at another. Engines produce one sparse row per receiving patch (the
+//! senders it sees and their factors) behind the [`FormFactorEngine`] trait,
+//! so the matrix and the solvers never know whether a row came from GPU
+//! hemicubes or from the exact CPU reference.
+
+pub mod analytic;
+pub mod cpu;
+pub mod gpu;
+pub mod hemicube;
+
+use crate::mesh::{Mesh, PatchId};
+
+/// One row F_i* of the form-factor matrix: for receiving patch i, the
+/// patches it sees and the fraction of its hemisphere each covers.
+/// Invariant: `senders` is strictly increasing, `factors` has the same
+/// length, every factor is finite and positive.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FormFactorRow {
+    /// Sending patch ids, strictly increasing.
+    pub senders: Vec<u32>,
+    /// The factor for each sender.
+    pub factors: Vec<f32>,
+}
+
+impl FormFactorRow {
+    /// A row from (sender, factor) pairs in any order; pairs with the same
+    /// sender are summed, zero factors dropped.
+    pub fn from_pairs(mut pairs: Vec<(u32, f32)>) -> FormFactorRow {
+        pairs.sort_unstable_by_key(|p| p.0);
+        let mut row = FormFactorRow::default();
+        for (s, f) in pairs {
+            if f == 0.0 {
+                continue;
+            }
+            if row.senders.last() == Some(&s) {
+                *row.factors.last_mut().unwrap() += f;
+            } else {
+                row.senders.push(s);
+                row.factors.push(f);
+            }
+        }
+        row
+    }
+
+    /// Sum of the factors, accumulated in f64.
+    pub fn sum(&self) -> f64 {
+        self.factors.iter().map(|&f| f as f64).sum()
+    }
+
+    /// Number of stored factors.
+    pub fn nnz(&self) -> usize {
+        self.senders.len()
+    }
+
+    /// Bytes the row occupies in compact storage (u32 index + f32 value).
+    pub fn byte_size(&self) -> usize {
+        self.senders.len() * (std::mem::size_of::<u32>() + std::mem::size_of::<f32>())
+    }
+}
+
+/// Errors an engine can raise.
+#[derive(Debug, thiserror::Error)]
+pub enum FormFactorError {
+    /// No GPU adapter could be found or a device could not be created.
+    #[error("no GPU available: {0}")]
+    NoAdapter(String),
+    /// The GPU reported an error while rendering or reading back.
+    #[error("GPU error: {0}")]
+    Gpu(String),
+    /// A parameter is out of range.
+    #[error("invalid form-factor parameter: {0}")]
+    InvalidParameter(String),
+}
+
+/// Something that computes rows of the form-factor matrix of one mesh. An
+/// engine is built for one mesh (it holds it in an `Arc` and may upload it
+/// to a GPU once) and then asked for rows in batches of any size.
+pub trait FormFactorEngine: Send {
+    /// A short human-readable description (engine kind, adapter, resolution).
+    fn describe(&self) -> String;
+
+    /// The mesh whose rows this engine computes.
+    fn mesh(&self) -> &Mesh;
+
+    /// Computes the rows of the receiving patches `receivers`, in that order.
+    fn compute_rows(
+        &mut self,
+        receivers: &[PatchId],
+    ) -> Result<Vec<FormFactorRow>, FormFactorError>;
+}

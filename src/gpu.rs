@@ -1,0 +1,1 @@
+//! Shared wgpu set-up (to be written).

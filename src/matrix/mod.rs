@@ -1,0 +1,1 @@
+//! Sparse rows, the patch cache and CSR assembly (to be written).

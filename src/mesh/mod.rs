@@ -1,0 +1,314 @@
+//! Patches: the scene's triangles cut into pieces no larger than a given
+//! area, numbered the way every later stage (form factors, matrix, solver,
+//! writer) numbers them.
+//!
+//! Subdivision follows the 2007 program exactly: per entity, a first-in
+//! first-out queue of triangles; a triangle whose area is at most the limit
+//! becomes a patch, a larger one is split at its edge midpoints into
+//! (v0,m01,m20), (v1,m12,m01), (v2,m20,m12), (m12,m20,m01), which go to the
+//! back of the queue. Patch ids are therefore breadth-first within an
+//! entity, entities in scene order. Because the split test depends only on
+//! area and the four children of a triangle have equal areas, every source
+//! triangle is cut uniformly to one depth `k` into `4^k` patches; the
+//! `local_index` of a patch (base-4 digits of the child choices, first split
+//! most significant) and [`Mesh::patch_of_local`] let a rasterizer find the
+//! patch under a point of a source triangle from its barycentric
+//! coordinates.
+
+pub mod topology;
+
+use crate::scene::{Material, Scene, Triangle};
+use glam::DVec3;
+use std::collections::VecDeque;
+use std::ops::Range;
+
+pub use topology::{enclosure_report, EnclosureReport};
+
+/// Index of a patch in a [`Mesh`]; patches are numbered from 0 in the order
+/// `rrv divide` writes them.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct PatchId(pub u32);
+
+impl PatchId {
+    /// The id as an index into per-patch arrays.
+    pub fn index(self) -> usize {
+        self.0 as usize
+    }
+}
+
+/// Index of an entity of the scene a mesh was cut from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct EntityId(pub u32);
+
+/// Index of a source (input) triangle in [`Mesh::sources`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct SourceId(pub u32);
+
+/// One patch: a piece of a source triangle with that triangle's material.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Patch {
+    /// World-space corners, in the winding of the source triangle.
+    pub vertices: [DVec3; 3],
+    /// Material inherited from the source triangle.
+    pub material: Material,
+    /// The entity the patch belongs to.
+    pub entity: EntityId,
+    /// The source triangle it was cut from.
+    pub source: SourceId,
+    /// Base-4 digits of the child chosen at each split, first split most
+    /// significant; 0 for an uncut triangle.
+    pub local_index: u32,
+    /// Area.
+    pub area: f64,
+    /// Centroid (mean of the corners).
+    pub centroid: DVec3,
+    /// Unit normal (v1 - v0) x (v2 - v0), normalized.
+    pub normal: DVec3,
+}
+
+impl Patch {
+    /// A patch from its corners; area, centroid and normal derived.
+    pub fn from_vertices(
+        vertices: [DVec3; 3],
+        material: Material,
+        entity: EntityId,
+        source: SourceId,
+        local_index: u32,
+    ) -> Patch {
+        let [a, b, c] = vertices;
+        let cross = (b - a).cross(c - a);
+        let length = cross.length();
+        Patch {
+            vertices,
+            material,
+            entity,
+            source,
+            local_index,
+            area: 0.5 * length,
+            centroid: (a + b + c) / 3.0,
+            normal: if length > 0.0 {
+                cross / length
+            } else {
+                DVec3::ZERO
+            },
+        }
+    }
+}
+
+/// A source triangle of the scene and how it was cut.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SourceTriangle {
+    /// World-space corners.
+    pub vertices: [DVec3; 3],
+    /// Material.
+    pub material: Material,
+    /// Entity it belongs to.
+    pub entity: EntityId,
+    /// Number of midpoint splits: the triangle became `4^depth` patches.
+    pub depth: u8,
+    /// Offset of its `4^depth` entries in [`Mesh::patch_of_local`].
+    pub local_table_offset: u32,
+}
+
+/// The patches of a scene, with the bookkeeping to map them back to
+/// entities and source triangles.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Mesh {
+    /// Entity names in scene order.
+    pub entity_names: Vec<String>,
+    /// For each entity, the range of its patch ids.
+    pub entity_patch_ranges: Vec<Range<u32>>,
+    /// Every patch, indexed by [`PatchId`].
+    pub patches: Vec<Patch>,
+    /// Every source triangle, in scene order.
+    pub sources: Vec<SourceTriangle>,
+    /// For source `s`, entry `s.local_table_offset + local_index` is the
+    /// patch with that local index.
+    pub patch_of_local: Vec<PatchId>,
+    /// The area limit the mesh was cut with (`f64::INFINITY` for none).
+    pub max_area: f64,
+}
+
+/// The ways subdivision can be asked for wrongly.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DivideError {
+    /// The area limit is zero, negative or not a number.
+    #[error("divide must be a positive area, got {0}")]
+    NotPositive(f64),
+    /// Subdivision would make more patches than ids can number.
+    #[error("divide {max_area} would make more than {limit} patches")]
+    TooManyPatches {
+        /// The limit asked for.
+        max_area: f64,
+        /// The most patches a mesh may hold.
+        limit: u64,
+    },
+}
+
+/// The largest number of splits one triangle may get (4^15 patches).
+const MAX_DEPTH: u8 = 15;
+
+/// Splits a triangle at its edge midpoints in the 2007 program's order.
+pub fn split_triangle(v: [DVec3; 3]) -> [[DVec3; 3]; 4] {
+    let m01 = (v[0] + v[1]) * 0.5;
+    let m12 = (v[1] + v[2]) * 0.5;
+    let m20 = (v[2] + v[0]) * 0.5;
+    [
+        [v[0], m01, m20],
+        [v[1], m12, m01],
+        [v[2], m20, m12],
+        [m12, m20, m01],
+    ]
+}
+
+fn triangle_area(v: &[DVec3; 3]) -> f64 {
+    0.5 * (v[1] - v[0]).cross(v[2] - v[0]).length()
+}
+
+/// How many splits a triangle of `area` gets under `max_area`.
+pub fn depth_for_area(area: f64, max_area: f64) -> u8 {
+    let mut depth = 0u8;
+    let mut a = area;
+    while a > max_area && depth < MAX_DEPTH {
+        a /= 4.0;
+        depth += 1;
+    }
+    depth
+}
+
+/// Cuts every triangle of `scene` into patches of area at most `max_area`.
+/// `f64::INFINITY` keeps the triangles as they are.
+pub fn divide(scene: &Scene, max_area: f64) -> Result<Mesh, DivideError> {
+    if max_area.is_nan() || max_area <= 0.0 {
+        return Err(DivideError::NotPositive(max_area));
+    }
+    // Count first, so that an absurd limit is refused before any allocation.
+    let mut total: u64 = 0;
+    for t in scene.triangles() {
+        let depth = depth_for_area(triangle_area(&t.vertices), max_area);
+        if depth >= MAX_DEPTH && triangle_area(&t.vertices) / 4f64.powi(MAX_DEPTH as i32) > max_area
+        {
+            return Err(DivideError::TooManyPatches {
+                max_area,
+                limit: u32::MAX as u64,
+            });
+        }
+        total += 1u64 << (2 * depth as u64);
+    }
+    if total > u32::MAX as u64 {
+        return Err(DivideError::TooManyPatches {
+            max_area,
+            limit: u32::MAX as u64,
+        });
+    }
+
+    let mut mesh = Mesh {
+        max_area,
+        patches: Vec::with_capacity(total as usize),
+        patch_of_local: vec![PatchId(0); total as usize],
+        ..Mesh::default()
+    };
+    let mut queue: VecDeque<QueuedPiece> = VecDeque::new();
+    for (entity_index, entity) in scene.entities.iter().enumerate() {
+        let entity_id = EntityId(entity_index as u32);
+        let first = mesh.patches.len() as u32;
+        mesh.entity_names.push(entity.name.clone());
+        for t in &entity.triangles {
+            let source = SourceId(mesh.sources.len() as u32);
+            let depth = depth_for_area(triangle_area(&t.vertices), max_area);
+            let offset = if let Some(prev) = mesh.sources.last() {
+                prev.local_table_offset + (1u32 << (2 * prev.depth as u32))
+            } else {
+                0
+            };
+            mesh.sources.push(SourceTriangle {
+                vertices: t.vertices,
+                material: t.material,
+                entity: entity_id,
+                depth,
+                local_table_offset: offset,
+            });
+            queue.push_back(QueuedPiece {
+                vertices: t.vertices,
+                source,
+                local_index: 0,
+                level: 0,
+            });
+        }
+        while let Some(piece) = queue.pop_front() {
+            let src = mesh.sources[piece.source.0 as usize];
+            // Every piece of a source at one level has the source's area over
+            // 4^level (exact in binary), so deciding by depth is the 2007
+            // area test without rounding drift between sibling pieces.
+            if piece.level >= src.depth {
+                let id = PatchId(mesh.patches.len() as u32);
+                mesh.patch_of_local[(src.local_table_offset + piece.local_index) as usize] = id;
+                mesh.patches.push(Patch::from_vertices(
+                    piece.vertices,
+                    src.material,
+                    entity_id,
+                    piece.source,
+                    piece.local_index,
+                ));
+            } else {
+                for (child, cv) in split_triangle(piece.vertices).into_iter().enumerate() {
+                    queue.push_back(QueuedPiece {
+                        vertices: cv,
+                        source: piece.source,
+                        local_index: piece.local_index * 4 + child as u32,
+                        level: piece.level + 1,
+                    });
+                }
+            }
+        }
+        mesh.entity_patch_ranges
+            .push(first..mesh.patches.len() as u32);
+    }
+    Ok(mesh)
+}
+
+/// A piece of a source triangle waiting in the subdivision queue.
+struct QueuedPiece {
+    vertices: [DVec3; 3],
+    source: SourceId,
+    local_index: u32,
+    level: u8,
+}
+
+impl Mesh {
+    /// Number of patches.
+    pub fn patch_count(&self) -> usize {
+        self.patches.len()
+    }
+
+    /// The patch with the given id.
+    pub fn patch(&self, id: PatchId) -> &Patch {
+        &self.patches[id.index()]
+    }
+
+    /// Total surface area.
+    pub fn total_area(&self) -> f64 {
+        self.patches.iter().map(|p| p.area).sum()
+    }
+
+    /// The world-space bounding box (min, max) of all patches.
+    pub fn bounding_box(&self) -> (DVec3, DVec3) {
+        let mut lo = DVec3::splat(f64::INFINITY);
+        let mut hi = DVec3::splat(f64::NEG_INFINITY);
+        for p in &self.patches {
+            for v in p.vertices {
+                lo = lo.min(v);
+                hi = hi.max(v);
+            }
+        }
+        (lo, hi)
+    }
+
+    /// The patches as scene triangles (one per patch), for writers.
+    pub fn patch_triangles(&self) -> impl Iterator<Item = Triangle> + '_ {
+        self.patches.iter().map(|p| Triangle {
+            vertices: p.vertices,
+            material: p.material,
+        })
+    }
+}
