@@ -89,3 +89,32 @@ pub trait FormFactorEngine: Send {
         receivers: &[PatchId],
     ) -> Result<Vec<FormFactorRow>, FormFactorError>;
 }
+
+/// The face-to-face factor F_{from,to} of two entities from per-patch rows:
+/// `A_from F_from,to = sum over i in from, j in to of A_i F_ij`. `rows[i]`
+/// must be the row of patch i for every patch of `from`.
+pub fn entity_to_entity(
+    mesh: &Mesh,
+    rows: &[FormFactorRow],
+    from: crate::mesh::EntityId,
+    to: crate::mesh::EntityId,
+) -> f64 {
+    let to_range = mesh.entity_patch_ranges[to.0 as usize].clone();
+    let from_range = mesh.entity_patch_ranges[from.0 as usize].clone();
+    let mut weighted = 0.0;
+    let mut area = 0.0;
+    for i in from_range {
+        let patch = &mesh.patches[i as usize];
+        area += patch.area;
+        let row = &rows[i as usize];
+        let sum: f64 = row
+            .senders
+            .iter()
+            .zip(&row.factors)
+            .filter(|(s, _)| to_range.contains(s))
+            .map(|(_, &f)| f as f64)
+            .sum();
+        weighted += patch.area * sum;
+    }
+    weighted / area
+}

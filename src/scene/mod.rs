@@ -9,6 +9,7 @@
 pub mod builder;
 pub mod primitives;
 pub mod reader;
+pub mod shapes;
 pub mod teapot;
 pub mod transform;
 pub mod writer;
