@@ -312,3 +312,135 @@ impl Mesh {
         })
     }
 }
+
+impl Mesh {
+    /// The patches as a scene, one entity per source entity, each patch one
+    /// triangle whose radiosity is `radiosity[patch]` (or the material's own
+    /// radiosity when `None`). This is what the writers write.
+    pub fn to_scene(&self, radiosity: Option<&[crate::scene::Rgb]>) -> Scene {
+        let entities = self
+            .entity_names
+            .iter()
+            .zip(&self.entity_patch_ranges)
+            .map(|(name, range)| crate::scene::Entity {
+                name: name.clone(),
+                triangles: range
+                    .clone()
+                    .map(|i| {
+                        let p = &self.patches[i as usize];
+                        let mut material = p.material;
+                        if let Some(b) = radiosity {
+                            material.radiosity = b[i as usize];
+                        }
+                        Triangle {
+                            vertices: p.vertices,
+                            material,
+                        }
+                    })
+                    .collect(),
+            })
+            .collect();
+        Scene {
+            entities,
+            ..Scene::default()
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::{shapes, Entity};
+
+    #[test]
+    fn divide_is_breadth_first_and_uniform_per_source() {
+        // Two triangles of one entity, areas 2 and 0.5 under a limit of 0.5:
+        // the first is split once (4 patches), the second kept; the kept
+        // second triangle comes before the first one's children.
+        let m = Material::default();
+        let big = Triangle {
+            vertices: [
+                DVec3::ZERO,
+                DVec3::new(2.0, 0.0, 0.0),
+                DVec3::new(0.0, 2.0, 0.0),
+            ],
+            material: m,
+        };
+        let small = Triangle {
+            vertices: [
+                DVec3::ZERO,
+                DVec3::new(1.0, 0.0, 0.0),
+                DVec3::new(0.0, 1.0, 0.0),
+            ],
+            material: m,
+        };
+        let scene = Scene {
+            entities: vec![Entity {
+                name: "e".into(),
+                triangles: vec![big, small],
+            }],
+            ..Scene::default()
+        };
+        let mesh = divide(&scene, 0.5).unwrap();
+        assert_eq!(mesh.patch_count(), 5);
+        assert_eq!(mesh.patches[0].source, SourceId(1));
+        assert_eq!(
+            mesh.patches[1].vertices,
+            [
+                DVec3::ZERO,
+                DVec3::new(1.0, 0.0, 0.0),
+                DVec3::new(0.0, 1.0, 0.0)
+            ]
+        );
+        assert_eq!(mesh.patches[1].source, SourceId(0));
+        for (k, p) in mesh.patches[1..].iter().enumerate() {
+            assert_eq!(p.local_index, k as u32);
+            assert!((p.area - 0.5).abs() < 1e-15);
+            let table = mesh.sources[0].local_table_offset + p.local_index;
+            assert_eq!(mesh.patch_of_local[table as usize], PatchId(k as u32 + 1));
+        }
+        assert_eq!(
+            mesh.patches[4].vertices,
+            [
+                DVec3::new(1.0, 1.0, 0.0),
+                DVec3::new(0.0, 1.0, 0.0),
+                DVec3::new(1.0, 0.0, 0.0)
+            ]
+        );
+        assert!((mesh.total_area() - 2.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn divide_rejects_bad_limits() {
+        let scene = shapes::unit_cube_inward(Material::default());
+        assert!(matches!(
+            divide(&scene, 0.0),
+            Err(DivideError::NotPositive(_))
+        ));
+        assert!(matches!(
+            divide(&scene, -1.0),
+            Err(DivideError::NotPositive(_))
+        ));
+        assert!(matches!(
+            divide(&scene, f64::NAN),
+            Err(DivideError::NotPositive(_))
+        ));
+        assert!(matches!(
+            divide(&scene, 1e-12),
+            Err(DivideError::TooManyPatches { .. })
+        ));
+    }
+
+    #[test]
+    fn cube_faces_cut_to_512_patches() {
+        let scene = shapes::unit_cube_inward(Material::default());
+        let mesh = divide(&scene, 1.0 / 256.0).unwrap();
+        // Each face is two triangles of area 1/2, each cut 4 times: 2 * 4^4.
+        assert_eq!(mesh.patch_count(), 6 * 512);
+        assert!((mesh.total_area() - 6.0).abs() < 1e-12);
+        let closed = topology::enclosure_report(&scene);
+        assert!(closed.is_closed());
+        let plates = shapes::parallel_squares(1.0, 1.0, Material::default());
+        assert_eq!(topology::enclosure_report(&plates).open_edge_count, 8);
+    }
+}
