@@ -1,0 +1,34 @@
+//! `rrv divide`: cut a scene into patches and write them in the computed
+//! format, numbered as every later command numbers them.
+
+use super::{bad_input, failure, load, parse_divide, Failure};
+use clap::Args;
+use std::path::PathBuf;
+
+/// Arguments of `rrv divide`.
+#[derive(Debug, Args)]
+pub struct DivideArgs {
+    /// The scene file (RRV XML).
+    scene: PathBuf,
+    /// Largest patch area: larger triangles are split at their midpoints.
+    #[arg(long, value_parser = parse_divide)]
+    divide: f64,
+    /// Where to write the patches (RRV XML, the computed format).
+    #[arg(short, long)]
+    output: PathBuf,
+}
+
+/// Runs `rrv divide`.
+pub fn run(args: &DivideArgs) -> Result<(), Failure> {
+    let scene = load(&args.scene)?;
+    let mesh = rrv::mesh::divide(&scene, args.divide).map_err(bad_input)?;
+    let patches = mesh.to_scene(None);
+    rrv::scene::write_computed(&args.output, &patches).map_err(failure)?;
+    eprintln!(
+        "rrv: wrote {} patches of {} entities to {}",
+        mesh.patch_count(),
+        mesh.entity_names.len(),
+        args.output.display()
+    );
+    Ok(())
+}

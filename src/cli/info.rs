@@ -1,0 +1,121 @@
+//! `rrv info`: what a scene holds and what computing it would cost.
+
+use super::{bad_input, load, parse_divide, Failure};
+use clap::Args;
+use rayon::prelude::*;
+use rrv::mesh::{divide, enclosure_report, Mesh};
+use std::path::PathBuf;
+
+/// Arguments of `rrv info`.
+#[derive(Debug, Args)]
+pub struct InfoArgs {
+    /// The scene file (RRV XML).
+    scene: PathBuf,
+    /// Largest patch area; without it every triangle is one patch.
+    #[arg(long, value_parser = parse_divide)]
+    divide: Option<f64>,
+}
+
+/// Formats a byte count with a binary unit.
+pub fn human_bytes(bytes: f64) -> String {
+    const UNITS: [&str; 5] = ["B", "KiB", "MiB", "GiB", "TiB"];
+    let mut value = bytes;
+    let mut unit = 0;
+    while value >= 1024.0 && unit + 1 < UNITS.len() {
+        value /= 1024.0;
+        unit += 1;
+    }
+    if unit == 0 {
+        format!("{value:.0} {}", UNITS[unit])
+    } else {
+        format!("{value:.1} {}", UNITS[unit])
+    }
+}
+
+/// The number of ordered pairs (i, j), i != j, whose patches face each other
+/// (each centroid in front of the other's plane): an upper bound on the
+/// non-zeros of the form-factor matrix, since occlusion only removes pairs.
+/// Large meshes are estimated from an even sample of receivers.
+fn facing_pairs(mesh: &Mesh) -> f64 {
+    const SAMPLE: usize = 2000;
+    let n = mesh.patch_count();
+    if n == 0 {
+        return 0.0;
+    }
+    let step = n.div_ceil(SAMPLE).max(1);
+    let receivers: Vec<usize> = (0..n).step_by(step).collect();
+    let counted: usize = receivers
+        .par_iter()
+        .map(|&i| {
+            let pi = &mesh.patches[i];
+            mesh.patches
+                .iter()
+                .enumerate()
+                .filter(|&(j, pj)| {
+                    j != i
+                        && pi.normal.dot(pj.centroid - pi.centroid) > 0.0
+                        && pj.normal.dot(pi.centroid - pj.centroid) > 0.0
+                })
+                .count()
+        })
+        .sum();
+    counted as f64 * n as f64 / receivers.len() as f64
+}
+
+/// Runs `rrv info`.
+pub fn run(args: &InfoArgs) -> Result<(), Failure> {
+    let scene = load(&args.scene)?;
+    let max_area = args.divide.unwrap_or(f64::INFINITY);
+    let mesh = divide(&scene, max_area).map_err(bad_input)?;
+    let closure = enclosure_report(&scene);
+    let (lo, hi) = mesh.bounding_box();
+    let emitters = mesh
+        .patches
+        .iter()
+        .filter(|p| !p.material.emission.is_black())
+        .count();
+    let non_reflecting = mesh
+        .patches
+        .iter()
+        .filter(|p| p.material.reflectivity.is_black())
+        .count();
+    let n = mesh.patch_count() as f64;
+
+    println!("scene      {}", args.scene.display());
+    match args.divide {
+        Some(a) => println!("divide     {a}"),
+        None => println!("divide     none (one patch per triangle)"),
+    }
+    println!("entities   {}", scene.entities.len());
+    for (name, range) in mesh.entity_names.iter().zip(&mesh.entity_patch_ranges) {
+        println!("  {:<20} {:>8} patches", name, range.len());
+    }
+    println!("triangles  {}", scene.triangle_count());
+    println!("patches    {}", mesh.patch_count());
+    println!("area       {:.6}", mesh.total_area());
+    println!("emitters   {emitters} patches");
+    println!("no reflect {non_reflecting} patches (no form-factor row needed)");
+    println!(
+        "bounds     ({:.4}, {:.4}, {:.4}) .. ({:.4}, {:.4}, {:.4})",
+        lo.x, lo.y, lo.z, hi.x, hi.y, hi.z
+    );
+    if closure.is_closed() {
+        println!("closed     yes: every edge is shared by two opposite triangles");
+    } else {
+        println!(
+            "closed     no: {} open edges of {}",
+            closure.open_edge_count, closure.edge_count
+        );
+    }
+    println!("degenerate {} triangles dropped", scene.degenerate_dropped);
+    let dense = n * n * 4.0;
+    let pairs = facing_pairs(&mesh);
+    let sparse = pairs * 8.0 + (n + 1.0) * 8.0;
+    println!("matrix     dense f32: {}", human_bytes(dense));
+    println!(
+        "           sparse (u32 index + f32 value), at most: {} ({:.0} facing pairs, before occlusion)",
+        human_bytes(sparse),
+        pairs
+    );
+    Ok(())
+}

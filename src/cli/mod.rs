@@ -1,0 +1,121 @@
+//! Command-line front end: the clap definitions of every `rrv` command and
+//! the glue from validated arguments to the library. No algorithm lives
+//! here; each command module loads, calls the library, and reports.
+
+mod divide;
+mod info;
+
+use clap::{Parser, Subcommand};
+use std::fmt;
+use std::path::PathBuf;
+
+/// rrv: a diffuse radiosity renderer for RRV XML scenes.
+#[derive(Debug, Parser)]
+#[command(name = "rrv", version, about, long_about = None, propagate_version = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Describe a scene: entities, triangles, patches, area, emitters,
+    /// bounding box, closure, and the memory its form-factor matrix needs.
+    Info(info::InfoArgs),
+    /// Cut a scene into patches and write them in the computed format, in
+    /// the order every later command numbers them.
+    Divide(divide::DivideArgs),
+}
+
+/// How a command failed: bad input (exit 2) or anything else (exit 1).
+#[derive(Debug)]
+pub enum Failure {
+    /// The input or the arguments are wrong.
+    BadInput(anyhow::Error),
+    /// The work itself failed.
+    Other(anyhow::Error),
+}
+
+impl Failure {
+    fn exit_code(&self) -> i32 {
+        match self {
+            Failure::BadInput(_) => 2,
+            Failure::Other(_) => 1,
+        }
+    }
+
+    fn error(&self) -> &anyhow::Error {
+        match self {
+            Failure::BadInput(e) | Failure::Other(e) => e,
+        }
+    }
+}
+
+impl fmt::Display for Failure {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{:#}", self.error())
+    }
+}
+
+/// Marks an error as bad input (exit 2).
+pub fn bad_input<E: Into<anyhow::Error>>(e: E) -> Failure {
+    Failure::BadInput(e.into())
+}
+
+/// Marks an error as a failure of the work (exit 1).
+pub fn failure<E: Into<anyhow::Error>>(e: E) -> Failure {
+    Failure::Other(e.into())
+}
+
+/// A parsed `--divide` value: a positive, finite area.
+pub fn parse_divide(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("'{s}' is not a number"))?;
+    if !v.is_finite() || v <= 0.0 {
+        return Err(format!("divide must be a positive finite area, got {s}"));
+    }
+    Ok(v)
+}
+
+/// Loads a scene, printing the degenerate-triangle warning once.
+pub fn load(path: &PathBuf) -> Result<rrv::scene::Scene, Failure> {
+    let scene = rrv::scene::load_scene(path).map_err(bad_input)?;
+    if scene.degenerate_dropped > 0 {
+        eprintln!(
+            "rrv: warning: {}: dropped {} degenerate (zero-area) triangle{}",
+            path.display(),
+            scene.degenerate_dropped,
+            if scene.degenerate_dropped == 1 {
+                ""
+            } else {
+                "s"
+            }
+        );
+    }
+    Ok(scene)
+}
+
+/// Parses the arguments, runs the command and returns the exit code.
+pub fn run() -> i32 {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            // Help and version are successes; usage errors exit 2.
+            let _ = e.print();
+            return if e.use_stderr() { 2 } else { 0 };
+        }
+    };
+    let result = match cli.command {
+        Command::Info(args) => info::run(&args),
+        Command::Divide(args) => divide::run(&args),
+    };
+    match result {
+        Ok(()) => 0,
+        Err(failure) => {
+            eprintln!("rrv: error: {failure}");
+            failure.exit_code()
+        }
+    }
+}
