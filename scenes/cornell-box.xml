@@ -2,10 +2,10 @@
 <!-- The Cornell box as published by the Cornell Program of Computer Graphics:
      millimetres, y up, open towards -z where the camera stands. Each face is a
      quadrilateral in the published vertex order, written as a strip (triangle
-     P0 P1 P3, then trianglenext P2, giving P1 P2 P3), reversed where needed so
-     that every wall, the ceiling and the light face into the box and the
-     blocks' faces face outwards (normal (v1-v0)x(v2-v0), counter-clockwise
-     front). Materials are the usual RGB reduction of the measured spectra; the
+     P0 P1 P3, then trianglenext P2, giving P1 P2 P3). Checked: in the
+     published order every wall, the ceiling and the light already face into
+     the box and the blocks' faces outwards (normal (v1-v0)x(v2-v0),
+     counter-clockwise front), so no face is reversed. Materials are the usual RGB reduction of the measured spectra; the
      light's emission is the published radiance 17,12,4 used as given. The
      light hangs 0.1 mm below the ceiling, which it covers. The blocks have no
      bottom face, as published. -->
