@@ -1,5 +1,413 @@
-//! Building scenes in code (to be written).
+//! Building scenes in code, and the one expansion path the XML reader uses
+//! too: objects are defined once (lists of named parts, each a list of
+//! object-space triangles with their materials), then instantiated any
+//! number of times under a stack of transforms.
+//!
+//! Each instance of an object adds one [`Entity`] per part, in definition
+//! order, with the current world matrix applied to every vertex (the
+//! innermost transform applies first, as in OpenGL: pushing `A` then `B`
+//! maps a vertex `v` to `A * B * v`). Triangles whose world-space area is
+//! zero (relative to their size) are dropped and counted, parts left with
+//! no triangles make no entity.
+//!
+//! ```
+//! use rrv::scene::{Material, Rgb, SceneBuilder};
+//! use rrv::scene::builder::Primitive;
+//! use rrv::scene::transform::Transform;
+//! use glam::DVec3;
+//!
+//! let mut builder = SceneBuilder::new();
+//! let white = Material { reflectivity: Rgb::splat(0.8), ..Material::default() };
+//! builder.define_primitive("box", Primitive::Cuboid, white).unwrap();
+//! builder.push(Transform::Translate(DVec3::new(0.0, 1.0, 0.0)));
+//! builder.push(Transform::Scale(DVec3::splat(2.0)));
+//! builder.instance("box").unwrap();
+//! builder.pop().unwrap();
+//! builder.pop().unwrap();
+//! let scene = builder.build().unwrap();
+//! assert_eq!(scene.entities[0].name, "cuboid");
+//! assert_eq!(scene.triangle_count(), 12);
+//! ```
 
-/// Builds a [`super::Scene`] by instantiating objects under transforms.
-#[derive(Debug, Default)]
-pub struct SceneBuilder {}
+use super::reader::{Location, SceneError};
+use super::transform::Transform;
+use super::{primitives, teapot, Camera, Entity, Material, Scene, Triangle};
+use glam::{DMat4, DVec3};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// The built-in shapes of the RRV format.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Primitive {
+    /// The unit cube, 12 triangles.
+    Cuboid,
+    /// The cylinder of radius 0.5 and height 1 along y, 80 triangles.
+    Barrel,
+    /// The sphere of radius 0.5, 360 triangles.
+    Globe,
+    /// The Utah teapot.
+    Teapot,
+}
+
+impl Primitive {
+    /// The element name in RRV XML, also the entity name the 2007 program
+    /// gave its instances.
+    pub fn element_name(self) -> &'static str {
+        match self {
+            Primitive::Cuboid => "cuboid",
+            Primitive::Barrel => "barrel",
+            Primitive::Globe => "globe",
+            Primitive::Teapot => "teapot",
+        }
+    }
+
+    /// The primitive of an element name.
+    pub fn from_element_name(name: &str) -> Option<Primitive> {
+        match name {
+            "cuboid" => Some(Primitive::Cuboid),
+            "barrel" => Some(Primitive::Barrel),
+            "globe" => Some(Primitive::Globe),
+            "teapot" => Some(Primitive::Teapot),
+            _ => None,
+        }
+    }
+
+    /// The object-space triangles.
+    pub fn triangles(self) -> Vec<[DVec3; 3]> {
+        match self {
+            Primitive::Cuboid => primitives::cuboid(),
+            Primitive::Barrel => primitives::barrel(),
+            Primitive::Globe => primitives::globe(),
+            Primitive::Teapot => teapot::teapot(),
+        }
+    }
+
+    /// This primitive as an object part with one material.
+    pub fn part(self, material: Material) -> Part {
+        Part::uniform(self.element_name(), self.triangles(), material)
+    }
+}
+
+/// One named part of an object definition: becomes one entity per instance.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Part {
+    /// The entity name of its instances.
+    pub name: String,
+    /// Object-space triangles with their materials.
+    pub triangles: Vec<Triangle>,
+}
+
+impl Part {
+    /// A part whose triangles all have the same material.
+    pub fn uniform(name: &str, triangles: Vec<[DVec3; 3]>, material: Material) -> Part {
+        Part {
+            name: name.to_owned(),
+            triangles: triangles
+                .into_iter()
+                .map(|vertices| Triangle { vertices, material })
+                .collect(),
+        }
+    }
+}
+
+/// Builds a [`Scene`] by instantiating objects under transforms.
+#[derive(Debug)]
+pub struct SceneBuilder {
+    /// The file named in errors (`<code>` for scenes made in code).
+    origin: PathBuf,
+    definitions: HashMap<String, Vec<Part>>,
+    /// World matrices: the last is the current one; the first is identity.
+    matrices: Vec<DMat4>,
+    entities: Vec<Entity>,
+    degenerate_dropped: usize,
+    camera: Option<Camera>,
+}
+
+impl Default for SceneBuilder {
+    fn default() -> Self {
+        SceneBuilder::new()
+    }
+}
+
+/// The location reported for errors of scenes made in code.
+fn code_location(origin: &Path) -> Location {
+    Location {
+        path: origin.to_owned(),
+        line: 0,
+        column: 0,
+    }
+}
+
+/// True when a triangle's area is zero against the square of its longest edge.
+pub fn is_degenerate(vertices: &[DVec3; 3]) -> bool {
+    let [a, b, c] = *vertices;
+    let twice_area = (b - a).cross(c - a).length();
+    let longest = (b - a)
+        .length_squared()
+        .max((c - b).length_squared())
+        .max((a - c).length_squared());
+    !(twice_area > 1e-12 * longest) || !twice_area.is_finite()
+}
+
+impl SceneBuilder {
+    /// An empty builder for a scene made in code.
+    pub fn new() -> SceneBuilder {
+        SceneBuilder::for_origin(Path::new("<code>"))
+    }
+
+    /// An empty builder whose errors name `origin` (the reader passes the
+    /// scene file).
+    pub fn for_origin(origin: &Path) -> SceneBuilder {
+        SceneBuilder {
+            origin: origin.to_owned(),
+            definitions: HashMap::new(),
+            matrices: vec![DMat4::IDENTITY],
+            entities: Vec::new(),
+            degenerate_dropped: 0,
+            camera: None,
+        }
+    }
+
+    /// Defines object `name` as the given parts. A name may be defined once.
+    pub fn define(&mut self, name: &str, parts: Vec<Part>) -> Result<(), SceneError> {
+        self.define_at(name, parts, code_location(&self.origin))
+    }
+
+    /// [`SceneBuilder::define`] reporting `at` on error.
+    pub(crate) fn define_at(
+        &mut self,
+        name: &str,
+        parts: Vec<Part>,
+        at: Location,
+    ) -> Result<(), SceneError> {
+        if self.definitions.contains_key(name) {
+            return Err(SceneError::DuplicateObject {
+                at,
+                name: name.to_owned(),
+            });
+        }
+        self.definitions.insert(name.to_owned(), parts);
+        Ok(())
+    }
+
+    /// Defines object `name` as one primitive with one material.
+    pub fn define_primitive(
+        &mut self,
+        name: &str,
+        primitive: Primitive,
+        material: Material,
+    ) -> Result<(), SceneError> {
+        self.define(name, vec![primitive.part(material)])
+    }
+
+    /// Defines object `name` as one triangle list (entity name `part_name`)
+    /// with one material.
+    pub fn define_triangles(
+        &mut self,
+        name: &str,
+        part_name: &str,
+        triangles: Vec<[DVec3; 3]>,
+        material: Material,
+    ) -> Result<(), SceneError> {
+        self.define(name, vec![Part::uniform(part_name, triangles, material)])
+    }
+
+    /// True when object `name` is defined.
+    pub fn is_defined(&self, name: &str) -> bool {
+        self.definitions.contains_key(name)
+    }
+
+    /// Applies `transform` to everything instantiated until the matching
+    /// [`SceneBuilder::pop`], inside the transforms already pushed.
+    pub fn push(&mut self, transform: Transform) {
+        self.push_matrix(transform.matrix());
+    }
+
+    /// Like [`SceneBuilder::push`] with any affine matrix.
+    pub fn push_matrix(&mut self, matrix: DMat4) {
+        let current = *self.matrices.last().unwrap_or(&DMat4::IDENTITY);
+        self.matrices.push(current * matrix);
+    }
+
+    /// Removes the innermost transform; an error when none is pushed.
+    pub fn pop(&mut self) -> Result<(), SceneError> {
+        if self.matrices.len() <= 1 {
+            return Err(SceneError::TransformStack {
+                at: code_location(&self.origin),
+            });
+        }
+        self.matrices.pop();
+        Ok(())
+    }
+
+    /// Runs `body` with `transform` pushed, popping it afterwards.
+    pub fn with_transform<R>(
+        &mut self,
+        transform: Transform,
+        body: impl FnOnce(&mut SceneBuilder) -> R,
+    ) -> R {
+        self.push(transform);
+        let result = body(self);
+        self.matrices.pop();
+        result
+    }
+
+    /// The current world matrix (product of the pushed transforms).
+    pub fn current_matrix(&self) -> DMat4 {
+        *self.matrices.last().unwrap_or(&DMat4::IDENTITY)
+    }
+
+    /// Adds one entity per part of object `name` under the current transform.
+    pub fn instance(&mut self, name: &str) -> Result<(), SceneError> {
+        self.instance_at(name, code_location(&self.origin))
+    }
+
+    /// [`SceneBuilder::instance`] reporting `at` on error.
+    pub(crate) fn instance_at(&mut self, name: &str, at: Location) -> Result<(), SceneError> {
+        let Some(parts) = self.definitions.get(name) else {
+            return Err(SceneError::UnknownObject {
+                at,
+                name: name.to_owned(),
+            });
+        };
+        let matrix = *self.matrices.last().unwrap_or(&DMat4::IDENTITY);
+        let mut dropped = 0;
+        let mut new_entities = Vec::with_capacity(parts.len());
+        for part in parts {
+            let mut triangles = Vec::with_capacity(part.triangles.len());
+            for t in &part.triangles {
+                let vertices = t.vertices.map(|v| matrix.transform_point3(v));
+                if is_degenerate(&vertices) {
+                    dropped += 1;
+                } else {
+                    triangles.push(Triangle {
+                        vertices,
+                        material: t.material,
+                    });
+                }
+            }
+            if !triangles.is_empty() {
+                new_entities.push(Entity {
+                    name: part.name.clone(),
+                    triangles,
+                });
+            }
+        }
+        self.degenerate_dropped += dropped;
+        self.entities.extend(new_entities);
+        Ok(())
+    }
+
+    /// Adds one entity directly, in world space (degenerate triangles dropped).
+    pub fn add_entity(&mut self, entity: Entity) {
+        let before = entity.triangles.len();
+        let triangles: Vec<Triangle> = entity
+            .triangles
+            .into_iter()
+            .filter(|t| !is_degenerate(&t.vertices))
+            .collect();
+        self.degenerate_dropped += before - triangles.len();
+        if !triangles.is_empty() {
+            self.entities.push(Entity {
+                name: entity.name,
+                triangles,
+            });
+        }
+    }
+
+    /// Sets the scene's camera.
+    pub fn set_camera(&mut self, camera: Camera) {
+        self.camera = Some(camera);
+    }
+
+    /// The scene; an error when it has no triangle at all.
+    pub fn build(self) -> Result<Scene, SceneError> {
+        if self.entities.is_empty() {
+            return Err(SceneError::EmptyScene {
+                path: self.origin,
+                degenerate_dropped: self.degenerate_dropped,
+            });
+        }
+        Ok(Scene {
+            entities: self.entities,
+            camera: self.camera,
+            degenerate_dropped: self.degenerate_dropped,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::Rgb;
+
+    fn white() -> Material {
+        Material {
+            reflectivity: Rgb::splat(0.5),
+            ..Material::default()
+        }
+    }
+
+    #[test]
+    fn the_innermost_transform_applies_first() {
+        let mut b = SceneBuilder::new();
+        b.define_triangles("t", "tri", vec![[DVec3::X, DVec3::Y, DVec3::Z]], white())
+            .unwrap();
+        b.push(Transform::Translate(DVec3::new(10.0, 0.0, 0.0)));
+        b.push(Transform::Scale(DVec3::splat(2.0)));
+        b.instance("t").unwrap();
+        let scene = b.build().unwrap();
+        // scale first (X -> 2X), then translate.
+        assert_eq!(
+            scene.entities[0].triangles[0].vertices[0],
+            DVec3::new(12.0, 0.0, 0.0)
+        );
+    }
+
+    #[test]
+    fn each_instance_makes_one_entity_per_part() {
+        let mut b = SceneBuilder::new();
+        b.define(
+            "pair",
+            vec![
+                Primitive::Cuboid.part(white()),
+                Primitive::Globe.part(white()),
+            ],
+        )
+        .unwrap();
+        b.instance("pair").unwrap();
+        b.with_transform(Transform::Translate(DVec3::X * 3.0), |b| b.instance("pair"))
+            .unwrap();
+        let scene = b.build().unwrap();
+        let names: Vec<&str> = scene.entities.iter().map(|e| e.name.as_str()).collect();
+        assert_eq!(names, ["cuboid", "globe", "cuboid", "globe"]);
+        assert_eq!(scene.triangle_count(), 2 * (12 + 360));
+    }
+
+    #[test]
+    fn a_flattening_scale_drops_every_triangle_and_counts_them() {
+        let mut b = SceneBuilder::new();
+        b.define_primitive("c", Primitive::Cuboid, white()).unwrap();
+        b.instance("c").unwrap();
+        b.push(Transform::Scale(DVec3::new(1.0, 0.0, 1.0)));
+        b.instance("c").unwrap();
+        b.pop().unwrap();
+        let scene = b.build().unwrap();
+        // The flattened cube keeps its top and bottom (area 1 each) only.
+        assert_eq!(scene.entities.len(), 2);
+        assert_eq!(scene.entities[1].triangles.len(), 4);
+        assert_eq!(scene.degenerate_dropped, 8);
+    }
+
+    #[test]
+    fn errors_name_the_problem() {
+        let mut b = SceneBuilder::new();
+        let unknown = b.instance("nothing").unwrap_err();
+        assert!(unknown.to_string().contains("nothing"), "{unknown}");
+        assert!(b.pop().is_err());
+        b.define_primitive("c", Primitive::Cuboid, white()).unwrap();
+        assert!(b.define_primitive("c", Primitive::Cuboid, white()).is_err());
+        let empty = SceneBuilder::new().build().unwrap_err();
+        assert!(empty.to_string().contains("no triangles"), "{empty}");
+    }
+}

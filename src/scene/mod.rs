@@ -13,6 +13,7 @@ pub mod shapes;
 pub mod teapot;
 pub mod transform;
 pub mod writer;
+mod xml_tree;
 
 use glam::DVec3;
 use std::ops::{Add, Index, IndexMut, Mul};

@@ -1,19 +1,276 @@
-//! The RRV XML reader (to be written): turns a scene file into a [`Scene`].
+//! The RRV XML reader: turns a scene file into a [`Scene`] exactly as the
+//! 2007 RRV program expanded it, and says precisely what is wrong with a
+//! file it cannot read (file, line, column, problem).
+//!
+//! The format (see `design.md` of the project):
+//!
+//! ```xml
+//! <scene>
+//!   <head>
+//!     <objectdef name="wall">            one or more of: triangleset, cuboid,
+//!       <triangleset name="first" reflectivity=".9,.9,.9">   barrel, globe, teapot
+//!         <triangle> <vertex x= y= z=/> x3 </triangle>
+//!         <trianglenext> <vertex .../> </trianglenext> ...
+//!       </triangleset>
+//!     </objectdef>
+//!     <objectdef name="lamp" file="lamp.xml"/>   definition read from another file
+//!     <camera eye="0,0,10" target="0,0,0" up="0,1,0" fov="40"/>   (rrv extension)
+//!   </head>
+//!   <body>  object references nested in rotate / translate / scale / shear
+//! </scene>
+//! ```
+//!
+//! - Every `<object name=>` instance adds one entity per triangleset or
+//!   primitive of its objectdef, in definition order; the entity is named
+//!   by the triangleset's `name` attribute, else by the element name
+//!   (`triangleset`, `cuboid`, `barrel`, `globe`, `teapot`), which is how
+//!   the 2007 program named the `triangleset`s of its output.
+//! - Transforms nest as in OpenGL (innermost first) with the 2007 rotation
+//!   rules of [`super::transform`]; missing `translate`/`rotate` components
+//!   are 0, missing `scale` components 1; `shear` is accepted and ignored.
+//! - Colours `emission`, `reflectivity`, `radiosity` are "r,g,b" (spaces
+//!   allowed around the numbers) on a triangleset, a primitive, a `triangle`
+//!   or a `trianglenext`; the innermost wins, per attribute; a missing
+//!   colour is black. A `trianglenext` starts from the material of the
+//!   triangle it continues. Reflectivity must lie in [0, 1] (above 1 the
+//!   system would gain energy); no colour may be negative.
+//! - `trianglenext` (one vertex) makes a new triangle from the previous one:
+//!   on the 1st, 3rd, 5th... after a `triangle`, vertex 0 takes vertex 1 and
+//!   vertex 1 takes the new vertex; on the 2nd, 4th..., vertex 0 takes
+//!   vertex 2 and vertex 2 takes the new vertex.
+//! - `objectdef file="other.xml"` reads the definition from a file relative
+//!   to this file's folder: either a file whose root is `<objectdef>` (its
+//!   children are the definition) or a whole `<scene>` (its entities, in its
+//!   own world space, are the definition). A cycle of `file` references is
+//!   an error, as is a missing target.
+//! - A UTF-8 byte-order mark, the XML declaration, comments and a
+//!   `<!DOCTYPE ... SYSTEM "http://...">` are accepted; the DTD is never
+//!   fetched. Unknown attributes (such as `spec`, `refl`, `refr` in the
+//!   2007 output) are ignored; unknown elements are an error.
+//! - The computed output of the 2007 program and of rrv (one objectdef
+//!   holding one triangleset per entity, instanced once in the body) is the
+//!   same format and loads into the same patches.
+//! - rrv extension: `<camera eye="x,y,z" target="x,y,z" up="x,y,z"
+//!   fov="degrees"/>` in `head` (`up` defaults to 0,1,0) fills
+//!   [`Scene::camera`].
+//! - Zero-area triangles are dropped and counted in
+//!   [`Scene::degenerate_dropped`]; a scene left with no triangle is an
+//!   error.
 
-use super::Scene;
+use super::builder::{Part, Primitive, SceneBuilder};
+use super::transform::Transform;
+use super::xml_tree::{parse_tree, strip_bom, SourceText, XmlElement};
+use super::{Camera, Material, Rgb, Scene, Triangle};
+use glam::DVec3;
+use std::fmt;
 use std::path::{Path, PathBuf};
 
-/// Everything that can be wrong with a scene file.
+/// A place in a scene file: the file, 1-based line and column (in
+/// characters). Line 0 means "no line" (scenes made in code).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Location {
+    /// The file.
+    pub path: PathBuf,
+    /// Line, from 1; 0 when unknown.
+    pub line: usize,
+    /// Column in characters, from 1; 0 when unknown.
+    pub column: usize,
+}
+
+impl fmt::Display for Location {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.line == 0 {
+            write!(f, "{}", self.path.display())
+        } else {
+            write!(f, "{}:{}:{}", self.path.display(), self.line, self.column)
+        }
+    }
+}
+
+/// Everything that can be wrong with a scene file (or a scene built in
+/// code). Each message starts with `file:line:column:` where known.
 #[derive(Debug, thiserror::Error)]
 pub enum SceneError {
     /// The file could not be read or written.
-    #[error("{path}: {source}")]
+    #[error("{}: {source}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
         /// The cause.
         source: std::io::Error,
     },
+    /// The text is not well-formed XML.
+    #[error("{at}: not an XML scene: {detail}")]
+    NotXml {
+        /// Where.
+        at: Location,
+        /// What quick-xml or the reader found.
+        detail: String,
+    },
+    /// The file ends in the middle of the document.
+    #[error("{at}: the file is truncated: {detail}")]
+    Truncated {
+        /// Where (the end of the file, or the unclosed markup).
+        at: Location,
+        /// What was left open.
+        detail: String,
+    },
+    /// An element the format does not have, or one in the wrong place.
+    #[error("{at}: unknown element <{element}> in {parent}")]
+    UnknownElement {
+        /// Where.
+        at: Location,
+        /// The element's name.
+        element: String,
+        /// Where it appeared (`<body>`, `the document`...).
+        parent: String,
+    },
+    /// A required attribute is missing.
+    #[error("{at}: {element} has no attribute {attribute}")]
+    MissingAttribute {
+        /// Where.
+        at: Location,
+        /// The element.
+        element: String,
+        /// The attribute it lacks.
+        attribute: String,
+    },
+    /// A number attribute (or colour component) is not a number.
+    #[error("{at}: {attribute} of {element} is not a number: \"{value}\"")]
+    NotANumber {
+        /// Where.
+        at: Location,
+        /// The element.
+        element: String,
+        /// The attribute.
+        attribute: String,
+        /// The offending text.
+        value: String,
+    },
+    /// A number is NaN or infinite.
+    #[error("{at}: {attribute} of {element} is not finite: \"{value}\"")]
+    NotFinite {
+        /// Where.
+        at: Location,
+        /// The element.
+        element: String,
+        /// The attribute.
+        attribute: String,
+        /// The offending text.
+        value: String,
+    },
+    /// A colour or vector without exactly three components.
+    #[error("{at}: {attribute}=\"{value}\" of {element} has {count} components, expected 3 ({expected})")]
+    ComponentCount {
+        /// Where.
+        at: Location,
+        /// The element.
+        element: String,
+        /// The attribute.
+        attribute: String,
+        /// The offending text.
+        value: String,
+        /// How many components it has.
+        count: usize,
+        /// What the three are ("r,g,b" or "x,y,z").
+        expected: &'static str,
+    },
+    /// A negative colour channel.
+    #[error("{at}: {attribute} of {element} must not be negative: \"{value}\"")]
+    NegativeColour {
+        /// Where.
+        at: Location,
+        /// The element.
+        element: String,
+        /// The attribute.
+        attribute: String,
+        /// The colour text.
+        value: String,
+    },
+    /// A reflectivity channel above 1.
+    #[error("{at}: reflectivity of {element} is above 1: \"{value}\" (the surface would reflect more light than it receives)")]
+    ReflectivityAboveOne {
+        /// Where.
+        at: Location,
+        /// The element.
+        element: String,
+        /// The colour text.
+        value: String,
+    },
+    /// An `object` naming no `objectdef`.
+    #[error("{at}: object \"{name}\" names no objectdef")]
+    UnknownObject {
+        /// Where.
+        at: Location,
+        /// The name used.
+        name: String,
+    },
+    /// Two `objectdef`s of one name.
+    #[error("{at}: objectdef \"{name}\" is defined twice")]
+    DuplicateObject {
+        /// Where the second one is.
+        at: Location,
+        /// The name.
+        name: String,
+    },
+    /// `file=` references that lead back to a file being read.
+    #[error("{at}: file= cycle: {chain}")]
+    FileCycle {
+        /// Where the reference closing the cycle is.
+        at: Location,
+        /// The files of the cycle, `a.xml -> b.xml -> a.xml`.
+        chain: String,
+    },
+    /// A `file=` target that cannot be read.
+    #[error("{at}: file= target {} cannot be read: {source}", target.display())]
+    MissingFile {
+        /// Where the reference is.
+        at: Location,
+        /// The file looked for.
+        target: PathBuf,
+        /// Why it could not be read.
+        source: std::io::Error,
+    },
+    /// A `trianglenext` with no `triangle` before it in its set.
+    #[error("{at}: trianglenext has no triangle before it to continue")]
+    StripWithoutTriangle {
+        /// Where.
+        at: Location,
+    },
+    /// A `triangle` without three vertices or a `trianglenext` without one.
+    #[error("{at}: {element} needs {expected} vertex elements, has {found}")]
+    VertexCount {
+        /// Where.
+        at: Location,
+        /// `triangle` or `trianglenext`.
+        element: String,
+        /// How many it needs.
+        expected: usize,
+        /// How many it has.
+        found: usize,
+    },
+    /// A builder `pop` without a `push`.
+    #[error("{at}: pop without a pushed transform")]
+    TransformStack {
+        /// Where.
+        at: Location,
+    },
+    /// A scene with no (non-degenerate) triangle.
+    #[error("{}: the scene has no triangles{}", path.display(), dropped_note(*degenerate_dropped))]
+    EmptyScene {
+        /// The file.
+        path: PathBuf,
+        /// Degenerate triangles that were dropped.
+        degenerate_dropped: usize,
+    },
+}
+
+fn dropped_note(dropped: usize) -> String {
+    if dropped == 0 {
+        String::new()
+    } else {
+        format!(" ({dropped} degenerate triangles dropped)")
+    }
 }
 
 /// Loads a scene file.
@@ -26,6 +283,568 @@ pub fn load_scene(path: &Path) -> Result<Scene, SceneError> {
 }
 
 /// Parses scene text; `origin` names the file in errors and resolves `file=`.
-pub fn parse_scene(_text: &str, _origin: &Path) -> Result<Scene, SceneError> {
-    todo!("RRV XML reader")
+pub fn parse_scene(text: &str, origin: &Path) -> Result<Scene, SceneError> {
+    let mut loading = vec![canonical(origin)];
+    parse_scene_nested(text, origin, &mut loading)
+}
+
+/// The absolute form of a path, for cycle detection.
+fn canonical(path: &Path) -> PathBuf {
+    std::fs::canonicalize(path).unwrap_or_else(|_| {
+        std::env::current_dir()
+            .map(|d| d.join(path))
+            .unwrap_or_else(|_| path.to_owned())
+    })
+}
+
+fn parse_scene_nested(
+    text: &str,
+    origin: &Path,
+    loading: &mut Vec<PathBuf>,
+) -> Result<Scene, SceneError> {
+    let source = SourceText {
+        text: strip_bom(text),
+        path: origin,
+    };
+    let root = parse_tree(&source)?;
+    let mut file = FileReader {
+        source: &source,
+        loading,
+    };
+    if root.name != "scene" {
+        return Err(file.unknown(&root, "the document (expected <scene>)"));
+    }
+    let mut builder = SceneBuilder::for_origin(origin);
+    for child in &root.children {
+        match child.name.as_str() {
+            "head" => file.read_head(child, &mut builder)?,
+            "body" => file.read_body_children(child, &mut builder)?,
+            _ => return Err(file.unknown(child, "<scene>")),
+        }
+    }
+    builder.build()
+}
+
+/// Reads the elements of one file.
+struct FileReader<'s, 'l> {
+    source: &'s SourceText<'s>,
+    loading: &'l mut Vec<PathBuf>,
+}
+
+/// Which colour attribute is being read.
+#[derive(Clone, Copy, PartialEq)]
+enum ColourKind {
+    Emission,
+    Reflectivity,
+    Radiosity,
+}
+
+impl ColourKind {
+    const ALL: [ColourKind; 3] = [
+        ColourKind::Emission,
+        ColourKind::Reflectivity,
+        ColourKind::Radiosity,
+    ];
+
+    fn attribute(self) -> &'static str {
+        match self {
+            ColourKind::Emission => "emission",
+            ColourKind::Reflectivity => "reflectivity",
+            ColourKind::Radiosity => "radiosity",
+        }
+    }
+}
+
+impl FileReader<'_, '_> {
+    fn at(&self, offset: usize) -> Location {
+        self.source.locate(offset)
+    }
+
+    fn unknown(&self, element: &XmlElement, parent: &str) -> SceneError {
+        SceneError::UnknownElement {
+            at: self.at(element.offset),
+            element: element.name.clone(),
+            parent: parent.to_owned(),
+        }
+    }
+
+    fn required<'e>(&self, element: &'e XmlElement, name: &str) -> Result<&'e str, SceneError> {
+        element
+            .attribute(name)
+            .map(|a| a.value.as_str())
+            .ok_or_else(|| SceneError::MissingAttribute {
+                at: self.at(element.offset),
+                element: element.name.clone(),
+                attribute: name.to_owned(),
+            })
+    }
+
+    /// Parses one number of attribute `attribute` (text `text`) of `element`.
+    fn number(&self, element: &XmlElement, attribute: &str, text: &str) -> Result<f64, SceneError> {
+        let offset = element
+            .attribute(attribute)
+            .map_or(element.offset, |a| a.offset);
+        let value: f64 = text.trim().parse().map_err(|_| SceneError::NotANumber {
+            at: self.at(offset),
+            element: element.name.clone(),
+            attribute: attribute.to_owned(),
+            value: text.to_owned(),
+        })?;
+        if !value.is_finite() {
+            return Err(SceneError::NotFinite {
+                at: self.at(offset),
+                element: element.name.clone(),
+                attribute: attribute.to_owned(),
+                value: text.to_owned(),
+            });
+        }
+        Ok(value)
+    }
+
+    /// An optional number attribute with a default.
+    fn number_or(&self, element: &XmlElement, name: &str, default: f64) -> Result<f64, SceneError> {
+        match element.attribute(name) {
+            Some(a) => self.number(element, name, &a.value),
+            None => Ok(default),
+        }
+    }
+
+    /// Three comma-separated numbers of attribute `name`.
+    fn triple(
+        &self,
+        element: &XmlElement,
+        name: &str,
+        expected: &'static str,
+    ) -> Result<Option<[f64; 3]>, SceneError> {
+        let Some(attribute) = element.attribute(name) else {
+            return Ok(None);
+        };
+        let parts: Vec<&str> = attribute.value.split(',').collect();
+        if parts.len() != 3 {
+            return Err(SceneError::ComponentCount {
+                at: self.at(attribute.offset),
+                element: element.name.clone(),
+                attribute: name.to_owned(),
+                value: attribute.value.clone(),
+                count: parts.len(),
+                expected,
+            });
+        }
+        let mut out = [0.0; 3];
+        for (slot, part) in out.iter_mut().zip(parts) {
+            *slot = self.number(element, name, part)?;
+        }
+        Ok(Some(out))
+    }
+
+    fn colour(&self, element: &XmlElement, kind: ColourKind) -> Result<Option<Rgb>, SceneError> {
+        let name = kind.attribute();
+        let Some(rgb) = self.triple(element, name, "r,g,b")? else {
+            return Ok(None);
+        };
+        let attribute = element.attribute(name).expect("attribute was read");
+        if rgb.iter().any(|&c| c < 0.0) {
+            return Err(SceneError::NegativeColour {
+                at: self.at(attribute.offset),
+                element: element.name.clone(),
+                attribute: name.to_owned(),
+                value: attribute.value.clone(),
+            });
+        }
+        if kind == ColourKind::Reflectivity && rgb.iter().any(|&c| c > 1.0) {
+            return Err(SceneError::ReflectivityAboveOne {
+                at: self.at(attribute.offset),
+                element: element.name.clone(),
+                value: attribute.value.clone(),
+            });
+        }
+        Ok(Some(Rgb(rgb)))
+    }
+
+    /// `inherited` with the colours `element` sets replaced.
+    fn material(&self, element: &XmlElement, inherited: Material) -> Result<Material, SceneError> {
+        let mut material = inherited;
+        for kind in ColourKind::ALL {
+            if let Some(rgb) = self.colour(element, kind)? {
+                match kind {
+                    ColourKind::Emission => material.emission = rgb,
+                    ColourKind::Reflectivity => material.reflectivity = rgb,
+                    ColourKind::Radiosity => material.radiosity = rgb,
+                }
+            }
+        }
+        Ok(material)
+    }
+
+    fn vector(&self, element: &XmlElement, name: &str) -> Result<Option<DVec3>, SceneError> {
+        Ok(self.triple(element, name, "x,y,z")?.map(DVec3::from_array))
+    }
+
+    fn read_head(
+        &mut self,
+        head: &XmlElement,
+        builder: &mut SceneBuilder,
+    ) -> Result<(), SceneError> {
+        for child in &head.children {
+            match child.name.as_str() {
+                "objectdef" => {
+                    let name = self.required(child, "name")?.to_owned();
+                    let parts = self.read_objectdef(child)?;
+                    builder.define_at(&name, parts, self.at(child.offset))?;
+                }
+                "camera" => builder.set_camera(self.read_camera(child)?),
+                _ => return Err(self.unknown(child, "<head>")),
+            }
+        }
+        Ok(())
+    }
+
+    fn read_camera(&self, element: &XmlElement) -> Result<Camera, SceneError> {
+        let missing = |attribute: &str| SceneError::MissingAttribute {
+            at: self.at(element.offset),
+            element: element.name.clone(),
+            attribute: attribute.to_owned(),
+        };
+        let eye = self.vector(element, "eye")?.ok_or_else(|| missing("eye"))?;
+        let target = self
+            .vector(element, "target")?
+            .ok_or_else(|| missing("target"))?;
+        let up = self.vector(element, "up")?.unwrap_or(DVec3::Y);
+        let fov = self.required(element, "fov")?;
+        let fov_y_degrees = self.number(element, "fov", fov)?;
+        Ok(Camera {
+            eye,
+            target,
+            up,
+            fov_y_degrees,
+        })
+    }
+
+    /// The parts of an objectdef: those of its `file=` target, then those of
+    /// its own children.
+    fn read_objectdef(&mut self, def: &XmlElement) -> Result<Vec<Part>, SceneError> {
+        let mut parts = Vec::new();
+        if let Some(file) = def.attribute("file") {
+            parts.extend(self.read_definition_file(&file.value, self.at(file.offset))?);
+        }
+        for child in &def.children {
+            if child.name == "triangleset" {
+                parts.push(self.read_triangleset(child)?);
+            } else if let Some(primitive) = Primitive::from_element_name(&child.name) {
+                let material = self.material(child, Material::default())?;
+                parts.push(primitive.part(material));
+            } else {
+                return Err(self.unknown(child, "<objectdef>"));
+            }
+        }
+        Ok(parts)
+    }
+
+    /// Reads a definition from another file (relative to this file's folder).
+    fn read_definition_file(&mut self, file: &str, at: Location) -> Result<Vec<Part>, SceneError> {
+        let folder = self.source.path.parent().unwrap_or(Path::new(""));
+        let target = folder.join(file);
+        let text = std::fs::read_to_string(&target).map_err(|source| SceneError::MissingFile {
+            at: at.clone(),
+            target: target.clone(),
+            source,
+        })?;
+        let key = canonical(&target);
+        if let Some(first) = self.loading.iter().position(|p| *p == key) {
+            let mut chain: Vec<String> = self.loading[first..]
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect();
+            chain.push(key.display().to_string());
+            return Err(SceneError::FileCycle {
+                at,
+                chain: chain.join(" -> "),
+            });
+        }
+        self.loading.push(key);
+        let result = read_definition_text(&text, &target, self.loading);
+        self.loading.pop();
+        result
+    }
+
+    fn read_triangleset(&self, set: &XmlElement) -> Result<Part, SceneError> {
+        let name = set
+            .attribute("name")
+            .map_or_else(|| "triangleset".to_owned(), |a| a.value.clone());
+        let set_material = self.material(set, Material::default())?;
+        let mut triangles: Vec<Triangle> = Vec::new();
+        // The last triangle and how many trianglenext followed it.
+        let mut strip: Option<(Triangle, usize)> = None;
+        for child in &set.children {
+            match child.name.as_str() {
+                "triangle" => {
+                    let vertices = self.read_vertices(child, 3)?;
+                    let triangle = Triangle {
+                        vertices: [vertices[0], vertices[1], vertices[2]],
+                        material: self.material(child, set_material)?,
+                    };
+                    triangles.push(triangle);
+                    strip = Some((triangle, 0));
+                }
+                "trianglenext" => {
+                    let Some((previous, count)) = strip else {
+                        return Err(SceneError::StripWithoutTriangle {
+                            at: self.at(child.offset),
+                        });
+                    };
+                    let new_vertex = self.read_vertices(child, 1)?[0];
+                    let count = count + 1;
+                    let mut v = previous.vertices;
+                    if count % 2 == 1 {
+                        v[0] = v[1];
+                        v[1] = new_vertex;
+                    } else {
+                        v[0] = v[2];
+                        v[2] = new_vertex;
+                    }
+                    let triangle = Triangle {
+                        vertices: v,
+                        material: self.material(child, previous.material)?,
+                    };
+                    triangles.push(triangle);
+                    strip = Some((triangle, count));
+                }
+                _ => return Err(self.unknown(child, "<triangleset>")),
+            }
+        }
+        Ok(Part { name, triangles })
+    }
+
+    fn read_vertices(
+        &self,
+        element: &XmlElement,
+        expected: usize,
+    ) -> Result<Vec<DVec3>, SceneError> {
+        let mut vertices = Vec::with_capacity(expected);
+        for child in &element.children {
+            if child.name != "vertex" {
+                return Err(self.unknown(child, &format!("<{}>", element.name)));
+            }
+            let mut xyz = [0.0; 3];
+            for (slot, axis) in xyz.iter_mut().zip(["x", "y", "z"]) {
+                let text = self.required(child, axis)?;
+                *slot = self.number(child, axis, text)?;
+            }
+            vertices.push(DVec3::from_array(xyz));
+        }
+        if vertices.len() != expected {
+            return Err(SceneError::VertexCount {
+                at: self.at(element.offset),
+                element: element.name.clone(),
+                expected,
+                found: vertices.len(),
+            });
+        }
+        Ok(vertices)
+    }
+
+    fn read_body_children(
+        &mut self,
+        parent: &XmlElement,
+        builder: &mut SceneBuilder,
+    ) -> Result<(), SceneError> {
+        for child in &parent.children {
+            let transform = match child.name.as_str() {
+                "object" => {
+                    let name = self.required(child, "name")?;
+                    builder.instance_at(name, self.at(child.offset))?;
+                    continue;
+                }
+                "translate" => Transform::Translate(DVec3::new(
+                    self.number_or(child, "dx", 0.0)?,
+                    self.number_or(child, "dy", 0.0)?,
+                    self.number_or(child, "dz", 0.0)?,
+                )),
+                "scale" => Transform::Scale(DVec3::new(
+                    self.number_or(child, "dx", 1.0)?,
+                    self.number_or(child, "dy", 1.0)?,
+                    self.number_or(child, "dz", 1.0)?,
+                )),
+                "rotate" => Transform::Rotate {
+                    angle_degrees: self.number_or(child, "angle", 0.0)?,
+                    direction: DVec3::new(
+                        self.number_or(child, "dx", 0.0)?,
+                        self.number_or(child, "dy", 0.0)?,
+                        self.number_or(child, "dz", 0.0)?,
+                    ),
+                },
+                "shear" => Transform::Shear,
+                _ => return Err(self.unknown(child, &format!("<{}>", parent.name))),
+            };
+            builder.push(transform);
+            let result = self.read_body_children(child, builder);
+            builder.pop()?;
+            result?;
+        }
+        Ok(())
+    }
+}
+
+/// The parts defined by the text of a `file=` target at `path`.
+fn read_definition_text(
+    text: &str,
+    path: &Path,
+    loading: &mut Vec<PathBuf>,
+) -> Result<Vec<Part>, SceneError> {
+    let source = SourceText {
+        text: strip_bom(text),
+        path,
+    };
+    let root = parse_tree(&source)?;
+    match root.name.as_str() {
+        "objectdef" => {
+            let mut file = FileReader {
+                source: &source,
+                loading,
+            };
+            file.read_objectdef(&root)
+        }
+        "scene" => {
+            let scene = parse_scene_nested(text, path, loading)?;
+            Ok(scene
+                .entities
+                .into_iter()
+                .map(|e| Part {
+                    name: e.name,
+                    triangles: e.triangles,
+                })
+                .collect())
+        }
+        _ => {
+            let file = FileReader {
+                source: &source,
+                loading,
+            };
+            Err(file.unknown(&root, "the document (expected <objectdef> or <scene>)"))
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<Scene, SceneError> {
+        parse_scene(text, Path::new("unit.xml"))
+    }
+
+    const STRIP: &str = r#"<scene><head><objectdef name="s">
+        <triangleset name="strip" emission="1, 0,0">
+          <triangle reflectivity=".5,.5,.5">
+            <vertex x="0" y="0" z="0"/><vertex x="1" y="0" z="0"/><vertex x="0" y="1" z="0"/>
+          </triangle>
+          <trianglenext><vertex x="1" y="1" z="0"/></trianglenext>
+          <trianglenext radiosity="0,0,1"><vertex x="0" y="2" z="0"/></trianglenext>
+          <trianglenext><vertex x="1" y="2" z="0"/></trianglenext>
+        </triangleset></objectdef></head>
+        <body><object name="s"/></body></scene>"#;
+
+    #[test]
+    fn trianglenext_follows_the_2007_strip_rule() {
+        let scene = parse(STRIP).unwrap();
+        let t: Vec<[DVec3; 3]> = scene.entities[0]
+            .triangles
+            .iter()
+            .map(|t| t.vertices)
+            .collect();
+        let v = |x: f64, y: f64| DVec3::new(x, y, 0.0);
+        assert_eq!(t[0], [v(0., 0.), v(1., 0.), v(0., 1.)]);
+        // 1st: v0 <- v1, v1 <- new.
+        assert_eq!(t[1], [v(1., 0.), v(1., 1.), v(0., 1.)]);
+        // 2nd: v0 <- v2, v2 <- new.
+        assert_eq!(t[2], [v(0., 1.), v(1., 1.), v(0., 2.)]);
+        // 3rd: v0 <- v1, v1 <- new.
+        assert_eq!(t[3], [v(1., 1.), v(1., 2.), v(0., 2.)]);
+        assert_eq!(t.len(), 4);
+    }
+
+    #[test]
+    fn the_innermost_colour_wins_per_attribute() {
+        let scene = parse(STRIP).unwrap();
+        let m: Vec<Material> = scene.entities[0]
+            .triangles
+            .iter()
+            .map(|t| t.material)
+            .collect();
+        assert_eq!(m[0].emission, Rgb::new(1.0, 0.0, 0.0));
+        assert_eq!(m[0].reflectivity, Rgb::splat(0.5));
+        assert_eq!(m[0].radiosity, Rgb::BLACK);
+        assert_eq!(m[1], m[0]);
+        assert_eq!(m[2].radiosity, Rgb::new(0.0, 0.0, 1.0));
+        assert_eq!(m[3].radiosity, Rgb::new(0.0, 0.0, 1.0));
+    }
+
+    #[test]
+    fn primitives_are_named_by_their_element() {
+        let scene = parse(
+            r#"<scene><head><objectdef name="o"><cuboid/><globe emission="1,1,1"/>
+            <triangleset><triangle><vertex x="0" y="0" z="0"/><vertex x="1" y="0" z="0"/>
+            <vertex x="0" y="1" z="0"/></triangle></triangleset></objectdef></head>
+            <body><object name="o"/></body></scene>"#,
+        )
+        .unwrap();
+        let names: Vec<&str> = scene.entities.iter().map(|e| e.name.as_str()).collect();
+        assert_eq!(names, ["cuboid", "globe", "triangleset"]);
+        assert_eq!(
+            scene.entities[1].triangles[0].material.emission,
+            Rgb::splat(1.0)
+        );
+        assert_eq!(scene.entities[0].triangles[0].material, Material::default());
+    }
+
+    #[test]
+    fn missing_transform_components_take_their_neutral_values() {
+        let scene = parse(
+            r#"<scene><head><objectdef name="o"><cuboid/></objectdef></head><body>
+            <translate dy="2"><scale dx="3"><rotate dz="1"><shear dx="5">
+            <object name="o"/></shear></rotate></scale></translate></body></scene>"#,
+        )
+        .unwrap();
+        let (lo, hi) = bounds(&scene);
+        assert_eq!(lo, DVec3::new(-1.5, 1.5, -0.5));
+        assert_eq!(hi, DVec3::new(1.5, 2.5, 0.5));
+    }
+
+    fn bounds(scene: &Scene) -> (DVec3, DVec3) {
+        let mut lo = DVec3::splat(f64::INFINITY);
+        let mut hi = DVec3::splat(f64::NEG_INFINITY);
+        for t in scene.triangles() {
+            for v in t.vertices {
+                lo = lo.min(v);
+                hi = hi.max(v);
+            }
+        }
+        (lo, hi)
+    }
+
+    #[test]
+    fn the_camera_extension_is_read() {
+        let scene = parse(
+            r#"<scene><head><camera eye="0, 1, 5" target="0,1,0" fov="40"/>
+            <objectdef name="o"><cuboid/></objectdef></head><body><object name="o"/></body></scene>"#,
+        )
+        .unwrap();
+        let camera = scene.camera.unwrap();
+        assert_eq!(camera.eye, DVec3::new(0.0, 1.0, 5.0));
+        assert_eq!(camera.up, DVec3::Y);
+        assert_eq!(camera.fov_y_degrees, 40.0);
+    }
+
+    #[test]
+    fn degenerate_triangles_are_dropped_and_counted() {
+        let scene = parse(
+            r#"<scene><head><objectdef name="o"><triangleset>
+            <triangle><vertex x="0" y="0" z="0"/><vertex x="1" y="0" z="0"/><vertex x="0" y="1" z="0"/></triangle>
+            <triangle><vertex x="0" y="0" z="0"/><vertex x="1" y="0" z="0"/><vertex x="2" y="0" z="0"/></triangle>
+            </triangleset></objectdef></head><body><object name="o"/><object name="o"/></body></scene>"#,
+        )
+        .unwrap();
+        assert_eq!(scene.triangle_count(), 2);
+        assert_eq!(scene.degenerate_dropped, 2);
+    }
 }

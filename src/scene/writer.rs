@@ -1,14 +1,168 @@
-//! The writer of computed scenes (to be written).
+//! The writer of computed scenes, in the 2007 program's output format: one
+//! `objectdef name="scene"` in the head holding one `triangleset` per entity
+//! (under the entity's name) with one `triangle` per triangle carrying its
+//! `emission`, `reflectivity` and `radiosity` and its world-space vertices,
+//! and a body that instantiates it once.
+//!
+//! Unlike the 2007 program (6 significant digits), numbers are written with
+//! Rust's shortest round-trip formatting, so that reading the file back
+//! gives the same triangles bit for bit: a computed scene can be resumed
+//! without drift. [`write_computed`] writes to a temporary file in the
+//! target's folder and renames it into place, so a failure never leaves a
+//! half-written file under the target name.
 
-use super::{Scene, SceneError};
-use std::path::Path;
+use super::{Rgb, Scene, SceneError};
+use std::fmt::Write as _;
+use std::io::{self, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Writes `scene` in the 2007 computed format to `path`, atomically.
-pub fn write_computed(_path: &Path, _scene: &Scene) -> Result<(), SceneError> {
-    todo!("writer")
+pub fn write_computed(path: &Path, scene: &Scene) -> Result<(), SceneError> {
+    let io_error = |source| SceneError::Io {
+        path: path.to_owned(),
+        source,
+    };
+    let temporary = temporary_path(path);
+    let result = (|| -> io::Result<()> {
+        let file = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&temporary)?;
+        let mut out = io::BufWriter::new(file);
+        write_computed_to(&mut out, scene)?;
+        let file = out.into_inner().map_err(|e| e.into_error())?;
+        file.sync_all()?;
+        drop(file);
+        std::fs::rename(&temporary, path)
+    })();
+    if let Err(error) = result {
+        // The temporary may not exist (create failed); nothing else to undo.
+        let _ = std::fs::remove_file(&temporary);
+        return Err(io_error(error));
+    }
+    Ok(())
+}
+
+/// A fresh name next to `path`: `.NAME.tmp-PID-N`.
+fn temporary_path(path: &Path) -> PathBuf {
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "scene.xml".to_owned());
+    let temporary = format!(".{name}.tmp-{}-{n}", std::process::id());
+    match path.parent() {
+        Some(folder) => folder.join(temporary),
+        None => PathBuf::from(temporary),
+    }
+}
+
+/// A number in the shortest form that reads back to the same bits.
+pub fn format_number(value: f64) -> String {
+    let magnitude = value.abs();
+    if magnitude != 0.0 && !(1e-5..1e16).contains(&magnitude) {
+        format!("{value:e}")
+    } else {
+        format!("{value}")
+    }
+}
+
+fn colour(rgb: Rgb) -> String {
+    format!(
+        "{},{},{}",
+        format_number(rgb[0]),
+        format_number(rgb[1]),
+        format_number(rgb[2])
+    )
+}
+
+/// Escapes text for a double-quoted attribute value.
+fn escape_attribute(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    for c in text.chars() {
+        match c {
+            '&' => out.push_str("&amp;"),
+            '<' => out.push_str("&lt;"),
+            '>' => out.push_str("&gt;"),
+            '"' => out.push_str("&quot;"),
+            '\n' => out.push_str("&#10;"),
+            '\r' => out.push_str("&#13;"),
+            '\t' => out.push_str("&#9;"),
+            c => out.push(c),
+        }
+    }
+    out
 }
 
 /// Writes `scene` in the 2007 computed format to `out`.
-pub fn write_computed_to(_out: &mut dyn std::io::Write, _scene: &Scene) -> std::io::Result<()> {
-    todo!("writer")
+pub fn write_computed_to(out: &mut dyn Write, scene: &Scene) -> io::Result<()> {
+    out.write_all(b"<?xml version=\"1.0\" encoding=\"utf-8\"?>\n<scene>\n\t<head>\n")?;
+    out.write_all(b"\t\t<objectdef name=\"scene\">\n")?;
+    let mut buffer = String::new();
+    for entity in &scene.entities {
+        writeln!(
+            out,
+            "\t\t\t<triangleset name=\"{}\">",
+            escape_attribute(&entity.name)
+        )?;
+        for triangle in &entity.triangles {
+            buffer.clear();
+            let m = triangle.material;
+            let _ = writeln!(
+                buffer,
+                "\t\t\t\t<triangle emission=\"{}\" reflectivity=\"{}\" radiosity=\"{}\">",
+                colour(m.emission),
+                colour(m.reflectivity),
+                colour(m.radiosity)
+            );
+            for v in triangle.vertices {
+                let _ = writeln!(
+                    buffer,
+                    "\t\t\t\t\t<vertex x=\"{}\" y=\"{}\" z=\"{}\"/>",
+                    format_number(v.x),
+                    format_number(v.y),
+                    format_number(v.z)
+                );
+            }
+            buffer.push_str("\t\t\t\t</triangle>\n");
+            out.write_all(buffer.as_bytes())?;
+        }
+        out.write_all(b"\t\t\t</triangleset>\n")?;
+    }
+    out.write_all(b"\t\t</objectdef>\n\t</head>\n\t<body>\n\t\t<object name=\"scene\"/>\n\t</body>\n</scene>\n")?;
+    out.flush()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn numbers_read_back_to_the_same_bits() {
+        for value in [
+            0.0,
+            -0.0,
+            0.1,
+            1.0 / 3.0,
+            -2.5e-300,
+            1.7976931348623157e308,
+            5e-324,
+            123456789.123,
+            -1e-5,
+            9.999999e15,
+        ] {
+            let text = format_number(value);
+            let back: f64 = text.parse().unwrap();
+            assert_eq!(back.to_bits(), value.to_bits(), "{value} -> {text}");
+        }
+        assert_eq!(format_number(0.9), "0.9");
+        assert_eq!(format_number(-10.0), "-10");
+    }
+
+    #[test]
+    fn attribute_values_are_escaped() {
+        assert_eq!(escape_attribute("a\"<&>b"), "a&quot;&lt;&amp;&gt;b");
+    }
 }
