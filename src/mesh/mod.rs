@@ -7,9 +7,15 @@
 //! becomes a patch, a larger one is split at its edge midpoints into
 //! (v0,m01,m20), (v1,m12,m01), (v2,m20,m12), (m12,m20,m01), which go to the
 //! back of the queue. Patch ids are therefore breadth-first within an
-//! entity, entities in scene order. Because the split test depends only on
-//! area and the four children of a triangle have equal areas, every source
-//! triangle is cut uniformly to one depth `k` into `4^k` patches; the
+//! entity, entities in scene order. The 2007 program's area test was
+//! Heron's formula in single precision, which decides ties (a piece whose
+//! exact area equals the limit): room3's table top pieces of exact area 2
+//! and 0.5 come out a few ulps above and were split, its side pieces of
+//! exact area 1 a few ulps below and were kept; the patch counts of the
+//! 2007 samples depend on it ([`area_2007`]). Because the four children of
+//! a triangle have equal areas, rrv applies that test to the first piece of
+//! each level and cuts every source triangle uniformly to one depth `k`
+//! into `4^k` patches; the
 //! `local_index` of a patch (base-4 digits of the child choices, first split
 //! most significant) and [`Mesh::patch_of_local`] let a rasterizer find the
 //! patch under a point of a source triangle from its barycentric
@@ -165,6 +171,39 @@ fn triangle_area(v: &[DVec3; 3]) -> f64 {
     0.5 * (v[1] - v[0]).cross(v[2] - v[0]).length()
 }
 
+/// The area as the 2007 program's split test computed it: Heron's formula
+/// in single precision, from the edge lengths. Where that is far from the
+/// exact area (slivers, where Heron's formula cancels, or overflow) the
+/// exact area is returned instead, so that only ties are decided the 2007
+/// way.
+pub fn area_2007(v: &[DVec3; 3]) -> f64 {
+    let exact = triangle_area(v);
+    let p = v.map(|p| p.as_vec3());
+    let a = (p[1] - p[0]).length();
+    let b = (p[2] - p[1]).length();
+    let c = (p[0] - p[2]).length();
+    let s = (a + b + c) / 2.0;
+    let heron = f64::from((s * (s - a) * (s - b) * (s - c)).sqrt());
+    if heron.is_finite() && (heron - exact).abs() <= 1e-4 * exact {
+        heron
+    } else {
+        exact
+    }
+}
+
+/// How many splits a triangle gets under `max_area`: the 2007 test
+/// ([`area_2007`] above the limit) applied to the first piece of each level
+/// (v0 and the points 1/2^k of the way to v1 and v2).
+pub fn depth_for_triangle(v: &[DVec3; 3], max_area: f64) -> u8 {
+    let mut depth = 0u8;
+    let mut piece = *v;
+    while area_2007(&piece) > max_area && depth < MAX_DEPTH {
+        piece = split_triangle(piece)[0];
+        depth += 1;
+    }
+    depth
+}
+
 /// How many splits a triangle of `area` gets under `max_area`.
 pub fn depth_for_area(area: f64, max_area: f64) -> u8 {
     let mut depth = 0u8;
@@ -185,7 +224,7 @@ pub fn divide(scene: &Scene, max_area: f64) -> Result<Mesh, DivideError> {
     // Count first, so that an absurd limit is refused before any allocation.
     let mut total: u64 = 0;
     for t in scene.triangles() {
-        let depth = depth_for_area(triangle_area(&t.vertices), max_area);
+        let depth = depth_for_triangle(&t.vertices, max_area);
         if depth >= MAX_DEPTH && triangle_area(&t.vertices) / 4f64.powi(MAX_DEPTH as i32) > max_area
         {
             return Err(DivideError::TooManyPatches {
@@ -215,7 +254,7 @@ pub fn divide(scene: &Scene, max_area: f64) -> Result<Mesh, DivideError> {
         mesh.entity_names.push(entity.name.clone());
         for t in &entity.triangles {
             let source = SourceId(mesh.sources.len() as u32);
-            let depth = depth_for_area(triangle_area(&t.vertices), max_area);
+            let depth = depth_for_triangle(&t.vertices, max_area);
             let offset = if let Some(prev) = mesh.sources.last() {
                 prev.local_table_offset + (1u32 << (2 * prev.depth as u32))
             } else {
