@@ -162,3 +162,113 @@ fn the_2007_output_loads_with_its_entity_names() {
     let mesh = divide(&scene, 1.0).unwrap();
     assert_eq!(mesh.patch_count(), scene.triangle_count());
 }
+
+fn one_triangle_scene(vertices: [DVec3; 3]) -> Scene {
+    Scene {
+        entities: vec![rrv::scene::Entity {
+            name: "t".into(),
+            triangles: vec![rrv::scene::Triangle {
+                vertices,
+                material: Default::default(),
+            }],
+        }],
+        ..Scene::default()
+    }
+}
+
+#[test]
+fn a_split_makes_the_2007_children_in_the_2007_order() {
+    let v = [
+        DVec3::new(0.0, 0.0, 0.0),
+        DVec3::new(4.0, 0.0, 0.0),
+        DVec3::new(0.0, 2.0, 0.0),
+    ];
+    // Area 4: one split at divide 1 (children of area exactly 1 are kept).
+    let mesh = divide(&one_triangle_scene(v), 1.0).unwrap();
+    let m01 = (v[0] + v[1]) / 2.0;
+    let m12 = (v[1] + v[2]) / 2.0;
+    let m20 = (v[2] + v[0]) / 2.0;
+    let got: Vec<[DVec3; 3]> = mesh.patches.iter().map(|p| p.vertices).collect();
+    assert_eq!(
+        got,
+        [
+            [v[0], m01, m20],
+            [v[1], m12, m01],
+            [v[2], m20, m12],
+            [m12, m20, m01]
+        ]
+    );
+    assert!(mesh
+        .patches
+        .iter()
+        .all(|p| p.area == 1.0 && p.normal == DVec3::Z));
+}
+
+#[test]
+fn pieces_leave_the_queue_breadth_first_across_an_entity() {
+    // A pillar as in room3: its 3x3 ends (triangles of 4.5, two splits)
+    // finish before its 3x20 sides (triangles of 30, three splits) although
+    // the sides come first in the cuboid (faces -x, +x, -y, +y, -z, +z).
+    let mut b = rrv::scene::SceneBuilder::new();
+    b.define_primitive(
+        "pillar",
+        rrv::scene::builder::Primitive::Cuboid,
+        Default::default(),
+    )
+    .unwrap();
+    b.push(rrv::scene::transform::Transform::Scale(DVec3::new(
+        3.0, 20.0, 3.0,
+    )));
+    b.instance("pillar").unwrap();
+    let mesh = divide(&b.build().unwrap(), 1.0).unwrap();
+    assert_eq!(mesh.patch_count(), 4 * 16 + 8 * 64);
+    let normals: Vec<DVec3> = mesh.patches.iter().map(|p| p.normal.round()).collect();
+    assert!(normals[..32].iter().all(|n| *n == -DVec3::Y));
+    assert!(normals[32..64].iter().all(|n| *n == DVec3::Y));
+    assert!(normals[64..192].iter().all(|n| *n == -DVec3::X));
+    assert!(normals[192..320].iter().all(|n| *n == DVec3::X));
+    let total: f64 = mesh.patches.iter().map(|p| p.area).sum();
+    assert!((total - (4.0 * 3.0 * 20.0 + 2.0 * 9.0)).abs() < 1e-9);
+}
+
+#[test]
+fn area_ties_are_decided_as_the_2007_program_decided_them() {
+    // room3's table: top triangles with legs 8 and 8 (area 32), side
+    // triangles with legs 8 and 4 (area 16). Single-precision Heron puts
+    // the top pieces of exact area 2 and 0.5 just above the limit (split)
+    // and the side pieces of exact area 1 just below it (kept).
+    let top = [
+        DVec3::new(-7.0, -5.0, -7.0),
+        DVec3::new(-7.0, -5.0, 1.0),
+        DVec3::new(1.0, -5.0, 1.0),
+    ];
+    let side = [
+        DVec3::new(-7.0, -9.0, -7.0),
+        DVec3::new(-7.0, -9.0, 1.0),
+        DVec3::new(-7.0, -5.0, 1.0),
+    ];
+    assert_eq!(rrv::mesh::depth_for_triangle(&top, 2.0), 3);
+    assert_eq!(rrv::mesh::depth_for_triangle(&top, 0.5), 4);
+    assert_eq!(rrv::mesh::depth_for_triangle(&side, 1.0), 2);
+    assert_eq!(
+        divide(&one_triangle_scene(top), 2.0).unwrap().patch_count(),
+        64
+    );
+    assert_eq!(
+        divide(&one_triangle_scene(side), 1.0)
+            .unwrap()
+            .patch_count(),
+        16
+    );
+    // Away from ties the test is the exact area.
+    assert_eq!(rrv::mesh::depth_for_triangle(&top, 2.1), 2);
+    assert_eq!(rrv::mesh::depth_for_triangle(&side, 0.99), 3);
+}
+
+#[test]
+fn a_divide_that_is_not_a_positive_area_is_refused() {
+    let scene = one_triangle_scene([DVec3::ZERO, DVec3::X, DVec3::Y]);
+    for bad in [0.0, -1.0, f64::NAN] {
+        assert!(divide(&scene, bad).is_err(), "divide {bad}");
+    }
+}

@@ -146,7 +146,8 @@ pub fn is_degenerate(vertices: &[DVec3; 3]) -> bool {
         .length_squared()
         .max((c - b).length_squared())
         .max((a - c).length_squared());
-    !(twice_area > 1e-12 * longest) || !twice_area.is_finite()
+    // Written so that NaN counts as degenerate.
+    twice_area.is_nan() || twice_area <= 1e-12 * longest || !twice_area.is_finite()
 }
 
 impl SceneBuilder {

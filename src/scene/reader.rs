@@ -160,7 +160,10 @@ pub enum SceneError {
         value: String,
     },
     /// A colour or vector without exactly three components.
-    #[error("{at}: {attribute}=\"{value}\" of {element} has {count} components, expected 3 ({expected})")]
+    #[error(
+        "{at}: {attribute}=\"{value}\" of {element} has {count} components, expected 3 ({})",
+        components_of(attribute)
+    )]
     ComponentCount {
         /// Where.
         at: Location,
@@ -172,8 +175,6 @@ pub enum SceneError {
         value: String,
         /// How many components it has.
         count: usize,
-        /// What the three are ("r,g,b" or "x,y,z").
-        expected: &'static str,
     },
     /// A negative colour channel.
     #[error("{at}: {attribute} of {element} must not be negative: \"{value}\"")]
@@ -263,6 +264,14 @@ pub enum SceneError {
         /// Degenerate triangles that were dropped.
         degenerate_dropped: usize,
     },
+}
+
+/// What the three components of an attribute are.
+fn components_of(attribute: &str) -> &'static str {
+    match attribute {
+        "emission" | "reflectivity" | "radiosity" => "r,g,b",
+        _ => "x,y,z",
+    }
 }
 
 fn dropped_note(dropped: usize) -> String {
@@ -410,12 +419,7 @@ impl FileReader<'_, '_> {
     }
 
     /// Three comma-separated numbers of attribute `name`.
-    fn triple(
-        &self,
-        element: &XmlElement,
-        name: &str,
-        expected: &'static str,
-    ) -> Result<Option<[f64; 3]>, SceneError> {
+    fn triple(&self, element: &XmlElement, name: &str) -> Result<Option<[f64; 3]>, SceneError> {
         let Some(attribute) = element.attribute(name) else {
             return Ok(None);
         };
@@ -427,7 +431,6 @@ impl FileReader<'_, '_> {
                 attribute: name.to_owned(),
                 value: attribute.value.clone(),
                 count: parts.len(),
-                expected,
             });
         }
         let mut out = [0.0; 3];
@@ -439,7 +442,7 @@ impl FileReader<'_, '_> {
 
     fn colour(&self, element: &XmlElement, kind: ColourKind) -> Result<Option<Rgb>, SceneError> {
         let name = kind.attribute();
-        let Some(rgb) = self.triple(element, name, "r,g,b")? else {
+        let Some(rgb) = self.triple(element, name)? else {
             return Ok(None);
         };
         let attribute = element.attribute(name).expect("attribute was read");
@@ -477,7 +480,7 @@ impl FileReader<'_, '_> {
     }
 
     fn vector(&self, element: &XmlElement, name: &str) -> Result<Option<DVec3>, SceneError> {
-        Ok(self.triple(element, name, "x,y,z")?.map(DVec3::from_array))
+        Ok(self.triple(element, name)?.map(DVec3::from_array))
     }
 
     fn read_head(
