@@ -272,6 +272,18 @@ fn empty_scene() {
 }
 
 #[test]
+fn absurd_nesting_is_refused_without_overflowing_the_stack() {
+    let depth = 100_000;
+    let text = format!(
+        "<scene><body>\n{}{}</body></scene>",
+        "<translate dx=\"1\">".repeat(depth),
+        "</translate>".repeat(depth)
+    );
+    let message = error_of(&text);
+    assert_mentions(&message, "room.xml:2:", "nested more than 256 deep");
+}
+
+#[test]
 fn missing_file() {
     let message = load_scene(Path::new("/nonexistent/room.xml"))
         .unwrap_err()

@@ -81,6 +81,11 @@ pub(crate) fn strip_bom(text: &str) -> &str {
     text.strip_prefix('\u{feff}').unwrap_or(text)
 }
 
+/// The deepest element nesting accepted. RRV scenes nest a few levels of
+/// transforms; the limit keeps recursive expansion (and dropping the tree)
+/// far from the stack's end on hostile input.
+pub(crate) const MAX_NESTING: usize = 256;
+
 /// Parses `source` into its root element.
 pub(crate) fn parse_tree(source: &SourceText<'_>) -> Result<XmlElement, SceneError> {
     let mut reader = Reader::from_str(source.text);
@@ -105,6 +110,12 @@ pub(crate) fn parse_tree(source: &SourceText<'_>) -> Result<XmlElement, SceneErr
                     return Err(SceneError::NotXml {
                         at: source.locate(event_start),
                         detail: "a second root element after the first".into(),
+                    });
+                }
+                if stack.len() >= MAX_NESTING {
+                    return Err(SceneError::NotXml {
+                        at: source.locate(event_start),
+                        detail: format!("elements nested more than {MAX_NESTING} deep"),
                     });
                 }
                 let element = element_of(source, &start, event_start)?;
