@@ -16,6 +16,7 @@
 //! coordinates.
 
 pub mod topology;
+pub mod vertex_colors;
 
 use crate::scene::{Material, Scene, Triangle};
 use glam::DVec3;
