@@ -8,10 +8,10 @@
 //! order is the order of dependence: a module may use the ones above it in
 //! this list, never the ones below (see `docs/ARCHITECTURE.md`).
 
+pub mod export;
 pub mod formfactor;
 pub mod gpu;
 pub mod matrix;
 pub mod mesh;
 pub mod scene;
 pub mod solve;
-pub mod export;

@@ -20,9 +20,27 @@ fn lit_mesh() -> (Mesh, Vec<Rgb>) {
     let m = Material::default();
     let p = DVec3::new;
     let mut corner = Vec::new();
-    corner.extend(shapes::quad(p(0., 0., 0.), p(0., 0., 1.), p(1., 0., 1.), p(1., 0., 0.), m));
-    corner.extend(shapes::quad(p(0., 0., 0.), p(0., 1., 0.), p(0., 1., 1.), p(0., 0., 1.), m));
-    corner.extend(shapes::quad(p(0., 0., 0.), p(1., 0., 0.), p(1., 0.5, 0.), p(0., 0.5, 0.), m));
+    corner.extend(shapes::quad(
+        p(0., 0., 0.),
+        p(0., 0., 1.),
+        p(1., 0., 1.),
+        p(1., 0., 0.),
+        m,
+    ));
+    corner.extend(shapes::quad(
+        p(0., 0., 0.),
+        p(0., 1., 0.),
+        p(0., 1., 1.),
+        p(0., 0., 1.),
+        m,
+    ));
+    corner.extend(shapes::quad(
+        p(0., 0., 0.),
+        p(1., 0., 0.),
+        p(1., 0.5, 0.),
+        p(0., 0.5, 0.),
+        m,
+    ));
     let light = shapes::quad(
         p(0.4, 0.9, 0.4),
         p(0.6, 0.9, 0.4),
@@ -138,7 +156,11 @@ fn read_obj(path: &Path) -> ReadBack {
     let mut offset = 0;
     for model in &models {
         let m = &model.mesh;
-        assert_eq!(m.vertex_color.len(), m.positions.len(), "colours per vertex");
+        assert_eq!(
+            m.vertex_color.len(),
+            m.positions.len(),
+            "colours per vertex"
+        );
         for (p, c) in m.positions.chunks(3).zip(m.vertex_color.chunks(3)) {
             back.vertices.push(ReadVertex {
                 position: [p[0], p[1], p[2]],
@@ -156,7 +178,10 @@ fn read_obj(path: &Path) -> ReadBack {
 
 fn read_gltf(path: &Path) -> ReadBack {
     let (document, buffers, _) = gltf::import(path).unwrap();
-    let names: Vec<_> = document.nodes().map(|n| n.name().unwrap().to_owned()).collect();
+    let names: Vec<_> = document
+        .nodes()
+        .map(|n| n.name().unwrap().to_owned())
+        .collect();
     assert_eq!(names, ["corner", "light"]);
     assert!(document
         .extensions_used()
@@ -197,9 +222,16 @@ fn read_gltf(path: &Path) -> ReadBack {
 /// quantization (half a step in sRGB, taken back to linear) or printed
 /// decimals.
 fn check(back: &ReadBack, expected: &DisplayMesh, color_tolerance: f32, what: &str) {
-    assert_eq!(back.vertices.len(), expected.positions.len(), "{what}: vertices");
+    assert_eq!(
+        back.vertices.len(),
+        expected.positions.len(),
+        "{what}: vertices"
+    );
     assert_eq!(back.triangles, expected.triangles.len(), "{what}: faces");
-    assert!(back.max_index < back.vertices.len(), "{what}: face index range");
+    assert!(
+        back.max_index < back.vertices.len(),
+        "{what}: face index range"
+    );
     // Same vertices: the PLY and glTF readers keep file order; tobj numbers
     // vertices by first use in a face, so both sides are sorted first.
     let mut want: Vec<ReadVertex> = expected
@@ -223,7 +255,10 @@ fn check(back: &ReadBack, expected: &DisplayMesh, color_tolerance: f32, what: &s
         let p = want[i].position;
         let c = want[i].color;
         for k in 0..3 {
-            assert!((v.position[k] - p[k]).abs() <= 1e-6, "{what}: vertex {i} position");
+            assert!(
+                (v.position[k] - p[k]).abs() <= 1e-6,
+                "{what}: vertex {i} position"
+            );
             assert!(
                 (v.color[k] - c[k]).abs() <= color_tolerance,
                 "{what}: vertex {i} colour {:?} vs {:?}",
@@ -240,8 +275,11 @@ fn check(back: &ReadBack, expected: &DisplayMesh, color_tolerance: f32, what: &s
         .iter()
         .flat_map(|v| v.color)
         .fold(1.0, f32::min);
-    assert!((max_red - 1.0).abs() <= color_tolerance, "{what}: max red {max_red}");
-    assert!(min_any >= 0.0 && min_any < 0.2, "{what}: min {min_any}");
+    assert!(
+        (max_red - 1.0).abs() <= color_tolerance,
+        "{what}: max red {max_red}"
+    );
+    assert!((0.0..0.2).contains(&min_any), "{what}: min {min_any}");
 }
 
 fn options(colors: ColorMode) -> ExportOptions {
@@ -263,7 +301,11 @@ fn eight_bit_tolerance() -> f32 {
 fn every_format_reads_back_with_an_independent_reader() {
     let (mesh, radiosity) = lit_mesh();
     let dir = tempfile::tempdir().unwrap();
-    for colors in [ColorMode::Interpolated, ColorMode::Flat, ColorMode::TwoLevel] {
+    for colors in [
+        ColorMode::Interpolated,
+        ColorMode::Flat,
+        ColorMode::TwoLevel,
+    ] {
         let base = options(colors);
         let expected = display_mesh(&mesh, &radiosity, &base).unwrap();
         let per_patch = match colors {
@@ -277,11 +319,21 @@ fn every_format_reads_back_with_an_independent_reader() {
             assert!(expected.positions.len() < 3 * mesh.patch_count());
         }
         let cases: [(&str, ExportOptions, f32); 6] = [
-            ("ascii.ply", ExportOptions { ply_encoding: PlyEncoding::Ascii, ..base }, eight_bit_tolerance()),
+            (
+                "ascii.ply",
+                ExportOptions {
+                    ply_encoding: PlyEncoding::Ascii,
+                    ..base
+                },
+                eight_bit_tolerance(),
+            ),
             ("binary.ply", base, eight_bit_tolerance()),
             (
                 "float.ply",
-                ExportOptions { ply_color_type: PlyColorType::Float, ..base },
+                ExportOptions {
+                    ply_color_type: PlyColorType::Float,
+                    ..base
+                },
                 1e-6,
             ),
             ("mesh.obj", base, 2e-6),
@@ -304,7 +356,11 @@ fn every_format_reads_back_with_an_independent_reader() {
             };
             check(&back, &expected, tolerance, &format!("{colors:?} {name}"));
             // The scale reached the file: the corner spans 2 units.
-            let max_x = back.vertices.iter().map(|v| v.position[0]).fold(0.0, f32::max);
+            let max_x = back
+                .vertices
+                .iter()
+                .map(|v| v.position[0])
+                .fold(0.0, f32::max);
             assert_eq!(max_x, 2.0, "{name}: scaled extent");
         }
     }
@@ -343,7 +399,10 @@ fn an_unwritable_output_is_an_error_naming_it_and_leaves_nothing() {
     let missing = dir.path().join("no-such-folder").join("out.ply");
     let e = export(&mesh, &radiosity, &missing, &ExportOptions::default()).unwrap_err();
     assert!(matches!(e, ExportError::Io { .. }), "{e:?}");
-    assert!(e.to_string().contains(&missing.display().to_string()), "{e}");
+    assert!(
+        e.to_string().contains(&missing.display().to_string()),
+        "{e}"
+    );
 
     // A parent that is a file, not a folder.
     let file = dir.path().join("plain-file");

@@ -220,7 +220,10 @@ fn shading_rms_error(m: &ColoredMesh) -> f64 {
     let mut sum = 0.0;
     let mut n = 0usize;
     for tri in &m.triangles {
-        if tri.iter().any(|&v| on_outer_boundary(m.positions[v as usize])) {
+        if tri
+            .iter()
+            .any(|&v| on_outer_boundary(m.positions[v as usize]))
+        {
             continue;
         }
         for i in 0..4 {
@@ -318,7 +321,12 @@ fn a_box_corner_keeps_its_faces_apart() {
     for (p, patch) in mesh.patches.iter().enumerate() {
         for c in 0..3 {
             let value = blended.values[p][c];
-            let on_two_faces = patch.vertices[c].to_array().iter().filter(|x| **x == 0.0).count() >= 2;
+            let on_two_faces = patch.vertices[c]
+                .to_array()
+                .iter()
+                .filter(|x| **x == 0.0)
+                .count()
+                >= 2;
             if on_two_faces {
                 assert_ne!(value, face_value(patch));
                 mixed += 1;
@@ -333,8 +341,20 @@ fn entities_never_blend() {
     // Two coplanar unit squares sharing the edge x = 1, as two entities.
     let m = Material::default();
     let p = DVec3::new;
-    let left = shapes::quad(p(0., 0., 0.), p(1., 0., 0.), p(1., 1., 0.), p(0., 1., 0.), m);
-    let right = shapes::quad(p(1., 0., 0.), p(2., 0., 0.), p(2., 1., 0.), p(1., 1., 0.), m);
+    let left = shapes::quad(
+        p(0., 0., 0.),
+        p(1., 0., 0.),
+        p(1., 1., 0.),
+        p(0., 1., 0.),
+        m,
+    );
+    let right = shapes::quad(
+        p(1., 0., 0.),
+        p(2., 0., 0.),
+        p(2., 1., 0.),
+        p(1., 1., 0.),
+        m,
+    );
     let scene = Scene {
         entities: vec![
             Entity {

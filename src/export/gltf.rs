@@ -44,7 +44,11 @@ pub fn encode_glb(display: &DisplayMesh) -> Result<Vec<u8>, ExportError> {
     while buffer.len() % 4 != 0 {
         buffer.push(0);
     }
-    let bin_chunk = if buffer.is_empty() { 0 } else { 8 + buffer.len() };
+    let bin_chunk = if buffer.is_empty() {
+        0
+    } else {
+        8 + buffer.len()
+    };
     let total = 12 + 8 + text.len() + bin_chunk;
     let too_large = |what: &str| ExportError::TooLarge {
         format: "glb",
@@ -237,6 +241,10 @@ fn document(display: &DisplayMesh) -> (json::Root, Vec<u8>) {
 }
 
 fn unlit_material() -> json::Material {
+    // Which other material extensions exist depends on gltf-json's
+    // features, so the extension block is filled field by field.
+    let mut extensions = json::extensions::material::Material::default();
+    extensions.unlit = Some(json::extensions::material::Unlit {});
     json::Material {
         name: Some("radiosity".to_owned()),
         pbr_metallic_roughness: json::material::PbrMetallicRoughness {
@@ -245,10 +253,7 @@ fn unlit_material() -> json::Material {
             roughness_factor: json::material::StrengthFactor(1.0),
             ..Default::default()
         },
-        extensions: Some(json::extensions::material::Material {
-            unlit: Some(json::extensions::material::Unlit {}),
-            ..Default::default()
-        }),
+        extensions: Some(extensions),
         ..Default::default()
     }
 }

@@ -211,7 +211,12 @@ pub fn display_mesh(
     let groups = mesh
         .entity_names
         .iter()
-        .zip(colored.entity_vertex_ranges.iter().zip(&colored.entity_triangle_ranges))
+        .zip(
+            colored
+                .entity_vertex_ranges
+                .iter()
+                .zip(&colored.entity_triangle_ranges),
+        )
         .map(|(name, (v, t))| DisplayGroup {
             name: name.clone(),
             vertices: v.clone(),

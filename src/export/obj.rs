@@ -38,7 +38,13 @@ pub fn encode(display: &DisplayMesh) -> Vec<u8> {
 fn object_name(name: &str) -> String {
     let cleaned: String = name
         .chars()
-        .map(|c| if c.is_whitespace() || c.is_control() { '_' } else { c })
+        .map(|c| {
+            if c.is_whitespace() || c.is_control() {
+                '_'
+            } else {
+                c
+            }
+        })
         .collect();
     if cleaned.is_empty() {
         "entity".to_owned()

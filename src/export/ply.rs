@@ -99,11 +99,22 @@ mod tests {
 
     #[test]
     fn ascii_ply_lists_vertices_and_faces() {
-        let text =
-            String::from_utf8(encode(&one_triangle(), PlyEncoding::Ascii, PlyColorType::UChar))
-                .unwrap();
+        let text = String::from_utf8(encode(
+            &one_triangle(),
+            PlyEncoding::Ascii,
+            PlyColorType::UChar,
+        ))
+        .unwrap();
         let body: Vec<&str> = text.split("end_header\n").nth(1).unwrap().lines().collect();
-        assert_eq!(body, ["0 0 0 0 188 255", "1 0 0 0 188 255", "0 1.5 0 0 188 255", "3 0 1 2"]);
+        assert_eq!(
+            body,
+            [
+                "0 0 0 0 188 255",
+                "1 0 0 0 188 255",
+                "0 1.5 0 0 188 255",
+                "3 0 1 2"
+            ]
+        );
         assert!(text.contains("element vertex 3\n") && text.contains("element face 1\n"));
     }
 

@@ -459,13 +459,7 @@ impl EntityCorners {
     }
 
     /// Area-weighted means at every corner, then T-junction resolution.
-    fn resolve(
-        &self,
-        mesh: &Mesh,
-        radiosity: &[Rgb],
-        cos_crease: f64,
-        out: &mut CornerColors,
-    ) {
+    fn resolve(&self, mesh: &Mesh, radiosity: &[Rgb], cos_crease: f64, out: &mut CornerColors) {
         for p in self.patches.clone() {
             for c in 0..3 {
                 let point = out.corner_points[p as usize][c];
@@ -653,7 +647,11 @@ impl ToneMap {
     /// The tone mapping for `exposure` and `scale` over the given per-patch
     /// radiosity (only [`ToneScale::Brightest`] looks at it). An all-black
     /// solution under `Brightest` keeps the exposure alone as the factor.
-    pub fn new(exposure: f64, scale: ToneScale, radiosity: &[Rgb]) -> Result<ToneMap, VertexColorError> {
+    pub fn new(
+        exposure: f64,
+        scale: ToneScale,
+        radiosity: &[Rgb],
+    ) -> Result<ToneMap, VertexColorError> {
         if !exposure.is_finite() || exposure <= 0.0 {
             return Err(VertexColorError::Exposure(exposure));
         }
@@ -791,10 +789,7 @@ mod tests {
         let options = VertexColorOptions::default();
         assert_eq!(
             interpolated_mesh(&mesh, &[Rgb::BLACK], &options),
-            Err(VertexColorError::RadiosityLength {
-                got: 1,
-                patches: 2
-            })
+            Err(VertexColorError::RadiosityLength { got: 1, patches: 2 })
         );
         let bad_angle = VertexColorOptions {
             crease_angle_degrees: 200.0,
