@@ -396,3 +396,92 @@ fn entities_never_blend() {
     let on_seam = smooth.positions.iter().filter(|v| v.x == 1.0).count();
     assert_eq!(on_seam, 2 * 3);
 }
+
+/// Uncut triangles (as in a computed file) with a chain of T-junctions:
+/// corner `a` = (2,0) lies inside the long edge of `q2`, and `v` = (2,1)
+/// lies inside an edge of `q1` whose end is `a`. The value at `v` must
+/// follow the value at `a`, which itself follows `q2`'s edge.
+#[test]
+fn chained_t_junctions_resolve_in_order() {
+    let m = Material::default();
+    let p = |x: f64, y: f64| DVec3::new(x, y, 0.0);
+    let tri = |a, b, c| Triangle {
+        vertices: [a, b, c],
+        material: m,
+    };
+    let triangles = vec![
+        tri(p(0., 0.), p(2., -2.), p(4., 0.)), // q2
+        tri(p(2., 0.), p(4., 0.), p(2., 2.)),  // q1
+        tri(p(0., 0.), p(2., 0.), p(2., 1.)),  // f1
+        tri(p(0., 0.), p(2., 1.), p(2., 2.)),  // f2
+        tri(p(0., 0.), p(2., 2.), p(0., 2.)),  // f3
+    ];
+    let scene = Scene {
+        entities: vec![Entity {
+            name: "chain".into(),
+            triangles,
+        }],
+        ..Scene::default()
+    };
+    let mesh = divide(&scene, f64::INFINITY).unwrap();
+    let b: Vec<Rgb> = [1.0, 2.0, 4.0, 8.0, 16.0].map(Rgb::splat).to_vec();
+    let area: Vec<f64> = mesh.patches.iter().map(|q| q.area).collect();
+    let mean = |patches: &[usize]| {
+        let w: f64 = patches.iter().map(|&i| area[i]).sum();
+        patches.iter().map(|&i| b[i][0] * area[i]).sum::<f64>() / w
+    };
+    let at_origin = mean(&[0, 2, 3, 4]);
+    let at_4_0 = mean(&[0, 1]);
+    let at_2_2 = mean(&[1, 3, 4]);
+    let at_a = 0.5 * (at_origin + at_4_0);
+    let at_v = 0.5 * (at_a + at_2_2);
+
+    let corners = CornerColors::compute(&mesh, &b, &VertexColorOptions::default()).unwrap();
+    // a: corners of q1 and f1; v: corners of f1 and f2.
+    assert_eq!(corners.t_junction_corners, 4);
+    let value_at = |x: f64, y: f64| -> Vec<f64> {
+        let mut found = Vec::new();
+        for (i, patch) in mesh.patches.iter().enumerate() {
+            for c in 0..3 {
+                if patch.vertices[c].distance(p(x, y)) < 1e-12 {
+                    found.push(corners.values[i][c][0]);
+                }
+            }
+        }
+        found
+    };
+    for got in value_at(2.0, 0.0) {
+        assert!((got - at_a).abs() < 1e-12, "a: {got} vs {at_a}");
+    }
+    for got in value_at(2.0, 1.0) {
+        assert!((got - at_v).abs() < 1e-12, "v: {got} vs {at_v}");
+    }
+    assert_eq!(value_at(2.0, 1.0).len(), 2);
+}
+
+/// The plane written out patch by patch (every patch its own uncut
+/// triangle, as a computed file loads) gets the same colours as the cut
+/// mesh it came from.
+#[test]
+fn a_computed_mesh_colours_like_the_cut_one() {
+    let (_, mesh) = two_depth_plane();
+    let b = centroid_samples(&mesh);
+    let options = VertexColorOptions::default();
+    let cut = CornerColors::compute(&mesh, &b, &options).unwrap();
+    let computed = Scene {
+        entities: vec![Entity {
+            name: "plane".into(),
+            triangles: mesh.patch_triangles().collect(),
+        }],
+        ..Scene::default()
+    };
+    let flat = divide(&computed, f64::INFINITY).unwrap();
+    assert_eq!(flat.patch_count(), mesh.patch_count());
+    let again = CornerColors::compute(&flat, &b, &options).unwrap();
+    assert_eq!(again.t_junction_corners, cut.t_junction_corners);
+    for (x, y) in cut.values.iter().zip(&again.values) {
+        for c in 0..3 {
+            assert!(max_channel_difference(x[c], y[c]) < 1e-12);
+        }
+    }
+}
