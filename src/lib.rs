@@ -8,6 +8,7 @@
 //! order is the order of dependence: a module may use the ones above it in
 //! this list, never the ones below (see `docs/ARCHITECTURE.md`).
 
+pub mod export;
 pub mod formfactor;
 pub mod gpu;
 pub mod matrix;
