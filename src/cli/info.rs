@@ -4,7 +4,15 @@ use super::{bad_input, load, parse_divide, Failure};
 use clap::Args;
 use rayon::prelude::*;
 use rrv::mesh::{divide, enclosure_report, Mesh};
+use std::fmt::Write as _;
 use std::path::PathBuf;
+
+/// `writeln!` into a String (which cannot fail).
+macro_rules! outln {
+    ($out:expr, $($arg:tt)*) => {{
+        let _ = writeln!($out, $($arg)*);
+    }};
+}
 
 /// Arguments of `rrv info`.
 #[derive(Debug, Args)]
@@ -81,41 +89,61 @@ pub fn run(args: &InfoArgs) -> Result<(), Failure> {
         .count();
     let n = mesh.patch_count() as f64;
 
-    println!("scene      {}", args.scene.display());
+    let mut out = String::new();
+    outln!(out, "scene      {}", args.scene.display());
     match args.divide {
-        Some(a) => println!("divide     {a}"),
-        None => println!("divide     none (one patch per triangle)"),
+        Some(a) => outln!(out, "divide     {a}"),
+        None => outln!(out, "divide     none (one patch per triangle)"),
     }
-    println!("entities   {}", scene.entities.len());
+    outln!(out, "entities   {}", scene.entities.len());
     for (name, range) in mesh.entity_names.iter().zip(&mesh.entity_patch_ranges) {
-        println!("  {:<20} {:>8} patches", name, range.len());
+        outln!(out, "  {:<20} {:>8} patches", name, range.len());
     }
-    println!("triangles  {}", scene.triangle_count());
-    println!("patches    {}", mesh.patch_count());
-    println!("area       {:.6}", mesh.total_area());
-    println!("emitters   {emitters} patches");
-    println!("no reflect {non_reflecting} patches (no form-factor row needed)");
-    println!(
+    outln!(out, "triangles  {}", scene.triangle_count());
+    outln!(out, "patches    {}", mesh.patch_count());
+    outln!(out, "area       {:.6}", mesh.total_area());
+    outln!(out, "emitters   {emitters} patches");
+    outln!(
+        out,
+        "no reflect {non_reflecting} patches (no form-factor row needed)"
+    );
+    outln!(
+        out,
         "bounds     ({:.4}, {:.4}, {:.4}) .. ({:.4}, {:.4}, {:.4})",
-        lo.x, lo.y, lo.z, hi.x, hi.y, hi.z
+        lo.x,
+        lo.y,
+        lo.z,
+        hi.x,
+        hi.y,
+        hi.z
     );
     if closure.is_closed() {
-        println!("closed     yes: every edge is shared by two opposite triangles");
+        outln!(
+            out,
+            "closed     yes: every edge is shared by two opposite triangles"
+        );
     } else {
-        println!(
+        outln!(
+            out,
             "closed     no: {} open edges of {}",
-            closure.open_edge_count, closure.edge_count
+            closure.open_edge_count,
+            closure.edge_count
         );
     }
-    println!("degenerate {} triangles dropped", scene.degenerate_dropped);
+    outln!(
+        out,
+        "degenerate {} triangles dropped",
+        scene.degenerate_dropped
+    );
     let dense = n * n * 4.0;
     let pairs = facing_pairs(&mesh);
     let sparse = pairs * 8.0 + (n + 1.0) * 8.0;
-    println!("matrix     dense f32: {}", human_bytes(dense));
-    println!(
+    outln!(out, "matrix     dense f32: {}", human_bytes(dense));
+    outln!(
+        out,
         "           sparse (u32 index + f32 value), at most: {} ({:.0} facing pairs, before occlusion)",
         human_bytes(sparse),
         pairs
     );
-    Ok(())
+    super::print_stdout(&out)
 }

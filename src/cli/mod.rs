@@ -80,7 +80,7 @@ pub fn parse_divide(s: &str) -> Result<f64, String> {
 }
 
 /// Loads a scene, printing the degenerate-triangle warning once.
-pub fn load(path: &PathBuf) -> Result<rrv::scene::Scene, Failure> {
+pub fn load(path: &std::path::Path) -> Result<rrv::scene::Scene, Failure> {
     let scene = rrv::scene::load_scene(path).map_err(bad_input)?;
     if scene.degenerate_dropped > 0 {
         eprintln!(
@@ -95,6 +95,23 @@ pub fn load(path: &PathBuf) -> Result<rrv::scene::Scene, Failure> {
         );
     }
     Ok(scene)
+}
+
+/// Writes a command's report to stdout. A closed pipe (`rrv info | head`)
+/// is not an error; any other write failure is.
+pub fn print_stdout(text: &str) -> Result<(), Failure> {
+    use std::io::Write;
+    let mut stdout = std::io::stdout().lock();
+    match stdout
+        .write_all(text.as_bytes())
+        .and_then(|()| stdout.flush())
+    {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        Err(e) => Err(failure(
+            anyhow::Error::new(e).context("writing to standard output"),
+        )),
+    }
 }
 
 /// Parses the arguments, runs the command and returns the exit code.
