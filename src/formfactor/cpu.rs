@@ -1,1 +1,499 @@
-//! (to be written)
+//! The CPU reference engine: form-factor rows without rasterization, exact
+//! where nothing occludes, the oracle the GPU hemicube engine is tested
+//! against.
+//!
+//! For receiving patch i and sending patch j, F_ij is the mean over the
+//! receiver of the differential-area-to-polygon factor of j (Lambert's
+//! contour formula, exact in the sender), after clipping j to the half
+//! space in front of i. The mean is taken with a rule chosen per piece of
+//! the receiver from its distance to the sender (one, three or seven points,
+//! or a midpoint split), so pairs that share an edge, where the integrand's
+//! derivative is logarithmically singular, are refined and far pairs cost a
+//! single evaluation. A sender seen from its back delivers nothing, per
+//! sample point when the receiver straddles the sender's plane.
+//!
+//! Visibility is found by casting segments through a BVH of all patches
+//! (`bvh` crate). A pair is first probed with four segments from points of
+//! the receiver to points of the sender; when all pass the pair is fully
+//! visible, when all are blocked it is skipped, and otherwise each sample
+//! point of the receiver gets its own visible fraction of the sender from
+//! sixteen segments, weighted by the point-to-point kernel. When the mesh is
+//! a convex enclosure (every patch on or in front of every patch's plane:
+//! nothing can come between two patches) visibility is skipped entirely;
+//! the test runs once on the source triangles, whose planes and corners
+//! bound those of their patches. Rows are computed in parallel with rayon.
+
+#[path = "cpu_quadrature.rs"]
+mod quadrature;
+#[path = "cpu_visibility.rs"]
+mod visibility;
+
+use super::analytic::{clip_into, point_to_polygon_in_front, point_to_triangle_in_front};
+use super::{FormFactorEngine, FormFactorError, FormFactorRow};
+use crate::mesh::{Mesh, PatchId};
+use glam::DVec3;
+use quadrature::{adaptive_mean, point_triangle_distance, Thresholds};
+use rayon::prelude::*;
+use std::collections::HashSet;
+use std::sync::Arc;
+use visibility::Occluders;
+
+/// When the CPU engine casts visibility rays.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Visibility {
+    /// Cast rays unless the mesh is a convex enclosure.
+    #[default]
+    Auto,
+    /// Always cast rays (a check of the ray code on convex scenes).
+    Always,
+    /// Never cast rays: every pair in front of each other is visible.
+    Never,
+}
+
+/// Settings of the CPU reference engine.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CpuParams {
+    /// Scales the distance-over-size thresholds that choose the quadrature
+    /// rule: 1 is the default, 2 uses more points at twice the distance.
+    /// Must be positive and finite.
+    pub accuracy: f64,
+    /// The most times a receiving patch is split in two-dimensional midpoint
+    /// refinement near a sender (each split quarters the piece); at most 12.
+    pub max_refinement: u8,
+    /// The most splits where a pair is partly hidden (each of its sample
+    /// points casts sixteen rays); at most `max_refinement`.
+    pub max_refinement_occluded: u8,
+    /// When to cast visibility rays.
+    pub visibility: Visibility,
+    /// How far behind a patch's plane a corner may lie, as a fraction of the
+    /// scene's extent, and still count as in front for the convex-enclosure
+    /// test and the facing tests. Must be finite and not negative.
+    pub plane_tolerance: f64,
+}
+
+impl Default for CpuParams {
+    fn default() -> CpuParams {
+        CpuParams {
+            accuracy: 1.0,
+            max_refinement: 5,
+            max_refinement_occluded: 2,
+            visibility: Visibility::Auto,
+            plane_tolerance: 1e-9,
+        }
+    }
+}
+
+impl CpuParams {
+    /// Checks every field's range; the error names the field.
+    pub fn validate(&self) -> Result<(), FormFactorError> {
+        if !(self.accuracy.is_finite() && self.accuracy > 0.0) {
+            return Err(FormFactorError::InvalidParameter(format!(
+                "cpu accuracy must be positive and finite, got {}",
+                self.accuracy
+            )));
+        }
+        if self.max_refinement > 12 {
+            return Err(FormFactorError::InvalidParameter(format!(
+                "cpu max_refinement must be at most 12, got {}",
+                self.max_refinement
+            )));
+        }
+        if self.max_refinement_occluded > self.max_refinement {
+            return Err(FormFactorError::InvalidParameter(format!(
+                "cpu max_refinement_occluded ({}) must not exceed max_refinement ({})",
+                self.max_refinement_occluded, self.max_refinement
+            )));
+        }
+        if !(self.plane_tolerance.is_finite() && self.plane_tolerance >= 0.0) {
+            return Err(FormFactorError::InvalidParameter(format!(
+                "cpu plane_tolerance must be finite and not negative, got {}",
+                self.plane_tolerance
+            )));
+        }
+        Ok(())
+    }
+
+    fn thresholds(&self) -> Thresholds {
+        Thresholds {
+            centroid: 24.0 * self.accuracy,
+            three_point: 8.0 * self.accuracy,
+            seven_point: 2.5 * self.accuracy,
+        }
+    }
+}
+
+/// What the engine needs of one patch, precomputed.
+#[derive(Clone, Copy, Debug)]
+struct PatchGeometry {
+    vertices: [DVec3; 3],
+    normal: DVec3,
+    centroid: DVec3,
+    /// Largest distance from the centroid to a corner.
+    radius: f64,
+    /// False for a zero-area patch, which neither sends nor receives.
+    usable: bool,
+}
+
+/// True when every source triangle of `mesh` lies on or in front of every
+/// source triangle's plane, within `tolerance` (a distance): then no patch
+/// can come between two others and visibility needs no rays. The mesh need
+/// not be closed (two facing squares qualify). O(S * V) for S source
+/// planes and V distinct corners; false for an empty mesh.
+pub fn is_convex_enclosure(mesh: &Mesh, tolerance: f64) -> bool {
+    let mut corners: HashSet<[u64; 3]> = HashSet::new();
+    let mut planes: Vec<(DVec3, f64)> = Vec::new();
+    let mut plane_keys: HashSet<[u64; 4]> = HashSet::new();
+    for source in &mesh.sources {
+        let [a, b, c] = source.vertices;
+        for v in source.vertices {
+            corners.insert([v.x.to_bits(), v.y.to_bits(), v.z.to_bits()]);
+        }
+        let cross = (b - a).cross(c - a);
+        let length = cross.length();
+        if length > 0.0 {
+            let n = cross / length;
+            let offset = n.dot(a);
+            if plane_keys.insert([
+                n.x.to_bits(),
+                n.y.to_bits(),
+                n.z.to_bits(),
+                offset.to_bits(),
+            ]) {
+                planes.push((n, offset));
+            }
+        }
+    }
+    if planes.is_empty() {
+        return false;
+    }
+    let corners: Vec<DVec3> = corners
+        .into_iter()
+        .map(|k| {
+            DVec3::new(
+                f64::from_bits(k[0]),
+                f64::from_bits(k[1]),
+                f64::from_bits(k[2]),
+            )
+        })
+        .collect();
+    planes
+        .iter()
+        .all(|&(n, offset)| corners.iter().all(|&v| n.dot(v) - offset >= -tolerance))
+}
+
+/// The exact CPU form-factor engine (see the module documentation).
+pub struct CpuReferenceEngine {
+    mesh: Arc<Mesh>,
+    params: CpuParams,
+    geometry: Vec<PatchGeometry>,
+    convex_enclosure: bool,
+    occluders: Option<Occluders>,
+    /// Plane tolerance as a distance.
+    tolerance: f64,
+}
+
+impl CpuReferenceEngine {
+    /// An engine for `mesh`: precomputes patch geometry, tests for a convex
+    /// enclosure and builds the BVH when rays will be needed. Parameters
+    /// are checked by [`FormFactorEngine::compute_rows`], which reports a
+    /// bad one as [`FormFactorError::InvalidParameter`].
+    pub fn new(mesh: Arc<Mesh>, params: CpuParams) -> CpuReferenceEngine {
+        let (lo, hi) = mesh.bounding_box();
+        let extent = if mesh.patches.is_empty() {
+            1.0
+        } else {
+            (hi - lo).max_element().max(f64::MIN_POSITIVE)
+        };
+        let tolerance = if params.plane_tolerance.is_finite() {
+            params.plane_tolerance.max(0.0) * extent
+        } else {
+            0.0
+        };
+        let geometry = mesh
+            .patches
+            .iter()
+            .map(|p| {
+                let (centroid, radius) = quadrature::centroid_and_radius(&p.vertices);
+                PatchGeometry {
+                    vertices: p.vertices,
+                    normal: p.normal,
+                    centroid,
+                    radius,
+                    usable: p.area > 0.0 && p.normal != DVec3::ZERO,
+                }
+            })
+            .collect();
+        let convex_enclosure = is_convex_enclosure(&mesh, tolerance);
+        let needs_rays = match params.visibility {
+            Visibility::Auto => !convex_enclosure,
+            Visibility::Always => true,
+            Visibility::Never => false,
+        };
+        let occluders = needs_rays
+            .then(|| Occluders::new(mesh.patches.iter().map(|p| p.vertices).collect(), extent));
+        CpuReferenceEngine {
+            mesh,
+            params,
+            geometry,
+            convex_enclosure,
+            occluders,
+            tolerance,
+        }
+    }
+
+    /// True when the mesh was found to be a convex enclosure.
+    pub fn is_convex_enclosure(&self) -> bool {
+        self.convex_enclosure
+    }
+
+    /// True when the engine casts visibility rays.
+    pub fn casts_rays(&self) -> bool {
+        self.occluders.is_some()
+    }
+
+    /// The parameters the engine was built with.
+    pub fn params(&self) -> &CpuParams {
+        &self.params
+    }
+
+    /// The row of one receiving patch.
+    fn row(&self, receiver: usize) -> FormFactorRow {
+        let r = &self.geometry[receiver];
+        if !r.usable {
+            return FormFactorRow::default();
+        }
+        let thresholds = self.params.thresholds();
+        let mut pairs: Vec<(u32, f32)> = Vec::new();
+        let mut clipped: Vec<DVec3> = Vec::with_capacity(5);
+        let mut stack: Vec<usize> = Vec::with_capacity(64);
+        let tol = self.tolerance;
+        for (sender, s) in self.geometry.iter().enumerate() {
+            if sender == receiver || !s.usable {
+                continue;
+            }
+            // The receiver must be in front of the sender's plane (else it
+            // sees the sender's back or its edge) and vice versa.
+            let receiver_heights = r.vertices.map(|v| s.normal.dot(v - s.vertices[0]));
+            if receiver_heights.iter().all(|&d| d <= tol) {
+                continue;
+            }
+            let sender_heights = s.vertices.map(|v| r.normal.dot(v - r.vertices[0]));
+            if sender_heights.iter().all(|&d| d <= tol) {
+                continue;
+            }
+            let receiver_straddles = receiver_heights.iter().any(|&d| d <= tol);
+            let whole_sender = sender_heights.iter().all(|&d| d >= -tol);
+            if !whole_sender {
+                clip_into(r.vertices[0], r.normal, &s.vertices, &mut clipped);
+                if clipped.len() < 3 {
+                    continue;
+                }
+            }
+            let kernel = |x: DVec3| -> f64 {
+                if receiver_straddles && s.normal.dot(x - s.vertices[0]) <= 0.0 {
+                    return 0.0;
+                }
+                if whole_sender {
+                    point_to_triangle_in_front(x, r.normal, &s.vertices)
+                } else {
+                    point_to_polygon_in_front(x, r.normal, &clipped)
+                }
+            };
+            let far = thresholds.centroid * r.radius;
+            let mut distance = |x: DVec3| -> f64 {
+                let bound = (x - s.centroid).length() - s.radius;
+                if bound >= far {
+                    bound
+                } else {
+                    point_triangle_distance(x, &s.vertices)
+                }
+            };
+            let visibility = match &self.occluders {
+                None => PairVisibility::Visible,
+                Some(occluders) => self.probe(occluders, receiver, sender, &mut stack),
+            };
+            let mean = match visibility {
+                PairVisibility::Hidden => 0.0,
+                PairVisibility::Visible => adaptive_mean(
+                    &r.vertices,
+                    &thresholds,
+                    self.params.max_refinement,
+                    &mut distance,
+                    &mut |x| kernel(x),
+                ),
+                PairVisibility::Partial => {
+                    let occluders = self.occluders.as_ref().expect("partial needs rays");
+                    let sender_points = sixteen_points(&s.vertices);
+                    adaptive_mean(
+                        &r.vertices,
+                        &thresholds,
+                        self.params.max_refinement_occluded,
+                        &mut distance,
+                        &mut |x| {
+                            let k = kernel(x);
+                            if k == 0.0 {
+                                return 0.0;
+                            }
+                            k * visible_fraction(
+                                occluders,
+                                x,
+                                r.normal,
+                                s.normal,
+                                &sender_points,
+                                receiver as u32,
+                                sender as u32,
+                                &mut stack,
+                            )
+                        },
+                    )
+                }
+            };
+            let factor = mean as f32;
+            if factor > 0.0 && factor.is_finite() {
+                pairs.push((sender as u32, factor));
+            }
+        }
+        // Senders were visited in increasing order and each once.
+        let (senders, factors) = pairs.into_iter().unzip();
+        FormFactorRow { senders, factors }
+    }
+
+    /// Four probe segments between the pair; points behind the other
+    /// patch's plane are not probed.
+    fn probe(
+        &self,
+        occluders: &Occluders,
+        receiver: usize,
+        sender: usize,
+        stack: &mut Vec<usize>,
+    ) -> PairVisibility {
+        let r = &self.geometry[receiver];
+        let s = &self.geometry[sender];
+        let from = four_points(&r.vertices);
+        let to = four_points(&s.vertices);
+        // Each receiver point paired with a different sender point.
+        const PAIRING: [(usize, usize); 4] = [(0, 1), (1, 2), (2, 0), (3, 3)];
+        let (mut passed, mut blocked) = (0, 0);
+        for (a, b) in PAIRING {
+            let (x, y) = (from[a], to[b]);
+            if r.normal.dot(y - x) <= 0.0 || s.normal.dot(x - y) <= 0.0 {
+                continue;
+            }
+            if occluders.blocked(x, y, receiver as u32, sender as u32, stack) {
+                blocked += 1;
+            } else {
+                passed += 1;
+            }
+        }
+        match (passed, blocked) {
+            (p, 0) if p > 0 => PairVisibility::Visible,
+            (0, b) if b > 0 => PairVisibility::Hidden,
+            _ => PairVisibility::Partial,
+        }
+    }
+}
+
+/// What the probes found for one pair.
+enum PairVisibility {
+    Visible,
+    Hidden,
+    Partial,
+}
+
+/// The centroids of the four midpoint children of a triangle: the
+/// three-point rule's points and the centroid.
+fn four_points(v: &[DVec3; 3]) -> [DVec3; 4] {
+    let at = |a: f64, b: f64, c: f64| v[0] * a + v[1] * b + v[2] * c;
+    [
+        at(2.0 / 3.0, 1.0 / 6.0, 1.0 / 6.0),
+        at(1.0 / 6.0, 2.0 / 3.0, 1.0 / 6.0),
+        at(1.0 / 6.0, 1.0 / 6.0, 2.0 / 3.0),
+        at(1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0),
+    ]
+}
+
+/// The centroids of the sixteen grandchildren of a triangle (equal areas).
+fn sixteen_points(v: &[DVec3; 3]) -> [DVec3; 16] {
+    let mut points = [DVec3::ZERO; 16];
+    for (c, child) in crate::mesh::split_triangle(*v).iter().enumerate() {
+        for (g, grandchild) in crate::mesh::split_triangle(*child).iter().enumerate() {
+            points[c * 4 + g] = (grandchild[0] + grandchild[1] + grandchild[2]) / 3.0;
+        }
+    }
+    points
+}
+
+/// The fraction of the sender visible from `x`, over equal-area points of
+/// the sender weighted by the point-to-point kernel cos cos / r^2.
+#[allow(clippy::too_many_arguments)]
+fn visible_fraction(
+    occluders: &Occluders,
+    x: DVec3,
+    receiver_normal: DVec3,
+    sender_normal: DVec3,
+    sender_points: &[DVec3; 16],
+    receiver: u32,
+    sender: u32,
+    stack: &mut Vec<usize>,
+) -> f64 {
+    let mut total = 0.0;
+    let mut visible = 0.0;
+    for &y in sender_points {
+        let d = y - x;
+        let r2 = d.length_squared();
+        let weight = (receiver_normal.dot(d) * -sender_normal.dot(d)) / (r2 * r2);
+        if weight <= 0.0 || !weight.is_finite() {
+            continue;
+        }
+        total += weight;
+        if !occluders.blocked(x, y, receiver, sender, stack) {
+            visible += weight;
+        }
+    }
+    if total > 0.0 {
+        visible / total
+    } else {
+        0.0
+    }
+}
+
+impl FormFactorEngine for CpuReferenceEngine {
+    fn describe(&self) -> String {
+        let visibility = if self.occluders.is_some() {
+            "visibility by ray casting through a BVH"
+        } else if self.convex_enclosure {
+            "convex enclosure, visibility skipped"
+        } else {
+            "visibility not tested"
+        };
+        format!(
+            "cpu reference engine: {} patches, {}, accuracy {}, {} threads",
+            self.mesh.patch_count(),
+            visibility,
+            self.params.accuracy,
+            rayon::current_num_threads()
+        )
+    }
+
+    fn mesh(&self) -> &Mesh {
+        &self.mesh
+    }
+
+    fn compute_rows(
+        &mut self,
+        receivers: &[PatchId],
+    ) -> Result<Vec<FormFactorRow>, FormFactorError> {
+        self.params.validate()?;
+        let count = self.geometry.len();
+        if let Some(bad) = receivers.iter().find(|id| id.index() >= count) {
+            return Err(FormFactorError::InvalidParameter(format!(
+                "receiving patch {} does not exist (the mesh has {count} patches)",
+                bad.0
+            )));
+        }
+        Ok(receivers
+            .par_iter()
+            .map(|id| self.row(id.index()))
+            .collect())
+    }
+}

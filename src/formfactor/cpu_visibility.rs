@@ -1,0 +1,261 @@
+//! Visibility for the CPU reference engine: is the open segment between a
+//! point on the receiving patch and a point on the sending patch free of
+//! every other patch?
+//!
+//! The hierarchy is built by the `bvh` crate (SAH, over padded patch
+//! boxes, in f64 so that rays between nearly touching patches keep their
+//! precision); the query walks the crate's public node list itself with a
+//! growable stack and stops at the first hit, because the crate's own
+//! iterator has a fixed 32-entry stack and no any-hit early exit. The
+//! triangle test is Moller-Trumbore without back-face culling: a back face
+//! occludes like a front face.
+
+use bvh::aabb::{Aabb, Bounded, IntersectsAabb};
+use bvh::bounding_hierarchy::BHShape;
+use bvh::bvh::{Bvh, BvhNode};
+use glam::DVec3;
+use nalgebra::Point3;
+
+/// One patch as a BVH leaf.
+struct OccluderShape {
+    /// The patch's index in the mesh.
+    patch: u32,
+    /// Its box, padded so that flat patches have volume.
+    aabb: Aabb<f64, 3>,
+    /// The node the BVH stored it in.
+    node_index: usize,
+}
+
+impl Bounded<f64, 3> for OccluderShape {
+    fn aabb(&self) -> Aabb<f64, 3> {
+        self.aabb
+    }
+}
+
+impl BHShape<f64, 3> for OccluderShape {
+    fn set_bh_node_index(&mut self, index: usize) {
+        self.node_index = index;
+    }
+
+    fn bh_node_index(&self) -> usize {
+        self.node_index
+    }
+}
+
+/// A segment origin + t * delta for t in [0, 1], as an AABB query.
+struct SegmentQuery {
+    origin: DVec3,
+    delta: DVec3,
+    inverse: DVec3,
+}
+
+impl SegmentQuery {
+    fn new(origin: DVec3, end: DVec3) -> SegmentQuery {
+        let delta = end - origin;
+        SegmentQuery {
+            origin,
+            delta,
+            inverse: DVec3::ONE / delta,
+        }
+    }
+}
+
+impl IntersectsAabb<f64, 3> for SegmentQuery {
+    fn intersects_aabb(&self, aabb: &Aabb<f64, 3>) -> bool {
+        let mut t_min: f64 = 0.0;
+        let mut t_max: f64 = 1.0;
+        for axis in 0..3 {
+            let o = self.origin[axis];
+            let lo = aabb.min[axis];
+            let hi = aabb.max[axis];
+            if self.delta[axis] == 0.0 {
+                if o < lo || o > hi {
+                    return false;
+                }
+                continue;
+            }
+            let inv = self.inverse[axis];
+            let t1 = (lo - o) * inv;
+            let t2 = (hi - o) * inv;
+            t_min = t_min.max(t1.min(t2));
+            t_max = t_max.min(t1.max(t2));
+            if t_min > t_max {
+                return false;
+            }
+        }
+        true
+    }
+}
+
+/// Every patch of a mesh in a bounding volume hierarchy, for segment
+/// occlusion queries.
+pub(crate) struct Occluders {
+    bvh: Bvh<f64, 3>,
+    shapes: Vec<OccluderShape>,
+    triangles: Vec<[DVec3; 3]>,
+}
+
+/// Segment parameters closer than this to either end do not block: the
+/// ends lie on the receiving and sending patches themselves.
+const END_CLEARANCE: f64 = 1e-7;
+
+impl Occluders {
+    /// Builds the hierarchy over `triangles` (indexed by patch id); `extent`
+    /// is the scene's size, which sets the box padding.
+    pub(crate) fn new(triangles: Vec<[DVec3; 3]>, extent: f64) -> Occluders {
+        let pad = (extent * 1e-9).max(1e-300);
+        let mut shapes: Vec<OccluderShape> = triangles
+            .iter()
+            .enumerate()
+            .map(|(index, t)| {
+                let lo = t[0].min(t[1]).min(t[2]) - DVec3::splat(pad);
+                let hi = t[0].max(t[1]).max(t[2]) + DVec3::splat(pad);
+                OccluderShape {
+                    patch: index as u32,
+                    aabb: Aabb::with_bounds(
+                        Point3::new(lo.x, lo.y, lo.z),
+                        Point3::new(hi.x, hi.y, hi.z),
+                    ),
+                    node_index: 0,
+                }
+            })
+            .collect();
+        let bvh = if shapes.is_empty() {
+            Bvh { nodes: Vec::new() }
+        } else {
+            Bvh::build(&mut shapes)
+        };
+        Occluders {
+            bvh,
+            shapes,
+            triangles,
+        }
+    }
+
+    /// True when some patch other than `skip_a` and `skip_b` crosses the
+    /// open segment from `from` to `to`. `stack` is scratch space.
+    pub(crate) fn blocked(
+        &self,
+        from: DVec3,
+        to: DVec3,
+        skip_a: u32,
+        skip_b: u32,
+        stack: &mut Vec<usize>,
+    ) -> bool {
+        if self.bvh.nodes.is_empty() {
+            return false;
+        }
+        let query = SegmentQuery::new(from, to);
+        stack.clear();
+        stack.push(0);
+        while let Some(node) = stack.pop() {
+            match &self.bvh.nodes[node] {
+                BvhNode::Leaf { shape_index, .. } => {
+                    let patch = self.shapes[*shape_index].patch;
+                    if patch == skip_a || patch == skip_b {
+                        continue;
+                    }
+                    if segment_hits_triangle(&query, &self.triangles[patch as usize]) {
+                        return true;
+                    }
+                }
+                BvhNode::Node {
+                    child_l_index,
+                    child_l_aabb,
+                    child_r_index,
+                    child_r_aabb,
+                    ..
+                } => {
+                    if query.intersects_aabb(child_l_aabb) {
+                        stack.push(*child_l_index);
+                    }
+                    if query.intersects_aabb(child_r_aabb) {
+                        stack.push(*child_r_index);
+                    }
+                }
+            }
+        }
+        false
+    }
+}
+
+/// Moller-Trumbore on the segment's parameter range, both faces.
+fn segment_hits_triangle(query: &SegmentQuery, t: &[DVec3; 3]) -> bool {
+    let e1 = t[1] - t[0];
+    let e2 = t[2] - t[0];
+    let p = query.delta.cross(e2);
+    let det = e1.dot(p);
+    let scale = e1.length_squared().max(e2.length_squared()) * query.delta.length();
+    if det.abs() <= 1e-14 * scale {
+        return false;
+    }
+    let inv_det = 1.0 / det;
+    let s = query.origin - t[0];
+    let u = s.dot(p) * inv_det;
+    if !(0.0..=1.0).contains(&u) {
+        return false;
+    }
+    let q = s.cross(e1);
+    let v = query.delta.dot(q) * inv_det;
+    if v < 0.0 || u + v > 1.0 {
+        return false;
+    }
+    let along = e2.dot(q) * inv_det;
+    along > END_CLEARANCE && along < 1.0 - END_CLEARANCE
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn unit_square_at(z: f64) -> Vec<[DVec3; 3]> {
+        let p = |x: f64, y: f64| DVec3::new(x, y, z);
+        vec![
+            [p(0., 0.), p(1., 0.), p(1., 1.)],
+            [p(0., 0.), p(1., 1.), p(0., 1.)],
+        ]
+    }
+
+    #[test]
+    fn a_square_between_blocks_and_the_ends_do_not() {
+        let mut triangles = unit_square_at(0.0);
+        triangles.extend(unit_square_at(1.0));
+        triangles.extend(unit_square_at(0.5));
+        let occluders = Occluders::new(triangles, 1.0);
+        let mut stack = Vec::new();
+        let from = DVec3::new(0.3, 0.6, 0.0);
+        let to = DVec3::new(0.7, 0.2, 1.0);
+        // `from` lies on patch 1 (bottom), `to` on patch 2 (top); 4 and 5
+        // are between.
+        assert!(occluders.blocked(from, to, 1, 2, &mut stack));
+        let occluders_without_middle = Occluders::new(
+            unit_square_at(0.0)
+                .into_iter()
+                .chain(unit_square_at(1.0))
+                .collect(),
+            1.0,
+        );
+        assert!(!occluders_without_middle.blocked(from, to, 1, 2, &mut stack));
+        // A segment that passes beside the middle square is free.
+        let beside_from = DVec3::new(1.5, 0.5, 0.0);
+        let beside_to = DVec3::new(1.6, 0.5, 1.0);
+        assert!(!occluders.blocked(beside_from, beside_to, 0, 0, &mut stack));
+        // A segment stopping short of the middle square is free.
+        assert!(!occluders.blocked(from, DVec3::new(0.5, 0.4, 0.4), 1, 2, &mut stack));
+    }
+
+    #[test]
+    fn axis_parallel_segments_are_tested_correctly() {
+        let occluders = Occluders::new(unit_square_at(0.5), 1.0);
+        let mut stack = Vec::new();
+        let up = |x: f64, y: f64| (DVec3::new(x, y, 0.0), DVec3::new(x, y, 1.0));
+        let (a, b) = up(0.25, 0.5);
+        assert!(occluders.blocked(a, b, u32::MAX, u32::MAX, &mut stack));
+        let (a, b) = up(1.25, 0.5);
+        assert!(!occluders.blocked(a, b, u32::MAX, u32::MAX, &mut stack));
+        // Skipping the triangle that is hit frees the segment.
+        let (a, b) = up(0.75, 0.25);
+        assert!(occluders.blocked(a, b, u32::MAX, u32::MAX, &mut stack));
+        assert!(!occluders.blocked(a, b, 0, u32::MAX, &mut stack));
+    }
+}
