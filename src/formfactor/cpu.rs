@@ -13,9 +13,10 @@
 //! sample point when the receiver straddles the sender's plane.
 //!
 //! Visibility is found by casting segments through a BVH of all patches
-//! (`bvh` crate). A pair is first probed with four segments from points of
-//! the receiver to points of the sender; when all pass the pair is fully
-//! visible, when all are blocked it is skipped, and otherwise each sample
+//! (`bvh` crate). A pair is first probed with the sixteen segments between
+//! four points of the receiver and four of the sender (stopping once one
+//! passes and one is blocked); when all pass the pair is fully visible,
+//! when all are blocked it is skipped, and otherwise each sample
 //! point of the receiver gets its own visible fraction of the sender from
 //! sixteen segments, weighted by the point-to-point kernel. When the mesh is
 //! a convex enclosure (every patch on or in front of every patch's plane:
@@ -358,8 +359,8 @@ impl CpuReferenceEngine {
         FormFactorRow { senders, factors }
     }
 
-    /// Four probe segments between the pair; points behind the other
-    /// patch's plane are not probed.
+    /// Probe segments between four points of each patch (sixteen at most);
+    /// points behind the other patch's plane are not probed.
     fn probe(
         &self,
         occluders: &Occluders,
@@ -371,18 +372,22 @@ impl CpuReferenceEngine {
         let s = &self.geometry[sender];
         let from = four_points(&r.vertices);
         let to = four_points(&s.vertices);
-        // Each receiver point paired with a different sender point.
-        const PAIRING: [(usize, usize); 4] = [(0, 1), (1, 2), (2, 0), (3, 3)];
+        // Every receiver point with every sender point, stopping as soon
+        // as one segment passes and another is blocked.
         let (mut passed, mut blocked) = (0, 0);
-        for (a, b) in PAIRING {
-            let (x, y) = (from[a], to[b]);
-            if r.normal.dot(y - x) <= 0.0 || s.normal.dot(x - y) <= 0.0 {
-                continue;
-            }
-            if occluders.blocked(x, y, receiver as u32, sender as u32, stack) {
-                blocked += 1;
-            } else {
-                passed += 1;
+        for x in from {
+            for y in to {
+                if r.normal.dot(y - x) <= 0.0 || s.normal.dot(x - y) <= 0.0 {
+                    continue;
+                }
+                if occluders.blocked(x, y, receiver as u32, sender as u32, stack) {
+                    blocked += 1;
+                } else {
+                    passed += 1;
+                }
+                if passed > 0 && blocked > 0 {
+                    return PairVisibility::Partial;
+                }
             }
         }
         match (passed, blocked) {

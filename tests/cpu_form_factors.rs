@@ -1,0 +1,432 @@
+//! Accuracy of the CPU reference engine against the closed forms of
+//! `../shared/reference/form-factors.md` (computed here from
+//! `rrv::formfactor::analytic`, with the table values checked too), row
+//! sums of closed enclosures with and without occlusion, and reciprocity.
+//! Sizes are chosen so that the whole file runs in a few seconds on two
+//! cores with the test profile.
+
+use glam::DVec3;
+use rrv::formfactor::analytic;
+use rrv::formfactor::cpu::{CpuParams, CpuReferenceEngine, Visibility};
+use rrv::formfactor::{entity_to_entity, FormFactorEngine, FormFactorError, FormFactorRow};
+use rrv::mesh::{divide, EntityId, Mesh, PatchId};
+use rrv::scene::{shapes, Entity, Material, Scene, Triangle};
+use std::sync::Arc;
+
+fn material() -> Material {
+    Material::default()
+}
+
+fn engine(scene: &Scene, max_area: f64, params: CpuParams) -> (Arc<Mesh>, CpuReferenceEngine) {
+    let mesh = Arc::new(divide(scene, max_area).expect("divide"));
+    let engine = CpuReferenceEngine::new(mesh.clone(), params);
+    (mesh, engine)
+}
+
+fn all_rows(engine: &mut CpuReferenceEngine) -> Vec<FormFactorRow> {
+    let ids: Vec<PatchId> = (0..engine.mesh().patch_count() as u32)
+        .map(PatchId)
+        .collect();
+    engine.compute_rows(&ids).expect("rows")
+}
+
+fn entity(mesh: &Mesh, name: &str) -> EntityId {
+    EntityId(
+        mesh.entity_names
+            .iter()
+            .position(|n| n == name)
+            .unwrap_or_else(|| panic!("no entity {name}")) as u32,
+    )
+}
+
+fn relative_error(actual: f64, expected: f64) -> f64 {
+    ((actual - expected) / expected).abs()
+}
+
+fn assert_relative(label: &str, actual: f64, expected: f64, tolerance: f64) {
+    let error = relative_error(actual, expected);
+    println!("{label}: {actual:.6} vs {expected:.6}, relative error {error:.2e}");
+    assert!(
+        error <= tolerance,
+        "{label}: {actual} vs {expected}, relative error {error:.2e} > {tolerance:.0e}"
+    );
+}
+
+/// Rows are strictly increasing in sender, positive and finite, and never
+/// contain the receiver.
+fn assert_row_invariants(rows: &[FormFactorRow]) {
+    for (i, row) in rows.iter().enumerate() {
+        assert_eq!(row.senders.len(), row.factors.len());
+        assert!(row.senders.windows(2).all(|w| w[0] < w[1]), "row {i} order");
+        assert!(!row.senders.contains(&(i as u32)), "row {i} sees itself");
+        assert!(row.factors.iter().all(|f| f.is_finite() && *f > 0.0));
+    }
+}
+
+/// The largest |row sum - 1| over all rows.
+fn worst_row_sum_error(rows: &[FormFactorRow]) -> f64 {
+    rows.iter()
+        .map(|r| (r.sum() - 1.0).abs())
+        .fold(0.0, f64::max)
+}
+
+/// sum |A_i F_ij - A_j F_ji| / sum A_i F_ij over all stored pairs: the
+/// area-weighted relative reciprocity error.
+fn reciprocity_error(mesh: &Mesh, rows: &[FormFactorRow]) -> f64 {
+    let mut difference = 0.0;
+    let mut total = 0.0;
+    for (i, row) in rows.iter().enumerate() {
+        let area_i = mesh.patches[i].area;
+        for (&j, &f_ij) in row.senders.iter().zip(&row.factors) {
+            let back = &rows[j as usize];
+            let f_ji = back
+                .senders
+                .binary_search(&(i as u32))
+                .map(|k| back.factors[k] as f64)
+                .unwrap_or(0.0);
+            let forward = area_i * f_ij as f64;
+            difference += (forward - mesh.patches[j as usize].area * f_ji).abs();
+            total += forward;
+        }
+    }
+    difference / total
+}
+
+#[test]
+fn unit_cube_faces_and_rows() {
+    // 512 patches per face (each face's two triangles cut 4 times).
+    let (mesh, mut engine) = engine(
+        &shapes::unit_cube_inward(material()),
+        1.0 / 512.0,
+        CpuParams::default(),
+    );
+    assert_eq!(mesh.patch_count(), 6 * 512);
+    assert!(engine.is_convex_enclosure());
+    assert!(!engine.casts_rays());
+    assert!(engine.describe().contains("convex enclosure"));
+    let rows = all_rows(&mut engine);
+    assert_row_invariants(&rows);
+    let opposite = analytic::parallel_rectangles(1.0, 1.0, 1.0);
+    let adjacent = analytic::perpendicular_rectangles(1.0, 1.0, 1.0);
+    assert!((opposite - 0.199825).abs() < 5e-7 && (adjacent - 0.200044).abs() < 5e-7);
+    let (x0, x1, y0, z1) = (
+        entity(&mesh, "x0"),
+        entity(&mesh, "x1"),
+        entity(&mesh, "y0"),
+        entity(&mesh, "z1"),
+    );
+    assert_relative(
+        "cube opposite x0->x1",
+        entity_to_entity(&mesh, &rows, x0, x1),
+        opposite,
+        2e-3,
+    );
+    assert_relative(
+        "cube adjacent x0->y0",
+        entity_to_entity(&mesh, &rows, x0, y0),
+        adjacent,
+        2e-3,
+    );
+    assert_relative(
+        "cube adjacent x1->z1",
+        entity_to_entity(&mesh, &rows, x1, z1),
+        adjacent,
+        2e-3,
+    );
+    let worst = worst_row_sum_error(&rows);
+    println!("cube worst |row sum - 1| = {worst:.2e}");
+    assert!(worst < 1e-3, "cube row sums off by {worst}");
+    let reciprocity = reciprocity_error(&mesh, &rows);
+    println!("cube reciprocity error (area weighted) {reciprocity:.2e}");
+    assert!(reciprocity < 1e-3, "cube reciprocity {reciprocity}");
+}
+
+#[test]
+fn parallel_squares_at_three_distances() {
+    for (distance, table) in [(0.5, 0.415253), (1.0, 0.199825), (2.0, 0.068590)] {
+        let (mesh, mut engine) = engine(
+            &shapes::parallel_squares(1.0, distance, material()),
+            1.0 / 128.0,
+            CpuParams::default(),
+        );
+        assert_eq!(mesh.patch_count(), 256);
+        assert!(engine.is_convex_enclosure());
+        let rows = all_rows(&mut engine);
+        assert_row_invariants(&rows);
+        let expected = analytic::parallel_rectangles(1.0, 1.0, distance);
+        assert!((expected - table).abs() < 5e-7);
+        let (bottom, top) = (entity(&mesh, "bottom"), entity(&mesh, "top"));
+        assert_relative(
+            &format!("squares at {distance}: bottom->top"),
+            entity_to_entity(&mesh, &rows, bottom, top),
+            expected,
+            2e-3,
+        );
+        assert_relative(
+            &format!("squares at {distance}: top->bottom"),
+            entity_to_entity(&mesh, &rows, top, bottom),
+            expected,
+            2e-3,
+        );
+    }
+}
+
+#[test]
+fn perpendicular_rectangles_both_ways_and_reciprocity() {
+    let (mesh, mut engine) = engine(
+        &shapes::perpendicular_rectangles(1.0, 2.0, 1.0, material()),
+        1.0 / 128.0,
+        CpuParams::default(),
+    );
+    let rows = all_rows(&mut engine);
+    assert_row_invariants(&rows);
+    let (w, h) = (entity(&mesh, "w"), entity(&mesh, "h"));
+    let forward = analytic::perpendicular_rectangles(1.0, 2.0, 1.0);
+    let back = analytic::perpendicular_rectangles(2.0, 1.0, 1.0);
+    assert!((forward - 0.232853).abs() < 5e-7 && (back - 0.116426).abs() < 5e-7);
+    assert_relative(
+        "perpendicular w->h",
+        entity_to_entity(&mesh, &rows, w, h),
+        forward,
+        2e-3,
+    );
+    assert_relative(
+        "perpendicular h->w",
+        entity_to_entity(&mesh, &rows, h, w),
+        back,
+        2e-3,
+    );
+    let reciprocity = reciprocity_error(&mesh, &rows);
+    println!("perpendicular reciprocity error (area weighted) {reciprocity:.2e}");
+    assert!(
+        reciprocity < 1e-3,
+        "perpendicular reciprocity {reciprocity}"
+    );
+}
+
+#[test]
+fn small_receiver_below_a_square() {
+    // Receiver: a square of side 0.01 centred at the origin facing +z;
+    // sender: the unit square centred at (0, 0, 1) facing -z, cut into 32.
+    let p = DVec3::new;
+    let h = 0.005;
+    let receiver = shapes::quad(
+        p(-h, -h, 0.),
+        p(h, -h, 0.),
+        p(h, h, 0.),
+        p(-h, h, 0.),
+        material(),
+    );
+    let sender = shapes::quad(
+        p(-0.5, -0.5, 1.),
+        p(-0.5, 0.5, 1.),
+        p(0.5, 0.5, 1.),
+        p(0.5, -0.5, 1.),
+        material(),
+    );
+    let scene = Scene {
+        entities: vec![
+            Entity {
+                name: "receiver".into(),
+                triangles: receiver.to_vec(),
+            },
+            Entity {
+                name: "square".into(),
+                triangles: sender.to_vec(),
+            },
+        ],
+        ..Scene::default()
+    };
+    let (mesh, mut engine) = engine(&scene, 1.0 / 32.0, CpuParams::default());
+    let rows = all_rows(&mut engine);
+    let point = analytic::point_to_polygon(
+        DVec3::ZERO,
+        DVec3::Z,
+        &[
+            p(-0.5, -0.5, 1.),
+            p(0.5, -0.5, 1.),
+            p(0.5, 0.5, 1.),
+            p(-0.5, 0.5, 1.),
+        ],
+    );
+    assert!((point - 0.239456).abs() < 5e-7);
+    let f = entity_to_entity(
+        &mesh,
+        &rows,
+        entity(&mesh, "receiver"),
+        entity(&mesh, "square"),
+    );
+    println!(
+        "small receiver: {f:.7} vs {point:.7}, absolute error {:.1e}",
+        (f - point).abs()
+    );
+    assert!((f - point).abs() < 1e-4, "small receiver {f} vs {point}");
+    // A receiver of side 0.01 differs from the point value by O(side^2).
+    assert!(relative_error(f, point) < 1e-4);
+}
+
+/// An octahedron with each face cut `levels` times at edge midpoints, the
+/// corners pushed onto the unit sphere, wound to face the centre.
+fn inward_faceted_sphere(levels: u32) -> Scene {
+    let axes = [DVec3::X, DVec3::Y, DVec3::Z];
+    let mut triangles = Vec::new();
+    for sx in [-1.0, 1.0] {
+        for sy in [-1.0, 1.0] {
+            for sz in [-1.0, 1.0] {
+                let mut face = [axes[0] * sx, axes[1] * sy, axes[2] * sz];
+                // Inward: the normal (b - a) x (c - a) points to the centre.
+                if (face[1] - face[0]).cross(face[2] - face[0]).dot(face[0]) > 0.0 {
+                    face.swap(1, 2);
+                }
+                let mut pieces = vec![face];
+                for _ in 0..levels {
+                    pieces = pieces
+                        .iter()
+                        .flat_map(|t| rrv::mesh::split_triangle(*t))
+                        .collect();
+                }
+                triangles.extend(pieces.into_iter().map(|t| Triangle {
+                    vertices: t.map(|v| v.normalize()),
+                    material: material(),
+                }));
+            }
+        }
+    }
+    Scene {
+        entities: vec![Entity {
+            name: "sphere".into(),
+            triangles,
+        }],
+        ..Scene::default()
+    }
+}
+
+#[test]
+fn faceted_sphere_rows_sum_to_one() {
+    let scene = inward_faceted_sphere(3);
+    assert!(rrv::mesh::enclosure_report(&scene).is_closed());
+    let (mesh, mut engine) = engine(&scene, f64::INFINITY, CpuParams::default());
+    assert_eq!(mesh.patch_count(), 512);
+    println!("sphere: {}", engine.describe());
+    assert!(engine.is_convex_enclosure());
+    let rows = all_rows(&mut engine);
+    assert_row_invariants(&rows);
+    let worst = worst_row_sum_error(&rows);
+    println!("sphere worst |row sum - 1| = {worst:.2e}");
+    assert!(worst < 1e-3, "sphere row sums off by {worst}");
+    // On a sphere F_ij = A_j / A_total; facets approximate that.
+    let total = mesh.total_area();
+    let mut worst_sphere_law: f64 = 0.0;
+    for row in &rows {
+        let predicted: f64 = row
+            .senders
+            .iter()
+            .map(|&j| mesh.patches[j as usize].area / total)
+            .sum();
+        worst_sphere_law = worst_sphere_law.max((row.sum() - predicted).abs());
+    }
+    println!("sphere worst |sum F - sum A_j / A| = {worst_sphere_law:.2e}");
+    let reciprocity = reciprocity_error(&mesh, &rows);
+    println!("sphere reciprocity error (area weighted) {reciprocity:.2e}");
+    assert!(reciprocity < 1e-3);
+}
+
+/// The unit cube seen from inside with a box [lo, hi]^3 floating in it,
+/// the box's faces facing outwards.
+fn cube_with_box(lo: f64, hi: f64) -> Scene {
+    let mut scene = shapes::unit_cube_inward(material());
+    let inner = shapes::unit_cube_inward(material());
+    for (k, e) in inner.entities.into_iter().enumerate() {
+        let triangles = e
+            .triangles
+            .into_iter()
+            .map(|t| {
+                let [a, b, c] = t.vertices.map(|v| DVec3::splat(lo) + v * (hi - lo));
+                Triangle {
+                    vertices: [a, c, b],
+                    material: t.material,
+                }
+            })
+            .collect();
+        scene.entities.push(Entity {
+            name: format!("box{k}"),
+            triangles,
+        });
+    }
+    scene
+}
+
+#[test]
+fn cube_with_a_box_inside_rows_sum_to_one() {
+    let scene = cube_with_box(0.3, 0.6);
+    assert!(rrv::mesh::enclosure_report(&scene).is_closed());
+    // 32 patches per wall, 8 per box face.
+    let (mesh, mut engine) = engine(&scene, 1.0 / 32.0, CpuParams::default());
+    println!(
+        "occluded cube: {} patches, {}",
+        mesh.patch_count(),
+        engine.describe()
+    );
+    assert!(!engine.is_convex_enclosure());
+    assert!(engine.casts_rays());
+    let rows = all_rows(&mut engine);
+    assert_row_invariants(&rows);
+    let worst = worst_row_sum_error(&rows);
+    let mean = rows.iter().map(|r| (r.sum() - 1.0).abs()).sum::<f64>() / rows.len() as f64;
+    println!("occluded cube |row sum - 1|: worst {worst:.2e}, mean {mean:.2e}");
+    assert!(mean < 1e-3, "occluded cube mean row-sum error {mean}");
+    assert!(worst < 5e-3, "occluded cube row sums off by {worst}");
+    // The box hides part of the opposite wall from every wall patch: the
+    // wall-to-wall factor drops below the empty cube's.
+    let (x0, x1) = (entity(&mesh, "x0"), entity(&mesh, "x1"));
+    let hidden = entity_to_entity(&mesh, &rows, x0, x1);
+    assert!(
+        hidden < analytic::parallel_rectangles(1.0, 1.0, 1.0) - 0.01,
+        "x0->x1 {hidden}"
+    );
+    let reciprocity = reciprocity_error(&mesh, &rows);
+    println!("occluded cube reciprocity error (area weighted) {reciprocity:.2e}");
+    assert!(reciprocity < 2e-2, "occluded reciprocity {reciprocity}");
+}
+
+#[test]
+fn rays_on_a_convex_scene_change_nothing() {
+    // Forcing visibility on the empty cube exercises the ray code where
+    // the answer is known: nothing is hidden, so rows match the ray-free
+    // engine exactly.
+    let scene = shapes::unit_cube_inward(material());
+    let (_, mut plain) = engine(&scene, 1.0 / 32.0, CpuParams::default());
+    let (_, mut traced) = engine(
+        &scene,
+        1.0 / 32.0,
+        CpuParams {
+            visibility: Visibility::Always,
+            ..CpuParams::default()
+        },
+    );
+    assert!(traced.casts_rays());
+    assert_eq!(all_rows(&mut plain), all_rows(&mut traced));
+}
+
+#[test]
+fn bad_parameters_and_receivers_are_errors() {
+    let scene = shapes::parallel_squares(1.0, 1.0, material());
+    let (_, mut bad) = engine(
+        &scene,
+        f64::INFINITY,
+        CpuParams {
+            accuracy: -1.0,
+            ..CpuParams::default()
+        },
+    );
+    match bad.compute_rows(&[PatchId(0)]) {
+        Err(FormFactorError::InvalidParameter(m)) => assert!(m.contains("accuracy"), "{m}"),
+        other => panic!("expected an accuracy error, got {other:?}"),
+    }
+    let (_, mut good) = engine(&scene, f64::INFINITY, CpuParams::default());
+    match good.compute_rows(&[PatchId(4)]) {
+        Err(FormFactorError::InvalidParameter(m)) => assert!(m.contains("patch 4"), "{m}"),
+        other => panic!("expected a patch error, got {other:?}"),
+    }
+    assert_eq!(good.compute_rows(&[]).expect("empty batch"), Vec::new());
+}
