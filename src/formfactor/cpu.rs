@@ -13,7 +13,9 @@
 //! sample point when the receiver straddles the sender's plane.
 //!
 //! Visibility is found by casting segments through a BVH of all patches
-//! (`bvh` crate). A pair is first probed with the sixteen segments between
+//! (`bvh` crate). A pair whose bounding box no other patch enters in front
+//! of both patches' planes is visible without a ray. Otherwise it is probed
+//! with the sixteen segments between
 //! four points of the receiver and four of the sender (stopping once one
 //! passes and one is blocked); when all pass the pair is fully visible,
 //! when all are blocked it is skipped, and otherwise each sample
@@ -359,8 +361,10 @@ impl CpuReferenceEngine {
         FormFactorRow { senders, factors }
     }
 
-    /// Probe segments between four points of each patch (sixteen at most);
-    /// points behind the other patch's plane are not probed.
+    /// Visible without rays when no patch can enter the pair's box in front
+    /// of both planes; otherwise probe segments between four points of each
+    /// patch (sixteen at most; points behind the other patch's plane are
+    /// not probed).
     fn probe(
         &self,
         occluders: &Occluders,
@@ -370,6 +374,28 @@ impl CpuReferenceEngine {
     ) -> PairVisibility {
         let r = &self.geometry[receiver];
         let s = &self.geometry[sender];
+        let lo = r
+            .vertices
+            .iter()
+            .chain(&s.vertices)
+            .fold(DVec3::INFINITY, |a, &v| a.min(v));
+        let hi = r
+            .vertices
+            .iter()
+            .chain(&s.vertices)
+            .fold(DVec3::NEG_INFINITY, |a, &v| a.max(v));
+        let planes = [(r.normal, r.vertices[0]), (s.normal, s.vertices[0])];
+        if !occluders.may_block(
+            lo,
+            hi,
+            planes,
+            receiver as u32,
+            sender as u32,
+            self.tolerance,
+            stack,
+        ) {
+            return PairVisibility::Visible;
+        }
         let from = four_points(&r.vertices);
         let to = four_points(&s.vertices);
         // Every receiver point with every sender point, stopping as soon

@@ -179,6 +179,66 @@ impl Occluders {
     }
 }
 
+impl Occluders {
+    /// True when some patch other than `skip_a` and `skip_b` could block a
+    /// segment between the two patches: its box overlaps the box `lo..hi`
+    /// of the pair with positive volume (shrunk by `tol`) and it reaches
+    /// strictly in front of both planes `(normal, point)`. False proves the
+    /// pair fully visible without casting a ray, because every such
+    /// segment runs inside the pair's convex hull and in front of both
+    /// planes.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn may_block(
+        &self,
+        lo: DVec3,
+        hi: DVec3,
+        planes: [(DVec3, DVec3); 2],
+        skip_a: u32,
+        skip_b: u32,
+        tol: f64,
+        stack: &mut Vec<usize>,
+    ) -> bool {
+        if self.bvh.nodes.is_empty() {
+            return false;
+        }
+        let (lo, hi) = (lo + DVec3::splat(tol), hi - DVec3::splat(tol));
+        let overlaps =
+            |aabb: &Aabb<f64, 3>| (0..3).all(|k| aabb.min[k] < hi[k] && aabb.max[k] > lo[k]);
+        stack.clear();
+        stack.push(0);
+        while let Some(node) = stack.pop() {
+            match &self.bvh.nodes[node] {
+                BvhNode::Leaf { shape_index, .. } => {
+                    let shape = &self.shapes[*shape_index];
+                    if shape.patch == skip_a || shape.patch == skip_b || !overlaps(&shape.aabb) {
+                        continue;
+                    }
+                    let t = &self.triangles[shape.patch as usize];
+                    let in_front = |(n, p): (DVec3, DVec3)| t.iter().any(|&v| n.dot(v - p) > tol);
+                    if in_front(planes[0]) && in_front(planes[1]) {
+                        return true;
+                    }
+                }
+                BvhNode::Node {
+                    child_l_index,
+                    child_l_aabb,
+                    child_r_index,
+                    child_r_aabb,
+                    ..
+                } => {
+                    if overlaps(child_l_aabb) {
+                        stack.push(*child_l_index);
+                    }
+                    if overlaps(child_r_aabb) {
+                        stack.push(*child_r_index);
+                    }
+                }
+            }
+        }
+        false
+    }
+}
+
 /// Moller-Trumbore on the segment's parameter range, both faces.
 fn segment_hits_triangle(query: &SegmentQuery, t: &[DVec3; 3]) -> bool {
     let e1 = t[1] - t[0];
