@@ -68,8 +68,8 @@ pub fn run(args: &ExportArgs) -> Result<(), Failure> {
     // Refuse a wrong extension before loading anything.
     rrv::export::ExportFormat::from_path(&args.output).map_err(bad_input)?;
     let scene = load(&args.scene)?;
-    let mesh = rrv::mesh::divide(&scene, args.divide.unwrap_or(f64::INFINITY))
-        .map_err(bad_input)?;
+    let mesh =
+        rrv::mesh::divide(&scene, args.divide.unwrap_or(f64::INFINITY)).map_err(bad_input)?;
     let radiosity = rrv::export::patch_radiosity(&mesh);
     let options = ExportOptions {
         colors: match args.colors {

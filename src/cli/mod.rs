@@ -3,7 +3,9 @@
 //! here; each command module loads, calls the library, and reports.
 
 mod divide;
+mod export;
 mod info;
+mod progress;
 
 use clap::{Parser, Subcommand};
 use std::fmt;
@@ -25,6 +27,9 @@ enum Command {
     /// Cut a scene into patches and write them in the computed format, in
     /// the order every later command numbers them.
     Divide(divide::DivideArgs),
+    /// Export a scene or computed file to PLY, OBJ or glTF with radiosity as
+    /// vertex colours.
+    Export(export::ExportArgs),
 }
 
 /// How a command failed: bad input (exit 2) or anything else (exit 1).
@@ -127,6 +132,7 @@ pub fn run() -> i32 {
     let result = match cli.command {
         Command::Info(args) => info::run(&args),
         Command::Divide(args) => divide::run(&args),
+        Command::Export(args) => export::run(&args),
     };
     match result {
         Ok(()) => 0,

@@ -43,7 +43,10 @@ impl Progress {
             bar.set_position(position);
             bar.set_message(message.to_owned());
         } else if self.plain && self.last_line.elapsed() >= Duration::from_secs(5) {
-            eprintln!("rrv: {} {}/{} {}", self.label, position, self.total, message);
+            eprintln!(
+                "rrv: {} {}/{} {}",
+                self.label, position, self.total, message
+            );
             self.last_line = Instant::now();
         }
     }
