@@ -1,0 +1,163 @@
+//! Computing every needed form-factor row once, in engine batches, with a
+//! progress bar (rows, hemicubes per second, time left): the form-factor
+//! phase shared by `form-factors`, `compute` and `compare`.
+
+use super::progress::Progress;
+use super::{failure, Failure};
+use rrv::formfactor::{FormFactorEngine, FormFactorRow};
+use rrv::mesh::PatchId;
+use std::time::{Duration, Instant};
+
+/// Rows asked of the engine per call: large enough to keep a GPU batch
+/// full, small enough for a lively progress bar.
+const CHUNK: usize = 256;
+
+/// The rows of a mesh and what computing them cost.
+pub struct ComputedRows {
+    /// One row per patch; patches that need none have an empty row.
+    pub rows: Vec<FormFactorRow>,
+    /// Rows computed by the engine.
+    pub computed: usize,
+    /// Rows skipped (zero reflectivity in every channel: B = E there).
+    pub skipped: usize,
+    /// Factors dropped by the threshold: largest row loss and total.
+    pub lost_max_row: f64,
+    /// Sum of the dropped factors over all rows.
+    pub lost_total: f64,
+    /// Wall time of the phase.
+    pub elapsed: Duration,
+}
+
+/// Computes the rows of the patches marked in `needed`, dropping factors
+/// below `threshold`.
+pub fn compute_rows(
+    engine: &mut dyn FormFactorEngine,
+    needed: &[bool],
+    threshold: f32,
+    quiet: bool,
+) -> Result<ComputedRows, Failure> {
+    let start = Instant::now();
+    let receivers: Vec<PatchId> =
+        (0..needed.len()).filter(|&i| needed[i]).map(|i| PatchId(i as u32)).collect();
+    let mut rows = vec![FormFactorRow::default(); needed.len()];
+    let mut progress = Progress::new(
+        "form factors",
+        receivers.len() as u64,
+        quiet,
+        "{prefix} [{bar:30}] {pos}/{len} rows {msg} ({eta} left)",
+    );
+    let (mut lost_max_row, mut lost_total) = (0.0f64, 0.0f64);
+    let mut done = 0usize;
+    for chunk in receivers.chunks(CHUNK) {
+        let batch = engine.compute_rows(chunk).map_err(failure)?;
+        if batch.len() != chunk.len() {
+            return Err(failure(anyhow::anyhow!(
+                "the engine returned {} rows for {} receivers",
+                batch.len(),
+                chunk.len()
+            )));
+        }
+        for (id, mut row) in chunk.iter().zip(batch) {
+            if threshold > 0.0 {
+                let lost = drop_below(&mut row, threshold);
+                lost_max_row = lost_max_row.max(lost);
+                lost_total += lost;
+            }
+            rows[id.index()] = row;
+        }
+        done += chunk.len();
+        let rate = done as f64 / start.elapsed().as_secs_f64().max(1e-9);
+        progress.update(done as u64, &format!("{rate:.0} rows/s"));
+    }
+    progress.finish();
+    Ok(ComputedRows {
+        rows,
+        computed: receivers.len(),
+        skipped: needed.len() - receivers.len(),
+        lost_max_row,
+        lost_total,
+        elapsed: start.elapsed(),
+    })
+}
+
+/// Drops the factors of `row` below `threshold`; returns their sum.
+fn drop_below(row: &mut FormFactorRow, threshold: f32) -> f64 {
+    let mut lost = 0.0;
+    let mut keep = 0;
+    for k in 0..row.senders.len() {
+        let f = row.factors[k];
+        if f < threshold {
+            lost += f as f64;
+        } else {
+            row.senders[keep] = row.senders[k];
+            row.factors[keep] = f;
+            keep += 1;
+        }
+    }
+    row.senders.truncate(keep);
+    row.factors.truncate(keep);
+    lost
+}
+
+/// Row-sum statistics of the computed rows.
+pub struct RowSumStats {
+    /// Smallest row sum.
+    pub min: f64,
+    /// Mean row sum.
+    pub mean: f64,
+    /// Largest row sum.
+    pub max: f64,
+    /// Rows whose sum misses 1 by more than 1e-3.
+    pub off_by_more_than_1e3: usize,
+}
+
+/// Row sums over the rows marked in `needed`.
+pub fn row_sum_stats(rows: &[FormFactorRow], needed: &[bool]) -> RowSumStats {
+    let sums: Vec<f64> = rows.iter().zip(needed).filter(|(_, &n)| n).map(|(r, _)| r.sum()).collect();
+    if sums.is_empty() {
+        return RowSumStats { min: 0.0, mean: 0.0, max: 0.0, off_by_more_than_1e3: 0 };
+    }
+    RowSumStats {
+        min: sums.iter().cloned().fold(f64::INFINITY, f64::min),
+        mean: sums.iter().sum::<f64>() / sums.len() as f64,
+        max: sums.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
+        off_by_more_than_1e3: sums.iter().filter(|s| (*s - 1.0).abs() > 1e-3).count(),
+    }
+}
+
+/// The area-weighted relative reciprocity error
+/// sum |A_i F_ij - A_j F_ji| / sum (A_i F_ij + A_j F_ji) over pairs where
+/// both rows were computed.
+pub fn reciprocity_error(rows: &[FormFactorRow], areas: &[f64], needed: &[bool]) -> f64 {
+    let mut diff = 0.0;
+    let mut total = 0.0;
+    for (i, row) in rows.iter().enumerate() {
+        for (&j, &f) in row.senders.iter().zip(&row.factors) {
+            let j = j as usize;
+            if j <= i && needed[j] {
+                continue; // each pair once, from its lower index
+            }
+            if !needed[j] {
+                continue;
+            }
+            let back = &rows[j];
+            let fji = back.senders.binary_search(&(i as u32)).map(|k| back.factors[k]).unwrap_or(0.0);
+            let a = areas[i] * f as f64;
+            let b = areas[j] * fji as f64;
+            diff += (a - b).abs();
+            total += a + b;
+        }
+    }
+    // Pairs seen only from j's side (F_ij = 0, F_ji > 0).
+    for (j, row) in rows.iter().enumerate() {
+        for (&i, &f) in row.senders.iter().zip(&row.factors) {
+            let i = i as usize;
+            if i < j && needed[i] && rows[i].senders.binary_search(&(j as u32)).is_err() {
+                let b = areas[j] * f as f64;
+                diff += b;
+                total += b;
+            }
+        }
+    }
+    if total > 0.0 { diff / total } else { 0.0 }
+}
