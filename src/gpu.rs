@@ -98,7 +98,8 @@ impl GpuContext {
     }
 
     async fn new_async() -> Result<GpuContext, GpuError> {
-        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let instance =
+            wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
         let adapter = match wgpu::util::initialize_adapter_from_env(&instance, None).await {
             Ok(adapter) => adapter,
             Err(_) => instance
@@ -267,6 +268,18 @@ impl ReadbackBuffer {
     /// Records a copy of mip level 0 of `texture` (which must match the
     /// layout's size) into the buffer.
     pub fn copy_from(&self, encoder: &mut wgpu::CommandEncoder, texture: &wgpu::Texture) {
+        self.copy_rows_from(encoder, texture, self.layout.height);
+    }
+
+    /// Records a copy of the first `rows` rows of `texture` (as wide as the
+    /// layout) into the start of the buffer.
+    pub fn copy_rows_from(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        texture: &wgpu::Texture,
+        rows: u32,
+    ) {
+        let rows = rows.min(self.layout.height);
         encoder.copy_texture_to_buffer(
             wgpu::TexelCopyTextureInfo {
                 texture,
@@ -284,7 +297,7 @@ impl ReadbackBuffer {
             },
             wgpu::Extent3d {
                 width: self.layout.width,
-                height: self.layout.height,
+                height: rows,
                 depth_or_array_layers: 1,
             },
         );
@@ -332,7 +345,10 @@ mod tests {
     fn padded_rows_are_aligned_and_large_enough() {
         for width in [1, 63, 64, 65, 100, 256, 1000] {
             let l = PaddedLayout::new(width, 3, 4);
-            assert_eq!(l.padded_bytes_per_row % wgpu::COPY_BYTES_PER_ROW_ALIGNMENT, 0);
+            assert_eq!(
+                l.padded_bytes_per_row % wgpu::COPY_BYTES_PER_ROW_ALIGNMENT,
+                0
+            );
             assert!(l.padded_bytes_per_row >= width * 4);
             assert!(l.padded_bytes_per_row < width * 4 + wgpu::COPY_BYTES_PER_ROW_ALIGNMENT);
             assert_eq!(l.buffer_size(), l.padded_bytes_per_row as u64 * 3);

@@ -65,7 +65,13 @@ pub enum HemicubeError {
     /// The resolution is zero or odd (side faces need `N/2` rows).
     #[error("hemicube resolution must be a positive even number of pixels, got {0}")]
     BadResolution(u32),
+    /// The resolution is past [`MAX_RESOLUTION`].
+    #[error("hemicube resolution {0} is larger than the most supported, {MAX_RESOLUTION}")]
+    TooLarge(u32),
 }
+
+/// The largest resolution a table is built for (its cell holds 3 N^2 weights).
+pub const MAX_RESOLUTION: u32 = 4096;
 
 /// Delta form factors of every pixel of one hemicube cell.
 #[derive(Clone, Debug, PartialEq)]
@@ -95,6 +101,9 @@ impl HemicubeWeights {
     pub fn new(resolution: u32, normalize: bool) -> Result<HemicubeWeights, HemicubeError> {
         if resolution == 0 || resolution % 2 == 1 {
             return Err(HemicubeError::BadResolution(resolution));
+        }
+        if resolution > MAX_RESOLUTION {
+            return Err(HemicubeError::TooLarge(resolution));
         }
         let n = resolution as usize;
         let half = n / 2;
@@ -251,6 +260,10 @@ mod tests {
         assert_eq!(
             HemicubeWeights::new(0, true).unwrap_err(),
             HemicubeError::BadResolution(0)
+        );
+        assert_eq!(
+            HemicubeWeights::new(1 << 20, true).unwrap_err(),
+            HemicubeError::TooLarge(1 << 20)
         );
         assert!(HemicubeWeights::new(33, true)
             .unwrap_err()

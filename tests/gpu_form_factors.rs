@@ -1,0 +1,491 @@
+//! Accuracy of the GPU hemicube engine against analytic form factors (the
+//! GPU half of the table in issue #3), closure of enclosures, reciprocity,
+//! and the engine's handling of bad input.
+//!
+//! The tests run on whatever adapter wgpu finds; in CI that is Mesa's
+//! software Vulkan adapter. A test skips only when no adapter exists and
+//! the environment variable `CI` is unset; in CI a missing adapter fails.
+
+use glam::DVec3;
+use rrv::formfactor::gpu::{GpuHemicubeEngine, HemicubeParams};
+use rrv::formfactor::{entity_to_entity, FormFactorEngine, FormFactorError, FormFactorRow};
+use rrv::gpu::GpuContext;
+use rrv::mesh::{divide, EntityId, Mesh, PatchId};
+use rrv::scene::shapes::{parallel_squares, perpendicular_rectangles, quad, unit_cube_inward};
+use rrv::scene::{Entity, Material, Scene};
+use std::sync::{Arc, OnceLock};
+
+/// One context for the whole test binary (opening a device is slow on llvmpipe).
+fn context() -> Option<Arc<GpuContext>> {
+    static CONTEXT: OnceLock<Option<Arc<GpuContext>>> = OnceLock::new();
+    CONTEXT
+        .get_or_init(|| match GpuContext::new() {
+            Ok(context) => {
+                eprintln!("GPU adapter: {}", context.adapter_summary());
+                Some(Arc::new(context))
+            }
+            Err(e) => {
+                if std::env::var_os("CI").is_some() {
+                    panic!("CI is set but no GPU adapter is available: {e}");
+                }
+                eprintln!("SKIPPING GPU test: no GPU adapter ({e}); set CI to make this fail");
+                None
+            }
+        })
+        .clone()
+}
+
+fn engine(mesh: &Arc<Mesh>, resolution: u32) -> Option<GpuHemicubeEngine> {
+    let context = context()?;
+    let params = HemicubeParams {
+        resolution,
+        ..HemicubeParams::default()
+    };
+    Some(GpuHemicubeEngine::new(context, mesh.clone(), params).expect("engine builds"))
+}
+
+fn all_rows(engine: &mut GpuHemicubeEngine) -> Vec<FormFactorRow> {
+    let ids: Vec<PatchId> = (0..engine.mesh().patch_count() as u32)
+        .map(PatchId)
+        .collect();
+    let rows = engine.compute_rows(&ids).expect("rows");
+    for row in &rows {
+        assert!(row.senders.windows(2).all(|w| w[0] < w[1]));
+        assert!(row.factors.iter().all(|f| f.is_finite() && *f > 0.0));
+    }
+    rows
+}
+
+fn entity(mesh: &Mesh, name: &str) -> EntityId {
+    EntityId(
+        mesh.entity_names
+            .iter()
+            .position(|n| n == name)
+            .unwrap_or_else(|| panic!("no entity {name}")) as u32,
+    )
+}
+
+fn assert_relative(what: &str, got: f64, expected: f64, tolerance: f64) {
+    let error = (got - expected).abs() / expected;
+    eprintln!(
+        "{what}: {got:.6} (analytic {expected:.6}, error {:.3}%)",
+        100.0 * error
+    );
+    assert!(
+        error <= tolerance,
+        "{what}: {got} differs from {expected} by {:.3}% (allowed {:.3}%)",
+        100.0 * error,
+        100.0 * tolerance
+    );
+}
+
+/// Area-weighted relative reciprocity error: sum over pairs of
+/// |A_i F_ij - A_j F_ji| over sum of (A_i F_ij + A_j F_ji) / 2.
+fn reciprocity_error(mesh: &Mesh, rows: &[FormFactorRow]) -> f64 {
+    let factor = |i: usize, j: u32| -> f64 {
+        let row = &rows[i];
+        row.senders
+            .binary_search(&j)
+            .map(|k| row.factors[k] as f64)
+            .unwrap_or(0.0)
+    };
+    let (mut diff, mut total) = (0.0, 0.0);
+    for (i, row) in rows.iter().enumerate() {
+        for (&j, &f) in row.senders.iter().zip(&row.factors) {
+            let forward = mesh.patches[i].area * f as f64;
+            let back = mesh.patches[j as usize].area * factor(j as usize, i as u32);
+            diff += (forward - back).abs() / 2.0;
+            total += (forward + back) / 2.0;
+        }
+    }
+    diff / total
+}
+
+/// Patch limit that cuts each unit face (two triangles) into 2 * 4^k patches.
+fn divide_for(patches_per_unit_face: u32) -> f64 {
+    1.0 / patches_per_unit_face as f64 + 1e-9
+}
+
+#[test]
+fn cube_from_inside_matches_analytic_factors_and_rows_sum_to_one() {
+    // 2 triangles x 4^4 = 512 patches per face.
+    let mesh = Arc::new(divide(&unit_cube_inward(Material::default()), divide_for(512)).unwrap());
+    assert_eq!(mesh.entity_patch_ranges[0].len(), 512);
+    let Some(mut engine) = engine(&mesh, 128) else {
+        return;
+    };
+    let rows = all_rows(&mut engine);
+    let (x0, x1, y0) = (
+        entity(&mesh, "x0"),
+        entity(&mesh, "x1"),
+        entity(&mesh, "y0"),
+    );
+    assert_relative(
+        "cube opposite faces",
+        entity_to_entity(&mesh, &rows, x0, x1),
+        0.199825,
+        0.01,
+    );
+    assert_relative(
+        "cube adjacent faces",
+        entity_to_entity(&mesh, &rows, x0, y0),
+        0.200044,
+        0.01,
+    );
+    for face in 0..6 {
+        for other in 0..6 {
+            if face == other {
+                continue;
+            }
+            let expected = if face / 2 == other / 2 {
+                0.199825
+            } else {
+                0.200044
+            };
+            let got = entity_to_entity(&mesh, &rows, EntityId(face), EntityId(other));
+            assert!(
+                (got - expected).abs() / expected < 0.01,
+                "{face}->{other}: {got}"
+            );
+        }
+    }
+    let worst = rows
+        .iter()
+        .map(|r| (r.sum() - 1.0).abs())
+        .fold(0.0, f64::max);
+    eprintln!("cube: worst row-sum error {worst:.2e}");
+    assert!(worst <= 1e-3, "a cube row misses 1 by {worst}");
+    // Per patch pair a hemicube is a point sample of a few pixels, so
+    // A_i F_ij and A_j F_ji agree only on average; the face totals above
+    // are reciprocal to about 0.02%.
+    let reciprocity = reciprocity_error(&mesh, &rows);
+    eprintln!(
+        "cube (3072 patches, 128 px): area-weighted reciprocity error {:.2}%",
+        100.0 * reciprocity
+    );
+    assert!(reciprocity < 0.10, "reciprocity error {reciprocity}");
+}
+
+fn two_faces(
+    scene: &Scene,
+    max_area: f64,
+    resolution: u32,
+) -> Option<(Arc<Mesh>, Vec<FormFactorRow>)> {
+    let mesh = Arc::new(divide(scene, max_area).unwrap());
+    let mut engine = engine(&mesh, resolution)?;
+    let rows = all_rows(&mut engine);
+    Some((mesh, rows))
+}
+
+#[test]
+fn parallel_unit_squares_match_analytic_factors() {
+    for (distance, expected) in [(0.5, 0.415253), (1.0, 0.199825), (2.0, 0.068590)] {
+        // 128 patches per square.
+        let scene = parallel_squares(1.0, distance, Material::default());
+        let Some((mesh, rows)) = two_faces(&scene, divide_for(128), 128) else {
+            return;
+        };
+        assert_eq!(mesh.patch_count(), 256);
+        let (bottom, top) = (entity(&mesh, "bottom"), entity(&mesh, "top"));
+        assert_relative(
+            &format!("squares at {distance}, bottom to top"),
+            entity_to_entity(&mesh, &rows, bottom, top),
+            expected,
+            0.01,
+        );
+        assert_relative(
+            &format!("squares at {distance}, top to bottom"),
+            entity_to_entity(&mesh, &rows, top, bottom),
+            expected,
+            0.01,
+        );
+        if distance == 1.0 {
+            let reciprocity = reciprocity_error(&mesh, &rows);
+            eprintln!(
+                "squares at 1 (128 patches each, 128 px): area-weighted reciprocity error {:.2}%",
+                100.0 * reciprocity
+            );
+            assert!(reciprocity < 0.05, "reciprocity error {reciprocity}");
+        }
+    }
+}
+
+#[test]
+fn perpendicular_rectangles_match_analytic_factors() {
+    let scene = perpendicular_rectangles(1.0, 2.0, 1.0, Material::default());
+    let Some((mesh, rows)) = two_faces(&scene, divide_for(128), 128) else {
+        return;
+    };
+    let (w, h) = (entity(&mesh, "w"), entity(&mesh, "h"));
+    assert_relative(
+        "rectangles w -> h",
+        entity_to_entity(&mesh, &rows, w, h),
+        0.232853,
+        0.01,
+    );
+    assert_relative(
+        "rectangles h -> w",
+        entity_to_entity(&mesh, &rows, h, w),
+        0.116426,
+        0.01,
+    );
+}
+
+#[test]
+fn small_receiver_under_a_unit_square_matches_the_point_factor() {
+    // A 0.01-wide receiver centred 1 below the centre of a unit square.
+    let material = Material::default();
+    let p = DVec3::new;
+    let (c, r) = (0.5, 0.005);
+    let receiver = Entity {
+        name: "receiver".into(),
+        triangles: quad(
+            p(c - r, c - r, 0.0),
+            p(c + r, c - r, 0.0),
+            p(c + r, c + r, 0.0),
+            p(c - r, c + r, 0.0),
+            material,
+        )
+        .to_vec(),
+    };
+    let square = Entity {
+        name: "square".into(),
+        triangles: quad(
+            p(0.0, 0.0, 1.0),
+            p(0.0, 1.0, 1.0),
+            p(1.0, 1.0, 1.0),
+            p(1.0, 0.0, 1.0),
+            material,
+        )
+        .to_vec(),
+    };
+    let scene = Scene {
+        entities: vec![receiver, square],
+        ..Scene::default()
+    };
+    let Some((mesh, rows)) = two_faces(&scene, divide_for(32), 256) else {
+        return;
+    };
+    let got = entity_to_entity(
+        &mesh,
+        &rows,
+        entity(&mesh, "receiver"),
+        entity(&mesh, "square"),
+    );
+    assert_relative("small receiver to unit square at 1", got, 0.239456, 0.005);
+}
+
+/// The unit cube with a floating box inside, its faces facing outwards:
+/// a closed room with an occluder, so every row still sums to 1.
+fn cube_with_box() -> Scene {
+    let material = Material::default();
+    let mut scene = unit_cube_inward(material);
+    let (lo, hi) = (DVec3::new(0.3, 0.2, 0.35), DVec3::new(0.6, 0.5, 0.7));
+    let corner = |(x, y, z): (u8, u8, u8)| {
+        DVec3::new(
+            if x == 1 { hi.x } else { lo.x },
+            if y == 1 { hi.y } else { lo.y },
+            if z == 1 { hi.z } else { lo.z },
+        )
+    };
+    // Each face counter-clockwise seen from outside the box.
+    let faces = [
+        [(0, 0, 0), (0, 0, 1), (0, 1, 1), (0, 1, 0)],
+        [(1, 0, 0), (1, 1, 0), (1, 1, 1), (1, 0, 1)],
+        [(0, 0, 0), (1, 0, 0), (1, 0, 1), (0, 0, 1)],
+        [(0, 1, 0), (0, 1, 1), (1, 1, 1), (1, 1, 0)],
+        [(0, 0, 0), (0, 1, 0), (1, 1, 0), (1, 0, 0)],
+        [(0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)],
+    ];
+    let mut triangles = Vec::new();
+    for face in faces {
+        let [a, b, c, d] = face.map(corner);
+        triangles.extend(quad(a, b, c, d, material));
+    }
+    scene.entities.push(Entity {
+        name: "box".into(),
+        triangles,
+    });
+    scene
+}
+
+#[test]
+fn every_row_of_a_closed_room_with_an_occluder_sums_to_one() {
+    let scene = cube_with_box();
+    let centre = DVec3::new(0.45, 0.35, 0.525);
+    for t in &scene.entities[6].triangles {
+        let n = (t.vertices[1] - t.vertices[0]).cross(t.vertices[2] - t.vertices[0]);
+        assert!(
+            n.dot(t.vertices[0] - centre) > 0.0,
+            "box faces face outwards"
+        );
+    }
+    let Some((mesh, rows)) = two_faces(&scene, divide_for(128), 128) else {
+        return;
+    };
+    let worst = rows
+        .iter()
+        .map(|r| (r.sum() - 1.0).abs())
+        .fold(0.0, f64::max);
+    eprintln!(
+        "cube with a box ({} patches): worst row-sum error {worst:.2e}",
+        mesh.patch_count()
+    );
+    assert!(worst <= 1e-3, "a row misses 1 by {worst}");
+    // The box hides part of the room: the floor's view of the ceiling drops
+    // below the empty cube's 0.199825.
+    let (y0, y1) = (entity(&mesh, "y0"), entity(&mesh, "y1"));
+    let floor_to_ceiling = entity_to_entity(&mesh, &rows, y0, y1);
+    assert!(
+        floor_to_ceiling < 0.19,
+        "floor to ceiling {floor_to_ceiling}"
+    );
+    let reciprocity = reciprocity_error(&mesh, &rows);
+    eprintln!(
+        "cube with a box: area-weighted reciprocity error {:.2}%",
+        100.0 * reciprocity
+    );
+    assert!(reciprocity < 0.10, "reciprocity error {reciprocity}");
+}
+
+#[test]
+fn back_faces_occlude_but_deliver_nothing() {
+    // `bottom` (facing up) under a large plate that also faces up, so the
+    // bottom sees only the plate's back; `top` (facing down) sees the
+    // plate's front.
+    let material = Material::default();
+    let p = DVec3::new;
+    let mut scene = parallel_squares(1.0, 1.0, material);
+    scene.entities.push(Entity {
+        name: "plate".into(),
+        triangles: quad(
+            p(-2.0, -2.0, 0.5),
+            p(3.0, -2.0, 0.5),
+            p(3.0, 3.0, 0.5),
+            p(-2.0, 3.0, 0.5),
+            material,
+        )
+        .to_vec(),
+    });
+    let Some((mesh, rows)) = two_faces(&scene, divide_for(32), 64) else {
+        return;
+    };
+    for i in mesh.entity_patch_ranges[entity(&mesh, "bottom").0 as usize].clone() {
+        let row = &rows[i as usize];
+        assert!(row.senders.is_empty(), "patch {i} sees {row:?}");
+    }
+    // A square of side 5 at distance 0.5 fills most of the hemisphere.
+    let top_to_plate = entity_to_entity(&mesh, &rows, entity(&mesh, "top"), entity(&mesh, "plate"));
+    assert!(top_to_plate > 0.9, "top to plate {top_to_plate}");
+}
+
+#[test]
+fn raw_weights_keep_the_discretization_bias() {
+    let mesh = Arc::new(divide(&unit_cube_inward(Material::default()), 0.1).unwrap());
+    let Some(context) = context() else {
+        return;
+    };
+    let params = HemicubeParams {
+        resolution: 32,
+        normalize: false,
+        ..HemicubeParams::default()
+    };
+    let mut engine = GpuHemicubeEngine::new(context, mesh.clone(), params).unwrap();
+    let raw_sum = engine.weights().raw_sum();
+    assert!((raw_sum - 1.00053).abs() < 5e-5);
+    for row in all_rows(&mut engine) {
+        assert!(
+            (row.sum() - raw_sum).abs() < 1e-5,
+            "row sum {} vs raw table {raw_sum}",
+            row.sum()
+        );
+    }
+}
+
+/// Sum over senders of |a_j - b_j|.
+fn l1_distance(a: &FormFactorRow, b: &FormFactorRow) -> f64 {
+    let mut difference = std::collections::BTreeMap::new();
+    for (s, f) in a.senders.iter().zip(&a.factors) {
+        *difference.entry(*s).or_insert(0.0) += *f as f64;
+    }
+    for (s, f) in b.senders.iter().zip(&b.factors) {
+        *difference.entry(*s).or_insert(0.0) -= *f as f64;
+    }
+    difference.values().map(|d: &f64| d.abs()).sum()
+}
+
+#[test]
+fn batching_and_order_do_not_change_rows() {
+    let mesh = Arc::new(divide(&cube_with_box(), divide_for(32)).unwrap());
+    let Some(context) = context() else {
+        return;
+    };
+    let ids: Vec<PatchId> = (0..mesh.patch_count() as u32).map(PatchId).collect();
+    let rows_with = |batch_size: usize, order: &[PatchId]| {
+        let params = HemicubeParams {
+            resolution: 64,
+            batch_size,
+            ..HemicubeParams::default()
+        };
+        let mut engine = GpuHemicubeEngine::new(context.clone(), mesh.clone(), params).unwrap();
+        engine.compute_rows(order).unwrap()
+    };
+    let reference = rows_with(1, &ids);
+    assert_eq!(rows_with(1, &ids), reference, "the engine is deterministic");
+    let reversed: Vec<PatchId> = ids.iter().rev().copied().collect();
+    let mut backwards = rows_with(64, &reversed);
+    backwards.reverse();
+    // Another atlas cell moves a face by whole pixels, which may flip a
+    // pixel whose centre lies on an edge (to the neighbouring patch, or a
+    // silhouette pixel to the back face behind it), nothing more.
+    for rows in [rows_with(7, &ids), backwards] {
+        let (mut worst_sum, mut worst_l1) = (0.0f64, 0.0f64);
+        for (row, expected) in rows.iter().zip(&reference) {
+            worst_sum = worst_sum.max((row.sum() - expected.sum()).abs());
+            worst_l1 = worst_l1.max(l1_distance(row, expected));
+        }
+        eprintln!("moved cells: row sums differ by {worst_sum:.1e}, rows by L1 {worst_l1:.1e}");
+        assert!(worst_sum < 1e-3 && worst_l1 < 0.01);
+    }
+}
+
+#[test]
+fn bad_parameters_and_receivers_are_refused_with_the_reason() {
+    let mesh = Arc::new(divide(&unit_cube_inward(Material::default()), 0.5).unwrap());
+    let Some(context) = context() else {
+        return;
+    };
+    let with =
+        |params: HemicubeParams| GpuHemicubeEngine::new(context.clone(), mesh.clone(), params);
+    for params in [
+        HemicubeParams {
+            resolution: 33,
+            ..HemicubeParams::default()
+        },
+        HemicubeParams {
+            resolution: 0,
+            ..HemicubeParams::default()
+        },
+        HemicubeParams {
+            batch_size: 0,
+            ..HemicubeParams::default()
+        },
+        HemicubeParams {
+            resolution: 1 << 20,
+            ..HemicubeParams::default()
+        },
+    ] {
+        match with(params) {
+            Err(FormFactorError::InvalidParameter(message)) => eprintln!("refused: {message}"),
+            Err(other) => panic!("{params:?}: wrong error {other}"),
+            Ok(_) => panic!("{params:?} accepted"),
+        }
+    }
+    let mut engine = with(HemicubeParams::default()).unwrap();
+    assert!(engine.describe().contains("128 px"));
+    match engine.compute_rows(&[PatchId(0), PatchId(12)]) {
+        Err(FormFactorError::InvalidParameter(message)) => assert!(message.contains("12")),
+        other => panic!("unexpected {other:?}"),
+    }
+    assert!(engine.compute_rows(&[]).unwrap().is_empty());
+}
