@@ -7,7 +7,7 @@
 //! the environment variable `CI` is unset; in CI a missing adapter fails.
 
 use glam::DVec3;
-use rrv::formfactor::gpu::{GpuHemicubeEngine, HemicubeParams};
+use rrv::formfactor::gpu::{GpuHemicubeEngine, HemicubeParams, DEFAULT_RESOLUTION};
 use rrv::formfactor::{entity_to_entity, FormFactorEngine, FormFactorError, FormFactorRow};
 use rrv::gpu::GpuContext;
 use rrv::mesh::{divide, EntityId, Mesh, PatchId};
@@ -482,10 +482,62 @@ fn bad_parameters_and_receivers_are_refused_with_the_reason() {
         }
     }
     let mut engine = with(HemicubeParams::default()).unwrap();
-    assert!(engine.describe().contains("128 px"));
+    assert!(engine
+        .describe()
+        .contains(&format!("{DEFAULT_RESOLUTION} px")));
     match engine.compute_rows(&[PatchId(0), PatchId(12)]) {
         Err(FormFactorError::InvalidParameter(message)) => assert!(message.contains("12")),
         other => panic!("unexpected {other:?}"),
     }
     assert!(engine.compute_rows(&[]).unwrap().is_empty());
+}
+
+#[test]
+fn the_default_resolution_keeps_the_accuracy_table() {
+    let Some(context) = context() else {
+        return;
+    };
+    let rows_of = |scene: &Scene, max_area: f64| {
+        let mesh = Arc::new(divide(scene, max_area).unwrap());
+        let mut engine =
+            GpuHemicubeEngine::new(context.clone(), mesh.clone(), HemicubeParams::default())
+                .unwrap();
+        assert_eq!(engine.params().resolution, DEFAULT_RESOLUTION);
+        let rows = all_rows(&mut engine);
+        (mesh, rows)
+    };
+    let (mesh, rows) = rows_of(&unit_cube_inward(Material::default()), divide_for(512));
+    let (x0, x1, y0) = (
+        entity(&mesh, "x0"),
+        entity(&mesh, "x1"),
+        entity(&mesh, "y0"),
+    );
+    let opposite = entity_to_entity(&mesh, &rows, x0, x1);
+    assert_relative(
+        "default resolution, cube opposite",
+        opposite,
+        0.199825,
+        0.01,
+    );
+    let adjacent = entity_to_entity(&mesh, &rows, x0, y0);
+    assert_relative(
+        "default resolution, cube adjacent",
+        adjacent,
+        0.200044,
+        0.01,
+    );
+    let (_, rows) = rows_of(&cube_with_box(), divide_for(128));
+    let worst = rows
+        .iter()
+        .map(|r| (r.sum() - 1.0).abs())
+        .fold(0.0, f64::max);
+    eprintln!("default resolution, cube with a box: worst row-sum error {worst:.2e}");
+    assert!(worst <= 1e-3, "a row misses 1 by {worst}");
+    let (mesh, rows) = rows_of(
+        &parallel_squares(1.0, 0.5, Material::default()),
+        divide_for(128),
+    );
+    let (bottom, top) = (entity(&mesh, "bottom"), entity(&mesh, "top"));
+    let near = entity_to_entity(&mesh, &rows, bottom, top);
+    assert_relative("default resolution, squares at 0.5", near, 0.415253, 0.01);
 }

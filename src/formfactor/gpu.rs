@@ -6,11 +6,13 @@
 //! How it is made fast on a rasterizer whose cost is per triangle (Mesa's
 //! llvmpipe, the adapter CI has):
 //! - It draws the mesh's *source* triangles, not the patches: each source
-//!   is cut uniformly into `4^depth` patches, so the fragment shader finds
-//!   the patch under a pixel from its barycentric coordinates by descending
-//!   the 2007 midpoint split and looking the local index up in
-//!   [`Mesh::patch_of_local`]. A 10k-patch room of 60 input triangles
-//!   costs 60 triangles per face, not 10k.
+//!   is cut uniformly into `4^depth` patches, the regular triangular grid
+//!   of `2^depth` cells per edge, so the fragment shader writes the grid
+//!   cell under the pixel, found from its barycentric coordinates with two
+//!   floors and a compare (no memory read per pixel), and the reduction maps
+//!   cells to patch ids (the 2007 breadth-first numbering, through
+//!   [`Mesh::patch_of_local`]) once per run of equal pixels. A 10k-patch
+//!   room of 60 input triangles costs at most 60 triangles per face.
 //! - Per hemicube and face, triangles entirely outside the face's frustum
 //!   (behind the receiver's plane included) are culled on the CPU before
 //!   they reach the GPU; the rest go in one index buffer per batch.
@@ -39,10 +41,13 @@ use rayon::prelude::*;
 use std::sync::Arc;
 use wgpu::util::DeviceExt;
 
-/// The default pixels across the top face, the smallest resolution that
-/// keeps the accuracy table of issue #3 (see `tests/gpu_form_factors.rs`
-/// and `docs/performance.md`).
-pub const DEFAULT_RESOLUTION: u32 = 128;
+/// The default pixels across the top face: the smallest power of two that
+/// keeps the accuracy table of issue #3 (face-to-face factors within 0.3%,
+/// closed-room rows within 2.4e-4 of 1 at 64; at 32 a room's rows miss 1 by
+/// 1.3e-3). Per patch pair the factors are coarser than at 128 (area-weighted
+/// reciprocity error 14% on a 3072-patch cube against 7%); ask for 128 or
+/// 256 where single rows matter. See `tests/gpu_form_factors.rs`.
+pub const DEFAULT_RESOLUTION: u32 = 64;
 
 /// The default number of hemicubes rendered per submission.
 pub const DEFAULT_BATCH_SIZE: usize = 32;
