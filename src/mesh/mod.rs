@@ -394,7 +394,7 @@ mod tests {
 
     #[test]
     fn divide_is_breadth_first_and_uniform_per_source() {
-        // Two triangles of one entity, areas 2 and 0.5 under a limit of 0.5:
+        // Two triangles of one entity, areas 2 and 0.5 under a limit of 0.6:
         // the first is split once (4 patches), the second kept; the kept
         // second triangle comes before the first one's children.
         let m = Material::default();
@@ -421,7 +421,7 @@ mod tests {
             }],
             ..Scene::default()
         };
-        let mesh = divide(&scene, 0.5).unwrap();
+        let mesh = divide(&scene, 0.6).unwrap();
         assert_eq!(mesh.patch_count(), 5);
         assert_eq!(mesh.patches[0].source, SourceId(1));
         assert_eq!(
