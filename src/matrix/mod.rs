@@ -1,1 +1,169 @@
-//! Sparse rows, the patch cache and CSR assembly (to be written).
+//! The form-factor matrix between the engines and the solvers: compact
+//! sparse rows (`u32` sender index, `f32` factor), a byte-budgeted
+//! [`PatchCache`] that keeps rows from a [`FormFactorEngine`](crate::formfactor::FormFactorEngine)
+//! and recomputes the ones it had to drop, a compact CSR matrix
+//! ([`CompactCsr`]) assembled once every row fits, and Matrix Market files.
+//!
+//! Solvers read rows through the small [`RowSource`] trait, so the same
+//! Gauss-Seidel or shooting code runs on a fully assembled matrix and on a
+//! cache that recomputes rows behind their back; they never learn where a
+//! row came from.
+//!
+//! Why a CSR of our own instead of `nalgebra_sparse::CsrMatrix<f32>`: that
+//! type stores every column index as `usize` (8 bytes), so a factor costs 12
+//! bytes instead of 8. A 10k-patch room with 3000 non-zeros per row is 30M
+//! factors: 360 MB against 240 MB, the difference between fitting the
+//! default cache budget or not. [`CompactCsr`] checks the same invariants as
+//! nalgebra-sparse on construction and converts to and from it for Matrix
+//! Market I/O ([`market`]).
+
+pub mod cache;
+pub mod csr;
+pub mod market;
+pub mod synthetic;
+
+pub use cache::{CacheConfig, CacheStats, IntoCsrError, LostMass, PatchCache};
+pub use csr::CompactCsr;
+pub use market::{load_matrix_market, save_matrix_market};
+
+use crate::formfactor::FormFactorError;
+use crate::scene::Rgb;
+use std::path::PathBuf;
+
+/// A borrowed row F_i* as a solver sees it.
+#[derive(Clone, Copy, Debug)]
+pub struct RowView<'a> {
+    /// Sending patch indices, strictly increasing.
+    pub senders: &'a [u32],
+    /// The factor of each sender.
+    pub factors: &'a [f32],
+    /// A factor, applied in f64, that every stored factor of the row is
+    /// multiplied by: 1 unless rows were closed (see
+    /// [`CompactCsr::close_rows`]), when it puts the f64 row sum back to
+    /// exactly 1 despite the f32 storage.
+    pub scale: f64,
+}
+
+impl RowView<'_> {
+    /// `scale * sum_j F_ij x_j` for the three channels of `x`, in f64.
+    #[inline]
+    pub fn gather(&self, x: &[Rgb]) -> Rgb {
+        let mut acc = [0.0f64; 3];
+        for (&j, &f) in self.senders.iter().zip(self.factors) {
+            let xj = &x[j as usize].0;
+            let f = f as f64;
+            acc[0] += f * xj[0];
+            acc[1] += f * xj[1];
+            acc[2] += f * xj[2];
+        }
+        Rgb([acc[0] * self.scale, acc[1] * self.scale, acc[2] * self.scale])
+    }
+
+    /// The effective row sum `scale * sum_j F_ij`, in f64.
+    pub fn sum(&self) -> f64 {
+        self.factors.iter().map(|&f| f as f64).sum::<f64>() * self.scale
+    }
+}
+
+/// Where a solver gets rows from: an assembled [`CompactCsr`] or a
+/// [`PatchCache`] that may recompute them.
+pub trait RowSource {
+    /// Number of patches (rows and columns).
+    fn patch_count(&self) -> usize;
+
+    /// Row `i`. May call an engine (and fail) when the row is not resident.
+    fn row(&mut self, i: usize) -> Result<RowView<'_>, MatrixError>;
+
+    /// A hint that rows `rows` will be asked for next, so that a cache can
+    /// compute its misses in one engine batch. Does nothing by default.
+    fn prefetch(&mut self, rows: &[u32]) -> Result<(), MatrixError> {
+        let _ = rows;
+        Ok(())
+    }
+
+    /// The whole matrix, when it is assembled in memory; solvers use it for
+    /// parallel sweeps.
+    fn as_csr(&self) -> Option<&CompactCsr> {
+        None
+    }
+}
+
+/// Which rows a solve needs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RowUse {
+    /// Gathering methods (Jacobi, Gauss-Seidel, SOR, CG, direct) read row i
+    /// to update B_i: only patches that reflect in some channel need one
+    /// (a patch with zero reflectivity everywhere has B_i = E_i).
+    Gathering,
+    /// Shooting reads row j to distribute patch j's unshot radiosity: every
+    /// patch that reflects or emits needs one.
+    Shooting,
+}
+
+/// For each patch, whether a solve of kind `row_use` will ask for its row.
+/// Patches for which this is false are the "skipped" rows.
+pub fn needed_rows(emission: &[Rgb], reflectivity: &[Rgb], row_use: RowUse) -> Vec<bool> {
+    reflectivity
+        .iter()
+        .zip(emission)
+        .map(|(rho, e)| match row_use {
+            RowUse::Gathering => !rho.is_black(),
+            RowUse::Shooting => !rho.is_black() || !e.is_black(),
+        })
+        .collect()
+}
+
+/// What can go wrong in the matrix layer.
+#[derive(Debug, thiserror::Error)]
+pub enum MatrixError {
+    /// The engine failed to compute rows.
+    #[error("form-factor engine failed: {0}")]
+    Engine(#[from] FormFactorError),
+    /// The engine returned a different number of rows than asked for.
+    #[error("form-factor engine returned {got} rows for {asked} receivers")]
+    EngineRowCount {
+        /// Rows asked for.
+        asked: usize,
+        /// Rows returned.
+        got: usize,
+    },
+    /// A row, a CSR part or a file entry breaks the matrix invariants.
+    #[error("invalid form-factor matrix: {0}")]
+    Invalid(String),
+    /// A row index outside the matrix.
+    #[error("row {row} requested from a matrix of {patches} patches")]
+    RowOutOfRange {
+        /// The row asked for.
+        row: usize,
+        /// The matrix size.
+        patches: usize,
+    },
+    /// A Matrix Market file is for a different number of patches.
+    #[error("{}: matrix is {rows}x{cols}, but the mesh has {expected} patches", path.display())]
+    PatchCountMismatch {
+        /// The file.
+        path: PathBuf,
+        /// Patches the mesh has.
+        expected: usize,
+        /// Rows in the file.
+        rows: usize,
+        /// Columns in the file.
+        cols: usize,
+    },
+    /// A Matrix Market file could not be parsed.
+    #[error("{}: {message}", path.display())]
+    MatrixMarket {
+        /// The file.
+        path: PathBuf,
+        /// What the parser said.
+        message: String,
+    },
+    /// Reading or writing a file failed.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+}
