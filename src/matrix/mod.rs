@@ -59,6 +59,23 @@ impl RowView<'_> {
         Rgb([acc[0] * self.scale, acc[1] * self.scale, acc[2] * self.scale])
     }
 
+    /// [`RowView::gather`] and the effective row sum together, in one pass.
+    #[inline]
+    pub fn gather_sum(&self, x: &[Rgb]) -> (Rgb, f64) {
+        let mut acc = [0.0f64; 3];
+        let mut sum = 0.0f64;
+        for (&j, &f) in self.senders.iter().zip(self.factors) {
+            let xj = &x[j as usize].0;
+            let f = f as f64;
+            acc[0] += f * xj[0];
+            acc[1] += f * xj[1];
+            acc[2] += f * xj[2];
+            sum += f;
+        }
+        let s = self.scale;
+        (Rgb([acc[0] * s, acc[1] * s, acc[2] * s]), sum * s)
+    }
+
     /// The effective row sum `scale * sum_j F_ij`, in f64.
     pub fn sum(&self) -> f64 {
         self.factors.iter().map(|&f| f as f64).sum::<f64>() * self.scale

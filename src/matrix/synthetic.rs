@@ -79,7 +79,7 @@ pub struct RandomSystemShape {
     pub patches: usize,
     /// Mean non-zeros per row (before merging duplicates).
     pub nonzeros_per_row: usize,
-    /// Row sums are drawn uniformly from this range (each below 1).
+    /// Row sums are drawn uniformly from this range (at most 1).
     pub row_sum_range: (f64, f64),
     /// Fraction of a row's partners drawn near its own index (the rest
     /// anywhere), like the spatially coherent numbering of real meshes.
@@ -92,7 +92,9 @@ pub struct RandomSystemShape {
 /// [0.2, 2]), a symmetric sparsity pattern, factors F_ij = G_ij / A_i for a
 /// symmetric coupling G (so A_i F_ij = A_j F_ji exactly before the f32
 /// rounding), and row sums scaled to the targets drawn from
-/// `row_sum_range`. Returns the areas and the matrix.
+/// `row_sum_range` (symmetric Sinkhorn scaling; a range of (1, 1) gives a
+/// closed system, exact after [`CompactCsr::close_rows`]). Returns the
+/// areas and the matrix.
 pub fn random_reciprocal(shape: RandomSystemShape) -> (Vec<f64>, CompactCsr) {
     let n = shape.patches;
     let mut rng = SplitMix64(shape.seed);
@@ -142,7 +144,8 @@ pub fn random_reciprocal(shape: RandomSystemShape) -> (Vec<f64>, CompactCsr) {
         .map(|_| rng.uniform(shape.row_sum_range.0, shape.row_sum_range.1))
         .collect();
     let mut d = vec![1.0f64; n];
-    for _ in 0..40 {
+    for _ in 0..500 {
+        let mut worst = 0.0f64;
         for i in 0..n {
             let mut s = 0.0;
             for k in offsets[i]..offsets[i + 1] {
@@ -150,8 +153,13 @@ pub fn random_reciprocal(shape: RandomSystemShape) -> (Vec<f64>, CompactCsr) {
             }
             s *= d[i];
             if s > 0.0 {
-                d[i] *= (targets[i] * areas[i] / s).sqrt();
+                let ratio = targets[i] * areas[i] / s;
+                worst = worst.max((ratio - 1.0).abs());
+                d[i] *= ratio.sqrt();
             }
+        }
+        if worst < 1e-13 {
+            break;
         }
     }
     let mut values = vec![0.0f64; coupling.len()];
@@ -164,7 +172,7 @@ pub fn random_reciprocal(shape: RandomSystemShape) -> (Vec<f64>, CompactCsr) {
         }
         max_sum = max_sum.max(s);
     }
-    let cap = shape.row_sum_range.1.min(0.999);
+    let cap = shape.row_sum_range.1.min(1.0);
     let shrink = if max_sum > cap { cap / max_sum } else { 1.0 };
     let values: Vec<f32> = values.iter().map(|&v| (v * shrink) as f32).collect();
     let matrix = CompactCsr::try_from_parts(n, offsets, columns, values)
