@@ -7,9 +7,12 @@
 //! Accounting: the budget counts the compact factor bytes of resident rows
 //! (`nnz * 8`, see [`FormFactorRow::byte_size`]); the resident bytes never
 //! exceed it. A row that cannot be kept (larger than the budget, or the
-//! largest of all when room must be made) is still served, from a single
-//! transient slot reported apart as [`CacheStats::transient_bytes`]. Fixed
-//! per-patch bookkeeping (a few words per patch) is not counted.
+//! largest of all when room must be made) is still served: the rows of the
+//! latest engine batch that were not kept stay in a staging area until the
+//! next batch (at most `batch_size` rows, its peak reported apart as
+//! [`CacheStats::transient_bytes`]), so a prefetched batch is never
+//! computed twice. Fixed per-patch bookkeeping (a few words per patch) is
+//! not counted.
 //!
 //! A threshold drops factors below it when a row arrives; the dropped mass
 //! is reported per row (largest) and in total (plain and area-weighted).
@@ -78,7 +81,8 @@ pub struct CacheStats {
     pub resident_bytes: usize,
     /// The most resident bytes seen.
     pub peak_resident_bytes: usize,
-    /// Bytes of the transient slot (a row served but not kept), 0 if unused.
+    /// Peak bytes of the staging area (rows of the latest batch served but
+    /// not kept), 0 if unused.
     pub transient_bytes: usize,
     /// Patches whose row is never needed (zero reflectivity in every
     /// channel for gathering; see [`super::needed_rows`]).
@@ -102,8 +106,7 @@ pub struct PatchCache {
     scales: Vec<f64>,
     computed_before: Vec<bool>,
     by_size: BTreeSet<(usize, u32)>,
-    transient: FormFactorRow,
-    transient_index: Option<usize>,
+    staged: Vec<(usize, FormFactorRow)>,
     batch: Vec<PatchId>,
     lost_area_sum: f64,
     computed_area_sum: f64,
@@ -147,8 +150,7 @@ impl PatchCache {
             scales: vec![1.0; n],
             computed_before: vec![false; n],
             by_size: BTreeSet::new(),
-            transient: FormFactorRow::default(),
-            transient_index: None,
+            staged: Vec::new(),
             batch: Vec::new(),
             lost_area_sum: 0.0,
             computed_area_sum: 0.0,
@@ -190,11 +192,12 @@ impl PatchCache {
 
     /// Asks the engine for the rows in `self.batch` and stores them.
     /// Returns false when some row could not be kept (evictions or the
-    /// transient slot were needed).
+    /// staging area were needed).
     fn compute_batch(&mut self) -> Result<bool, MatrixError> {
         if self.batch.is_empty() {
             return Ok(true);
         }
+        self.staged.clear();
         let rows = self.engine.compute_rows(&self.batch)?;
         self.stats.engine_calls += 1;
         if rows.len() != self.batch.len() {
@@ -210,6 +213,8 @@ impl PatchCache {
         }
         self.batch = ids;
         self.batch.clear();
+        let staged_bytes: usize = self.staged.iter().map(|(_, r)| r.byte_size()).sum();
+        self.stats.transient_bytes = self.stats.transient_bytes.max(staged_bytes);
         Ok(all_kept)
     }
 
@@ -298,10 +303,8 @@ impl PatchCache {
                 }
                 _ => {
                     // The new row is the largest (or nothing is left): it is
-                    // the one to drop. Serve it from the transient slot.
-                    self.stats.transient_bytes = self.stats.transient_bytes.max(bytes);
-                    self.transient = row;
-                    self.transient_index = Some(i);
+                    // the one to drop. Serve it from the staging area.
+                    self.staged.push((i, row));
                     return Ok(false);
                 }
             }
@@ -313,9 +316,6 @@ impl PatchCache {
             .max(self.stats.resident_bytes);
         self.by_size.insert((bytes, i as u32));
         self.rows[i] = Some(row);
-        if self.transient_index == Some(i) {
-            self.transient_index = None;
-        }
         Ok(!evicted_any)
     }
 
@@ -412,7 +412,7 @@ impl RowSource for PatchCache {
         if i >= n {
             return Err(MatrixError::RowOutOfRange { row: i, patches: n });
         }
-        if self.rows[i].is_some() || self.transient_index == Some(i) {
+        if self.rows[i].is_some() || self.staged.iter().any(|(k, _)| *k == i) {
             self.stats.hits += 1;
         } else {
             self.batch.clear();
@@ -422,7 +422,14 @@ impl RowSource for PatchCache {
         let scale = self.scales[i];
         let row = match &self.rows[i] {
             Some(r) => r,
-            None => &self.transient,
+            None => match self.staged.iter().find(|(k, _)| *k == i) {
+                Some((_, r)) => r,
+                None => {
+                    return Err(MatrixError::Invalid(format!(
+                        "row {i} was computed but is neither resident nor staged"
+                    )))
+                }
+            },
         };
         Ok(RowView {
             senders: &row.senders,
@@ -442,9 +449,7 @@ impl RowSource for PatchCache {
                 if i >= n {
                     return Err(MatrixError::RowOutOfRange { row: i, patches: n });
                 }
-                if self.rows[i].is_none()
-                    && self.transient_index != Some(i)
-                    && !self.batch.contains(&PatchId(i as u32))
+                if self.rows[i].is_none() && !self.batch.contains(&PatchId(i as u32))
                 {
                     self.batch.push(PatchId(i as u32));
                 }

@@ -163,6 +163,7 @@ impl Solver for Progressive {
             p * system.area[i]
         };
         let mut power: Vec<f64> = (0..n).map(|i| power_of(i, &u[i])).collect();
+        let inv_area: Vec<f64> = system.area.iter().map(|a| 1.0 / a).collect();
         let mut blocks = Blocks::new(&power);
         let unshot_norm = |u: &[Rgb]| -> f64 {
             u.iter()
@@ -214,7 +215,7 @@ impl Solver for Progressive {
                 for (&k, &f) in row.senders.iter().zip(row.factors) {
                     let k = k as usize;
                     let rho = system.reflectivity[k];
-                    let fkj = aj * f as f64 / system.area[k];
+                    let fkj = aj * f as f64 * inv_area[k];
                     let mut changed = false;
                     for c in 0..3 {
                         if rho[c] > 0.0 && prep.active[c] {
