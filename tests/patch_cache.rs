@@ -29,7 +29,13 @@ fn system_and_matrix(n: usize, seed: u64) -> (RadiositySystem, CompactCsr) {
         .map(|_| Rgb([0, 1, 2].map(|_| rng.uniform(0.3, 0.9))))
         .collect();
     let emission = (0..n)
-        .map(|i| if i % 11 == 0 { Rgb::new(5.0, 3.0, 1.0) } else { Rgb::BLACK })
+        .map(|i| {
+            if i % 11 == 0 {
+                Rgb::new(5.0, 3.0, 1.0)
+            } else {
+                Rgb::BLACK
+            }
+        })
         .collect();
     (RadiositySystem::new(areas, emission, reflectivity), f)
 }
@@ -127,7 +133,9 @@ fn matrix_with_row_sizes(sizes: &[usize]) -> CompactCsr {
         .enumerate()
         .map(|(i, &k)| FormFactorRow {
             senders: (0..k.min(n) as u32).collect(),
-            factors: (0..k.min(n)).map(|j| 0.5 / (k as f32) + (i + j) as f32 * 1e-6).collect(),
+            factors: (0..k.min(n))
+                .map(|j| 0.5 / (k as f32) + (i + j) as f32 * 1e-6)
+                .collect(),
         })
         .collect();
     CompactCsr::from_rows(&rows).unwrap()
@@ -191,7 +199,11 @@ fn everything_fits_assembles_once_and_never_calls_the_engine_again() {
     assert_eq!(csr, f);
     assert_eq!(stats.misses, 200);
     assert_eq!(stats.recomputed_rows, 0);
-    assert!(stats.engine_calls < 200, "misses were batched: {}", stats.engine_calls);
+    assert!(
+        stats.engine_calls < 200,
+        "misses were batched: {}",
+        stats.engine_calls
+    );
     let rows_before = counters.rows();
     let calls_before = counters.calls();
     let sol = GaussSeidel
@@ -309,7 +321,14 @@ fn matrix_market_round_trip_and_patch_count_check() {
     let back = load_matrix_market(&path, 120).unwrap();
     assert_eq!(back, f, "f32 factors survive the text round trip exactly");
     let err = load_matrix_market(&path, 121).unwrap_err();
-    assert!(matches!(err, MatrixError::PatchCountMismatch { expected: 121, rows: 120, .. }));
+    assert!(matches!(
+        err,
+        MatrixError::PatchCountMismatch {
+            expected: 121,
+            rows: 120,
+            ..
+        }
+    ));
     let msg = err.to_string();
     assert!(msg.contains("ff.mtx") && msg.contains("121"), "{msg}");
     let missing = dir.path().join("missing.mtx");
@@ -323,7 +342,12 @@ fn matrix_market_round_trip_and_patch_count_check() {
 #[test]
 fn compact_csr_checks_its_invariants() {
     let bad = [
-        (vec![0, 2, 3], vec![1u32, 0, 1], vec![0.1f32, 0.2, 0.3], "strictly increasing"),
+        (
+            vec![0, 2, 3],
+            vec![1u32, 0, 1],
+            vec![0.1f32, 0.2, 0.3],
+            "strictly increasing",
+        ),
         (vec![0, 1, 2], vec![0, 2], vec![0.1, 0.2], "outside"),
         (vec![0, 1, 2], vec![0, 1], vec![0.1, -0.2], ">= 0"),
         (vec![0, 1, 2], vec![0, 1], vec![0.1, f32::NAN], "finite"),
@@ -332,7 +356,10 @@ fn compact_csr_checks_its_invariants() {
     ];
     for (offsets, cols, vals, what) in bad {
         let err = CompactCsr::try_from_parts(2, offsets, cols, vals).unwrap_err();
-        assert!(err.to_string().contains(what), "{err} should mention {what}");
+        assert!(
+            err.to_string().contains(what),
+            "{err} should mention {what}"
+        );
     }
 }
 

@@ -76,7 +76,10 @@ fn f32_rows_keep_exact_sums_once_closed() {
     let raw = f.row_sums();
     let worst_raw = raw.iter().map(|s| (s - 1.0).abs()).fold(0.0, f64::max);
     // f32 factors summed in f64 miss 1 by the rounding of the factors...
-    assert!(worst_raw > 0.0 && worst_raw < 1e-6, "raw row-sum error {worst_raw}");
+    assert!(
+        worst_raw > 0.0 && worst_raw < 1e-6,
+        "raw row-sum error {worst_raw}"
+    );
     f.close_rows(1e-5);
     let worst = f
         .row_sums()
@@ -181,7 +184,13 @@ fn stress_closed_room_with_few_emitters_at_rho_0999() {
     let (areas, f) = closed_room(400, 40, 8);
     let n = areas.len();
     let emission: Vec<Rgb> = (0..n)
-        .map(|i| if i % 20 == 0 { Rgb::new(1.0, 0.5, 0.25) } else { Rgb::BLACK })
+        .map(|i| {
+            if i % 20 == 0 {
+                Rgb::new(1.0, 0.5, 0.25)
+            } else {
+                Rgb::BLACK
+            }
+        })
         .collect();
     let system = RadiositySystem::new(areas, emission, vec![Rgb::splat(0.999); n]);
     let reference = Direct::default()
@@ -363,9 +372,17 @@ fn solution_scales_with_emission_without_overflow() {
             let sol = solver
                 .solve_silent(&scaled, &mut m, &params(1e-8, 10_000))
                 .unwrap();
-            assert_eq!(sol.info.iterations, base.info.iterations, "{}", solver.name());
+            assert_eq!(
+                sol.info.iterations,
+                base.info.iterations,
+                "{}",
+                solver.name()
+            );
             let back: Vec<Rgb> = sol.radiosity.iter().map(|b| *b * (1.0 / scale)).collect();
-            assert!(sol.radiosity.iter().all(|b| b.0.iter().all(|v| v.is_finite())));
+            assert!(sol
+                .radiosity
+                .iter()
+                .all(|b| b.0.iter().all(|v| v.is_finite())));
             let d = max_rel_diff(&back, &base.radiosity);
             assert!(d < 1e-12, "{} at scale {scale:e}: {d:e}", solver.name());
         }
@@ -373,7 +390,10 @@ fn solution_scales_with_emission_without_overflow() {
 }
 
 /// A cache over a stored matrix, to see whether a solver touched the engine.
-fn counted_cache(areas: &[f64], f: &CompactCsr) -> (PatchCache, rrv::matrix::synthetic::EngineCounters) {
+fn counted_cache(
+    areas: &[f64],
+    f: &CompactCsr,
+) -> (PatchCache, rrv::matrix::synthetic::EngineCounters) {
     let engine = MatrixEngine::new(areas, Arc::new(f.clone())).unwrap();
     let counters = engine.counters();
     let cache = PatchCache::new(
@@ -388,14 +408,21 @@ fn counted_cache(areas: &[f64], f: &CompactCsr) -> (PatchCache, rrv::matrix::syn
 #[test]
 fn bad_reflectivity_or_nan_is_refused_before_any_work() {
     let (system, f) = random_open_system(50, 21);
-    let cases: Vec<(&str, Box<dyn Fn(&mut RadiositySystem)>)> = vec![
+    type Spoil = Box<dyn Fn(&mut RadiositySystem)>;
+    let cases: Vec<(&str, Spoil)> = vec![
         ("reflectivity", Box::new(|s| s.reflectivity[7][1] = 1.2)),
-        ("reflectivity", Box::new(|s| s.reflectivity[3][0] = f64::NAN)),
+        (
+            "reflectivity",
+            Box::new(|s| s.reflectivity[3][0] = f64::NAN),
+        ),
         ("reflectivity", Box::new(|s| s.reflectivity[3][2] = -0.1)),
         ("emission", Box::new(|s| s.emission[9][2] = f64::NAN)),
         ("emission", Box::new(|s| s.emission[9][0] = f64::INFINITY)),
         ("area", Box::new(|s| s.area[4] = f64::NAN)),
-        ("initial radiosity", Box::new(|s| s.initial[2][1] = f64::NAN)),
+        (
+            "initial radiosity",
+            Box::new(|s| s.initial[2][1] = f64::NAN),
+        ),
     ];
     for (what, spoil) in &cases {
         let mut bad = system.clone();
@@ -412,7 +439,12 @@ fn bad_reflectivity_or_nan_is_refused_before_any_work() {
                 solver.name()
             );
             assert!(msg.contains("patch"), "{msg}");
-            assert_eq!(counters.rows(), 0, "{} did work before refusing", solver.name());
+            assert_eq!(
+                counters.rows(),
+                0,
+                "{} did work before refusing",
+                solver.name()
+            );
         }
     }
 }

@@ -131,7 +131,7 @@ impl PatchCache {
                 needed.len()
             )));
         }
-        if !(config.threshold >= 0.0) || !config.threshold.is_finite() {
+        if !config.threshold.is_finite() || config.threshold < 0.0 {
             return Err(MatrixError::Invalid(format!(
                 "threshold must be a finite value >= 0, got {}",
                 config.threshold
@@ -231,8 +231,7 @@ impl PatchCache {
         }
         for k in 0..row.senders.len() {
             let (s, f) = (row.senders[k], row.factors[k]);
-            if s as usize >= n || (k > 0 && s <= row.senders[k - 1]) || !f.is_finite() || f < 0.0
-            {
+            if s as usize >= n || (k > 0 && s <= row.senders[k - 1]) || !f.is_finite() || f < 0.0 {
                 return Err(MatrixError::Invalid(format!(
                     "engine row {i}: entry {k} (sender {s}, factor {f}) breaks the row invariants"
                 )));
@@ -368,8 +367,8 @@ impl PatchCache {
             }
             offsets.push(columns.len());
         }
-        let mut csr =
-            CompactCsr::try_from_parts(n, offsets, columns, values).map_err(IntoCsrError::Matrix)?;
+        let mut csr = CompactCsr::try_from_parts(n, offsets, columns, values)
+            .map_err(IntoCsrError::Matrix)?;
         let mut scales = std::mem::take(&mut self.scales);
         for (s, &needed) in scales.iter_mut().zip(&self.needed) {
             if !needed {
@@ -449,8 +448,7 @@ impl RowSource for PatchCache {
                 if i >= n {
                     return Err(MatrixError::RowOutOfRange { row: i, patches: n });
                 }
-                if self.rows[i].is_none() && !self.batch.contains(&PatchId(i as u32))
-                {
+                if self.rows[i].is_none() && !self.batch.contains(&PatchId(i as u32)) {
                     self.batch.push(PatchId(i as u32));
                 }
             }

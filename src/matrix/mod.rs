@@ -17,6 +17,9 @@
 //! nalgebra-sparse on construction and converts to and from it for Matrix
 //! Market I/O ([`market`]).
 
+// Row loops read offsets, columns and values by the same index.
+#![allow(clippy::needless_range_loop)]
+
 pub mod cache;
 pub mod csr;
 pub mod market;
@@ -56,7 +59,11 @@ impl RowView<'_> {
             acc[1] += f * xj[1];
             acc[2] += f * xj[2];
         }
-        Rgb([acc[0] * self.scale, acc[1] * self.scale, acc[2] * self.scale])
+        Rgb([
+            acc[0] * self.scale,
+            acc[1] * self.scale,
+            acc[2] * self.scale,
+        ])
     }
 
     /// [`RowView::gather`] and the effective row sum together, in one pass.

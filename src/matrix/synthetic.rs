@@ -202,7 +202,7 @@ pub fn mesh_with_areas(areas: &[f64]) -> Mesh {
         .collect();
     Mesh {
         entity_names: vec!["synthetic".into()],
-        entity_patch_ranges: vec![0..areas.len() as u32],
+        entity_patch_ranges: std::iter::once(0..areas.len() as u32).collect(),
         patch_of_local: (0..areas.len() as u32).map(PatchId).collect(),
         patches,
         sources: Vec::new(),

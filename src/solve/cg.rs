@@ -20,7 +20,7 @@
 //! Memory: W is assembled once from the rows (u32 columns, f64 values, both
 //! triangles), about 1.5 to 2 times the f32 matrix.
 
-use super::{Observer, Prefetcher, Prepared, Recorder, SolveError, SolveParams, Solution, Solver};
+use super::{Observer, Prefetcher, Prepared, Recorder, Solution, SolveError, SolveParams, Solver};
 use crate::matrix::RowSource;
 use crate::scene::Rgb;
 use rayon::prelude::*;
@@ -193,7 +193,7 @@ impl Solver for ConjugateGradient {
                     let rho = system.reflectivity[i][c];
                     a_over_rho[i][c] = system.area[i] / rho;
                     let d = a_over_rho[i][c] - wii;
-                    if !(d > 0.0) {
+                    if d.is_nan() || d <= 0.0 {
                         return Err(SolveError::Breakdown {
                             method: "cg",
                             reason: format!(
@@ -279,7 +279,7 @@ impl Solver for ConjugateGradient {
             let mut alpha = [0.0; 3];
             for c in 0..3 {
                 if live[c] {
-                    if !(pq[c] > 0.0) || !rz[c].is_finite() {
+                    if pq[c].is_nan() || pq[c] <= 0.0 || !rz[c].is_finite() {
                         return Err(SolveError::Breakdown {
                             method: "cg",
                             reason: format!(
@@ -330,7 +330,11 @@ impl Solver for ConjugateGradient {
                 rz = rz_new;
                 p.par_iter_mut().zip(&z).for_each(|(pi, zi)| {
                     for c in 0..3 {
-                        pi[c] = if live[c] { zi[c] + beta[c] * pi[c] } else { 0.0 };
+                        pi[c] = if live[c] {
+                            zi[c] + beta[c] * pi[c]
+                        } else {
+                            0.0
+                        };
                     }
                 });
             }

@@ -6,7 +6,7 @@
 //! and it reports a singular system (reflectivity 1 in a closed scene)
 //! instead of returning a meaningless solution.
 
-use super::{Observer, Prepared, Recorder, SolveError, SolveParams, Solution, Solver};
+use super::{Observer, Prepared, Recorder, Solution, SolveError, SolveParams, Solver};
 use crate::matrix::RowSource;
 use nalgebra::{DMatrix, DVector};
 
@@ -68,12 +68,7 @@ impl Solver for Direct {
             }
             let same: Vec<usize> = (c..3)
                 .filter(|&d| {
-                    prep.active[d]
-                        && !done[d]
-                        && system
-                            .reflectivity
-                            .iter()
-                            .all(|r| r[d] == r[c])
+                    prep.active[d] && !done[d] && system.reflectivity.iter().all(|r| r[d] == r[c])
                 })
                 .collect();
             let mut m = DMatrix::<f64>::identity(n, n);
@@ -90,7 +85,7 @@ impl Solver for Direct {
             let diag = u.diagonal();
             let max_pivot = diag.iter().fold(0.0f64, |a, &v| a.max(v.abs()));
             let min_pivot = diag.iter().fold(f64::INFINITY, |a, &v| a.min(v.abs()));
-            if !(min_pivot > 1e-13 * max_pivot) {
+            if min_pivot.is_nan() || min_pivot <= 1e-13 * max_pivot {
                 return Err(SolveError::Singular {
                     channel: c,
                     reason: format!(
@@ -130,9 +125,6 @@ impl Solver for Direct {
         rec.record(1, final_residual, &b, None);
         let converged = final_residual <= params.tolerance;
         let info = rec.finish("direct", &prep, system, converged, final_residual, None);
-        Ok(Solution {
-            radiosity: b,
-            info,
-        })
+        Ok(Solution { radiosity: b, info })
     }
 }

@@ -10,7 +10,7 @@
 //! |1 - omega| max|d| + max(rho_i sum_j F_ij) max|dB| bounds it. The history
 //! records this rigorous bound.
 
-use super::{Observer, Prefetcher, Prepared, Recorder, SolveError, SolveParams, Solution, Solver};
+use super::{Observer, Prefetcher, Prepared, Recorder, Solution, SolveError, SolveParams, Solver};
 use crate::matrix::RowSource;
 
 /// The default relaxation factor of [`Sor`], measured on the furnace and
@@ -141,8 +141,5 @@ fn relaxed_sweeps(
         final_residual,
         None,
     );
-    Ok(Solution {
-        radiosity: b,
-        info,
-    })
+    Ok(Solution { radiosity: b, info })
 }

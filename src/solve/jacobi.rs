@@ -10,7 +10,7 @@
 //! done from the starting vector (from B^(0) = E that is
 //! sum_{k=0..S} (rho F)^k E), tolerance or not, as the 2007 program did.
 
-use super::{Observer, Prefetcher, Prepared, Recorder, SolveError, SolveParams, Solution, Solver};
+use super::{Observer, Prefetcher, Prepared, Recorder, Solution, SolveError, SolveParams, Solver};
 use crate::matrix::RowSource;
 use crate::scene::Rgb;
 use rayon::prelude::*;
@@ -176,9 +176,6 @@ impl Solver for Jacobi {
             final_residual,
             None,
         );
-        Ok(Solution {
-            radiosity: b,
-            info,
-        })
+        Ok(Solution { radiosity: b, info })
     }
 }

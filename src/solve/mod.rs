@@ -20,6 +20,10 @@
 //! [`ConjugateGradient`] on the area-symmetrized system, [`Progressive`]
 //! Southwell shooting, and the dense [`Direct`] LU reference.
 
+// Per-patch, per-channel index loops read several parallel arrays at once;
+// iterator chains over them would hide the arithmetic.
+#![allow(clippy::needless_range_loop)]
+
 pub mod cg;
 pub mod direct;
 pub mod gauss_seidel;
@@ -332,7 +336,10 @@ pub enum SolveError {
 
 fn channel_name(c: Option<usize>) -> String {
     match c {
-        Some(c) => format!(" ({} channel)", ["red", "green", "blue"].get(c).unwrap_or(&"?")),
+        Some(c) => format!(
+            " ({} channel)",
+            ["red", "green", "blue"].get(c).unwrap_or(&"?")
+        ),
         None => String::new(),
     }
 }
@@ -389,7 +396,14 @@ pub fn solver_by_name(name: &str) -> Result<Box<dyn Solver>, SolveError> {
 }
 
 /// Every solver name [`solver_by_name`] accepts.
-pub const SOLVER_NAMES: [&str; 6] = ["jacobi", "gauss-seidel", "sor", "cg", "progressive", "direct"];
+pub const SOLVER_NAMES: [&str; 6] = [
+    "jacobi",
+    "gauss-seidel",
+    "sor",
+    "cg",
+    "progressive",
+    "direct",
+];
 
 /// What every method derives from the system before iterating.
 pub(crate) struct Prepared {
@@ -418,7 +432,7 @@ impl Prepared {
                 got: rows.patch_count(),
             });
         }
-        if !(params.tolerance > 0.0) || !params.tolerance.is_finite() {
+        if !params.tolerance.is_finite() || params.tolerance <= 0.0 {
             return Err(SolveError::InvalidParameter(format!(
                 "tolerance must be finite and > 0, got {}",
                 params.tolerance
