@@ -1,8 +1,9 @@
 //! The dense direct solve, the reference the iterative methods are checked
 //! against: (I - diag(rho) F) B = E by LU with partial pivoting (nalgebra),
 //! in f64. One factorization serves every channel whose reflectivities are
-//! the same. It needs n^2 doubles, so it refuses systems above
-//! [`DEFAULT_MAX_PATCHES`] patches (4000: 128 MB) unless told otherwise,
+//! the same. It holds two n x n f64 matrices (F and the system), so it
+//! refuses systems above [`DEFAULT_MAX_PATCHES`] patches (4000: 256 MB)
+//! unless told otherwise,
 //! and it reports a singular system (reflectivity 1 in a closed scene)
 //! instead of returning a meaningless solution.
 

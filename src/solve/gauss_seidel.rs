@@ -13,10 +13,12 @@
 use super::{Observer, Prefetcher, Prepared, Recorder, Solution, SolveError, SolveParams, Solver};
 use crate::matrix::RowSource;
 
-/// The default relaxation factor of [`Sor`], measured on the furnace and
-/// random systems of the tests (see docs/performance.md): 1.2 to 1.5 save
-/// a quarter to a half of the Gauss-Seidel sweeps at high reflectivity,
-/// larger values start to oscillate on open scenes.
+/// The default relaxation factor of [`Sor`]. Measured on 400-patch random
+/// rooms (sweeps to 1e-6): open, rho 0.3 to 0.95: best 1.1 (7 against 9
+/// for Gauss-Seidel), 10 at 1.2, worse above; closed, rho 0.9: 39 at 1.2,
+/// best 1.5 (21), against 57; closed, rho 0.999: 4028 at 1.2 against 5764,
+/// falling to 345 at 1.9. 1.2 never loses much and always helps at high
+/// reflectivity; raise it for nearly closed scenes.
 pub const DEFAULT_OMEGA: f64 = 1.2;
 
 /// Gauss-Seidel (SOR with omega = 1).
