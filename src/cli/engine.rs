@@ -58,13 +58,18 @@ pub fn make_engine(
     let context = match GpuContext::new() {
         Ok(context) => Arc::new(context),
         Err(e) if args.engine == EngineChoice::Auto => {
-            say(format!("no GPU adapter ({e}); using the CPU reference engine"));
+            say(format!(
+                "no GPU adapter ({e}); using the CPU reference engine"
+            ));
             return Ok(Box::new(cpu_engine(mesh)?));
         }
         Err(e) => return Err(failure(anyhow::Error::new(e).context("--engine gpu"))),
     };
     let summary = context.adapter_summary();
-    let mut params = HemicubeParams { normalize: !args.no_normalize, ..HemicubeParams::default() };
+    let mut params = HemicubeParams {
+        normalize: !args.no_normalize,
+        ..HemicubeParams::default()
+    };
     if let Some(r) = args.resolution {
         params.resolution = r;
     }
@@ -73,7 +78,11 @@ pub fn make_engine(
         params.resolution,
         summary.name,
         summary.backend,
-        if summary.is_software { ", software adapter" } else { "" }
+        if summary.is_software {
+            ", software adapter"
+        } else {
+            ""
+        }
     ));
     let engine = GpuHemicubeEngine::new(context, mesh, params).map_err(bad_input)?;
     Ok(Box::new(engine))

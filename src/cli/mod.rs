@@ -3,13 +3,15 @@
 //! here; each command module loads, calls the library, and reports.
 
 mod divide;
+mod engine;
 mod export;
+mod form_factors;
 mod info;
 mod progress;
+mod rows;
 
 use clap::{Parser, Subcommand};
 use std::fmt;
-use std::path::PathBuf;
 
 /// rrv: a diffuse radiosity renderer for RRV XML scenes.
 #[derive(Debug, Parser)]
@@ -27,6 +29,9 @@ enum Command {
     /// Cut a scene into patches and write them in the computed format, in
     /// the order every later command numbers them.
     Divide(divide::DivideArgs),
+    /// Compute the form-factor matrix, report its quality and cost, and
+    /// optionally write it in Matrix Market format.
+    FormFactors(form_factors::FormFactorArgs),
     /// Export a scene or computed file to PLY, OBJ or glTF with radiosity as
     /// vertex colours.
     Export(export::ExportArgs),
@@ -133,6 +138,7 @@ pub fn run() -> i32 {
         Command::Info(args) => info::run(&args),
         Command::Divide(args) => divide::run(&args),
         Command::Export(args) => export::run(&args),
+        Command::FormFactors(args) => form_factors::run(&args),
     };
     match result {
         Ok(()) => 0,

@@ -37,8 +37,10 @@ pub fn compute_rows(
     quiet: bool,
 ) -> Result<ComputedRows, Failure> {
     let start = Instant::now();
-    let receivers: Vec<PatchId> =
-        (0..needed.len()).filter(|&i| needed[i]).map(|i| PatchId(i as u32)).collect();
+    let receivers: Vec<PatchId> = (0..needed.len())
+        .filter(|&i| needed[i])
+        .map(|i| PatchId(i as u32))
+        .collect();
     let mut rows = vec![FormFactorRow::default(); needed.len()];
     let mut progress = Progress::new(
         "form factors",
@@ -113,9 +115,19 @@ pub struct RowSumStats {
 
 /// Row sums over the rows marked in `needed`.
 pub fn row_sum_stats(rows: &[FormFactorRow], needed: &[bool]) -> RowSumStats {
-    let sums: Vec<f64> = rows.iter().zip(needed).filter(|(_, &n)| n).map(|(r, _)| r.sum()).collect();
+    let sums: Vec<f64> = rows
+        .iter()
+        .zip(needed)
+        .filter(|(_, &n)| n)
+        .map(|(r, _)| r.sum())
+        .collect();
     if sums.is_empty() {
-        return RowSumStats { min: 0.0, mean: 0.0, max: 0.0, off_by_more_than_1e3: 0 };
+        return RowSumStats {
+            min: 0.0,
+            mean: 0.0,
+            max: 0.0,
+            off_by_more_than_1e3: 0,
+        };
     }
     RowSumStats {
         min: sums.iter().cloned().fold(f64::INFINITY, f64::min),
@@ -141,7 +153,11 @@ pub fn reciprocity_error(rows: &[FormFactorRow], areas: &[f64], needed: &[bool])
                 continue;
             }
             let back = &rows[j];
-            let fji = back.senders.binary_search(&(i as u32)).map(|k| back.factors[k]).unwrap_or(0.0);
+            let fji = back
+                .senders
+                .binary_search(&(i as u32))
+                .map(|k| back.factors[k])
+                .unwrap_or(0.0);
             let a = areas[i] * f as f64;
             let b = areas[j] * fji as f64;
             diff += (a - b).abs();
@@ -159,5 +175,9 @@ pub fn reciprocity_error(rows: &[FormFactorRow], areas: &[f64], needed: &[bool])
             }
         }
     }
-    if total > 0.0 { diff / total } else { 0.0 }
+    if total > 0.0 {
+        diff / total
+    } else {
+        0.0
+    }
 }
