@@ -2,6 +2,7 @@
 //! the glue from validated arguments to the library. No algorithm lives
 //! here; each command module loads, calls the library, and reports.
 
+mod compute;
 mod divide;
 mod engine;
 mod export;
@@ -26,6 +27,9 @@ enum Command {
     /// Describe a scene: entities, triangles, patches, area, emitters,
     /// bounding box, closure, and the memory its form-factor matrix needs.
     Info(info::InfoArgs),
+    /// Compute the lit scene: form factors, the radiosity solve to a
+    /// tolerance, and the computed file (the main job).
+    Compute(compute::ComputeArgs),
     /// Cut a scene into patches and write them in the computed format, in
     /// the order every later command numbers them.
     Divide(divide::DivideArgs),
@@ -136,6 +140,7 @@ pub fn run() -> i32 {
     };
     let result = match cli.command {
         Command::Info(args) => info::run(&args),
+        Command::Compute(args) => compute::run(&args),
         Command::Divide(args) => divide::run(&args),
         Command::Export(args) => export::run(&args),
         Command::FormFactors(args) => form_factors::run(&args),

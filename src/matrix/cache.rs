@@ -323,7 +323,20 @@ impl PatchCache {
     /// succeeds without calling the engine). Stops at the first row that
     /// does not fit.
     pub fn fill(&mut self) -> Result<bool, MatrixError> {
+        self.fill_with_progress(&mut |_, _| {})
+    }
+
+    /// [`PatchCache::fill`], calling `progress(rows done, rows needed)`
+    /// after every engine batch (for progress bars).
+    pub fn fill_with_progress(
+        &mut self,
+        progress: &mut dyn FnMut(usize, usize),
+    ) -> Result<bool, MatrixError> {
         let n = self.n();
+        let total = self.needed.iter().filter(|&&x| x).count();
+        let mut done = (0..n)
+            .filter(|&k| self.needed[k] && self.rows[k].is_some())
+            .count();
         let mut i = 0;
         while i < n {
             self.batch.clear();
@@ -333,9 +346,12 @@ impl PatchCache {
                 }
                 i += 1;
             }
+            let batch_len = self.batch.len();
             if !self.compute_batch()? {
                 return Ok(false);
             }
+            done += batch_len;
+            progress(done, total);
         }
         Ok(true)
     }
