@@ -9,7 +9,7 @@ use super::engine::{make_engine, EngineArgs};
 use super::form_factors::parse_threshold;
 use super::info::human_bytes;
 use super::progress::Progress;
-use super::{bad_input, failure, load, parse_divide, print_stdout, Failure};
+use super::{bad_input, check_output_path, failure, load, parse_divide, print_stdout, Failure};
 use anyhow::anyhow;
 use clap::{Args, ValueEnum};
 use rrv::matrix::{
@@ -60,7 +60,7 @@ pub struct ComputeArgs {
     #[arg(long, value_enum, default_value_t = SolverChoice::GaussSeidel)]
     solver: SolverChoice,
     /// Stop when max_i |E_i + rho_i sum_j F_ij B_j - B_i| / max_i |E_i| is at most this.
-    #[arg(long, default_value_t = 1e-6, value_parser = parse_tolerance)]
+    #[arg(long, default_value_t = 1e-6, value_parser = parse_tolerance, allow_negative_numbers = true)]
     tolerance: f64,
     /// Give up after this many iterations (exit status 1: not converged).
     #[arg(long, default_value_t = 10_000)]
@@ -69,7 +69,7 @@ pub struct ComputeArgs {
     #[arg(long)]
     steps: Option<usize>,
     /// SOR relaxation factor, in (0, 2).
-    #[arg(long, default_value_t = 1.2)]
+    #[arg(long, default_value_t = 1.2, allow_negative_numbers = true)]
     omega: f64,
     /// Progressive only: overshooting factor (1 = none).
     #[arg(long, default_value_t = 1.0)]
@@ -204,6 +204,10 @@ enum MatrixOrigin {
 pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
     let start = Instant::now();
     let solver = args.solver()?;
+    check_output_path(&args.output)?;
+    if let Some(path) = &args.save_matrix {
+        check_output_path(path)?;
+    }
     let scene = load(&args.scene)?;
     let closed = enclosure_report(&scene).is_closed();
     let mesh = Arc::new(divide(&scene, args.divide.unwrap_or(f64::INFINITY)).map_err(bad_input)?);

@@ -20,6 +20,7 @@ pub struct DivideArgs {
 
 /// Runs `rrv divide`.
 pub fn run(args: &DivideArgs) -> Result<(), Failure> {
+    super::check_output_path(&args.output)?;
     let scene = load(&args.scene)?;
     let mesh = rrv::mesh::divide(&scene, args.divide).map_err(bad_input)?;
     let patches = mesh.to_scene(None);

@@ -49,6 +49,9 @@ pub fn parse_threshold(s: &str) -> Result<f32, String> {
 
 /// Runs `rrv form-factors`.
 pub fn run(args: &FormFactorArgs) -> Result<(), Failure> {
+    if let Some(path) = &args.output {
+        super::check_output_path(path)?;
+    }
     let scene = load(&args.scene)?;
     let closed = enclosure_report(&scene).is_closed();
     let mesh = Arc::new(divide(&scene, args.divide.unwrap_or(f64::INFINITY)).map_err(bad_input)?);

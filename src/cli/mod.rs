@@ -111,6 +111,29 @@ pub fn load(path: &std::path::Path) -> Result<rrv::scene::Scene, Failure> {
     Ok(scene)
 }
 
+/// Refuses an output path that cannot be written before any work is done:
+/// its folder must exist and it must not name a folder itself.
+pub fn check_output_path(path: &std::path::Path) -> Result<(), Failure> {
+    if path.is_dir() {
+        return Err(bad_input(anyhow::anyhow!(
+            "{}: is a folder, not a file",
+            path.display()
+        )));
+    }
+    let parent = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => std::path::Path::new("."),
+    };
+    if !parent.is_dir() {
+        return Err(bad_input(anyhow::anyhow!(
+            "{}: the folder {} does not exist",
+            path.display(),
+            parent.display()
+        )));
+    }
+    Ok(())
+}
+
 /// Writes a command's report to stdout. A closed pipe (`rrv info | head`)
 /// is not an error; any other write failure is.
 pub fn print_stdout(text: &str) -> Result<(), Failure> {
