@@ -120,13 +120,7 @@ fn a_run_killed_mid_solve_resumes_to_the_same_result() {
     let scene = bright_sphere(dir.path());
     let matrix = dir.path().join("sphere.mtx");
     let reference = dir.path().join("reference.xml");
-    let common = [
-        "--solver",
-        "jacobi",
-        "--tolerance",
-        "1e-10",
-        "--quiet",
-    ];
+    let common = ["--solver", "jacobi", "--tolerance", "1e-10", "--quiet"];
 
     // The uninterrupted run, which also saves the form factors.
     let mut args = vec![
