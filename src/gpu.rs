@@ -30,6 +30,9 @@ pub enum GpuError {
     /// Waiting for the device failed (lost device, timeout).
     #[error("waiting for the GPU failed: {0}")]
     Poll(String),
+    /// A window surface could not be created or configured.
+    #[error("could not use the window surface: {0}")]
+    Surface(String),
     /// A validation or out-of-memory error reported by wgpu.
     #[error("GPU reported an error: {0}")]
     Device(String),
@@ -116,6 +119,43 @@ impl GpuContext {
                 .await
                 .map_err(|e| GpuError::NoAdapter(e.to_string()))?,
         };
+        Self::open(adapter).await
+    }
+
+    /// Opens a device on an adapter that can present to a window, and
+    /// creates that window's surface from the same instance: the viewer's
+    /// way in. `target` is usually an `Arc` of the window, so the surface
+    /// may outlive the borrow. The adapter is chosen as by [`GpuContext::new`]
+    /// (environment first), with the surface as a constraint.
+    pub fn with_surface(
+        target: impl Into<wgpu::SurfaceTarget<'static>>,
+    ) -> Result<(GpuContext, wgpu::Surface<'static>), GpuError> {
+        pollster::block_on(async {
+            let mut descriptor = wgpu::InstanceDescriptor::new_without_display_handle();
+            descriptor.backends = wgpu::Backends::PRIMARY;
+            let instance = wgpu::Instance::new(descriptor.with_env());
+            let surface = instance
+                .create_surface(target)
+                .map_err(|e| GpuError::Surface(e.to_string()))?;
+            let adapter =
+                match wgpu::util::initialize_adapter_from_env(&instance, Some(&surface)).await {
+                    Ok(adapter) => adapter,
+                    Err(_) => instance
+                        .request_adapter(&wgpu::RequestAdapterOptions {
+                            power_preference: wgpu::PowerPreference::HighPerformance,
+                            force_fallback_adapter: false,
+                            compatible_surface: Some(&surface),
+                            ..Default::default()
+                        })
+                        .await
+                        .map_err(|e| GpuError::NoAdapter(e.to_string()))?,
+                };
+            let context = Self::open(adapter).await?;
+            Ok((context, surface))
+        })
+    }
+
+    async fn open(adapter: wgpu::Adapter) -> Result<GpuContext, GpuError> {
         let info = adapter.get_info();
         // Take what the adapter offers: large atlas textures and storage
         // buffers make larger batches possible.

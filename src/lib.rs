@@ -13,5 +13,6 @@ pub mod formfactor;
 pub mod gpu;
 pub mod matrix;
 pub mod mesh;
+pub mod render;
 pub mod scene;
 pub mod solve;

@@ -8,7 +8,9 @@ mod export;
 mod form_factors;
 mod info;
 mod progress;
+mod render;
 mod rows;
+mod view;
 
 use clap::{Parser, Subcommand};
 use std::fmt;
@@ -35,6 +37,10 @@ enum Command {
     /// Export a scene or computed file to PLY, OBJ or glTF with radiosity as
     /// vertex colours.
     Export(export::ExportArgs),
+    /// Draw a scene or computed file offscreen to a PNG.
+    Render(render::RenderArgs),
+    /// Look at a scene or computed file in a window (keys: see --help).
+    View(view::ViewArgs),
 }
 
 /// How a command failed: bad input (exit 2) or anything else (exit 1).
@@ -139,6 +145,8 @@ pub fn run() -> i32 {
         Command::Divide(args) => divide::run(&args),
         Command::Export(args) => export::run(&args),
         Command::FormFactors(args) => form_factors::run(&args),
+        Command::Render(args) => render::run(&args),
+        Command::View(args) => view::run(&args),
     };
     match result {
         Ok(()) => 0,

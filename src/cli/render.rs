@@ -1,0 +1,274 @@
+//! `rrv render`: draw a scene or a computed file offscreen and write a PNG.
+//! The camera, drawing mode, colours and tone mapping options are shared
+//! with `rrv view` ([`PictureArgs`]).
+
+use super::{bad_input, failure, load, parse_divide, Failure};
+use clap::{Args, ValueEnum};
+use glam::DVec3;
+use rrv::gpu::GpuContext;
+use rrv::mesh::vertex_colors::{ToneScale, DEFAULT_CREASE_ANGLE_DEGREES};
+use rrv::mesh::Mesh;
+use rrv::render::{ColorSource, DrawMode, RenderError, RenderOptions, Renderer};
+use rrv::scene::{Camera, Rgb, Scene};
+use std::path::{Path, PathBuf};
+
+/// How patches are drawn.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum ModeArg {
+    /// A square at every patch corner.
+    Points,
+    /// The edges of every patch.
+    Edges,
+    /// Filled triangles.
+    Filled,
+}
+
+/// What the colours show.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum ColorArg {
+    /// Material reflectivity.
+    Reflectivity,
+    /// Emission (tone mapped).
+    Emission,
+    /// Reflectivity plus tone-mapped emission.
+    Both,
+    /// Radiosity, one colour per patch.
+    Flat,
+    /// Radiosity interpolated at the vertices.
+    Interpolated,
+    /// Interpolated radiosity with patch outlines in their own colour.
+    InterpolatedPatches,
+    /// Patch radiosity at the centre, interpolated values at the corners.
+    TwoLevel,
+}
+
+/// How radiosity is brought into [0, 1].
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum ToneArg {
+    /// Multiply by the exposure, clamp.
+    Clamp,
+    /// Scale the brightest patch to the exposure, clamp.
+    Brightest,
+}
+
+/// The options `rrv render` and `rrv view` share: input, camera, drawing.
+#[derive(Debug, Args)]
+pub struct PictureArgs {
+    /// The scene or computed file (RRV XML; a computed file carries the
+    /// radiosity, a plain scene shows its lights' emission).
+    pub scene: PathBuf,
+    /// Cut triangles larger than this area first (a computed file is
+    /// already cut: one patch per triangle).
+    #[arg(long, value_parser = parse_divide)]
+    pub divide: Option<f64>,
+    /// Eye position "x,y,z" (default: the scene's camera, else framed from
+    /// the bounding box).
+    #[arg(long, value_parser = parse_point, allow_hyphen_values = true)]
+    pub eye: Option<DVec3>,
+    /// Point looked at, "x,y,z".
+    #[arg(long, value_parser = parse_point, allow_hyphen_values = true)]
+    pub target: Option<DVec3>,
+    /// Up direction, "x,y,z".
+    #[arg(long, value_parser = parse_point, allow_hyphen_values = true)]
+    pub up: Option<DVec3>,
+    /// Vertical field of view in degrees.
+    #[arg(long, allow_hyphen_values = true)]
+    pub fov: Option<f64>,
+    /// Points, edges or filled triangles.
+    #[arg(long, value_enum, default_value = "filled")]
+    pub mode: ModeArg,
+    /// What the colours show.
+    #[arg(long = "color", value_enum, default_value = "interpolated")]
+    pub color: ColorArg,
+    /// Radiosity and emission are multiplied by this before clamping.
+    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
+    pub exposure: f64,
+    /// Tone mapping: clamp, or scale to the brightest patch first.
+    #[arg(long, value_enum, default_value = "clamp")]
+    pub tone: ToneArg,
+    /// Draw back faces too (they are culled by default).
+    #[arg(long)]
+    pub no_cull: bool,
+    /// Point size in pixels (points mode).
+    #[arg(long, default_value_t = 3.0)]
+    pub point_size: f32,
+    /// Line width in pixels (edges mode and outlines).
+    #[arg(long, default_value_t = 1.0)]
+    pub line_width: f32,
+    /// Patches whose normals differ by more than this many degrees keep
+    /// separate vertex colours.
+    #[arg(long, default_value_t = DEFAULT_CREASE_ANGLE_DEGREES)]
+    pub crease_angle: f64,
+}
+
+/// Arguments of `rrv render`.
+#[derive(Debug, Args)]
+pub struct RenderArgs {
+    #[command(flatten)]
+    pub picture: PictureArgs,
+    /// The PNG to write (written to a temporary file, then renamed).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Picture width in pixels.
+    #[arg(long, default_value_t = 512, value_parser = clap::value_parser!(u32).range(1..=8192))]
+    pub width: u32,
+    /// Picture height in pixels.
+    #[arg(long, default_value_t = 512, value_parser = clap::value_parser!(u32).range(1..=8192))]
+    pub height: u32,
+}
+
+/// Parses "x,y,z" into a point.
+pub fn parse_point(s: &str) -> Result<DVec3, String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    if parts.len() != 3 {
+        return Err(format!("'{s}' is not three numbers x,y,z"));
+    }
+    let mut v = [0.0; 3];
+    for (slot, part) in v.iter_mut().zip(&parts) {
+        *slot = part
+            .parse::<f64>()
+            .ok()
+            .filter(|x| x.is_finite())
+            .ok_or_else(|| format!("'{part}' in '{s}' is not a finite number"))?;
+    }
+    Ok(DVec3::from_array(v))
+}
+
+/// A loaded scene cut into patches, with the radiosity to show.
+pub struct Loaded {
+    /// The scene as read (its camera).
+    pub scene: Scene,
+    /// Its patches.
+    pub mesh: Mesh,
+    /// One value per patch.
+    pub radiosity: Vec<Rgb>,
+}
+
+impl PictureArgs {
+    /// Loads and cuts the scene.
+    pub fn load(&self) -> Result<Loaded, Failure> {
+        let scene = load(&self.scene)?;
+        let mesh =
+            rrv::mesh::divide(&scene, self.divide.unwrap_or(f64::INFINITY)).map_err(bad_input)?;
+        let radiosity = rrv::export::patch_radiosity(&mesh);
+        Ok(Loaded {
+            scene,
+            mesh,
+            radiosity,
+        })
+    }
+
+    /// The drawing options for a `width x height` picture.
+    pub fn options(&self, width: u32, height: u32) -> RenderOptions {
+        RenderOptions {
+            width,
+            height,
+            mode: match self.mode {
+                ModeArg::Points => DrawMode::Points,
+                ModeArg::Edges => DrawMode::Edges,
+                ModeArg::Filled => DrawMode::Filled,
+            },
+            colors: match self.color {
+                ColorArg::Reflectivity => ColorSource::Reflectivity,
+                ColorArg::Emission => ColorSource::Emission,
+                ColorArg::Both => ColorSource::Both,
+                ColorArg::Flat => ColorSource::Flat,
+                ColorArg::Interpolated => ColorSource::Interpolated,
+                ColorArg::InterpolatedPatches => ColorSource::InterpolatedWithPatches,
+                ColorArg::TwoLevel => ColorSource::TwoLevel,
+            },
+            exposure: self.exposure,
+            tone: match self.tone {
+                ToneArg::Clamp => ToneScale::Clamp,
+                ToneArg::Brightest => ToneScale::Brightest,
+            },
+            cull_back_faces: !self.no_cull,
+            point_size: self.point_size,
+            line_width: self.line_width,
+            crease_angle_degrees: self.crease_angle,
+            ..RenderOptions::default()
+        }
+    }
+
+    /// The camera: the scene's (or one framing the bounding box), with
+    /// whatever `--eye`, `--target`, `--up`, `--fov` give replacing its parts.
+    pub fn camera(&self, loaded: &Loaded, width: u32, height: u32) -> Result<Camera, Failure> {
+        let base = match loaded.scene.camera {
+            Some(c) => c,
+            None => rrv::render::choose_camera(None, None, &loaded.mesh, width, height)
+                .map_err(bad_input)?,
+        };
+        let camera = Camera {
+            eye: self.eye.unwrap_or(base.eye),
+            target: self.target.unwrap_or(base.target),
+            up: self.up.unwrap_or(base.up),
+            fov_y_degrees: self.fov.unwrap_or(base.fov_y_degrees),
+        };
+        rrv::render::camera::validate_camera(&camera).map_err(bad_input)?;
+        Ok(camera)
+    }
+}
+
+/// Bad input unless the GPU itself failed.
+pub fn render_failure(e: RenderError) -> Failure {
+    match e {
+        RenderError::Gpu(_) | RenderError::Window(_) => failure(e),
+        other => bad_input(other),
+    }
+}
+
+/// Refuses an output that is not a .png or whose folder does not exist,
+/// before any work.
+pub fn check_png_output(path: &Path) -> Result<(), Failure> {
+    let is_png = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"));
+    if !is_png {
+        return Err(bad_input(anyhow::anyhow!(
+            "output {} must be a .png file",
+            path.display()
+        )));
+    }
+    let folder = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    if !folder.is_dir() {
+        return Err(bad_input(anyhow::anyhow!(
+            "cannot write {}: folder {} does not exist",
+            path.display(),
+            folder.display()
+        )));
+    }
+    if path.is_dir() {
+        return Err(bad_input(anyhow::anyhow!(
+            "cannot write {}: it is a folder",
+            path.display()
+        )));
+    }
+    Ok(())
+}
+
+/// Runs `rrv render`.
+pub fn run(args: &RenderArgs) -> Result<(), Failure> {
+    check_png_output(&args.output)?;
+    let loaded = args.picture.load()?;
+    let camera = args.picture.camera(&loaded, args.width, args.height)?;
+    let options = args.picture.options(args.width, args.height);
+    options.validate().map_err(bad_input)?;
+    let context = GpuContext::new().map_err(failure)?;
+    let renderer = Renderer::new(&context);
+    let picture = renderer
+        .render(&loaded.mesh, &loaded.radiosity, &camera, &options)
+        .map_err(render_failure)?;
+    picture.save_png(&args.output).map_err(render_failure)?;
+    eprintln!(
+        "rrv: wrote {}x{} picture of {} patches to {}",
+        args.width,
+        args.height,
+        loaded.mesh.patch_count(),
+        args.output.display()
+    );
+    Ok(())
+}
