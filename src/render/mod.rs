@@ -257,11 +257,16 @@ impl Picture {
             Some(p) if !p.as_os_str().is_empty() => p,
             _ => Path::new("."),
         };
-        let mut temporary = tempfile::Builder::new()
-            .prefix(".rrv-render-")
-            .suffix(".png")
-            .tempfile_in(folder)
-            .map_err(io)?;
+        let mut builder = tempfile::Builder::new();
+        builder.prefix(".rrv-render-").suffix(".png");
+        // A temporary file is private (0600); the picture gets the
+        // permissions of any new file (0666 less the umask).
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            builder.permissions(std::fs::Permissions::from_mode(0o666));
+        }
+        let mut temporary = builder.tempfile_in(folder).map_err(io)?;
         temporary.write_all(&bytes).map_err(io)?;
         temporary.as_file().sync_all().map_err(io)?;
         temporary.persist(path).map_err(|e| io(e.error))?;
