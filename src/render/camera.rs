@@ -8,6 +8,7 @@
 //! from the world origin keep their precision.
 
 use super::RenderError;
+use crate::mesh::Mesh;
 use crate::scene::Camera;
 use glam::{DMat4, DVec3};
 
@@ -72,6 +73,52 @@ fn fmt_point(p: DVec3) -> String {
 /// and to the right, far enough away that the bounding sphere fits both
 /// fields of view.
 pub fn frame_bounding_box(min: DVec3, max: DVec3, aspect: f64) -> Result<Camera, RenderError> {
+    frame_from(min, max, aspect, FRAMING_DIRECTION)
+}
+
+/// A camera that shows the whole mesh, looking from whichever of eight
+/// directions (front or back, left or right, a little above) shows the
+/// most front-facing and the least back-facing area: an open box is seen
+/// through its open side. Closed rooms and closed objects show as much
+/// from every side and get the front-right view of [`frame_bounding_box`].
+pub fn frame_mesh(mesh: &Mesh, aspect: f64) -> Result<Camera, RenderError> {
+    if mesh.patch_count() == 0 {
+        return Err(RenderError::NothingToDraw);
+    }
+    let (min, max) = mesh.bounding_box();
+    let f = FRAMING_DIRECTION;
+    let candidates = [
+        f,
+        DVec3::new(-f.x, f.y, f.z),
+        DVec3::new(f.x, f.y, -f.z),
+        DVec3::new(-f.x, f.y, -f.z),
+        DVec3::new(f.z, f.y, f.x),
+        DVec3::new(-f.z, f.y, f.x),
+        DVec3::new(f.z, f.y, -f.x),
+        DVec3::new(-f.z, f.y, -f.x),
+    ];
+    // Front-facing minus back-facing area seen from d: (sum of A n) . d.
+    // An open box's open side wins; closed rooms and closed objects sum
+    // to zero and keep the default.
+    let area_normal: DVec3 = mesh.patches.iter().map(|p| p.normal * p.area).sum();
+    let facing = |d: DVec3| area_normal.dot(d.normalize());
+    let margin = 1e-6 * mesh.total_area();
+    let mut best = (candidates[0], facing(candidates[0]));
+    for &d in &candidates[1..] {
+        let score = facing(d);
+        if score > best.1 + margin {
+            best = (d, score);
+        }
+    }
+    frame_from(min, max, aspect, best.0)
+}
+
+fn frame_from(
+    min: DVec3,
+    max: DVec3,
+    aspect: f64,
+    direction: DVec3,
+) -> Result<Camera, RenderError> {
     if !(min.is_finite() && max.is_finite()) || min.cmpgt(max).any() {
         return Err(RenderError::NothingToDraw);
     }
@@ -82,7 +129,7 @@ pub fn frame_bounding_box(min: DVec3, max: DVec3, aspect: f64) -> Result<Camera,
     let half = 0.5 * fov_y.min(fov_x);
     let distance = radius / half.sin() * 1.02;
     Ok(Camera {
-        eye: centre + FRAMING_DIRECTION.normalize() * distance,
+        eye: centre + direction.normalize() * distance,
         target: centre,
         up: DVec3::Y,
         fov_y_degrees: DEFAULT_FOV_Y_DEGREES,
@@ -269,6 +316,32 @@ mod tests {
                 assert!((0.0..=1.0).contains(&ndc.z), "{aspect} {ndc}");
             }
         }
+    }
+
+    #[test]
+    fn framing_looks_into_an_open_box_through_its_open_side() {
+        use crate::scene::{Entity, Material, Scene, Triangle};
+        // Floor (facing +y) and a back wall at z = 1 facing -z: open at -z.
+        let t = |a: [f64; 3], b: [f64; 3], c: [f64; 3]| Triangle {
+            vertices: [a, b, c].map(DVec3::from_array),
+            material: Material::default(),
+        };
+        let scene = Scene {
+            entities: vec![Entity {
+                name: "open box".into(),
+                triangles: vec![
+                    t([0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 1.0]),
+                    t([0.0, 0.0, 0.0], [1.0, 0.0, 1.0], [1.0, 0.0, 0.0]),
+                    t([0.0, 0.0, 1.0], [0.0, 1.0, 1.0], [1.0, 1.0, 1.0]),
+                    t([0.0, 0.0, 1.0], [1.0, 1.0, 1.0], [1.0, 0.0, 1.0]),
+                ],
+            }],
+            ..Scene::default()
+        };
+        let mesh = crate::mesh::divide(&scene, f64::INFINITY).unwrap();
+        assert!(mesh.patches[2].normal.z < -0.99, "the wall faces -z");
+        let c = frame_mesh(&mesh, 1.0).unwrap();
+        assert!(c.eye.z < 0.0 && c.eye.y > 0.5, "{:?}", c.eye);
     }
 
     #[test]

@@ -394,7 +394,7 @@ pub fn frame_params(
 }
 
 /// The camera of a picture: the one given, else the scene's, else one
-/// framing the mesh's bounding box for the picture's aspect.
+/// framing the mesh for the picture's aspect ([`camera::frame_mesh`]).
 pub fn choose_camera(
     given: Option<Camera>,
     scene_camera: Option<Camera>,
@@ -406,9 +406,5 @@ pub fn choose_camera(
         camera::validate_camera(&c)?;
         return Ok(c);
     }
-    if mesh.patch_count() == 0 {
-        return Err(RenderError::NothingToDraw);
-    }
-    let (min, max) = mesh.bounding_box();
-    camera::frame_bounding_box(min, max, width.max(1) as f64 / height.max(1) as f64)
+    camera::frame_mesh(mesh, width.max(1) as f64 / height.max(1) as f64)
 }
