@@ -375,3 +375,19 @@ fn the_2007_computed_output_loads_as_written() {
         ]
     );
 }
+
+#[test]
+fn a_camera_is_written_and_read_back() {
+    let mut scene = awkward_scene();
+    scene.camera = Some(rrv::scene::Camera {
+        eye: DVec3::new(278.0, 273.0, -800.0),
+        target: DVec3::new(278.0, 273.0, 0.1),
+        up: DVec3::Y,
+        fov_y_degrees: 39.3,
+    });
+    let mut text = Vec::new();
+    write_computed_to(&mut text, &scene).unwrap();
+    let back = parse(&String::from_utf8(text).unwrap());
+    assert_eq!(back.camera, scene.camera);
+    assert_same_bits(&scene, &back);
+}

@@ -340,7 +340,9 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
     }
     let info = &solution.info;
     let balance = energy_balance(&system, rows, &solution.radiosity, &needed);
-    write_computed(&args.output, &mesh.to_scene(Some(&solution.radiosity))).map_err(failure)?;
+    let mut lit = mesh.to_scene(Some(&solution.radiosity));
+    lit.camera = scene.camera;
+    write_computed(&args.output, &lit).map_err(bad_input)?;
 
     // The summary.
     let mut out = String::new();

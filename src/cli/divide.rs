@@ -23,7 +23,8 @@ pub fn run(args: &DivideArgs) -> Result<(), Failure> {
     super::check_output_path(&args.output)?;
     let scene = load(&args.scene)?;
     let mesh = rrv::mesh::divide(&scene, args.divide).map_err(bad_input)?;
-    let patches = mesh.to_scene(None);
+    let mut patches = mesh.to_scene(None);
+    patches.camera = scene.camera;
     rrv::scene::write_computed(&args.output, &patches).map_err(failure)?;
     eprintln!(
         "rrv: wrote {} patches of {} entities to {}",

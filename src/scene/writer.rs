@@ -99,6 +99,24 @@ fn escape_attribute(text: &str) -> String {
 /// Writes `scene` in the 2007 computed format to `out`.
 pub fn write_computed_to(out: &mut dyn Write, scene: &Scene) -> io::Result<()> {
     out.write_all(b"<?xml version=\"1.0\" encoding=\"utf-8\"?>\n<scene>\n\t<head>\n")?;
+    if let Some(camera) = &scene.camera {
+        let v = |p: glam::DVec3| {
+            format!(
+                "{},{},{}",
+                format_number(p.x),
+                format_number(p.y),
+                format_number(p.z)
+            )
+        };
+        writeln!(
+            out,
+            "\t\t<camera eye=\"{}\" target=\"{}\" up=\"{}\" fov=\"{}\"/>",
+            v(camera.eye),
+            v(camera.target),
+            v(camera.up),
+            format_number(camera.fov_y_degrees)
+        )?;
+    }
     out.write_all(b"\t\t<objectdef name=\"scene\">\n")?;
     let mut buffer = String::new();
     for entity in &scene.entities {
