@@ -3,11 +3,13 @@
 //! The crate reads scenes in the RRV XML format of the 2007 C++/OpenGL
 //! program (`scene`), cuts their surfaces into patches (`mesh`), computes
 //! form factors with GPU hemicubes or an exact CPU reference (`formfactor`,
-//! `gpu`), keeps the rows in a size-prioritized cache and assembles a sparse
-//! matrix (`matrix`), and solves the radiosity system (`solve`). The module
-//! order is the order of dependence: a module may use the ones above it in
-//! this list, never the ones below (see `docs/ARCHITECTURE.md`).
+//! on the wgpu set-up of `gpu`), keeps the rows in a size-prioritized cache
+//! and assembles a sparse matrix (`matrix`), solves the radiosity system
+//! (`solve`), and shows and exports the result (`render`, `export`). Each
+//! module depends only on those before it in that order; `atomic_file` is
+//! the leaf every writer uses (see `docs/ARCHITECTURE.md`).
 
+pub mod atomic_file;
 pub mod export;
 pub mod formfactor;
 pub mod gpu;

@@ -260,22 +260,12 @@ pub fn encode(
 /// Writes `bytes` to `path` through a temporary file in the same folder
 /// and a rename: either the whole file appears or nothing changes.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
-    let io = |source| ExportError::Io {
-        path: path.to_owned(),
-        source,
-    };
-    let folder = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    let mut temporary = tempfile::Builder::new()
-        .prefix(".rrv-export-")
-        .tempfile_in(folder)
-        .map_err(io)?;
-    temporary.write_all(bytes).map_err(io)?;
-    temporary.as_file().sync_all().map_err(io)?;
-    temporary.persist(path).map_err(|e| io(e.error))?;
-    Ok(())
+    crate::atomic_file::write_atomically(path, |out| out.write_all(bytes)).map_err(|source| {
+        ExportError::Io {
+            path: path.to_owned(),
+            source,
+        }
+    })
 }
 
 /// What an export wrote.

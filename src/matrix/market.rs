@@ -7,7 +7,6 @@
 use super::{CompactCsr, MatrixError};
 use nalgebra_sparse::io::{load_coo_from_matrix_market_file, save_to_matrix_market};
 use nalgebra_sparse::{CooMatrix, CsrMatrix};
-use std::io::Write;
 use std::path::Path;
 
 /// Writes `matrix` (its stored f32 factors; row scales are not saved) to
@@ -17,23 +16,11 @@ pub fn save_matrix_market(path: &Path, matrix: &CompactCsr) -> Result<(), Matrix
         path: path.to_path_buf(),
         source,
     };
-    let file_name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "matrix.mtx".into());
-    let tmp = path.with_file_name(format!(".{file_name}.tmp{}", std::process::id()));
-    let result = (|| {
-        let file = std::fs::File::create(&tmp)?;
-        let mut w = std::io::BufWriter::new(file);
-        save_to_matrix_market(&mut w, &matrix.to_nalgebra())?;
-        w.flush()?;
-        w.into_inner().map_err(|e| e.into_error())?.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result.map_err(io_err)
+    crate::atomic_file::write_atomically(path, |out| {
+        save_to_matrix_market(out, &matrix.to_nalgebra())
+            .map_err(|e| std::io::Error::other(e.to_string()))
+    })
+    .map_err(io_err)
 }
 
 /// Reads a form-factor matrix from `path` and checks that it is

@@ -253,24 +253,7 @@ impl Picture {
             path: path.to_owned(),
             source,
         };
-        let folder = match path.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p,
-            _ => Path::new("."),
-        };
-        let mut builder = tempfile::Builder::new();
-        builder.prefix(".rrv-render-").suffix(".png");
-        // A temporary file is private (0600); the picture gets the
-        // permissions of any new file (0666 less the umask).
-        #[cfg(unix)]
-        {
-            use std::os::unix::fs::PermissionsExt;
-            builder.permissions(std::fs::Permissions::from_mode(0o666));
-        }
-        let mut temporary = builder.tempfile_in(folder).map_err(io)?;
-        temporary.write_all(&bytes).map_err(io)?;
-        temporary.as_file().sync_all().map_err(io)?;
-        temporary.persist(path).map_err(|e| io(e.error))?;
-        Ok(())
+        crate::atomic_file::write_atomically(path, |out| out.write_all(&bytes)).map_err(io)
     }
 }
 

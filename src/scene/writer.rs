@@ -14,49 +14,17 @@
 use super::{Rgb, Scene, SceneError};
 use std::fmt::Write as _;
 use std::io::{self, Write};
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::path::Path;
 
-/// Writes `scene` in the 2007 computed format to `path`, atomically.
+/// Writes `scene` in the 2007 computed format to `path`, atomically
+/// (see [`crate::atomic_file`]).
 pub fn write_computed(path: &Path, scene: &Scene) -> Result<(), SceneError> {
-    let io_error = |source| SceneError::Io {
-        path: path.to_owned(),
-        source,
-    };
-    let temporary = temporary_path(path);
-    let result = (|| -> io::Result<()> {
-        let file = std::fs::OpenOptions::new()
-            .write(true)
-            .create_new(true)
-            .open(&temporary)?;
-        let mut out = io::BufWriter::new(file);
-        write_computed_to(&mut out, scene)?;
-        let file = out.into_inner().map_err(|e| e.into_error())?;
-        file.sync_all()?;
-        drop(file);
-        std::fs::rename(&temporary, path)
-    })();
-    if let Err(error) = result {
-        // The temporary may not exist (create failed); nothing else to undo.
-        let _ = std::fs::remove_file(&temporary);
-        return Err(io_error(error));
-    }
-    Ok(())
-}
-
-/// A fresh name next to `path`: `.NAME.tmp-PID-N`.
-fn temporary_path(path: &Path) -> PathBuf {
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "scene.xml".to_owned());
-    let temporary = format!(".{name}.tmp-{}-{n}", std::process::id());
-    match path.parent() {
-        Some(folder) => folder.join(temporary),
-        None => PathBuf::from(temporary),
-    }
+    crate::atomic_file::write_atomically(path, |out| write_computed_to(out, scene)).map_err(
+        |source| SceneError::Io {
+            path: path.to_owned(),
+            source,
+        },
+    )
 }
 
 /// A number in the shortest form that reads back to the same bits.
