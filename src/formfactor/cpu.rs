@@ -25,6 +25,22 @@
 //! nothing can come between two patches) visibility is skipped entirely;
 //! the test runs once on the source triangles, whose planes and corners
 //! bound those of their patches. Rows are computed in parallel with rayon.
+//!
+//! [`ReceiverSampling::Centroid`] replaces the mean over the receiver by
+//! the exact factor from the receiver's centroid alone: the quantity a
+//! hemicube standing on the centroid estimates, so that the GPU engine can
+//! be checked row by row against it (`tests/engines_agree.rs`), while
+//! [`ReceiverSampling::Area`] (the default) is F_ij itself. The facing
+//! tests, the clipping of the sender, back faces and the convex-enclosure
+//! skip are as above; a centroid behind the sender's plane sees nothing of
+//! it. Visibility uses the same box test, then the four segments from the
+//! centroid to four points of the sender; a partly hidden sender is cut
+//! into sixteen equal triangles, each adding its exact factor when the
+//! segment from the centroid to its centre is free. The two modes differ
+//! most where the sender is near against the receiver's size (patches
+//! sharing an edge) and where an occluder's footprint cuts a receiver (a
+//! centroid is either covered or not); the difference shrinks as the mesh
+//! gets finer.
 
 #[path = "cpu_quadrature.rs"]
 mod quadrature;
@@ -53,6 +69,21 @@ pub enum Visibility {
     Never,
 }
 
+/// Where on the receiving patch the CPU engine evaluates the factor.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ReceiverSampling {
+    /// The mean over the receiver's area of the point-to-sender factor:
+    /// F_ij as the radiosity equation defines it.
+    #[default]
+    Area,
+    /// The point-to-sender factor at the receiver's centroid only, with
+    /// visibility from the centroid: the quantity a hemicube standing on
+    /// the centroid estimates, so the GPU engine can be checked against it
+    /// row by row. Differs from `Area` where the sender is near against
+    /// the receiver's size.
+    Centroid,
+}
+
 /// Settings of the CPU reference engine.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CpuParams {
@@ -72,6 +103,9 @@ pub struct CpuParams {
     /// scene's extent, and still count as in front for the convex-enclosure
     /// test and the facing tests. Must be finite and not negative.
     pub plane_tolerance: f64,
+    /// Mean over the receiver's area (default) or the receiver's centroid
+    /// only; `accuracy` and the refinement limits do not apply to the latter.
+    pub receiver: ReceiverSampling,
 }
 
 impl Default for CpuParams {
@@ -82,6 +116,7 @@ impl Default for CpuParams {
             max_refinement_occluded: 2,
             visibility: Visibility::Auto,
             plane_tolerance: 1e-9,
+            receiver: ReceiverSampling::Area,
         }
     }
 }
@@ -292,6 +327,18 @@ impl CpuReferenceEngine {
                     continue;
                 }
             }
+            if self.params.receiver == ReceiverSampling::Centroid {
+                let clipped = if whole_sender {
+                    None
+                } else {
+                    Some(&clipped[..])
+                };
+                let factor = self.centroid_factor(receiver, sender, clipped, &mut stack) as f32;
+                if factor > 0.0 && factor.is_finite() {
+                    pairs.push((sender as u32, factor));
+                }
+                continue;
+            }
             let kernel = |x: DVec3| -> f64 {
                 if receiver_straddles && s.normal.dot(x - s.vertices[0]) <= 0.0 {
                     return 0.0;
@@ -313,7 +360,14 @@ impl CpuReferenceEngine {
             };
             let visibility = match &self.occluders {
                 None => PairVisibility::Visible,
-                Some(occluders) => self.probe(occluders, receiver, sender, &mut stack),
+                Some(occluders) => self.probe(
+                    occluders,
+                    receiver,
+                    sender,
+                    &r.vertices,
+                    &four_points(&r.vertices),
+                    &mut stack,
+                ),
             };
             let mean = match visibility {
                 PairVisibility::Hidden => 0.0,
@@ -361,26 +415,94 @@ impl CpuReferenceEngine {
         FormFactorRow { senders, factors }
     }
 
-    /// Visible without rays when no patch can enter the pair's box in front
-    /// of both planes; otherwise probe segments between four points of each
-    /// patch (sixteen at most; points behind the other patch's plane are
-    /// not probed).
+    /// The factor from the receiver's centroid to the sender, with
+    /// visibility from the centroid (`ReceiverSampling::Centroid`).
+    /// `clipped` is the sender clipped to the receiver's plane, `None` when
+    /// the sender lies wholly in front of it. A partly hidden sender is cut
+    /// into sixteen equal triangles, each contributing its exact factor
+    /// when the segment from the centroid to its centre (of its part in
+    /// front of the receiver's plane) is free.
+    fn centroid_factor(
+        &self,
+        receiver: usize,
+        sender: usize,
+        clipped: Option<&[DVec3]>,
+        stack: &mut Vec<usize>,
+    ) -> f64 {
+        let r = &self.geometry[receiver];
+        let s = &self.geometry[sender];
+        let c = r.centroid;
+        // A centroid behind the sender's plane sees its back.
+        if s.normal.dot(c - s.vertices[0]) <= 0.0 {
+            return 0.0;
+        }
+        let point_factor = match clipped {
+            None => point_to_triangle_in_front(c, r.normal, &s.vertices),
+            Some(polygon) => point_to_polygon_in_front(c, r.normal, polygon),
+        };
+        let Some(occluders) = &self.occluders else {
+            return point_factor;
+        };
+        if point_factor <= 0.0 {
+            return 0.0;
+        }
+        match self.probe(occluders, receiver, sender, &[c], &[c], stack) {
+            PairVisibility::Visible => point_factor,
+            PairVisibility::Hidden => 0.0,
+            PairVisibility::Partial => {
+                let mut piece: Vec<DVec3> = Vec::with_capacity(5);
+                let mut visible = 0.0;
+                for child in crate::mesh::split_triangle(s.vertices) {
+                    for grandchild in crate::mesh::split_triangle(child) {
+                        let (factor, target) = if clipped.is_none() {
+                            (
+                                point_to_triangle_in_front(c, r.normal, &grandchild),
+                                (grandchild[0] + grandchild[1] + grandchild[2]) / 3.0,
+                            )
+                        } else {
+                            clip_into(r.vertices[0], r.normal, &grandchild, &mut piece);
+                            if piece.len() < 3 {
+                                continue;
+                            }
+                            (
+                                point_to_polygon_in_front(c, r.normal, &piece),
+                                piece.iter().sum::<DVec3>() / piece.len() as f64,
+                            )
+                        };
+                        if factor <= 0.0 || r.normal.dot(target - c) <= 0.0 {
+                            continue;
+                        }
+                        if !occluders.blocked(c, target, receiver as u32, sender as u32, stack) {
+                            visible += factor;
+                        }
+                    }
+                }
+                visible
+            }
+        }
+    }
+
+    /// Visible without rays when no patch can enter the box of
+    /// `receiver_extent` and the sender in front of both planes; otherwise
+    /// probe segments between the points `from` on the receiver and four
+    /// points of the sender (points behind the other patch's plane are not
+    /// probed).
     fn probe(
         &self,
         occluders: &Occluders,
         receiver: usize,
         sender: usize,
+        receiver_extent: &[DVec3],
+        from: &[DVec3],
         stack: &mut Vec<usize>,
     ) -> PairVisibility {
         let r = &self.geometry[receiver];
         let s = &self.geometry[sender];
-        let lo = r
-            .vertices
+        let lo = receiver_extent
             .iter()
             .chain(&s.vertices)
             .fold(DVec3::INFINITY, |a, &v| a.min(v));
-        let hi = r
-            .vertices
+        let hi = receiver_extent
             .iter()
             .chain(&s.vertices)
             .fold(DVec3::NEG_INFINITY, |a, &v| a.max(v));
@@ -396,12 +518,11 @@ impl CpuReferenceEngine {
         ) {
             return PairVisibility::Visible;
         }
-        let from = four_points(&r.vertices);
         let to = four_points(&s.vertices);
         // Every receiver point with every sender point, stopping as soon
         // as one segment passes and another is blocked.
         let (mut passed, mut blocked) = (0, 0);
-        for x in from {
+        for &x in from {
             for y in to {
                 if r.normal.dot(y - x) <= 0.0 || s.normal.dot(x - y) <= 0.0 {
                     continue;
@@ -497,11 +618,15 @@ impl FormFactorEngine for CpuReferenceEngine {
         } else {
             "visibility not tested"
         };
+        let sampling = match self.params.receiver {
+            ReceiverSampling::Area => format!("accuracy {}", self.params.accuracy),
+            ReceiverSampling::Centroid => "receivers sampled at their centroids".to_owned(),
+        };
         format!(
-            "cpu reference engine: {} patches, {}, accuracy {}, {} threads",
+            "cpu reference engine: {} patches, {}, {}, {} threads",
             self.mesh.patch_count(),
             visibility,
-            self.params.accuracy,
+            sampling,
             rayon::current_num_threads()
         )
     }
@@ -526,5 +651,252 @@ impl FormFactorEngine for CpuReferenceEngine {
             .par_iter()
             .map(|id| self.row(id.index()))
             .collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::formfactor::analytic::point_to_polygon;
+    use crate::mesh::divide;
+    use crate::scene::shapes::{parallel_squares, quad};
+    use crate::scene::{Entity, Material, Scene, Triangle};
+
+    fn centroid_params(visibility: Visibility) -> CpuParams {
+        CpuParams {
+            receiver: ReceiverSampling::Centroid,
+            visibility,
+            ..CpuParams::default()
+        }
+    }
+
+    fn rows(mesh: &Arc<Mesh>, params: CpuParams, receivers: &[PatchId]) -> Vec<FormFactorRow> {
+        CpuReferenceEngine::new(mesh.clone(), params)
+            .compute_rows(receivers)
+            .expect("rows")
+    }
+
+    fn factor(row: &FormFactorRow, sender: u32) -> Option<f64> {
+        row.senders
+            .iter()
+            .position(|&s| s == sender)
+            .map(|k| row.factors[k] as f64)
+    }
+
+    fn relative(got: f64, expected: f64) -> f64 {
+        (got - expected).abs() / expected.abs()
+    }
+
+    #[test]
+    fn centroid_sampling_is_the_point_factor_at_the_centroid() {
+        // Undivided unit squares one apart: two patches each, large against
+        // their distance, so the mean over the receiver and the value at
+        // its centroid differ clearly.
+        let mesh = Arc::new(
+            divide(
+                &parallel_squares(1.0, 1.0, Material::default()),
+                f64::INFINITY,
+            )
+            .unwrap(),
+        );
+        assert_eq!(mesh.patch_count(), 4);
+        let receivers = [PatchId(0), PatchId(1)];
+        let centroid = rows(&mesh, centroid_params(Visibility::Auto), &receivers);
+        let traced = rows(&mesh, centroid_params(Visibility::Always), &receivers);
+        let area = rows(&mesh, CpuParams::default(), &receivers);
+        assert_eq!(centroid, traced, "unblocked rays change nothing");
+        for (i, row) in centroid.iter().enumerate() {
+            let r = &mesh.patches[i];
+            assert_eq!(row.senders, vec![2, 3]);
+            for j in [2u32, 3] {
+                let expected =
+                    point_to_polygon(r.centroid, r.normal, &mesh.patches[j as usize].vertices);
+                let got = factor(row, j).unwrap();
+                assert!(
+                    relative(got, expected) < 1e-6,
+                    "F{i}{j}: {got} vs {expected}"
+                );
+                let mean = factor(&area[i], j).unwrap();
+                assert!(relative(mean, got) > 1e-2, "area {mean} vs centroid {got}");
+            }
+        }
+        let engine = CpuReferenceEngine::new(mesh.clone(), centroid_params(Visibility::Auto));
+        assert!(
+            engine.describe().contains("centroid"),
+            "{}",
+            engine.describe()
+        );
+        assert_eq!(engine.params().receiver, ReceiverSampling::Centroid);
+        assert_eq!(CpuParams::default().receiver, ReceiverSampling::Area);
+    }
+
+    fn square(name: &str, z: f64, lo: f64, hi: f64, facing_up: bool) -> Entity {
+        let p = |x: f64, y: f64| DVec3::new(x, y, z);
+        let (a, b, c, d) = (p(lo, lo), p(hi, lo), p(hi, hi), p(lo, hi));
+        let triangles = if facing_up {
+            quad(a, b, c, d, Material::default())
+        } else {
+            quad(a, d, c, b, Material::default())
+        };
+        Entity {
+            name: name.to_owned(),
+            triangles: triangles.to_vec(),
+        }
+    }
+
+    #[test]
+    fn centroid_sampling_hides_what_the_centroid_cannot_see() {
+        // A unit square receiving from a parallel one at distance 1, with
+        // a square of side 0.2 halfway between. From a point c of the
+        // floor the occluder's shadow on the top square is the occluder
+        // scaled by 2 about c: [0.8 - c, 1.2 - c] on each axis.
+        let scene = Scene {
+            entities: vec![
+                square("bottom", 0.0, 0.0, 1.0, true),
+                square("top", 1.0, 0.0, 1.0, false),
+                square("occluder", 0.5, 0.4, 0.6, false),
+            ],
+            ..Scene::default()
+        };
+        let mesh = Arc::new(divide(&scene, 1.0001 / 128.0).unwrap());
+        let top = mesh.entity_patch_ranges[1].clone();
+        let occluder = mesh.entity_patch_ranges[2].clone();
+        assert_eq!(top.len(), 128);
+        let target = DVec3::new(0.45, 0.55, 0.0);
+        let receiver = mesh.entity_patch_ranges[0]
+            .clone()
+            .min_by(|&a, &b| {
+                let d = |i: u32| (mesh.patches[i as usize].centroid - target).length();
+                d(a).total_cmp(&d(b))
+            })
+            .unwrap();
+        let r = &mesh.patches[receiver as usize];
+        let c = r.centroid;
+        let engine = CpuReferenceEngine::new(mesh.clone(), centroid_params(Visibility::Auto));
+        assert!(engine.casts_rays());
+        let row = &rows(
+            &mesh,
+            centroid_params(Visibility::Auto),
+            &[PatchId(receiver)],
+        )[0];
+        let (lo_x, hi_x) = (0.8 - c.x, 1.2 - c.x);
+        let (lo_y, hi_y) = (0.8 - c.y, 1.2 - c.y);
+        let shadow = [
+            DVec3::new(lo_x, lo_y, 1.0),
+            DVec3::new(hi_x, lo_y, 1.0),
+            DVec3::new(hi_x, hi_y, 1.0),
+            DVec3::new(lo_x, hi_y, 1.0),
+        ];
+        let (mut hidden, mut clear, mut total) = (0, 0, 0.0);
+        for j in top.clone() {
+            let v = mesh.patches[j as usize].vertices;
+            let got = factor(row, j);
+            total += got.unwrap_or(0.0);
+            let inside = |p: DVec3| p.x > lo_x && p.x < hi_x && p.y > lo_y && p.y < hi_y;
+            let (min, max) = (v[0].min(v[1]).min(v[2]), v[0].max(v[1]).max(v[2]));
+            if v.iter().all(|&p| inside(p)) {
+                hidden += 1;
+                assert_eq!(got, None, "patch {j} lies in the shadow");
+            } else if max.x <= lo_x || min.x >= hi_x || max.y <= lo_y || min.y >= hi_y {
+                clear += 1;
+                let expected = point_to_polygon(c, r.normal, &v);
+                let got = got.expect("a clear patch is seen");
+                assert!(
+                    relative(got, expected) < 1e-5,
+                    "patch {j}: {got} vs {expected}"
+                );
+            }
+        }
+        assert!(hidden >= 4 && clear >= 64, "{hidden} hidden, {clear} clear");
+        // Patches the shadow's edge crosses are resolved to sixteenths.
+        let square_factor = point_to_polygon(
+            c,
+            r.normal,
+            &[
+                DVec3::new(0.0, 0.0, 1.0),
+                DVec3::new(1.0, 0.0, 1.0),
+                DVec3::new(1.0, 1.0, 1.0),
+                DVec3::new(0.0, 1.0, 1.0),
+            ],
+        );
+        let shadow_factor = point_to_polygon(c, r.normal, &shadow);
+        let expected = square_factor - shadow_factor;
+        eprintln!(
+            "{hidden} hidden, {clear} clear; top seen {total:.6}, exact {expected:.6}, \
+             error {:.2}% of the shadow's {shadow_factor:.6}",
+            100.0 * (total - expected).abs() / shadow_factor
+        );
+        assert!(
+            (total - expected).abs() < 0.03 * shadow_factor,
+            "top seen {total}, exact {expected} (shadow {shadow_factor})"
+        );
+        // The occluder itself is in full view of the centroid.
+        for j in occluder {
+            let expected = point_to_polygon(c, r.normal, &mesh.patches[j as usize].vertices);
+            let got = factor(row, j).expect("the occluder is seen");
+            assert!(
+                relative(got, expected) < 1e-5,
+                "occluder patch {j}: {got} vs {expected}"
+            );
+        }
+    }
+
+    #[test]
+    fn centroid_sampling_of_a_receiver_straddling_the_senders_plane() {
+        // Two floor triangles (z = 0, facing up) that cross the plane y = 0
+        // of a wall facing +y which reaches below the floor (z from -0.5
+        // to 1, so it is clipped to the floor's half space). The first
+        // triangle's centroid lies in front of the wall, the second's
+        // behind it: it sees the wall's back, though part of its area is
+        // in front.
+        let material = Material::default();
+        let p = DVec3::new;
+        let front = Triangle {
+            vertices: [p(0.0, -0.2, 0.0), p(1.0, -0.2, 0.0), p(0.5, 0.9, 0.0)],
+            material,
+        };
+        let behind = Triangle {
+            vertices: [p(0.0, 0.2, 0.0), p(0.5, -0.9, 0.0), p(1.0, 0.2, 0.0)],
+            material,
+        };
+        let wall = [
+            p(0.0, 0.0, -0.5),
+            p(0.0, 0.0, 1.0),
+            p(1.0, 0.0, 1.0),
+            p(1.0, 0.0, -0.5),
+        ];
+        let scene = Scene {
+            entities: vec![
+                Entity {
+                    name: "floor".to_owned(),
+                    triangles: vec![front, behind],
+                },
+                Entity {
+                    name: "wall".to_owned(),
+                    triangles: quad(wall[0], wall[1], wall[2], wall[3], material).to_vec(),
+                },
+            ],
+            ..Scene::default()
+        };
+        let mesh = Arc::new(divide(&scene, f64::INFINITY).unwrap());
+        assert!(mesh.patches[0].normal.z > 0.0 && mesh.patches[1].normal.z > 0.0);
+        assert!(mesh.patches[2].normal.y > 0.0 && mesh.patches[3].normal.y > 0.0);
+        let receivers = [PatchId(0), PatchId(1)];
+        let centroid = rows(&mesh, centroid_params(Visibility::Auto), &receivers);
+        let area = rows(&mesh, CpuParams::default(), &receivers);
+        let c = mesh.patches[0].centroid;
+        assert!(c.y > 0.0 && mesh.patches[1].centroid.y < 0.0);
+        for j in [2u32, 3] {
+            let expected = point_to_polygon(c, DVec3::Z, &mesh.patches[j as usize].vertices);
+            let got = factor(&centroid[0], j).expect("the wall is seen");
+            assert!(relative(got, expected) < 1e-5, "F0{j}: {got} vs {expected}");
+        }
+        let whole = point_to_polygon(c, DVec3::Z, &wall);
+        assert!(relative(centroid[0].sum(), whole) < 1e-5);
+        assert!(centroid[1].senders.is_empty(), "{:?}", centroid[1]);
+        assert!(
+            area[1].sum() > 1e-3,
+            "the front part of the second triangle sees the wall"
+        );
     }
 }
