@@ -97,7 +97,7 @@ fn unit_cube_faces_and_rows() {
     // 512 patches per face (each face's two triangles cut 4 times).
     let (mesh, mut engine) = engine(
         &shapes::unit_cube_inward(material()),
-        1.0 / 512.0,
+        1.0001 / 512.0,
         CpuParams::default(),
     );
     assert_eq!(mesh.patch_count(), 6 * 512);
@@ -146,7 +146,7 @@ fn parallel_squares_at_three_distances() {
     for (distance, table) in [(0.5, 0.415253), (1.0, 0.199825), (2.0, 0.068590)] {
         let (mesh, mut engine) = engine(
             &shapes::parallel_squares(1.0, distance, material()),
-            1.0 / 128.0,
+            1.0001 / 128.0,
             CpuParams::default(),
         );
         assert_eq!(mesh.patch_count(), 256);
@@ -175,7 +175,7 @@ fn parallel_squares_at_three_distances() {
 fn perpendicular_rectangles_both_ways_and_reciprocity() {
     let (mesh, mut engine) = engine(
         &shapes::perpendicular_rectangles(1.0, 2.0, 1.0, material()),
-        1.0 / 128.0,
+        1.0001 / 128.0,
         CpuParams::default(),
     );
     let rows = all_rows(&mut engine);
@@ -237,7 +237,7 @@ fn small_receiver_below_a_square() {
         ],
         ..Scene::default()
     };
-    let (mesh, mut engine) = engine(&scene, 1.0 / 32.0, CpuParams::default());
+    let (mesh, mut engine) = engine(&scene, 1.0001 / 32.0, CpuParams::default());
     let rows = all_rows(&mut engine);
     let point = analytic::point_to_polygon(
         DVec3::ZERO,
@@ -361,7 +361,7 @@ fn cube_with_a_box_inside_rows_sum_to_one() {
     let scene = cube_with_box(0.3, 0.6);
     assert!(rrv::mesh::enclosure_report(&scene).is_closed());
     // 32 patches per wall, 8 per box face.
-    let (mesh, mut engine) = engine(&scene, 1.0 / 32.0, CpuParams::default());
+    let (mesh, mut engine) = engine(&scene, 1.0001 / 32.0, CpuParams::default());
     println!(
         "occluded cube: {} patches, {}",
         mesh.patch_count(),
@@ -395,10 +395,10 @@ fn rays_on_a_convex_scene_change_nothing() {
     // the answer is known: nothing is hidden, so rows match the ray-free
     // engine exactly.
     let scene = shapes::unit_cube_inward(material());
-    let (_, mut plain) = engine(&scene, 1.0 / 32.0, CpuParams::default());
+    let (_, mut plain) = engine(&scene, 1.0001 / 32.0, CpuParams::default());
     let (_, mut traced) = engine(
         &scene,
-        1.0 / 32.0,
+        1.0001 / 32.0,
         CpuParams {
             visibility: Visibility::Always,
             ..CpuParams::default()
