@@ -18,7 +18,8 @@
 //!   they reach the GPU; the rest go in one index buffer per batch.
 //! - Many hemicubes share one submission: each hemicube gets an `N x 3N`
 //!   cell of an atlas texture, each face a viewport and scissor in it, and
-//!   its world-to-clip matrix through the instance index. The read-back of
+//!   its world-to-clip matrix as a uniform block chosen by a dynamic offset
+//!   (a storage array indexed per vertex cost llvmpipe a gather per lane). The read-back of
 //!   one batch (padded rows, `map_async`) is reduced to rows on the CPU with
 //!   rayon while the next batch renders. There is no per-patch round trip.
 //!
@@ -66,6 +67,9 @@ const FRAME_ROTATION: f64 = 0.123;
 const EMPTY_ID: u32 = 0xffff_ffff;
 
 const SHADER: &str = include_str!("hemicube.wgsl");
+
+/// Bytes of one face's world-to-clip matrix (a uniform block).
+const FACE_MATRIX_BYTES: u64 = 64;
 
 /// How hemicubes are rendered.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -345,7 +349,7 @@ impl Geometry {
         let mut batch = PreparedBatch::default();
         for (cell, (frame, lists)) in per_cell.iter().enumerate() {
             for (f, face) in HemicubeFace::ALL.iter().enumerate() {
-                let instance = batch.matrices.len() as u32;
+                let face_slot = batch.matrices.len() as u32;
                 batch.matrices.push(
                     frame
                         .map(|fr| fr.clip_from_world(*face).as_mat4().to_cols_array())
@@ -357,7 +361,7 @@ impl Geometry {
                     batch.draws.push(FaceDraw {
                         cell,
                         face: *face,
-                        instance,
+                        face_slot,
                         indices: start..batch.indices.len() as u32,
                     });
                 }
@@ -477,7 +481,8 @@ impl<'a> RowAccumulator<'a> {
 struct FaceDraw {
     cell: usize,
     face: HemicubeFace,
-    instance: u32,
+    /// Index of the face's matrix in the batch's uniform blocks.
+    face_slot: u32,
     indices: std::ops::Range<u32>,
 }
 
@@ -496,6 +501,9 @@ struct BatchRenderer {
     pipeline: wgpu::RenderPipeline,
     bind_group: wgpu::BindGroup,
     face_buffer: wgpu::Buffer,
+    /// Bytes between consecutive face matrices in `face_buffer` (the
+    /// adapter's uniform offset alignment, at least one matrix).
+    face_stride: u64,
     vertex_buffer: wgpu::Buffer,
     index_buffer: wgpu::Buffer,
     atlas: wgpu::Texture,
@@ -531,7 +539,9 @@ impl BatchRenderer {
             },
             usage: wgpu::BufferUsages::VERTEX,
         });
-        let face_buffer = Self::face_buffer(device, 5 * layout.capacity());
+        let face_stride =
+            (FACE_MATRIX_BYTES).max(device.limits().min_uniform_buffer_offset_alignment as u64);
+        let face_buffer = Self::face_buffer(device, 5 * layout.capacity() as u64 * face_stride);
         let index_buffer = Self::index_buffer(
             device,
             3 * geometry.mesh.sources.len().max(1) * 5 * layout.capacity().min(4),
@@ -541,20 +551,18 @@ impl BatchRenderer {
             label: Some("hemicube shader"),
             source: wgpu::ShaderSource::Wgsl(SHADER.into()),
         });
-        let storage_entry =
-            |binding: u32, visibility: wgpu::ShaderStages| wgpu::BindGroupLayoutEntry {
-                binding,
-                visibility,
-                ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Storage { read_only: true },
-                    has_dynamic_offset: false,
-                    min_binding_size: None,
-                },
-                count: None,
-            };
         let bind_group_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("hemicube bindings"),
-            entries: &[storage_entry(0, wgpu::ShaderStages::VERTEX)],
+            entries: &[wgpu::BindGroupLayoutEntry {
+                binding: 0,
+                visibility: wgpu::ShaderStages::VERTEX,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: true,
+                    min_binding_size: std::num::NonZeroU64::new(FACE_MATRIX_BYTES),
+                },
+                count: None,
+            }],
         });
         let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
             label: Some("hemicube pipeline layout"),
@@ -637,6 +645,7 @@ impl BatchRenderer {
             pipeline,
             bind_group,
             face_buffer,
+            face_stride,
             vertex_buffer,
             index_buffer,
             atlas,
@@ -645,11 +654,11 @@ impl BatchRenderer {
         }
     }
 
-    fn face_buffer(device: &wgpu::Device, faces: usize) -> wgpu::Buffer {
+    fn face_buffer(device: &wgpu::Device, bytes: u64) -> wgpu::Buffer {
         device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("hemicube face matrices"),
-            size: (faces.max(1) * 64) as u64,
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+            size: bytes.max(FACE_MATRIX_BYTES),
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         })
     }
@@ -673,7 +682,11 @@ impl BatchRenderer {
             layout,
             entries: &[wgpu::BindGroupEntry {
                 binding: 0,
-                resource: faces.as_entire_binding(),
+                resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                    buffer: faces,
+                    offset: 0,
+                    size: std::num::NonZeroU64::new(FACE_MATRIX_BYTES),
+                }),
             }],
         })
     }
@@ -697,7 +710,12 @@ impl BatchRenderer {
         if !batch.indices.is_empty() {
             queue.write_buffer(&self.index_buffer, 0, bytemuck::cast_slice(&batch.indices));
         }
-        queue.write_buffer(&self.face_buffer, 0, bytemuck::cast_slice(&batch.matrices));
+        let stride = self.face_stride as usize;
+        let mut face_bytes = vec![0u8; batch.matrices.len() * stride];
+        for (slot, matrix) in face_bytes.chunks_exact_mut(stride).zip(&batch.matrices) {
+            slot[..FACE_MATRIX_BYTES as usize].copy_from_slice(bytemuck::bytes_of(matrix));
+        }
+        queue.write_buffer(&self.face_buffer, 0, &face_bytes);
 
         let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
             label: Some("hemicube batch"),
@@ -731,7 +749,6 @@ impl BatchRenderer {
                 occlusion_query_set: None,
                 multiview_mask: None,
             });
-            pass.set_bind_group(0, &self.bind_group, &[]);
             pass.set_vertex_buffer(0, self.vertex_buffer.slice(..));
             if !batch.indices.is_empty() {
                 pass.set_index_buffer(self.index_buffer.slice(..), wgpu::IndexFormat::Uint32);
@@ -743,7 +760,9 @@ impl BatchRenderer {
                 let (x, y) = (cx + fx, cy + fy);
                 pass.set_viewport(x as f32, y as f32, w as f32, h as f32, 0.0, 1.0);
                 pass.set_scissor_rect(x, y, w, h);
-                pass.draw_indexed(draw.indices.clone(), 0, draw.instance..draw.instance + 1);
+                let offset = draw.face_slot as u64 * self.face_stride;
+                pass.set_bind_group(0, &self.bind_group, &[offset as u32]);
+                pass.draw_indexed(draw.indices.clone(), 0, 0..1);
             }
         }
         readback.copy_rows_from(&mut encoder, &self.atlas, layout.rows_used(batch.cells));

@@ -12,8 +12,12 @@
 // the near distance and clip w the distance along the face's axis, so depth
 // = near / distance, compared with GREATER against a clear of 0.
 
-// World-to-clip matrix of every face of the batch, indexed by instance.
-@group(0) @binding(0) var<storage, read> face_clip_from_world: array<mat4x4<f32>>;
+// World-to-clip matrix of the face being drawn: one uniform block per face
+// of the batch, chosen per draw by a dynamic offset. (Read from a storage
+// array indexed by instance, the matrix cost llvmpipe a gather per vertex
+// and lane, two thirds of the front-end's time; a uniform at a constant
+// offset is one broadcast load.)
+@group(0) @binding(0) var<uniform> clip_from_world: mat4x4<f32>;
 
 // Written for a back face: it occludes but delivers nothing.
 const BACK_FACE: u32 = 0xfffffffeu;
@@ -35,9 +39,9 @@ struct VertexOutput {
 };
 
 @vertex
-fn vs_main(input: VertexInput, @builtin(instance_index) face: u32) -> VertexOutput {
+fn vs_main(input: VertexInput) -> VertexOutput {
     var out: VertexOutput;
-    out.clip = face_clip_from_world[face] * vec4<f32>(input.position, 1.0);
+    out.clip = clip_from_world * vec4<f32>(input.position, 1.0);
     let depth = input.depth_and_corner & 0xffu;
     let corner = input.depth_and_corner >> 8u;
     let k = 1u << depth;
