@@ -1,5 +1,8 @@
 //! Hemicubes per second of the GPU engine on rooms of about 1k and 10k
-//! patches at resolutions 64, 128 and 256, on whatever adapter wgpu finds
+//! patches and on the 2007 sample `room3.xml` cut at divide 1 (9448
+//! patches from 4888 source triangles, most of them the teapot's and the
+//! globes' small ones: the per-triangle cost of a real scene) at resolutions
+//! 64, 128 and 256, on whatever adapter wgpu finds
 //! (on the CI machine: Mesa's llvmpipe). Each iteration computes the rows
 //! of 64 receivers spread over the mesh, so the throughput line reads in
 //! hemicubes per second and the time line divided by 64 is the time per
@@ -13,6 +16,7 @@ use rrv::gpu::GpuContext;
 use rrv::mesh::{divide, Mesh, PatchId};
 use rrv::scene::shapes::quad;
 use rrv::scene::{Entity, Material, Scene};
+use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -107,8 +111,20 @@ fn hemicubes(c: &mut Criterion) {
         .warm_up_time(Duration::from_secs(1))
         .measurement_time(Duration::from_secs(4))
         .throughput(Throughput::Elements(RECEIVERS as u64));
-    for target in [1_000, 10_000] {
-        let mesh = Arc::new(room_mesh(target));
+    let room3 = Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../shared/scenes/rrv/room3.xml"
+    ));
+    let mut meshes: Vec<(String, Mesh)> = [1_000, 10_000]
+        .into_iter()
+        .map(|target| ("room".to_owned(), room_mesh(target)))
+        .collect();
+    match rrv::scene::load_scene(room3) {
+        Ok(scene) => meshes.push(("room3 divide 1".to_owned(), divide(&scene, 1.0).unwrap())),
+        Err(e) => eprintln!("room3 not measured: {e}"),
+    }
+    for (name, mesh) in meshes {
+        let mesh = Arc::new(mesh);
         let count = mesh.patch_count();
         let step = (count / RECEIVERS).max(1);
         let receivers: Vec<PatchId> = (0..RECEIVERS)
@@ -121,7 +137,7 @@ fn hemicubes(c: &mut Criterion) {
             };
             let mut engine = GpuHemicubeEngine::new(context.clone(), mesh.clone(), params)
                 .expect("engine builds");
-            let label = format!("{count} patches, {} sources", mesh.sources.len());
+            let label = format!("{name}, {count} patches, {} sources", mesh.sources.len());
             group.bench_with_input(
                 BenchmarkId::new(label, format!("{resolution} px")),
                 &receivers,

@@ -307,44 +307,6 @@ impl ReadbackBuffer {
         );
     }
 
-    /// Records a copy of the first `rows` rows of the layout-wide rectangle
-    /// of `texture` whose top-left texel is `origin` into the start of the
-    /// buffer.
-    pub fn copy_rect_from(
-        &self,
-        encoder: &mut wgpu::CommandEncoder,
-        texture: &wgpu::Texture,
-        origin: (u32, u32),
-        rows: u32,
-    ) {
-        let rows = rows.min(self.layout.height);
-        encoder.copy_texture_to_buffer(
-            wgpu::TexelCopyTextureInfo {
-                texture,
-                mip_level: 0,
-                origin: wgpu::Origin3d {
-                    x: origin.0,
-                    y: origin.1,
-                    z: 0,
-                },
-                aspect: wgpu::TextureAspect::All,
-            },
-            wgpu::TexelCopyBufferInfo {
-                buffer: &self.buffer,
-                layout: wgpu::TexelCopyBufferLayout {
-                    offset: 0,
-                    bytes_per_row: Some(self.layout.padded_bytes_per_row),
-                    rows_per_image: Some(self.layout.height),
-                },
-            },
-            wgpu::Extent3d {
-                width: self.layout.width,
-                height: rows,
-                depth_or_array_layers: 1,
-            },
-        );
-    }
-
     /// Asks for the buffer to be mapped for reading; the request completes
     /// when the device is polled after the copy's submission.
     pub fn map(&self) -> PendingMap {

@@ -63,13 +63,6 @@ const BACK_FACE_ID: u32 = 0xffff_fffe;
 /// (row-sum errors of 8e-4 at 128 pixels in a room with a box, 3e-4 turned).
 const FRAME_ROTATION: f64 = 0.123;
 
-/// How many times wider than its face each face's clip volume and viewport
-/// are (odd). llvmpipe has no guard band: it clips every triangle that
-/// crosses the clip volume's sides in C, about three times the cost of
-/// drawing one, and on a hemicube many triangles cross a face's edges. The
-/// scissor keeps the face, so what is drawn does not change.
-const GUARD_FACTOR: u32 = 5;
-
 /// Id the atlas is cleared to: nothing seen.
 const EMPTY_ID: u32 = 0xffff_ffff;
 
@@ -203,19 +196,29 @@ impl HemicubeFrame {
     }
 
     /// World-to-clip matrix of a face: clip = (x, y, near, distance), where
-    /// a side face maps heights 0..1 above the receiver's plane to NDC y
-    /// -1..1, so only the upper half of its frustum is drawn. With `guard`
-    /// above 1, x and y are divided by it: the clip volume is `guard` times
-    /// the face across (the viewport too, and the scissor keeps the face),
-    /// so that triangles crossing the face's edges are not clipped.
-    fn clip_from_world(&self, face: HemicubeFace, guard: u32) -> DMat4 {
+    /// a side face maps heights 0..1 above the receiver's plane to face
+    /// coordinates -1..1, so only the upper half of its frustum is drawn.
+    /// The face's square of coordinates -1..1 is then placed on the pixel
+    /// rectangle `rect` (x, y, width, height) of an atlas `size` pixels
+    /// across, whose whole extent is the viewport: the clip volume is the
+    /// atlas, the scissor keeps the face. llvmpipe has no guard band and
+    /// clips (in C, at about three times the cost of drawing) every triangle
+    /// that crosses the clip volume's sides; many triangles cross a face's
+    /// edges, few cross the atlas's.
+    fn clip_from_world(&self, face: HemicubeFace, rect: [u32; 4], size: (u32, u32)) -> DMat4 {
         let (right, up, forward, side) = self.face_axes(face);
         let vertical = if side { 2.0 * up - forward } else { up };
         let row = |axis: DVec3| DVec4::new(axis.x, axis.y, axis.z, -axis.dot(self.eye));
-        let shrink = 1.0 / guard as f64;
+        let [x, y, w, h] = rect.map(|v| v as f64);
+        let (width, height) = (size.0 as f64, size.1 as f64);
+        // NDC of the face's left, right, top and bottom edges (NDC y is up,
+        // pixel rows go down).
+        let (left, right_edge) = (2.0 * x / width - 1.0, 2.0 * (x + w) / width - 1.0);
+        let (top, bottom) = (1.0 - 2.0 * y / height, 1.0 - 2.0 * (y + h) / height);
+        let distance = row(forward);
         let rows = DMat4::from_cols(
-            row(right) * shrink,
-            row(vertical) * shrink,
+            row(right) * (0.5 * (right_edge - left)) + distance * (0.5 * (right_edge + left)),
+            row(vertical) * (0.5 * (top - bottom)) + distance * (0.5 * (top + bottom)),
             DVec4::new(0.0, 0.0, 0.0, self.near),
             row(forward),
         );
@@ -238,9 +241,6 @@ struct AtlasLayout {
     resolution: u32,
     columns: u32,
     rows: u32,
-    /// The guard factor (odd): each face's viewport is this many times the
-    /// face across, centred on it (see [`HemicubeFrame::clip_from_world`]).
-    guard: u32,
 }
 
 impl AtlasLayout {
@@ -255,21 +255,13 @@ impl AtlasLayout {
     fn height(&self) -> u32 {
         self.rows * 3 * self.resolution
     }
-    /// Empty pixels around the cells, so that every enlarged viewport lies
-    /// inside the texture (WebGPU refuses viewports past its edges).
-    fn margin(&self) -> u32 {
-        Self::margin_for(self.resolution, self.guard)
+    /// Pixel rectangle (x, y, width, height) of a face of cell `index`.
+    fn face_rect(&self, index: usize, face: HemicubeFace) -> [u32; 4] {
+        let (cx, cy) = self.cell_origin(index);
+        let (fx, fy, w, h) = face.rect_in_cell(self.resolution);
+        [cx + fx, cy + fy, w, h]
     }
-    fn margin_for(resolution: u32, guard: u32) -> u32 {
-        (guard - 1) / 2 * resolution
-    }
-    fn texture_width(&self) -> u32 {
-        self.width() + 2 * self.margin()
-    }
-    fn texture_height(&self) -> u32 {
-        self.height() + 2 * self.margin()
-    }
-    /// Top-left pixel of cell `index`, relative to the first cell.
+    /// Top-left pixel of cell `index`.
     fn cell_origin(&self, index: usize) -> (u32, u32) {
         let index = index as u32;
         (
@@ -383,7 +375,9 @@ impl Geometry {
                 batch.matrices.push(
                     frame
                         .map(|fr| {
-                            fr.clip_from_world(*face, self.layout.guard)
+                            let rect = self.layout.face_rect(cell, *face);
+                            let size = (self.layout.width(), self.layout.height());
+                            fr.clip_from_world(*face, rect, size)
                                 .as_mat4()
                                 .to_cols_array()
                         })
@@ -647,8 +641,8 @@ impl BatchRenderer {
             cache: None,
         });
         let size = wgpu::Extent3d {
-            width: layout.texture_width(),
-            height: layout.texture_height(),
+            width: layout.width(),
+            height: layout.height(),
             depth_or_array_layers: 1,
         };
         let atlas = device.create_texture(&wgpu::TextureDescriptor {
@@ -788,34 +782,25 @@ impl BatchRenderer {
                 pass.set_index_buffer(self.index_buffer.slice(..), wgpu::IndexFormat::Uint32);
             }
             pass.set_pipeline(&self.pipeline);
+            // One viewport for every face: the whole atlas (see
+            // `HemicubeFrame::clip_from_world`).
+            pass.set_viewport(
+                0.0,
+                0.0,
+                layout.width() as f32,
+                layout.height() as f32,
+                0.0,
+                1.0,
+            );
             for draw in &batch.draws {
-                let (cx, cy) = layout.cell_origin(draw.cell);
-                let (fx, fy, w, h) = draw.face.rect_in_cell(layout.resolution);
-                let margin = layout.margin();
-                let (x, y) = (margin + cx + fx, margin + cy + fy);
-                // The enlarged viewport, centred on the face; `guard` is odd
-                // and `h` whole, so its corner stays on the pixel grid.
-                let grow = (layout.guard - 1) / 2;
-                pass.set_viewport(
-                    (x - grow * w) as f32,
-                    (y - grow * h) as f32,
-                    (layout.guard * w) as f32,
-                    (layout.guard * h) as f32,
-                    0.0,
-                    1.0,
-                );
+                let [x, y, w, h] = layout.face_rect(draw.cell, draw.face);
                 pass.set_scissor_rect(x, y, w, h);
                 let offset = draw.face_slot as u64 * self.face_stride;
                 pass.set_bind_group(0, &self.bind_group, &[offset as u32]);
                 pass.draw_indexed(draw.indices.clone(), 0, 0..1);
             }
         }
-        readback.copy_rect_from(
-            &mut encoder,
-            &self.atlas,
-            (layout.margin(), layout.margin()),
-            layout.rows_used(batch.cells),
-        );
+        readback.copy_rows_from(&mut encoder, &self.atlas, layout.rows_used(batch.cells));
         let submission = queue.submit([encoder.finish()]);
         (submission, readback.map())
     }
@@ -886,20 +871,12 @@ impl GpuHemicubeEngine {
         // Batches are also bounded by memory: at most 32 Mi pixels per atlas.
         let by_memory = ((32usize << 20) / (3 * n as usize * n as usize)).max(1);
         let wanted = params.batch_size.min(by_memory) as u32;
-        // The widest guard band that leaves room for one cell.
-        let guard = (1..=GUARD_FACTOR)
-            .rev()
-            .step_by(2)
-            .find(|&g| 3 * n as u64 + 2 * AtlasLayout::margin_for(n, g) as u64 <= max_dim as u64)
-            .unwrap_or(1);
-        let room = max_dim - 2 * AtlasLayout::margin_for(n, guard);
-        let columns = wanted.min(room / n).max(1);
-        let rows = wanted.div_ceil(columns).min(room / (3 * n)).max(1);
+        let columns = wanted.min(max_dim / n).max(1);
+        let rows = wanted.div_ceil(columns).min(max_dim / (3 * n)).max(1);
         let layout = AtlasLayout {
             resolution: n,
             columns,
             rows,
-            guard,
         };
         let weights = HemicubeWeights::new(params.resolution, params.normalize)
             .map_err(|e| FormFactorError::InvalidParameter(e.to_string()))?;
