@@ -18,7 +18,8 @@
 //!   they reach the GPU; the rest go in one index buffer per batch.
 //! - Many hemicubes share one submission: each hemicube gets an `N x 3N`
 //!   cell of an atlas texture, each face a viewport and scissor in it, and
-//!   its world-to-clip matrix through the instance index. The read-back of
+//!   its world-to-clip matrix as a uniform block chosen by a dynamic offset
+//!   (a storage array indexed per vertex cost llvmpipe a gather per lane). The read-back of
 //!   one batch (padded rows, `map_async`) is reduced to rows on the CPU with
 //!   rayon while the next batch renders. There is no per-patch round trip.
 //!
@@ -66,6 +67,9 @@ const FRAME_ROTATION: f64 = 0.123;
 const EMPTY_ID: u32 = 0xffff_ffff;
 
 const SHADER: &str = include_str!("hemicube.wgsl");
+
+/// Bytes of one face's world-to-clip matrix (a uniform block).
+const FACE_MATRIX_BYTES: u64 = 64;
 
 /// How hemicubes are rendered.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -192,15 +196,29 @@ impl HemicubeFrame {
     }
 
     /// World-to-clip matrix of a face: clip = (x, y, near, distance), where
-    /// a side face maps heights 0..1 above the receiver's plane to NDC y
-    /// -1..1, so only the upper half of its frustum is drawn.
-    fn clip_from_world(&self, face: HemicubeFace) -> DMat4 {
+    /// a side face maps heights 0..1 above the receiver's plane to face
+    /// coordinates -1..1, so only the upper half of its frustum is drawn.
+    /// The face's square of coordinates -1..1 is then placed on the pixel
+    /// rectangle `rect` (x, y, width, height) of an atlas `size` pixels
+    /// across, whose whole extent is the viewport: the clip volume is the
+    /// atlas, the scissor keeps the face. llvmpipe has no guard band and
+    /// clips (in C, at about three times the cost of drawing) every triangle
+    /// that crosses the clip volume's sides; many triangles cross a face's
+    /// edges, few cross the atlas's.
+    fn clip_from_world(&self, face: HemicubeFace, rect: [u32; 4], size: (u32, u32)) -> DMat4 {
         let (right, up, forward, side) = self.face_axes(face);
         let vertical = if side { 2.0 * up - forward } else { up };
         let row = |axis: DVec3| DVec4::new(axis.x, axis.y, axis.z, -axis.dot(self.eye));
+        let [x, y, w, h] = rect.map(|v| v as f64);
+        let (width, height) = (size.0 as f64, size.1 as f64);
+        // NDC of the face's left, right, top and bottom edges (NDC y is up,
+        // pixel rows go down).
+        let (left, right_edge) = (2.0 * x / width - 1.0, 2.0 * (x + w) / width - 1.0);
+        let (top, bottom) = (1.0 - 2.0 * y / height, 1.0 - 2.0 * (y + h) / height);
+        let distance = row(forward);
         let rows = DMat4::from_cols(
-            row(right),
-            row(vertical),
+            row(right) * (0.5 * (right_edge - left)) + distance * (0.5 * (right_edge + left)),
+            row(vertical) * (0.5 * (top - bottom)) + distance * (0.5 * (top + bottom)),
             DVec4::new(0.0, 0.0, 0.0, self.near),
             row(forward),
         );
@@ -229,11 +247,19 @@ impl AtlasLayout {
     fn capacity(&self) -> usize {
         (self.columns * self.rows) as usize
     }
+    /// Width of the cells (what is read back).
     fn width(&self) -> u32 {
         self.columns * self.resolution
     }
+    /// Height of the cells (what is read back).
     fn height(&self) -> u32 {
         self.rows * 3 * self.resolution
+    }
+    /// Pixel rectangle (x, y, width, height) of a face of cell `index`.
+    fn face_rect(&self, index: usize, face: HemicubeFace) -> [u32; 4] {
+        let (cx, cy) = self.cell_origin(index);
+        let (fx, fy, w, h) = face.rect_in_cell(self.resolution);
+        [cx + fx, cy + fy, w, h]
     }
     /// Top-left pixel of cell `index`.
     fn cell_origin(&self, index: usize) -> (u32, u32) {
@@ -345,10 +371,16 @@ impl Geometry {
         let mut batch = PreparedBatch::default();
         for (cell, (frame, lists)) in per_cell.iter().enumerate() {
             for (f, face) in HemicubeFace::ALL.iter().enumerate() {
-                let instance = batch.matrices.len() as u32;
+                let face_slot = batch.matrices.len() as u32;
                 batch.matrices.push(
                     frame
-                        .map(|fr| fr.clip_from_world(*face).as_mat4().to_cols_array())
+                        .map(|fr| {
+                            let rect = self.layout.face_rect(cell, *face);
+                            let size = (self.layout.width(), self.layout.height());
+                            fr.clip_from_world(*face, rect, size)
+                                .as_mat4()
+                                .to_cols_array()
+                        })
                         .unwrap_or([0.0; 16]),
                 );
                 if frame.is_some() && !lists[f].is_empty() {
@@ -357,7 +389,7 @@ impl Geometry {
                     batch.draws.push(FaceDraw {
                         cell,
                         face: *face,
-                        instance,
+                        face_slot,
                         indices: start..batch.indices.len() as u32,
                     });
                 }
@@ -477,7 +509,8 @@ impl<'a> RowAccumulator<'a> {
 struct FaceDraw {
     cell: usize,
     face: HemicubeFace,
-    instance: u32,
+    /// Index of the face's matrix in the batch's uniform blocks.
+    face_slot: u32,
     indices: std::ops::Range<u32>,
 }
 
@@ -496,6 +529,9 @@ struct BatchRenderer {
     pipeline: wgpu::RenderPipeline,
     bind_group: wgpu::BindGroup,
     face_buffer: wgpu::Buffer,
+    /// Bytes between consecutive face matrices in `face_buffer` (the
+    /// adapter's uniform offset alignment, at least one matrix).
+    face_stride: u64,
     vertex_buffer: wgpu::Buffer,
     index_buffer: wgpu::Buffer,
     atlas: wgpu::Texture,
@@ -531,7 +567,9 @@ impl BatchRenderer {
             },
             usage: wgpu::BufferUsages::VERTEX,
         });
-        let face_buffer = Self::face_buffer(device, 5 * layout.capacity());
+        let face_stride =
+            (FACE_MATRIX_BYTES).max(device.limits().min_uniform_buffer_offset_alignment as u64);
+        let face_buffer = Self::face_buffer(device, 5 * layout.capacity() as u64 * face_stride);
         let index_buffer = Self::index_buffer(
             device,
             3 * geometry.mesh.sources.len().max(1) * 5 * layout.capacity().min(4),
@@ -541,20 +579,18 @@ impl BatchRenderer {
             label: Some("hemicube shader"),
             source: wgpu::ShaderSource::Wgsl(SHADER.into()),
         });
-        let storage_entry =
-            |binding: u32, visibility: wgpu::ShaderStages| wgpu::BindGroupLayoutEntry {
-                binding,
-                visibility,
-                ty: wgpu::BindingType::Buffer {
-                    ty: wgpu::BufferBindingType::Storage { read_only: true },
-                    has_dynamic_offset: false,
-                    min_binding_size: None,
-                },
-                count: None,
-            };
         let bind_group_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("hemicube bindings"),
-            entries: &[storage_entry(0, wgpu::ShaderStages::VERTEX)],
+            entries: &[wgpu::BindGroupLayoutEntry {
+                binding: 0,
+                visibility: wgpu::ShaderStages::VERTEX,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: true,
+                    min_binding_size: std::num::NonZeroU64::new(FACE_MATRIX_BYTES),
+                },
+                count: None,
+            }],
         });
         let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
             label: Some("hemicube pipeline layout"),
@@ -637,6 +673,7 @@ impl BatchRenderer {
             pipeline,
             bind_group,
             face_buffer,
+            face_stride,
             vertex_buffer,
             index_buffer,
             atlas,
@@ -645,11 +682,11 @@ impl BatchRenderer {
         }
     }
 
-    fn face_buffer(device: &wgpu::Device, faces: usize) -> wgpu::Buffer {
+    fn face_buffer(device: &wgpu::Device, bytes: u64) -> wgpu::Buffer {
         device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("hemicube face matrices"),
-            size: (faces.max(1) * 64) as u64,
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+            size: bytes.max(FACE_MATRIX_BYTES),
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         })
     }
@@ -673,7 +710,11 @@ impl BatchRenderer {
             layout,
             entries: &[wgpu::BindGroupEntry {
                 binding: 0,
-                resource: faces.as_entire_binding(),
+                resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                    buffer: faces,
+                    offset: 0,
+                    size: std::num::NonZeroU64::new(FACE_MATRIX_BYTES),
+                }),
             }],
         })
     }
@@ -697,7 +738,12 @@ impl BatchRenderer {
         if !batch.indices.is_empty() {
             queue.write_buffer(&self.index_buffer, 0, bytemuck::cast_slice(&batch.indices));
         }
-        queue.write_buffer(&self.face_buffer, 0, bytemuck::cast_slice(&batch.matrices));
+        let stride = self.face_stride as usize;
+        let mut face_bytes = vec![0u8; batch.matrices.len() * stride];
+        for (slot, matrix) in face_bytes.chunks_exact_mut(stride).zip(&batch.matrices) {
+            slot[..FACE_MATRIX_BYTES as usize].copy_from_slice(bytemuck::bytes_of(matrix));
+        }
+        queue.write_buffer(&self.face_buffer, 0, &face_bytes);
 
         let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
             label: Some("hemicube batch"),
@@ -731,19 +777,27 @@ impl BatchRenderer {
                 occlusion_query_set: None,
                 multiview_mask: None,
             });
-            pass.set_bind_group(0, &self.bind_group, &[]);
             pass.set_vertex_buffer(0, self.vertex_buffer.slice(..));
             if !batch.indices.is_empty() {
                 pass.set_index_buffer(self.index_buffer.slice(..), wgpu::IndexFormat::Uint32);
             }
             pass.set_pipeline(&self.pipeline);
+            // One viewport for every face: the whole atlas (see
+            // `HemicubeFrame::clip_from_world`).
+            pass.set_viewport(
+                0.0,
+                0.0,
+                layout.width() as f32,
+                layout.height() as f32,
+                0.0,
+                1.0,
+            );
             for draw in &batch.draws {
-                let (cx, cy) = layout.cell_origin(draw.cell);
-                let (fx, fy, w, h) = draw.face.rect_in_cell(layout.resolution);
-                let (x, y) = (cx + fx, cy + fy);
-                pass.set_viewport(x as f32, y as f32, w as f32, h as f32, 0.0, 1.0);
+                let [x, y, w, h] = layout.face_rect(draw.cell, draw.face);
                 pass.set_scissor_rect(x, y, w, h);
-                pass.draw_indexed(draw.indices.clone(), 0, draw.instance..draw.instance + 1);
+                let offset = draw.face_slot as u64 * self.face_stride;
+                pass.set_bind_group(0, &self.bind_group, &[offset as u32]);
+                pass.draw_indexed(draw.indices.clone(), 0, 0..1);
             }
         }
         readback.copy_rows_from(&mut encoder, &self.atlas, layout.rows_used(batch.cells));
