@@ -103,7 +103,8 @@ fn reciprocity_error(mesh: &Mesh, rows: &[FormFactorRow]) -> f64 {
 
 /// Patch limit that cuts each unit face (two triangles) into 2 * 4^k patches.
 fn divide_for(patches_per_unit_face: u32) -> f64 {
-    1.0 / patches_per_unit_face as f64 + 1e-9
+    // Off the exact tie, which the 2007 single-precision area test may split.
+    1.0001 / patches_per_unit_face as f64
 }
 
 #[test]
@@ -451,7 +452,8 @@ fn batching_and_order_do_not_change_rows() {
 
 #[test]
 fn bad_parameters_and_receivers_are_refused_with_the_reason() {
-    let mesh = Arc::new(divide(&unit_cube_inward(Material::default()), 0.5).unwrap());
+    // 0.5001 keeps each face's two triangles whole (0.5 is an exact tie).
+    let mesh = Arc::new(divide(&unit_cube_inward(Material::default()), 0.5001).unwrap());
     let Some(context) = context() else {
         return;
     };
