@@ -23,6 +23,7 @@
 pub mod cache;
 pub mod csr;
 pub mod market;
+pub mod reciprocity;
 pub mod synthetic;
 
 pub use cache::{CacheConfig, CacheStats, IntoCsrError, LostMass, PatchCache};
