@@ -12,6 +12,7 @@ use super::progress::Progress;
 use super::{bad_input, failure, load, parse_divide, print_stdout, Failure};
 use anyhow::anyhow;
 use clap::{Args, ValueEnum};
+use rrv::matrix::reciprocity::{make_reciprocal, ReciprocityOptions, ReciprocityReport};
 use rrv::matrix::{
     load_matrix_market, needed_rows, save_matrix_market, CacheConfig, CacheStats, CompactCsr,
     IntoCsrError, PatchCache, RowSource,
@@ -221,11 +222,16 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
     let phase = Instant::now();
     let mut csr_storage: Option<CompactCsr> = None;
     let mut cache_storage: Option<Box<PatchCache>> = None;
+    let mut reciprocity: Option<ReciprocityReport> = None;
     let origin = if let Some(path) = &args.matrix {
         patches_of_file(&patch_table_path(path), &mesh, "patch table of the matrix")?;
         let mut csr = load_matrix_market(path, mesh.patch_count()).map_err(bad_input)?;
         if let Some(t) = close_tolerance {
-            csr.close_rows(t);
+            // Closed scene: reciprocal and closed, for every solver alike.
+            let out = make_reciprocal(&csr, &system.area, &ReciprocityOptions::closed(t))
+                .map_err(failure)?;
+            csr = out.matrix;
+            reciprocity = Some(out.report);
         }
         csr_storage = Some(csr);
         MatrixOrigin::Loaded(path.clone())
@@ -256,7 +262,15 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
         let seconds = phase.elapsed().as_secs_f64();
         if fits {
             match cache.into_csr() {
-                Ok((csr, stats)) => {
+                Ok((mut csr, stats)) => {
+                    if let Some(t) = close_tolerance {
+                        // Closed scene: reciprocal and closed, for every solver alike.
+                        let out =
+                            make_reciprocal(&csr, &system.area, &ReciprocityOptions::closed(t))
+                                .map_err(failure)?;
+                        csr = out.matrix;
+                        reciprocity = Some(out.report);
+                    }
                     csr_storage = Some(csr);
                     MatrixOrigin::Computed {
                         engine: engine_name,
@@ -403,6 +417,22 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
                 );
             }
         }
+    }
+    if let Some(r) = &reciprocity {
+        let _ = writeln!(
+            out,
+            "reciprocity  closed scene: A_i F_ij averaged with A_j F_ji and rows balanced to sum 1 \
+             ({} rows, {} Newton steps{}): error {:.3}% -> {:.1e}, {:.2}% of the exchanged power moved \
+             (factors changed {:.1}% rms, {:.0}% at most)",
+            r.closed_rows,
+            r.newton_steps,
+            if r.converged { "" } else { ", NOT converged" },
+            100.0 * r.reciprocity_error_before,
+            r.reciprocity_error_after,
+            100.0 * r.moved_mass,
+            100.0 * r.rms_relative_change,
+            100.0 * r.max_relative_change
+        );
     }
     let solve_seconds = info.elapsed.as_secs_f64();
     let _ = writeln!(

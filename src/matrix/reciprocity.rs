@@ -420,7 +420,7 @@ fn balance(s: &Coupling, areas: &[f64], free: &[bool], options: &ReciprocityOpti
                 };
             }
             let pq: f64 = p.iter().zip(&q).map(|(a, b)| a * b).sum();
-            if !(pq > 0.0) {
+            if pq.is_nan() || pq <= 0.0 {
                 break;
             }
             let alpha = rw / pq;
@@ -806,7 +806,10 @@ mod tests {
         let n = 300;
         let (areas, f) = perturbed_closed(n, 0.07, 11);
         let before = worst_pair_error(&f, &areas);
-        assert!(before > 0.05, "the input should be non-reciprocal ({before})");
+        assert!(
+            before > 0.05,
+            "the input should be non-reciprocal ({before})"
+        );
         let out = make_reciprocal(&f, &areas, &ReciprocityOptions::closed(1e-2)).unwrap();
         let r = out.report;
         eprintln!("{r:?}");
