@@ -64,7 +64,8 @@ pub struct ComputeArgs {
     #[arg(long, default_value_t = 1e-6, value_parser = parse_tolerance, allow_negative_numbers = true)]
     tolerance: f64,
     /// Give up after this many iterations (exit status 1: not converged).
-    #[arg(long, default_value_t = 10_000)]
+    /// Jacobi needs about 14 000 at reflectivity 0.999.
+    #[arg(long, default_value_t = 100_000)]
     max_iterations: usize,
     /// Jacobi only: exactly S steps from B = E, as the 2007 program did.
     #[arg(long)]
