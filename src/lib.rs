@@ -15,3 +15,4 @@ pub mod matrix;
 pub mod mesh;
 pub mod scene;
 pub mod solve;
+pub mod study;

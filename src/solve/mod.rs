@@ -25,6 +25,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod cg;
+pub mod compare;
 pub mod direct;
 pub mod gauss_seidel;
 pub mod jacobi;
