@@ -2,6 +2,7 @@
 //! the glue from validated arguments to the library. No algorithm lives
 //! here; each command module loads, calls the library, and reports.
 
+mod compare;
 mod divide;
 mod engine;
 mod export;
@@ -35,6 +36,9 @@ enum Command {
     /// Export a scene or computed file to PLY, OBJ or glTF with radiosity as
     /// vertex colours.
     Export(export::ExportArgs),
+    /// Run several solvers on the same system and compare their residuals
+    /// and errors per iteration: a table, a CSV and a plot.
+    Compare(compare::CompareArgs),
 }
 
 /// How a command failed: bad input (exit 2) or anything else (exit 1).
@@ -137,6 +141,7 @@ pub fn run() -> i32 {
     let result = match cli.command {
         Command::Info(args) => info::run(&args),
         Command::Divide(args) => divide::run(&args),
+        Command::Compare(args) => compare::run(&args),
         Command::Export(args) => export::run(&args),
         Command::FormFactors(args) => form_factors::run(&args),
     };

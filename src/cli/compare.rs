@@ -1,0 +1,318 @@
+//! `rrv compare`: compute (or load) a scene's form factors once, run each
+//! chosen solver on the same system from the same start, and report for
+//! every iteration the solver's time, its residual and its error against a
+//! reference solution: a table of iterations and time to reach residuals
+//! 1e-3 and 1e-6, a CSV with one row per solver and iteration, and a plot
+//! of error against time and against iterations, one line per solver.
+
+use super::engine::{make_engine, EngineArgs};
+use super::rows::compute_rows;
+use super::{bad_input, failure, load, parse_divide, print_stdout, Failure};
+use clap::{Args, ValueEnum};
+use rrv::matrix::{load_matrix_market, needed_rows, CompactCsr, RowUse};
+use rrv::mesh::divide;
+use rrv::solve::compare::{
+    reciprocal_average, reference_solution, run_compared, ReferenceKind, SolverRun,
+};
+use rrv::solve::{solver_by_name, RadiositySystem, SolveParams, Solver};
+use rrv::study::{write_panels, Panel, PlotFormat, Series};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// The reference the errors are measured against.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ReferenceChoice {
+    /// Dense LU (systems of at most 4000 patches).
+    Direct,
+    /// Gauss-Seidel to a relative residual of 1e-12.
+    Tight,
+}
+
+/// Arguments of `rrv compare`.
+#[derive(Debug, Args)]
+pub struct CompareArgs {
+    /// The scene file (RRV XML).
+    scene: PathBuf,
+    /// Largest patch area; without it every triangle is one patch.
+    #[arg(long, value_parser = parse_divide)]
+    divide: Option<f64>,
+    /// Solvers to compare, comma-separated (jacobi, gauss-seidel, sor, cg,
+    /// progressive, direct).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "jacobi,gauss-seidel,sor,cg,progressive"
+    )]
+    solvers: Vec<String>,
+    /// Reference solution: `direct` (default up to 4000 patches) or `tight`.
+    #[arg(long, value_enum)]
+    reference: Option<ReferenceChoice>,
+    /// Write the histories here (CSV: solver,iteration,elapsed_s,residual,error_rms,error_max).
+    #[arg(long)]
+    csv: Option<PathBuf>,
+    /// Draw error against time and against iterations here (.svg or .png).
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// Load the form factors from this Matrix Market file (as written by
+    /// `rrv form-factors -o`) instead of computing them.
+    #[arg(long)]
+    matrix: Option<PathBuf>,
+    /// Stop each solver at this relative residual.
+    #[arg(long, default_value_t = 1e-6, value_parser = parse_tolerance)]
+    tolerance: f64,
+    /// Give up after this many iterations.
+    #[arg(long, default_value_t = 10_000, value_parser = clap::value_parser!(u64).range(1..))]
+    max_iterations: u64,
+    /// Keep the rows as computed instead of making them reciprocal first
+    /// (CG and progressive then converge to their own, reciprocal, system).
+    #[arg(long)]
+    raw_rows: bool,
+    #[command(flatten)]
+    engine: EngineArgs,
+    /// No progress bar or engine message.
+    #[arg(short, long)]
+    quiet: bool,
+}
+
+fn parse_tolerance(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("'{s}' is not a number"))?;
+    if !v.is_finite() || v <= 0.0 || v >= 1.0 {
+        return Err(format!("tolerance must be in (0, 1), got {s}"));
+    }
+    Ok(v)
+}
+
+/// Refuses an output path whose directory does not exist or is not a directory.
+fn check_output(path: &Path, what: &str) -> Result<(), Failure> {
+    let parent = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    if !parent.is_dir() {
+        return Err(bad_input(anyhow::anyhow!(
+            "{what} {}: directory {} does not exist",
+            path.display(),
+            parent.display()
+        )));
+    }
+    if path.is_dir() {
+        return Err(bad_input(anyhow::anyhow!(
+            "{what} {} is a directory",
+            path.display()
+        )));
+    }
+    Ok(())
+}
+
+/// Runs `rrv compare`.
+pub fn run(args: &CompareArgs) -> Result<(), Failure> {
+    // Every argument is checked before any work.
+    let mut solvers: Vec<Box<dyn Solver>> = Vec::new();
+    for name in &args.solvers {
+        solvers.push(solver_by_name(name.trim()).map_err(bad_input)?);
+    }
+    if solvers.is_empty() {
+        return Err(bad_input(anyhow::anyhow!("--solvers names no solver")));
+    }
+    if let Some(plot) = &args.plot {
+        PlotFormat::from_path(plot).map_err(bad_input)?;
+        check_output(plot, "--plot")?;
+    }
+    if let Some(csv) = &args.csv {
+        check_output(csv, "--csv")?;
+    }
+
+    let scene = load(&args.scene)?;
+    let mesh = Arc::new(divide(&scene, args.divide.unwrap_or(f64::INFINITY)).map_err(bad_input)?);
+    let n = mesh.patch_count();
+    let system = RadiositySystem::from_mesh(&mesh);
+    // Shooting reads the rows of emitters too: compute the union, so every
+    // method finds the rows it reads.
+    let needed = needed_rows(&system.emission, &system.reflectivity, RowUse::Shooting);
+    let (matrix, source) = match &args.matrix {
+        Some(path) => (
+            load_matrix_market(path, n).map_err(bad_input)?,
+            format!("loaded from {}", path.display()),
+        ),
+        None => {
+            let mut engine = make_engine(mesh.clone(), &args.engine, args.quiet)?;
+            let description = engine.describe();
+            let rows = compute_rows(engine.as_mut(), &needed, 0.0, args.quiet)?;
+            (
+                CompactCsr::from_rows(&rows.rows).map_err(failure)?,
+                format!(
+                    "{description}; {} rows in {:.3} s",
+                    rows.computed,
+                    rows.elapsed.as_secs_f64()
+                ),
+            )
+        }
+    };
+    let mut matrix = if args.raw_rows {
+        matrix
+    } else {
+        reciprocal_average(&matrix, &system.area, &needed).map_err(failure)?
+    };
+
+    let kind = match args.reference {
+        Some(ReferenceChoice::Direct) => ReferenceKind::Direct,
+        Some(ReferenceChoice::Tight) => ReferenceKind::Tight,
+        None => ReferenceKind::automatic(n),
+    };
+    let (reference, reference_info) =
+        reference_solution(&system, &mut matrix, kind).map_err(bad_input)?;
+    let params = SolveParams {
+        tolerance: args.tolerance,
+        max_iterations: args.max_iterations as usize,
+        reference: None,
+    };
+    let mut runs: Vec<SolverRun> = Vec::new();
+    for solver in &solvers {
+        let run = run_compared(solver.as_ref(), &system, &mut matrix, &params, &reference)
+            .map_err(|e| failure(anyhow::Error::new(e).context(solver.name())))?;
+        runs.push(run);
+    }
+
+    let mut out = String::new();
+    let _ = writeln!(out, "scene       {} ({} patches)", args.scene.display(), n);
+    let _ = writeln!(out, "matrix      {source}");
+    let _ = writeln!(
+        out,
+        "rows        {}",
+        if args.raw_rows {
+            "as computed"
+        } else {
+            "made reciprocal: F_ij = (A_i F_ij + A_j F_ji) / 2 A_i"
+        }
+    );
+    let _ = writeln!(
+        out,
+        "reference   {} (residual {:.1e}, {:.3} s)",
+        kind.name(),
+        reference_info.final_residual,
+        reference_info.elapsed.as_secs_f64()
+    );
+    let _ = writeln!(out, "tolerance   {:e} (relative residual)", args.tolerance);
+    let _ = writeln!(out);
+    out.push_str(&table(&runs));
+    for run in &runs {
+        if let Some(note) = &run.note {
+            let _ = writeln!(out, "{}: {note}", run.solver);
+        }
+    }
+    if let Some(path) = &args.csv {
+        write_csv(path, &runs).map_err(bad_input)?;
+        let _ = writeln!(out, "csv         {}", path.display());
+    }
+    if let Some(path) = &args.plot {
+        write_panels(path, &panels(&runs, kind)).map_err(bad_input)?;
+        let _ = writeln!(out, "plot        {}", path.display());
+    }
+    print_stdout(&out)
+}
+
+/// The table of iterations and time to reach residuals 1e-3 and 1e-6.
+fn table(runs: &[SolverRun]) -> String {
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "{:<13} {:>16} {:>16} {:>6} {:>10} {:>10} {:>10} {:>4}",
+        "solver", "to 1e-3", "to 1e-6", "iters", "time s", "err rms", "err max", "conv"
+    );
+    for run in runs {
+        let reach = |t: f64| {
+            run.first_residual_below(t)
+                .map(|r| format!("{} / {:.4}s", r.iteration, r.elapsed.as_secs_f64()))
+                .unwrap_or_else(|| "-".into())
+        };
+        let (rms, max) = run
+            .last()
+            .map_or((f64::NAN, f64::NAN), |r| (r.error_rms, r.error_max));
+        let _ = writeln!(
+            out,
+            "{:<13} {:>16} {:>16} {:>6} {:>10.4} {:>10.2e} {:>10.2e} {:>4}",
+            run.solver,
+            reach(1e-3),
+            reach(1e-6),
+            run.last().map_or(0, |r| r.iteration),
+            run.elapsed.as_secs_f64(),
+            rms,
+            max,
+            if run.converged { "yes" } else { "no" }
+        );
+    }
+    let _ = writeln!(
+        out,
+        "(to 1e-3, to 1e-6: iterations / solver time until the residual first falls below; progressive counts N shots as one iteration)"
+    );
+    out
+}
+
+/// The CSV text of the histories.
+fn csv_text(runs: &[SolverRun]) -> String {
+    let mut text = String::from("solver,iteration,elapsed_s,residual,error_rms,error_max\n");
+    for run in runs {
+        for r in &run.records {
+            let _ = writeln!(
+                text,
+                "{},{},{:.9},{:e},{:e},{:e}",
+                run.solver,
+                r.iteration,
+                r.elapsed.as_secs_f64(),
+                r.residual,
+                r.error_rms,
+                r.error_max
+            );
+        }
+    }
+    text
+}
+
+/// Writes the CSV through a temporary file renamed into place.
+fn write_csv(path: &Path, runs: &[SolverRun]) -> anyhow::Result<()> {
+    let file_name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "compare.csv".into());
+    let tmp = path.with_file_name(format!(".{file_name}.tmp{}", std::process::id()));
+    let result = std::fs::write(&tmp, csv_text(runs)).and_then(|()| std::fs::rename(&tmp, path));
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result.map_err(|e| anyhow::Error::new(e).context(format!("writing {}", path.display())))
+}
+
+/// Error against time (log-log) and against iterations (log error).
+fn panels(runs: &[SolverRun], kind: ReferenceKind) -> Vec<Panel> {
+    let y_label = format!("relative rms error against {}", kind.name());
+    let series = |x: &dyn Fn(&rrv::solve::compare::CompareRecord) -> f64| -> Vec<Series> {
+        runs.iter()
+            .map(|run| Series {
+                label: run.solver.to_owned(),
+                points: run.records.iter().map(|r| (x(r), r.error_rms)).collect(),
+            })
+            .collect()
+    };
+    vec![
+        Panel {
+            title: "error against solver time".into(),
+            x_label: "time (s)".into(),
+            y_label: y_label.clone(),
+            log_x: true,
+            log_y: true,
+            series: series(&|r| r.elapsed.as_secs_f64()),
+        },
+        Panel {
+            title: "error against iterations".into(),
+            x_label: "iterations (progressive: sweeps of N shots)".into(),
+            y_label,
+            log_x: false,
+            log_y: true,
+            series: series(&|r| r.iteration as f64),
+        },
+    ]
+}
