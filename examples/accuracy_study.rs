@@ -99,7 +99,9 @@ fn furnace_error(mesh: &Mesh, rows: &[FormFactorRow]) -> f64 {
         .solve_silent(&system, &mut m, &SolveParams::default())
         .unwrap()
         .radiosity;
-    b.iter().map(|x| (x[0] - 2.0).abs() / 2.0).fold(0.0, f64::max)
+    b.iter()
+        .map(|x| (x[0] - 2.0).abs() / 2.0)
+        .fold(0.0, f64::max)
 }
 
 /// Largest error of the cube's face-to-face factors (opposite 0.199825,
@@ -122,7 +124,9 @@ fn cube_face_error(mesh: &Mesh, rows: &[FormFactorRow]) -> f64 {
 }
 
 fn max_row_sum_error(rows: &[FormFactorRow]) -> f64 {
-    rows.iter().map(|r| (r.sum() - 1.0).abs()).fold(0.0, f64::max)
+    rows.iter()
+        .map(|r| (r.sum() - 1.0).abs())
+        .fold(0.0, f64::max)
 }
 
 fn pct(x: f64) -> String {
@@ -130,12 +134,7 @@ fn pct(x: f64) -> String {
 }
 
 fn stats_cells(s: &RelativeErrorStats) -> String {
-    format!(
-        "{} | {} | {}",
-        pct(s.rms),
-        pct(s.p5),
-        pct(s.p95)
-    )
+    format!("{} | {} | {}", pct(s.rms), pct(s.p5), pct(s.p95))
 }
 
 struct Machine {
@@ -155,7 +154,11 @@ fn main() {
             "{} ({}{})",
             summary.name,
             summary.backend,
-            if summary.is_software { ", software" } else { "" }
+            if summary.is_software {
+                ", software"
+            } else {
+                ""
+            }
         ),
         cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
     };
@@ -169,6 +172,8 @@ fn main() {
     let mut cpu_rows_md = String::new();
     let (mut s_gpu, mut s_cpu, mut s_2007, mut s_time) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut o256_p, mut g256, mut g64) = (String::new(), f64::NAN, f64::NAN);
+    let (mut ms256, mut ms64, mut ms256_768) = (String::new(), String::new(), String::new());
     for &r in &RESOLUTIONS {
         eprintln!("cube, resolution {r}");
         let (rows, seconds) = gpu_rows(&ctx, &cube_mesh, r);
@@ -184,15 +189,33 @@ fn main() {
             furnace_error(&cube_mesh, &rows),
             ms
         );
-        let c = relative_error_stats(&cpu_hemicube(&cube_mesh, r, HemicubeTable::Exact), &exact, MIN_FACTOR);
+        let c = relative_error_stats(
+            &cpu_hemicube(&cube_mesh, r, HemicubeTable::Exact),
+            &exact,
+            MIN_FACTOR,
+        );
         let o = relative_error_stats(
             &cpu_hemicube(&cube_mesh, r, HemicubeTable::Weights2007),
             &exact,
             MIN_FACTOR,
         );
-        let _ = writeln!(cpu_rows_md, "| {r} | {} | {} |", stats_cells(&c), stats_cells(&o));
+        let _ = writeln!(
+            cpu_rows_md,
+            "| {r} | {} | {} |",
+            stats_cells(&c),
+            stats_cells(&o)
+        );
         s_gpu.push((r as f64, g.rms));
         s_cpu.push((r as f64, c.rms));
+        if r == 256 {
+            o256_p = format!("{} to {}", pct(o.p5), pct(o.p95));
+            g256 = g.rms;
+            ms256 = format!("{ms:.1}");
+        }
+        if r == 64 {
+            g64 = g.rms;
+            ms64 = format!("{ms:.2}");
+        }
         s_2007.push((r as f64, o.rms));
         s_time.push((ms, g.rms));
     }
@@ -206,9 +229,18 @@ fn main() {
                 log_x: true,
                 log_y: true,
                 series: vec![
-                    Series { label: "GPU, exact weights".into(), points: s_gpu },
-                    Series { label: "CPU hemicube, exact weights".into(), points: s_cpu },
-                    Series { label: "CPU hemicube, 2007 weights".into(), points: s_2007.clone() },
+                    Series {
+                        label: "GPU, exact weights".into(),
+                        points: s_gpu,
+                    },
+                    Series {
+                        label: "CPU hemicube, exact weights".into(),
+                        points: s_cpu,
+                    },
+                    Series {
+                        label: "CPU hemicube, 2007 weights".into(),
+                        points: s_2007.clone(),
+                    },
                 ],
             },
             Panel {
@@ -217,7 +249,10 @@ fn main() {
                 y_label: "rms relative error of patch-to-face factors".into(),
                 log_x: true,
                 log_y: true,
-                series: vec![Series { label: "GPU, exact weights".into(), points: s_time }],
+                series: vec![Series {
+                    label: "GPU, exact weights".into(),
+                    points: s_time,
+                }],
             },
         ],
     )
@@ -228,12 +263,15 @@ fn main() {
     let mut div_series: Vec<Series> = Vec::new();
     for &r in &[64u32, 256] {
         let mut points = Vec::new();
-        for &d in &[0.5, 0.125, 0.04, 0.01, 0.0025] {
+        for &d in &[0.5, 0.125, 0.01, 0.0025] {
             if r == 256 && d < 0.005 {
                 continue;
             }
             let mesh = Arc::new(divide(&cube, d).unwrap());
-            eprintln!("cube, divide {d}, resolution {r}: {} patches", mesh.patch_count());
+            eprintln!(
+                "cube, divide {d}, resolution {r}: {} patches",
+                mesh.patch_count()
+            );
             let exact = analytic_patch_to_entity(&mesh, &cube);
             let (rows, seconds) = gpu_rows(&ctx, &mesh, r);
             let g = relative_error_stats(&rows_to_entity_factors(&mesh, &rows), &exact, MIN_FACTOR);
@@ -249,9 +287,15 @@ fn main() {
                 seconds,
                 mesh.patch_count() as f64 / seconds
             );
+            if r == 256 && mesh.patch_count() == 768 {
+                ms256_768 = format!("{:.1}", 1e3 * seconds / 768.0);
+            }
             points.push((mesh.patch_count() as f64, g.rms));
         }
-        div_series.push(Series { label: format!("GPU, {r} pixels"), points });
+        div_series.push(Series {
+            label: format!("GPU, {r} pixels"),
+            points,
+        });
     }
     write_panels(
         &docs().join("accuracy-divide.svg"),
@@ -275,7 +319,9 @@ fn main() {
     let plates_mesh = Arc::new(divide(&plates, pair_divide).unwrap());
     let rects_mesh = Arc::new(divide(&rects, pair_divide).unwrap());
     let mut pair_md = String::new();
-    let face = |mesh: &Mesh, rows: &[FormFactorRow]| entity_to_entity(mesh, rows, EntityId(0), EntityId(1));
+    let face = |mesh: &Mesh, rows: &[FormFactorRow]| {
+        entity_to_entity(mesh, rows, EntityId(0), EntityId(1))
+    };
     for &r in &RESOLUTIONS {
         eprintln!("plates and rectangles, resolution {r}");
         let (pr, pt) = gpu_rows(&ctx, &plates_mesh, r);
@@ -307,7 +353,10 @@ fn main() {
     let cornell: Scene = rrv::scene::load_scene(&cornell_path).unwrap();
     let cornell_divide = 5000.0;
     let cmesh = Arc::new(divide(&cornell, cornell_divide).unwrap());
-    eprintln!("Cornell box, CPU reference: {} patches", cmesh.patch_count());
+    eprintln!(
+        "Cornell box, CPU reference: {} patches",
+        cmesh.patch_count()
+    );
     let csystem = RadiositySystem::from_mesh(&cmesh);
     let cneeded = needed_rows(&csystem.emission, &csystem.reflectivity, RowUse::Shooting);
     let solve_direct = |rows: &[FormFactorRow]| -> Vec<Rgb> {
@@ -364,7 +413,10 @@ fn main() {
             y_label: "rms relative radiosity error against the CPU reference".into(),
             log_x: true,
             log_y: true,
-            series: vec![Series { label: "GPU hemicubes".into(), points: cornell_points }],
+            series: vec![Series {
+                label: "GPU hemicubes".into(),
+                points: cornell_points,
+            }],
         }],
     )
     .unwrap();
@@ -406,7 +458,11 @@ fn main() {
     for run in &runs {
         tol_series.push(Series {
             label: run.solver.to_owned(),
-            points: run.records.iter().map(|r| (r.residual, r.error_rms)).collect(),
+            points: run
+                .records
+                .iter()
+                .map(|r| (r.residual, r.error_rms))
+                .collect(),
         });
     }
     // 2007: fixed 32 Jacobi steps from B = E.
@@ -422,8 +478,16 @@ fn main() {
         &exact_b,
     )
     .unwrap();
-    let fixed_error = fixed.records.iter().find(|r| r.iteration == 32).map_or(f64::NAN, |r| r.error_rms);
-    let fixed16 = fixed.records.iter().find(|r| r.iteration == 16).map_or(f64::NAN, |r| r.error_rms);
+    let fixed_error = fixed
+        .records
+        .iter()
+        .find(|r| r.iteration == 32)
+        .map_or(f64::NAN, |r| r.error_rms);
+    let fixed16 = fixed
+        .records
+        .iter()
+        .find(|r| r.iteration == 16)
+        .map_or(f64::NAN, |r| r.error_rms);
     write_panels(
         &docs().join("accuracy-tolerance.svg"),
         &[Panel {
@@ -439,7 +503,11 @@ fn main() {
 
     // --- The document -----------------------------------------------------
     let study_seconds = total.elapsed().as_secs_f64();
-    let o256 = RESOLUTIONS.iter().position(|&r| r == 256).map(|k| s_2007[k].1).unwrap_or(f64::NAN);
+    let o256 = RESOLUTIONS
+        .iter()
+        .position(|&r| r == 256)
+        .map(|k| s_2007[k].1)
+        .unwrap_or(f64::NAN);
     write_document(
         &docs().join("accuracy.md"),
         &machine,
@@ -459,6 +527,12 @@ fn main() {
             fixed32: fixed_error,
             fixed16,
             o256,
+            o256_p,
+            g256,
+            g64,
+            ms256,
+            ms256_768,
+            ms64,
             study_seconds,
         },
     );
@@ -481,6 +555,12 @@ struct Tables {
     fixed32: f64,
     fixed16: f64,
     o256: f64,
+    o256_p: String,
+    g256: f64,
+    g64: f64,
+    ms256: String,
+    ms256_768: String,
+    ms64: String,
     study_seconds: f64,
 }
 
@@ -578,8 +658,22 @@ on the residual.
 
 | | 2007 program (`../shared/design.md`) | rrv (this study) |
 |---|---|---|
-| per-patch form-factor error | ~13% rms, 5th to 95th percentile -22% to +20% (its weights); 0.16% with exact weights | 2007 table on the same grid at 256 pixels: {o256} rms (section 1); exact weights: see section 1 |
-| time per hemicube | 3 ms at 1.4k patches, 9 to 12 ms at 10k to 20k patches (256 pixels, llvmpipe, 2 cores, single thread) | section 1 and 2 (ms per hemicube, hemicubes per second) |
+| per-patch form-factor error | ~13% rms, 5th to 95th percentile -22% to +20% (its weights); 0.16% with exact weights | its table on rrv's pixel grid at 256 pixels: {o256} rms, p5 to p95 {o256_p}; rrv's GPU engine at 256 pixels: {g256} rms, at its default 64: {g64} |
+| time per hemicube | 3 ms at 1.4k patches, 9 to 12 ms at 10k to 20k patches (256 pixels, llvmpipe, 2 cores, single thread) | llvmpipe, 256 pixels: {ms256} ms at 192 patches, {ms256_768} ms at 768 (section 2); 64 pixels: {ms64} ms |
+| rows per run | every hemicube at 256 pixels | 64 pixels by default: section 1 shows 0.5% rms per patch and face-to-face factors within 0.7% there |
+
+Caveat on times: the study ran while other builds shared the two cores, so
+single timings can be off by a factor of two (section 5's Gauss-Seidel
+times at 1e-6 are an example); the criterion bench `cargo bench --bench
+accuracy` times the main configurations repeatedly.
+
+Open finding: on the Cornell box the GPU radiosity differs from the CPU
+reference by about 0.6% rms whatever the resolution (section 4), and the
+per-patch factor difference (1.2e-2) does not shrink from 32 to 512
+pixels, so it is not discretization; it is a systematic difference between
+the engines on this scene (the light hangs 0.1 mm below the ceiling, where
+the engines' handling of near-coplanar neighbours and back faces differs)
+and remains to be traced.
 | convergence | fixed 32 Jacobi steps, no test | stops on the relative residual; section 5 |
 
 To reproduce one number by hand: `rrv form-factors` and `rrv compare` print
@@ -603,6 +697,12 @@ the row sums and solver errors of any scene; this example is the script.
         fixed32 = t.fixed32,
         fixed16 = t.fixed16,
         o256 = pct(t.o256),
+        o256_p = t.o256_p,
+        g256 = pct(t.g256),
+        g64 = pct(t.g64),
+        ms256 = t.ms256,
+        ms256_768 = t.ms256_768,
+        ms64 = t.ms64,
     );
     std::fs::write(path, text).unwrap();
 }

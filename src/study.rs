@@ -29,7 +29,9 @@ pub enum PlotError {
     #[error("{}: unknown plot format (use .svg or .png)", .0.display())]
     UnknownFormat(PathBuf),
     /// No TrueType font to draw text with was found.
-    #[error("no TrueType font found to draw plot text (set RRV_FONT to a .ttf file; looked in {0})")]
+    #[error(
+        "no TrueType font found to draw plot text (set RRV_FONT to a .ttf file; looked in {0})"
+    )]
     NoFont(String),
     /// Drawing failed.
     #[error("drawing the plot failed: {0}")]
@@ -456,7 +458,11 @@ pub struct RelativeErrorStats {
 /// Statistics of `(estimate - exact) / exact` over the pairs whose exact
 /// value is at least `min_exact` (tiny factors make relative errors
 /// meaningless).
-pub fn relative_error_stats(estimate: &[Vec<f64>], exact: &[Vec<f64>], min_exact: f64) -> RelativeErrorStats {
+pub fn relative_error_stats(
+    estimate: &[Vec<f64>],
+    exact: &[Vec<f64>],
+    min_exact: f64,
+) -> RelativeErrorStats {
     let mut errors: Vec<f64> = Vec::new();
     for (e_row, x_row) in estimate.iter().zip(exact) {
         for (&e, &x) in e_row.iter().zip(x_row) {
@@ -489,7 +495,10 @@ pub fn relative_error_stats(estimate: &[Vec<f64>], exact: &[Vec<f64>], min_exact
 
 /// Per-patch factors to each entity from sparse rows:
 /// `result[patch][entity] = sum of row[patch] over the entity's patches`.
-pub fn rows_to_entity_factors(mesh: &Mesh, rows: &[crate::formfactor::FormFactorRow]) -> Vec<Vec<f64>> {
+pub fn rows_to_entity_factors(
+    mesh: &Mesh,
+    rows: &[crate::formfactor::FormFactorRow],
+) -> Vec<Vec<f64>> {
     let mut entity_of = vec![0usize; mesh.patch_count()];
     for (k, range) in mesh.entity_patch_ranges.iter().enumerate() {
         for i in range.clone() {
@@ -523,13 +532,25 @@ mod tests {
             .patches
             .iter()
             .map(|p| {
-                box_hemicube_face_factors(p.centroid, p.normal, DVec3::ZERO, DVec3::ONE, 128, &table, 0.123)
-                    .to_vec()
+                box_hemicube_face_factors(
+                    p.centroid,
+                    p.normal,
+                    DVec3::ZERO,
+                    DVec3::ONE,
+                    128,
+                    &table,
+                    0.123,
+                )
+                .to_vec()
             })
             .collect();
         for (p, row) in mesh.patches.iter().zip(&exact) {
             // The analytic row of a point on a closed box sums to 1.
-            assert!((row.iter().sum::<f64>() - 1.0).abs() < 1e-9, "{:?}", p.centroid);
+            assert!(
+                (row.iter().sum::<f64>() - 1.0).abs() < 1e-9,
+                "{:?}",
+                p.centroid
+            );
         }
         let exact_stats = relative_error_stats(&estimate, &exact, 1e-3);
         let table_2007 = hemicube_table(128, HemicubeTable::Weights2007).unwrap();
@@ -537,20 +558,38 @@ mod tests {
             .patches
             .iter()
             .map(|p| {
-                box_hemicube_face_factors(p.centroid, p.normal, DVec3::ZERO, DVec3::ONE, 128, &table_2007, 0.123)
-                    .to_vec()
+                box_hemicube_face_factors(
+                    p.centroid,
+                    p.normal,
+                    DVec3::ZERO,
+                    DVec3::ONE,
+                    128,
+                    &table_2007,
+                    0.123,
+                )
+                .to_vec()
             })
             .collect();
         let old_stats = relative_error_stats(&old, &exact, 1e-3);
-        assert!(exact_stats.rms < 0.01, "exact table rms {}", exact_stats.rms);
+        assert!(
+            exact_stats.rms < 0.01,
+            "exact table rms {}",
+            exact_stats.rms
+        );
         assert!(old_stats.rms > 0.05, "2007 table rms {}", old_stats.rms);
         assert!(old_stats.rms > 10.0 * exact_stats.rms);
     }
 
     #[test]
     fn plot_formats_by_extension() {
-        assert_eq!(PlotFormat::from_path(Path::new("a.SVG")).unwrap(), PlotFormat::Svg);
-        assert_eq!(PlotFormat::from_path(Path::new("a.png")).unwrap(), PlotFormat::Png);
+        assert_eq!(
+            PlotFormat::from_path(Path::new("a.SVG")).unwrap(),
+            PlotFormat::Svg
+        );
+        assert_eq!(
+            PlotFormat::from_path(Path::new("a.png")).unwrap(),
+            PlotFormat::Png
+        );
         let e = PlotFormat::from_path(Path::new("a.jpg")).unwrap_err();
         assert!(e.to_string().contains("a.jpg"));
     }

@@ -45,7 +45,11 @@ fn compare(scene_file: &str, divide: &str, dir: &Path) -> BTreeMap<String, Vec<R
         csv.to_str().unwrap(),
         "-q",
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("to 1e-6"), "{stdout}");
     let text = std::fs::read_to_string(&csv).unwrap();
@@ -68,13 +72,19 @@ fn compare(scene_file: &str, divide: &str, dir: &Path) -> BTreeMap<String, Vec<R
         });
     }
     let names: Vec<&str> = runs.keys().map(|k| k.as_str()).collect();
-    assert_eq!(names, ["cg", "gauss-seidel", "jacobi", "progressive", "sor"]);
+    assert_eq!(
+        names,
+        ["cg", "gauss-seidel", "jacobi", "progressive", "sor"]
+    );
     for (name, rows) in &runs {
         for (k, r) in rows.iter().enumerate() {
             assert_eq!(r.iteration, k + 1, "{name}: iterations numbered from 1");
             assert!(r.elapsed >= 0.0 && r.residual >= 0.0 && r.error_rms >= 0.0);
             if k > 0 {
-                assert!(r.elapsed >= rows[k - 1].elapsed, "{name}: time goes forward");
+                assert!(
+                    r.elapsed >= rows[k - 1].elapsed,
+                    "{name}: time goes forward"
+                );
             }
         }
     }
@@ -104,7 +114,11 @@ fn check(runs: &BTreeMap<String, Vec<Row>>, max_rho: f64) {
     for (name, rows) in runs {
         let first = rows.first().unwrap();
         let last = rows.last().unwrap();
-        assert!(last.residual <= TOLERANCE, "{name}: residual {}", last.residual);
+        assert!(
+            last.residual <= TOLERANCE,
+            "{name}: residual {}",
+            last.residual
+        );
         assert!(
             last.error_max <= bound,
             "{name}: error {} above {bound}",
@@ -146,7 +160,11 @@ fn plot(dir: &Path, name: &str) -> PathBuf {
         path.to_str().unwrap(),
         "-q",
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     path
 }
 
@@ -163,7 +181,12 @@ fn svg_and_png_plots_are_valid_files_with_one_line_per_solver() {
     let data_lines = svg
         .lines()
         .filter(|l| l.contains("<polyline") && l.contains("stroke-width=\"2\""))
-        .filter(|l| l.split("points=\"").nth(1).map_or(0, |p| p.split(' ').count()) > 4)
+        .filter(|l| {
+            l.split("points=\"")
+                .nth(1)
+                .map_or(0, |p| p.split(' ').count())
+                > 4
+        })
         .count();
     assert_eq!(data_lines, 4);
     for solver in ["jacobi", "gauss-seidel"] {
@@ -192,7 +215,11 @@ fn a_saved_matrix_is_reused_and_a_wrong_sized_one_refused() {
         mtx.to_str().unwrap(),
         "-q",
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let ok = rrv(&[
         "compare",
         &scene("furnace-cube.xml"),
@@ -204,7 +231,11 @@ fn a_saved_matrix_is_reused_and_a_wrong_sized_one_refused() {
         "gauss-seidel",
     ]);
     let stdout = String::from_utf8_lossy(&ok.stdout);
-    assert!(ok.status.success(), "{}", String::from_utf8_lossy(&ok.stderr));
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
     assert!(stdout.contains("loaded from") && stdout.contains("gauss-seidel"));
     let wrong = rrv(&[
         "compare",
@@ -224,7 +255,10 @@ fn bad_arguments_exit_2_naming_the_problem() {
     let cases: [(&[&str], &str); 4] = [
         (&["--solvers", "jacobi,newton"], "newton"),
         (&["--plot", "out.jpg"], "out.jpg"),
-        (&["--csv", "/nonexistent-rrv-dir/x.csv"], "nonexistent-rrv-dir"),
+        (
+            &["--csv", "/nonexistent-rrv-dir/x.csv"],
+            "nonexistent-rrv-dir",
+        ),
         (&["--tolerance", "0"], "tolerance"),
     ];
     for (extra, needle) in cases {

@@ -15,7 +15,7 @@
 //! method solves the same system and the errors compare.
 
 use super::{
-    Direct, GaussSeidel, Prepared, RadiositySystem, SolveError, SolveParams, Solver, SolveInfo,
+    Direct, GaussSeidel, Prepared, RadiositySystem, SolveError, SolveInfo, SolveParams, Solver,
 };
 use crate::matrix::{CompactCsr, MatrixError, RowSource};
 use crate::scene::Rgb;
@@ -60,7 +60,9 @@ pub fn reference_solution(
     kind: ReferenceKind,
 ) -> Result<(Vec<Rgb>, SolveInfo), SolveError> {
     let solution = match kind {
-        ReferenceKind::Direct => Direct::default().solve_silent(system, rows, &SolveParams::default())?,
+        ReferenceKind::Direct => {
+            Direct::default().solve_silent(system, rows, &SolveParams::default())?
+        }
         ReferenceKind::Tight => {
             let params = SolveParams {
                 tolerance: TIGHT_TOLERANCE,
@@ -312,7 +314,10 @@ mod tests {
             for (&j, &fij) in row.senders.iter().zip(&row.factors) {
                 let back = fixed.row_owned(j as usize);
                 let k = back.senders.binary_search(&(i as u32)).unwrap();
-                let (x, y) = (areas[i] * fij as f64, areas[j as usize] * back.factors[k] as f64);
+                let (x, y) = (
+                    areas[i] * fij as f64,
+                    areas[j as usize] * back.factors[k] as f64,
+                );
                 assert!((x - y).abs() <= 1e-6 * x, "pair {i} {j}: {x} vs {y}");
             }
         }
@@ -338,15 +343,27 @@ mod tests {
             tolerance: 1e-8,
             ..SolveParams::default()
         };
-        let jacobi = run_compared(&Jacobi::default(), &system, &mut rows, &params, &reference).unwrap();
+        let jacobi =
+            run_compared(&Jacobi::default(), &system, &mut rows, &params, &reference).unwrap();
         let gs = run_compared(&GaussSeidel, &system, &mut rows, &params, &reference).unwrap();
-        let shooting =
-            run_compared(&Progressive::default(), &system, &mut rows, &params, &reference).unwrap();
+        let shooting = run_compared(
+            &Progressive::default(),
+            &system,
+            &mut rows,
+            &params,
+            &reference,
+        )
+        .unwrap();
         for run in [&jacobi, &gs, &shooting] {
             assert!(run.converged, "{}", run.solver);
             let last = run.last().unwrap();
             // Error <= residual / (1 - max rho * max row sum) = residual / 0.3.
-            assert!(last.error_max <= 1e-8 / 0.3, "{}: {}", run.solver, last.error_max);
+            assert!(
+                last.error_max <= 1e-8 / 0.3,
+                "{}: {}",
+                run.solver,
+                last.error_max
+            );
             assert!(last.error_rms <= last.error_max * (n as f64).sqrt());
             // Errors are recorded for every iteration, and shrink overall.
             assert!(run.records.first().unwrap().error_max > last.error_max);
