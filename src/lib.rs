@@ -18,3 +18,4 @@ pub mod mesh;
 pub mod render;
 pub mod scene;
 pub mod solve;
+pub mod study;

@@ -2,6 +2,7 @@
 //! the glue from validated arguments to the library. No algorithm lives
 //! here; each command module loads, calls the library, and reports.
 
+mod compare;
 mod compute;
 mod divide;
 mod engine;
@@ -45,6 +46,9 @@ enum Command {
     Render(render::RenderArgs),
     /// Look at a scene or computed file in a window (keys: see --help).
     View(view::ViewArgs),
+    /// Run several solvers on the same system and compare their residuals
+    /// and errors per iteration: a table, a CSV and a plot.
+    Compare(compare::CompareArgs),
 }
 
 /// How a command failed: bad input (exit 2) or anything else (exit 1).
@@ -171,6 +175,7 @@ pub fn run() -> i32 {
         Command::Info(args) => info::run(&args),
         Command::Compute(args) => compute::run(&args),
         Command::Divide(args) => divide::run(&args),
+        Command::Compare(args) => compare::run(&args),
         Command::Export(args) => export::run(&args),
         Command::FormFactors(args) => form_factors::run(&args),
         Command::Render(args) => render::run(&args),
