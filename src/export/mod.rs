@@ -27,7 +27,6 @@ use crate::mesh::vertex_colors::{
 };
 use crate::mesh::Mesh;
 use crate::scene::Rgb;
-use std::io::Write;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 

@@ -26,7 +26,6 @@ use crate::scene::{Camera, Rgb};
 use camera::view_projection;
 use geometry::{ColorSettings, DrawGeometry};
 use pipeline::{FrameParams, GpuGeometry, Pipelines, RenderTargets};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// The colour format of offscreen pictures: 8-bit sRGB, so the linear

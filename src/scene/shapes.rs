@@ -29,7 +29,7 @@ fn quad_entity(name: &str, corners: [DVec3; 4], material: Material) -> Entity {
     }
 }
 
-/// The cube [0,1]^3 seen from inside: six entities, one per face, named
+/// The cube `[0,1]^3` seen from inside: six entities, one per face, named
 /// `x0 x1 y0 y1 z0 z1` (the axis and the coordinate of the face), every face
 /// facing into the cube.
 pub fn unit_cube_inward(material: Material) -> Scene {
