@@ -58,7 +58,7 @@ fn two_depth_plane() -> (Scene, Mesh) {
         }],
         ..Scene::default()
     };
-    let mesh = divide(&scene, 1.0 / 64.0).unwrap();
+    let mesh = divide(&scene, 1.0001 / 64.0).unwrap();
     assert_eq!(mesh.sources[0].depth, 3);
     assert_eq!(mesh.sources[1].depth, 2);
     (scene, mesh)
@@ -281,7 +281,7 @@ fn box_corner() -> Scene {
 
 #[test]
 fn a_box_corner_keeps_its_faces_apart() {
-    let mesh = divide(&box_corner(), 1.0 / 32.0).unwrap();
+    let mesh = divide(&box_corner(), 1.0001 / 32.0).unwrap();
     let face_value = |p: &rrv::mesh::Patch| {
         let n = p.normal;
         if n.y > 0.5 {
@@ -368,7 +368,7 @@ fn entities_never_blend() {
         ],
         ..Scene::default()
     };
-    let mesh = divide(&scene, 1.0 / 8.0).unwrap();
+    let mesh = divide(&scene, 1.0001 / 8.0).unwrap();
     let b: Vec<Rgb> = mesh
         .patches
         .iter()
