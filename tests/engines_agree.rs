@@ -27,10 +27,11 @@
 //! software Vulkan adapter. It skips only when no adapter exists and the
 //! environment variable `CI` is unset; in CI a missing adapter fails.
 
+mod common;
+
 use rrv::formfactor::cpu::{CpuParams, CpuReferenceEngine, ReceiverSampling};
 use rrv::formfactor::gpu::{GpuHemicubeEngine, HemicubeParams};
 use rrv::formfactor::{entity_to_entity, FormFactorEngine, FormFactorRow};
-use rrv::gpu::GpuContext;
 use rrv::mesh::{divide, EntityId, Mesh, PatchId};
 use std::sync::{Arc, OnceLock};
 
@@ -58,19 +59,10 @@ struct Rows {
 fn rows() -> Option<&'static Rows> {
     static ROWS: OnceLock<Option<Rows>> = OnceLock::new();
     ROWS.get_or_init(|| {
-        let context = match GpuContext::new() {
-            Ok(context) => Arc::new(context),
-            Err(e) => {
-                if std::env::var_os("CI").is_some() {
-                    panic!("CI is set but no GPU adapter is available: {e}");
-                }
-                eprintln!("SKIPPING engine agreement test: no GPU adapter ({e}); set CI to make this fail");
-                return None;
-            }
-        };
-        eprintln!("GPU adapter: {}", context.adapter_summary());
+        let context = common::gpu_context("engine agreement test")?;
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/cornell-box.xml");
-        let scene = rrv::scene::load_scene(std::path::Path::new(path)).expect("the Cornell box loads");
+        let scene =
+            rrv::scene::load_scene(std::path::Path::new(path)).expect("the Cornell box loads");
         let mesh = Arc::new(divide(&scene, DIVIDE).expect("the Cornell box divides"));
         let ids: Vec<PatchId> = (0..mesh.patch_count() as u32).map(PatchId).collect();
         let mut gpu = GpuHemicubeEngine::new(

@@ -19,6 +19,8 @@
 //! only when the environment variable `CI` is unset; in CI a missing
 //! adapter fails.
 
+mod common;
+
 use glam::DVec3;
 use rayon::prelude::*;
 use rrv::formfactor::cpu::{CpuParams, CpuReferenceEngine};
@@ -38,7 +40,7 @@ use rrv::solve::{
 };
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, OnceLock};
+use std::sync::Arc;
 use std::time::Instant;
 
 /// The closure tolerance `rrv compute` uses for closed scenes.
@@ -59,28 +61,8 @@ fn scene_path(name: &str) -> PathBuf {
         .join(name)
 }
 
-/// One context for the whole test binary (opening a device is slow on
-/// llvmpipe); `None` when there is no adapter and `CI` is unset.
 fn context() -> Option<Arc<GpuContext>> {
-    static CONTEXT: OnceLock<Option<Arc<GpuContext>>> = OnceLock::new();
-    CONTEXT
-        .get_or_init(|| match GpuContext::new() {
-            Ok(context) => {
-                eprintln!("GPU adapter: {}", context.adapter_summary());
-                Some(Arc::new(context))
-            }
-            Err(e) => {
-                if std::env::var_os("CI").is_some() {
-                    panic!("CI is set but no GPU adapter is available: {e}");
-                }
-                eprintln!(
-                    "NO GPU ADAPTER ({e}): using the CPU reference engine instead \
-                     (set CI to make this fail)"
-                );
-                None
-            }
-        })
-        .clone()
+    common::gpu_context("furnace tests on GPU rows")
 }
 
 /// The GPU hemicube engine at the default resolution, or (no adapter, CI

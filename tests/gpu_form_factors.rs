@@ -6,6 +6,8 @@
 //! software Vulkan adapter. A test skips only when no adapter exists and
 //! the environment variable `CI` is unset; in CI a missing adapter fails.
 
+mod common;
+
 use glam::DVec3;
 use rrv::formfactor::gpu::{GpuHemicubeEngine, HemicubeParams, DEFAULT_RESOLUTION};
 use rrv::formfactor::{entity_to_entity, FormFactorEngine, FormFactorError, FormFactorRow};
@@ -13,26 +15,10 @@ use rrv::gpu::GpuContext;
 use rrv::mesh::{divide, EntityId, Mesh, PatchId};
 use rrv::scene::shapes::{parallel_squares, perpendicular_rectangles, quad, unit_cube_inward};
 use rrv::scene::{Entity, Material, Scene};
-use std::sync::{Arc, OnceLock};
+use std::sync::Arc;
 
-/// One context for the whole test binary (opening a device is slow on llvmpipe).
 fn context() -> Option<Arc<GpuContext>> {
-    static CONTEXT: OnceLock<Option<Arc<GpuContext>>> = OnceLock::new();
-    CONTEXT
-        .get_or_init(|| match GpuContext::new() {
-            Ok(context) => {
-                eprintln!("GPU adapter: {}", context.adapter_summary());
-                Some(Arc::new(context))
-            }
-            Err(e) => {
-                if std::env::var_os("CI").is_some() {
-                    panic!("CI is set but no GPU adapter is available: {e}");
-                }
-                eprintln!("SKIPPING GPU test: no GPU adapter ({e}); set CI to make this fail");
-                None
-            }
-        })
-        .clone()
+    common::gpu_context("GPU form-factor tests")
 }
 
 fn engine(mesh: &Arc<Mesh>, resolution: u32) -> Option<GpuHemicubeEngine> {

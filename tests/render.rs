@@ -11,6 +11,8 @@
 //! `RRV_WRITE_REFERENCE=1 cargo test --test render` rewrites
 //! `tests/data/cornell-reference.png` from the current code (then look at it).
 
+mod common;
+
 use glam::{DVec3, Vec4Swizzles};
 use rrv::formfactor::gpu::{GpuHemicubeEngine, HemicubeParams};
 use rrv::formfactor::FormFactorEngine;
@@ -38,24 +40,8 @@ const CORNELL_DIVIDE: f64 = 20_000.0;
 const CORNELL_EXPOSURE: f64 = 1.0;
 const REFERENCE_SIZE: u32 = 128;
 
-/// One context for the whole test binary (opening a device is slow on llvmpipe).
 fn context() -> Option<Arc<GpuContext>> {
-    static CONTEXT: OnceLock<Option<Arc<GpuContext>>> = OnceLock::new();
-    CONTEXT
-        .get_or_init(|| match GpuContext::new() {
-            Ok(context) => {
-                eprintln!("GPU adapter: {}", context.adapter_summary());
-                Some(Arc::new(context))
-            }
-            Err(e) => {
-                if std::env::var_os("CI").is_some() {
-                    panic!("CI is set but no GPU adapter is available: {e}");
-                }
-                eprintln!("SKIPPING render test: no GPU adapter ({e}); set CI to make this fail");
-                None
-            }
-        })
-        .clone()
+    common::gpu_context("render tests")
 }
 
 /// The Cornell box cut at [`CORNELL_DIVIDE`], its GPU hemicube rows, and

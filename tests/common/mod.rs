@@ -1,0 +1,29 @@
+//! What several integration tests share: one GPU context per test binary,
+//! with the project's skip rule (a missing adapter fails under CI and
+//! skips, saying so, elsewhere).
+
+use rrv::gpu::GpuContext;
+use std::sync::{Arc, OnceLock};
+
+/// One context for the whole test binary (opening a device is slow on
+/// llvmpipe); `None` when there is no adapter and `CI` is unset, after
+/// printing that the `what` tests are skipped. With `CI` set a missing
+/// adapter panics: a GPU test that skips in CI is a failing test.
+pub fn gpu_context(what: &str) -> Option<Arc<GpuContext>> {
+    static CONTEXT: OnceLock<Option<Arc<GpuContext>>> = OnceLock::new();
+    CONTEXT
+        .get_or_init(|| match GpuContext::new() {
+            Ok(context) => {
+                eprintln!("GPU adapter: {}", context.adapter_summary());
+                Some(Arc::new(context))
+            }
+            Err(e) => {
+                if std::env::var_os("CI").is_some() {
+                    panic!("CI is set but no GPU adapter is available: {e}");
+                }
+                eprintln!("SKIPPING {what}: no GPU adapter ({e}); set CI to make this fail");
+                None
+            }
+        })
+        .clone()
+}
