@@ -9,6 +9,8 @@
 //! module depends only on those before it in that order; `atomic_file` is
 //! the leaf every writer uses (see `docs/ARCHITECTURE.md`).
 
+#![warn(missing_docs)]
+
 pub mod atomic_file;
 pub mod export;
 pub mod formfactor;
