@@ -14,7 +14,6 @@ use rrv::formfactor::gpu::{GpuHemicubeEngine, HemicubeParams};
 use rrv::formfactor::FormFactorEngine;
 use rrv::gpu::GpuContext;
 use rrv::mesh::{divide, Mesh, PatchId};
-use rrv::scene::shapes::quad;
 use rrv::scene::{Entity, Material, Scene};
 use std::path::Path;
 use std::sync::Arc;
@@ -25,35 +24,7 @@ const RECEIVERS: usize = 64;
 
 /// An axis-aligned box with its faces facing outwards (or inwards).
 fn cuboid(name: &str, lo: DVec3, hi: DVec3, inward: bool) -> Entity {
-    let material = Material::default();
-    let corner = |(x, y, z): (u8, u8, u8)| {
-        DVec3::new(
-            if x == 1 { hi.x } else { lo.x },
-            if y == 1 { hi.y } else { lo.y },
-            if z == 1 { hi.z } else { lo.z },
-        )
-    };
-    let faces = [
-        [(0, 0, 0), (0, 0, 1), (0, 1, 1), (0, 1, 0)],
-        [(1, 0, 0), (1, 1, 0), (1, 1, 1), (1, 0, 1)],
-        [(0, 0, 0), (1, 0, 0), (1, 0, 1), (0, 0, 1)],
-        [(0, 1, 0), (0, 1, 1), (1, 1, 1), (1, 1, 0)],
-        [(0, 0, 0), (0, 1, 0), (1, 1, 0), (1, 0, 0)],
-        [(0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)],
-    ];
-    let mut triangles = Vec::new();
-    for face in faces {
-        let [a, b, c, d] = face.map(corner);
-        if inward {
-            triangles.extend(quad(a, d, c, b, material));
-        } else {
-            triangles.extend(quad(a, b, c, d, material));
-        }
-    }
-    Entity {
-        name: name.to_owned(),
-        triangles,
-    }
+    rrv::scene::shapes::axis_box(name, lo, hi, inward, Material::default())
 }
 
 /// A 10 x 4 x 8 room with four boxes standing in it.

@@ -268,31 +268,9 @@ fn cube_with_box() -> Scene {
     let material = Material::default();
     let mut scene = unit_cube_inward(material);
     let (lo, hi) = (DVec3::new(0.3, 0.2, 0.35), DVec3::new(0.6, 0.5, 0.7));
-    let corner = |(x, y, z): (u8, u8, u8)| {
-        DVec3::new(
-            if x == 1 { hi.x } else { lo.x },
-            if y == 1 { hi.y } else { lo.y },
-            if z == 1 { hi.z } else { lo.z },
-        )
-    };
-    // Each face counter-clockwise seen from outside the box.
-    let faces = [
-        [(0, 0, 0), (0, 0, 1), (0, 1, 1), (0, 1, 0)],
-        [(1, 0, 0), (1, 1, 0), (1, 1, 1), (1, 0, 1)],
-        [(0, 0, 0), (1, 0, 0), (1, 0, 1), (0, 0, 1)],
-        [(0, 1, 0), (0, 1, 1), (1, 1, 1), (1, 1, 0)],
-        [(0, 0, 0), (0, 1, 0), (1, 1, 0), (1, 0, 0)],
-        [(0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)],
-    ];
-    let mut triangles = Vec::new();
-    for face in faces {
-        let [a, b, c, d] = face.map(corner);
-        triangles.extend(quad(a, b, c, d, material));
-    }
-    scene.entities.push(Entity {
-        name: "box".into(),
-        triangles,
-    });
+    scene
+        .entities
+        .push(rrv::scene::shapes::axis_box("box", lo, hi, false, material));
     scene
 }
 

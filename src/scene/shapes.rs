@@ -114,6 +114,40 @@ pub fn perpendicular_rectangles(w: f64, h: f64, l: f64, material: Material) -> S
     }
 }
 
+/// The axis-aligned box `[lo, hi]` as one entity of 12 triangles, each face
+/// wound so that it faces outwards, or into the box when `inward` (a room).
+pub fn axis_box(name: &str, lo: DVec3, hi: DVec3, inward: bool, material: Material) -> Entity {
+    let corner = |(x, y, z): (u8, u8, u8)| {
+        DVec3::new(
+            if x == 1 { hi.x } else { lo.x },
+            if y == 1 { hi.y } else { lo.y },
+            if z == 1 { hi.z } else { lo.z },
+        )
+    };
+    // Each face counter-clockwise seen from outside the box.
+    let faces = [
+        [(0, 0, 0), (0, 0, 1), (0, 1, 1), (0, 1, 0)],
+        [(1, 0, 0), (1, 1, 0), (1, 1, 1), (1, 0, 1)],
+        [(0, 0, 0), (1, 0, 0), (1, 0, 1), (0, 0, 1)],
+        [(0, 1, 0), (0, 1, 1), (1, 1, 1), (1, 1, 0)],
+        [(0, 0, 0), (0, 1, 0), (1, 1, 0), (1, 0, 0)],
+        [(0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)],
+    ];
+    let mut triangles = Vec::with_capacity(12);
+    for face in faces {
+        let [a, b, c, d] = face.map(corner);
+        if inward {
+            triangles.extend(quad(a, d, c, b, material));
+        } else {
+            triangles.extend(quad(a, b, c, d, material));
+        }
+    }
+    Entity {
+        name: name.to_owned(),
+        triangles,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -121,6 +155,20 @@ mod tests {
     fn normal(t: &Triangle) -> DVec3 {
         let [a, b, c] = t.vertices;
         (b - a).cross(c - a).normalize()
+    }
+
+    #[test]
+    fn axis_boxes_face_out_or_in() {
+        let (lo, hi) = (DVec3::new(0.3, 0.2, 0.35), DVec3::new(0.6, 0.5, 0.7));
+        let centre = (lo + hi) / 2.0;
+        for inward in [false, true] {
+            let b = axis_box("b", lo, hi, inward, Material::default());
+            assert_eq!(b.triangles.len(), 12);
+            for t in &b.triangles {
+                let outward = normal(t).dot(t.vertices[0] - centre) > 0.0;
+                assert_eq!(outward, !inward);
+            }
+        }
     }
 
     #[test]
