@@ -527,23 +527,25 @@ mod tests {
         let scene = shapes::unit_cube_inward(Material::default());
         let mesh = divide(&scene, 0.05).unwrap();
         let exact = analytic_patch_to_entity(&mesh, &scene);
-        let table = hemicube_table(128, HemicubeTable::Exact).unwrap();
-        let estimate: Vec<Vec<f64>> = mesh
-            .patches
-            .iter()
-            .map(|p| {
-                box_hemicube_face_factors(
-                    p.centroid,
-                    p.normal,
-                    DVec3::ZERO,
-                    DVec3::ONE,
-                    128,
-                    &table,
-                    0.123,
-                )
-                .to_vec()
-            })
-            .collect();
+        let estimate_with = |kind: HemicubeTable| -> Vec<Vec<f64>> {
+            let table = hemicube_table(128, kind).unwrap();
+            mesh.patches
+                .iter()
+                .map(|p| {
+                    box_hemicube_face_factors(
+                        p.centroid,
+                        p.normal,
+                        DVec3::ZERO,
+                        DVec3::ONE,
+                        128,
+                        &table,
+                        0.123,
+                    )
+                    .to_vec()
+                })
+                .collect()
+        };
+        let estimate = estimate_with(HemicubeTable::Exact);
         for (p, row) in mesh.patches.iter().zip(&exact) {
             // The analytic row of a point on a closed box sums to 1.
             assert!(
@@ -553,23 +555,7 @@ mod tests {
             );
         }
         let exact_stats = relative_error_stats(&estimate, &exact, 1e-3);
-        let table_2007 = hemicube_table(128, HemicubeTable::Weights2007).unwrap();
-        let old: Vec<Vec<f64>> = mesh
-            .patches
-            .iter()
-            .map(|p| {
-                box_hemicube_face_factors(
-                    p.centroid,
-                    p.normal,
-                    DVec3::ZERO,
-                    DVec3::ONE,
-                    128,
-                    &table_2007,
-                    0.123,
-                )
-                .to_vec()
-            })
-            .collect();
+        let old = estimate_with(HemicubeTable::Weights2007);
         let old_stats = relative_error_stats(&old, &exact, 1e-3);
         assert!(
             exact_stats.rms < 0.01,

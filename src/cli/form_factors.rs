@@ -5,9 +5,10 @@
 
 use super::engine::{make_engine, EngineArgs};
 use super::info::human_bytes;
-use super::rows::{compute_rows, reciprocity_error, row_sum_stats};
+use super::rows::{compute_rows, row_sum_stats};
 use super::{bad_input, failure, load, parse_divide, print_stdout, Failure};
 use clap::Args;
+use rrv::matrix::reciprocity::reciprocity_error;
 use rrv::matrix::{needed_rows, save_matrix_market, CompactCsr, RowUse};
 use rrv::mesh::{divide, enclosure_report};
 use std::fmt::Write as _;
@@ -67,8 +68,8 @@ pub fn run(args: &FormFactorArgs) -> Result<(), Failure> {
     let rows = compute_rows(engine.as_mut(), &needed, args.threshold, args.quiet)?;
     let stats = row_sum_stats(&rows.rows, &needed);
     let areas: Vec<f64> = mesh.patches.iter().map(|p| p.area).collect();
-    let reciprocity = reciprocity_error(&rows.rows, &areas, &needed);
     let matrix = CompactCsr::from_rows(&rows.rows).map_err(failure)?;
+    let reciprocity = reciprocity_error(&matrix, &areas).map_err(failure)?;
 
     let seconds = rows.elapsed.as_secs_f64();
     let mut out = String::new();
