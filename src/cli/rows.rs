@@ -1,4 +1,4 @@
-//! Computing every needed form-factor row once, in engine batches, with a
+//! Computing every needed form-factor row once, streamed out of the engine, with a
 //! progress bar (rows, hemicubes per second, time left): the form-factor
 //! phase shared by `form-factors`, `compute` and `compare`.
 
@@ -6,11 +6,8 @@ use super::progress::Progress;
 use super::{failure, Failure};
 use rrv::formfactor::{FormFactorEngine, FormFactorRow};
 use rrv::mesh::PatchId;
+use std::ops::ControlFlow;
 use std::time::{Duration, Instant};
-
-/// Rows asked of the engine per call: large enough to keep a GPU batch
-/// full, small enough for a lively progress bar.
-const CHUNK: usize = 256;
 
 /// The rows of a mesh and what computing them cost.
 pub struct ComputedRows {
@@ -50,26 +47,25 @@ pub fn compute_rows(
     );
     let (mut lost_max_row, mut lost_total) = (0.0f64, 0.0f64);
     let mut done = 0usize;
-    for chunk in receivers.chunks(CHUNK) {
-        let batch = engine.compute_rows(chunk).map_err(failure)?;
-        if batch.len() != chunk.len() {
-            return Err(failure(anyhow::anyhow!(
-                "the engine returned {} rows for {} receivers",
-                batch.len(),
-                chunk.len()
-            )));
-        }
-        for (id, mut row) in chunk.iter().zip(batch) {
+    engine
+        .stream_rows(&receivers, &mut |k, mut row| {
             if threshold > 0.0 {
-                let lost = drop_below(&mut row, threshold);
+                let lost = row.drop_below(threshold);
                 lost_max_row = lost_max_row.max(lost);
                 lost_total += lost;
             }
-            rows[id.index()] = row;
-        }
-        done += chunk.len();
-        let rate = done as f64 / start.elapsed().as_secs_f64().max(1e-9);
-        progress.update(done as u64, &format!("{rate:.0} rows/s"));
+            rows[receivers[k].index()] = row;
+            done += 1;
+            let rate = done as f64 / start.elapsed().as_secs_f64().max(1e-9);
+            progress.update(done as u64, &format!("{rate:.0} rows/s"));
+            ControlFlow::Continue(())
+        })
+        .map_err(failure)?;
+    if done != receivers.len() {
+        return Err(failure(anyhow::anyhow!(
+            "the engine returned {done} rows for {} receivers",
+            receivers.len()
+        )));
     }
     progress.finish();
     Ok(ComputedRows {
@@ -80,25 +76,6 @@ pub fn compute_rows(
         lost_total,
         elapsed: start.elapsed(),
     })
-}
-
-/// Drops the factors of `row` below `threshold`; returns their sum.
-fn drop_below(row: &mut FormFactorRow, threshold: f32) -> f64 {
-    let mut lost = 0.0;
-    let mut keep = 0;
-    for k in 0..row.senders.len() {
-        let f = row.factors[k];
-        if f < threshold {
-            lost += f as f64;
-        } else {
-            row.senders[keep] = row.senders[k];
-            row.factors[keep] = f;
-            keep += 1;
-        }
-    }
-    row.senders.truncate(keep);
-    row.factors.truncate(keep);
-    lost
 }
 
 /// Row-sum statistics of the computed rows.

@@ -10,6 +10,7 @@ pub mod gpu;
 pub mod hemicube;
 
 use crate::mesh::{Mesh, PatchId};
+use std::ops::ControlFlow;
 
 /// One row F_i* of the form-factor matrix: for receiving patch i, the
 /// patches it sees and the fraction of its hemisphere each covers.
@@ -53,6 +54,26 @@ impl FormFactorRow {
         self.senders.len()
     }
 
+    /// Drops the factors below `threshold` (keeping the order) and returns
+    /// their sum, accumulated in f64: the mass the threshold loses.
+    pub fn drop_below(&mut self, threshold: f32) -> f64 {
+        let mut lost = 0.0f64;
+        let mut keep = 0;
+        for k in 0..self.factors.len() {
+            let f = self.factors[k];
+            if f < threshold {
+                lost += f as f64;
+            } else {
+                self.senders[keep] = self.senders[k];
+                self.factors[keep] = f;
+                keep += 1;
+            }
+        }
+        self.senders.truncate(keep);
+        self.factors.truncate(keep);
+        lost
+    }
+
     /// Bytes the row occupies in compact storage (u32 index + f32 value).
     pub fn byte_size(&self) -> usize {
         self.senders.len() * (std::mem::size_of::<u32>() + std::mem::size_of::<f32>())
@@ -71,6 +92,14 @@ pub enum FormFactorError {
     /// A parameter is out of range.
     #[error("invalid form-factor parameter: {0}")]
     InvalidParameter(String),
+    /// An engine returned a different number of rows than it was asked for.
+    #[error("the form-factor engine returned {got} rows for {asked} receivers")]
+    RowCount {
+        /// Rows asked for.
+        asked: usize,
+        /// Rows returned.
+        got: usize,
+    },
 }
 
 /// Something that computes rows of the form-factor matrix of one mesh. An
@@ -88,7 +117,42 @@ pub trait FormFactorEngine: Send {
         &mut self,
         receivers: &[PatchId],
     ) -> Result<Vec<FormFactorRow>, FormFactorError>;
+
+    /// Computes the rows of `receivers` and hands each to `sink` as soon as
+    /// it is ready, in the order asked, with its position in `receivers`.
+    /// The sink returns [`ControlFlow::Break`] to stop early (the rows of
+    /// work already in flight are then dropped). Unlike a loop over
+    /// [`FormFactorEngine::compute_rows`], an engine that pipelines (the
+    /// GPU engine renders one batch while it reduces the previous) stays
+    /// pipelined over the whole list, and no more than a batch of rows is
+    /// held at a time. The provided implementation asks for
+    /// [`STREAM_CHUNK`] rows at a time.
+    fn stream_rows(
+        &mut self,
+        receivers: &[PatchId],
+        sink: &mut dyn FnMut(usize, FormFactorRow) -> ControlFlow<()>,
+    ) -> Result<(), FormFactorError> {
+        for (c, chunk) in receivers.chunks(STREAM_CHUNK).enumerate() {
+            let rows = self.compute_rows(chunk)?;
+            if rows.len() != chunk.len() {
+                return Err(FormFactorError::RowCount {
+                    asked: chunk.len(),
+                    got: rows.len(),
+                });
+            }
+            for (k, row) in rows.into_iter().enumerate() {
+                if sink(c * STREAM_CHUNK + k, row).is_break() {
+                    return Ok(());
+                }
+            }
+        }
+        Ok(())
+    }
 }
+
+/// Rows per [`FormFactorEngine::compute_rows`] call in the provided
+/// [`FormFactorEngine::stream_rows`].
+pub const STREAM_CHUNK: usize = 64;
 
 /// The face-to-face factor F_{from,to} of two entities from per-patch rows:
 /// `A_from F_from,to = sum over i in from, j in to of A_i F_ij`. `rows[i]`
