@@ -397,13 +397,24 @@ fn batching_and_order_do_not_change_rows() {
     };
     let reference = rows_with(1, &ids);
     assert_eq!(rows_with(1, &ids), reference, "the engine is deterministic");
+    // A triangle budget smaller than one hemicube's triangles: every batch
+    // holds a single hemicube (in the first cell of a 64-cell atlas).
+    let params = HemicubeParams {
+        resolution: 64,
+        batch_size: 64,
+        max_triangles_per_batch: 1,
+        ..HemicubeParams::default()
+    };
+    let mut engine = GpuHemicubeEngine::new(context.clone(), mesh.clone(), params).unwrap();
+    let one_per_batch = engine.compute_rows(&ids).unwrap();
+    assert_eq!(engine.stats().batches, ids.len() as u64);
     let reversed: Vec<PatchId> = ids.iter().rev().copied().collect();
     let mut backwards = rows_with(64, &reversed);
     backwards.reverse();
     // Another atlas cell moves a face by whole pixels, which may flip a
     // pixel whose centre lies on an edge (to the neighbouring patch, or a
     // silhouette pixel to the back face behind it), nothing more.
-    for rows in [rows_with(7, &ids), backwards] {
+    for rows in [rows_with(7, &ids), backwards, one_per_batch] {
         let (mut worst_sum, mut worst_l1) = (0.0f64, 0.0f64);
         for (row, expected) in rows.iter().zip(&reference) {
             worst_sum = worst_sum.max((row.sum() - expected.sum()).abs());
@@ -412,6 +423,105 @@ fn batching_and_order_do_not_change_rows() {
         eprintln!("moved cells: row sums differ by {worst_sum:.1e}, rows by L1 {worst_l1:.1e}");
         assert!(worst_sum < 1e-3 && worst_l1 < 0.01);
     }
+}
+
+/// The lounge (a teapot of 3520 triangles, globes, barrels and boxes in a
+/// room) divided finely, and every 1/150 of its patches as receivers.
+fn lounge_and_receivers() -> (Arc<Mesh>, Vec<PatchId>) {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/lounge.xml");
+    let scene = rrv::scene::load_scene(&path).expect("lounge loads");
+    let mesh = Arc::new(divide(&scene, 0.05).unwrap());
+    let receivers = (0..mesh.patch_count() as u32)
+        .step_by(mesh.patch_count() / 150)
+        .map(PatchId)
+        .collect();
+    (mesh, receivers)
+}
+
+/// Rows of `receivers` at 32 pixels with the given culling, and the
+/// triangles drawn.
+fn rows_culled(
+    context: &Arc<GpuContext>,
+    mesh: &Arc<Mesh>,
+    receivers: &[PatchId],
+    cull: bool,
+    cull_back_faces: bool,
+) -> (Vec<FormFactorRow>, u64) {
+    // Batches of a fixed size whatever the triangle count, so that every
+    // hemicube lands in the same atlas cell with and without culling.
+    let params = HemicubeParams {
+        resolution: 32,
+        cull,
+        cull_back_faces,
+        max_triangles_per_batch: usize::MAX,
+        ..HemicubeParams::default()
+    };
+    let mut engine = GpuHemicubeEngine::new(context.clone(), mesh.clone(), params).unwrap();
+    let rows = engine.compute_rows(receivers).unwrap();
+    (rows, engine.stats().triangles_drawn)
+}
+
+#[test]
+fn frustum_and_pixel_centre_culling_changes_no_pixel() {
+    // At 32 pixels most of the teapot's triangles fall between pixel
+    // centres and are dropped before the GPU sees them, as are triangles
+    // outside a face; every row must come out bit for bit as when every
+    // triangle is drawn in every face.
+    let (mesh, receivers) = lounge_and_receivers();
+    let Some(context) = context() else {
+        return;
+    };
+    let (culled, drawn_culled) = rows_culled(&context, &mesh, &receivers, true, false);
+    let (everything, drawn_all) = rows_culled(&context, &mesh, &receivers, false, false);
+    eprintln!(
+        "{} hemicubes: {drawn_culled} triangles drawn with culling, {drawn_all} without",
+        receivers.len()
+    );
+    assert!(drawn_culled * 4 < drawn_all, "culling dropped too little");
+    for (k, (a, b)) in culled.iter().zip(&everything).enumerate() {
+        assert_eq!(a, b, "row of patch {} differs", receivers[k].0);
+    }
+}
+
+#[test]
+fn convex_back_faces_left_out_only_give_back_silhouette_pixels() {
+    // Without its back faces a convex body looks the same, except along
+    // its silhouette, where a back face meets a front face at equal depth
+    // and could win the pixel (delivering nothing). So no factor may
+    // shrink, and what rows gain is a few pixels (the delta form factor
+    // of one pixel at 32 pixels is about 3e-4).
+    let (mesh, receivers) = lounge_and_receivers();
+    let Some(context) = context() else {
+        return;
+    };
+    let (culled, drawn_culled) = rows_culled(&context, &mesh, &receivers, true, true);
+    let (drawn, drawn_all) = rows_culled(&context, &mesh, &receivers, true, false);
+    eprintln!("{drawn_culled} triangles drawn without convex back faces, {drawn_all} with");
+    assert!(drawn_culled < drawn_all);
+    let (mut changed, mut worst_gain) = (0, 0.0f64);
+    for (k, (a, b)) in culled.iter().zip(&drawn).enumerate() {
+        for (s, f) in b.senders.iter().zip(&b.factors) {
+            let got = a
+                .senders
+                .iter()
+                .position(|x| x == s)
+                .map_or(0.0, |i| a.factors[i] as f64);
+            assert!(
+                got >= *f as f64 * (1.0 - 1e-5),
+                "row {}: factor to {s} shrank from {f} to {got}",
+                receivers[k].0
+            );
+        }
+        let gain = a.sum() - b.sum();
+        assert!(gain > -1e-6, "row {} lost {gain}", receivers[k].0);
+        worst_gain = worst_gain.max(gain);
+        changed += (a != b) as usize;
+    }
+    eprintln!(
+        "{changed} of {} rows changed, by at most {worst_gain:.2e}",
+        receivers.len()
+    );
+    assert!(worst_gain < 5e-3);
 }
 
 #[test]

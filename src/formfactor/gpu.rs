@@ -13,15 +13,27 @@
 //!   cells to patch ids (the 2007 breadth-first numbering, through
 //!   [`Mesh::patch_of_local`]) once per run of equal pixels. A 10k-patch
 //!   room of 60 input triangles costs at most 60 triangles per face.
-//! - Per hemicube and face, triangles entirely outside the face's frustum
-//!   (behind the receiver's plane included) are culled on the CPU before
-//!   they reach the GPU; the rest go in one index buffer per batch.
+//! - Per hemicube and face, three kinds of triangle are culled on the CPU
+//!   before they reach the GPU, none of which changes a pixel: those
+//!   entirely outside the face's frustum (behind the receiver's plane
+//!   included); those that cover no pixel centre of the face (a finely
+//!   tessellated object seen from afar: most of the teapot's 3520
+//!   triangles); and the back faces of closed convex bodies (globes,
+//!   cuboids, capped barrels) seen from outside, which their front faces
+//!   hide. Shared corners are transformed once per hemicube. The rest go in
+//!   one index buffer per batch. On room3 this leaves 1343 of 4888 source
+//!   triangles per hemicube (summed over its faces).
 //! - Many hemicubes share one submission: each hemicube gets an `N x 3N`
 //!   cell of an atlas texture, each face a viewport and scissor in it, and
 //!   its world-to-clip matrix as a uniform block chosen by a dynamic offset
-//!   (a storage array indexed per vertex cost llvmpipe a gather per lane). The read-back of
-//!   one batch (padded rows, `map_async`) is reduced to rows on the CPU with
-//!   rayon while the next batch renders. There is no per-patch round trip.
+//!   (a storage array indexed per vertex cost llvmpipe a gather per lane).
+//!   The read-back of one batch (padded rows, `map_async`) is reduced to
+//!   rows on the CPU with rayon, and the next batch culled, while the
+//!   current one renders; rows stream out through
+//!   [`FormFactorEngine::stream_rows`]. There is no per-patch round trip.
+//!   A batch holds at most [`HemicubeParams::max_triangles_per_batch`]
+//!   triangles, because llvmpipe bins a whole submission before it
+//!   rasterizes and its memory grows with what it binned.
 //!
 //! Correctness choices: an `R32Uint` id target and a `Depth32Float` target
 //! with reversed Z and the far plane at infinity (depth = near / distance,
@@ -39,6 +51,7 @@ use crate::mesh::divide;
 use crate::mesh::{Mesh, PatchId};
 use glam::{DMat4, DVec3, DVec4};
 use rayon::prelude::*;
+use std::ops::ControlFlow;
 use std::sync::Arc;
 use wgpu::util::DeviceExt;
 
@@ -51,7 +64,11 @@ use wgpu::util::DeviceExt;
 pub const DEFAULT_RESOLUTION: u32 = 64;
 
 /// The default number of hemicubes rendered per submission.
-pub const DEFAULT_BATCH_SIZE: usize = 32;
+pub const DEFAULT_BATCH_SIZE: usize = 16;
+
+/// The default most triangles per submission (see
+/// [`HemicubeParams::max_triangles_per_batch`]).
+pub const DEFAULT_MAX_TRIANGLES_PER_BATCH: usize = 65_536;
 
 /// Id written for a back face (occludes, delivers nothing); see the shader.
 const BACK_FACE_ID: u32 = 0xffff_fffe;
@@ -81,9 +98,21 @@ pub struct HemicubeParams {
     pub normalize: bool,
     /// Hemicubes per submission; clamped to what the atlas texture can hold.
     pub batch_size: usize,
-    /// Cull triangles outside each face's frustum on the CPU (default true;
-    /// off only to measure what culling saves).
+    /// Most triangles per submission (a batch holds at least one
+    /// hemicube): Mesa's llvmpipe bins every triangle of a submission
+    /// before it rasterizes any, and its memory grows with them.
+    pub max_triangles_per_batch: usize,
+    /// Cull triangles outside each face's frustum, and those that cover no
+    /// pixel centre, on the CPU (default true; off only to measure what
+    /// culling saves). Changes no pixel.
     pub cull: bool,
+    /// Also leave out the back faces of closed convex bodies seen from
+    /// outside (default true; needs `cull`). Besides the time, this gives
+    /// back the pixels along a body's silhouette where its back faces tie
+    /// in depth with the front faces they meet and win (about one pixel
+    /// per silhouette: rows of a closed room then sum to 1 within 1e-8
+    /// rather than 1e-4).
+    pub cull_back_faces: bool,
 }
 
 impl Default for HemicubeParams {
@@ -92,7 +121,9 @@ impl Default for HemicubeParams {
             resolution: DEFAULT_RESOLUTION,
             normalize: true,
             batch_size: DEFAULT_BATCH_SIZE,
+            max_triangles_per_batch: DEFAULT_MAX_TRIANGLES_PER_BATCH,
             cull: true,
+            cull_back_faces: true,
         }
     }
 }
@@ -172,6 +203,151 @@ fn cell_to_patch_table(mesh: &Mesh) -> Vec<u32> {
     table
 }
 
+/// The distinct points of `corners` (three per triangle, compared bit for
+/// bit) and each triangle's corners as indices into them.
+fn distinct_vertices(corners: &[DVec3]) -> (Vec<DVec3>, Vec<[u32; 3]>) {
+    let mut index: std::collections::HashMap<[u64; 3], u32> = Default::default();
+    let mut vertices = Vec::new();
+    let triangles = corners
+        .chunks_exact(3)
+        .map(|tri| {
+            [0, 1, 2].map(|k| {
+                let p = tri[k];
+                *index
+                    .entry([p.x.to_bits(), p.y.to_bits(), p.z.to_bits()])
+                    .or_insert_with(|| {
+                        vertices.push(p);
+                        (vertices.len() - 1) as u32
+                    })
+            })
+        })
+        .collect();
+    (vertices, triangles)
+}
+
+/// The entities that are closed convex bodies with their faces turned
+/// outwards (globes, cuboids, capped barrels): seen from a point outside
+/// one, every back face lies behind a front face of the same body, so it
+/// can be left undrawn. An entity qualifies when every edge of its source
+/// triangles is shared, in opposite directions, by exactly two of them, and
+/// no vertex lies in front of any triangle's plane by more than a
+/// billionth of the body's size.
+#[derive(Debug, Default)]
+struct ConvexBodies {
+    /// For every source triangle: the body it bounds, or `u32::MAX`.
+    body_of: Vec<u32>,
+    /// Outward unit normal n and offset n . p of every source triangle of
+    /// a body (unused for the others).
+    planes: Vec<(DVec3, f64)>,
+    /// Per body: its triangles and the distance within which a point
+    /// counts as on a plane.
+    bodies: Vec<(Vec<u32>, f64)>,
+}
+
+impl ConvexBodies {
+    /// No bodies: every back face is drawn.
+    fn none(triangle_count: usize) -> ConvexBodies {
+        ConvexBodies {
+            body_of: vec![u32::MAX; triangle_count],
+            planes: Vec::new(),
+            bodies: Vec::new(),
+        }
+    }
+
+    fn find(mesh: &Mesh, vertices: &[DVec3], triangles: &[[u32; 3]]) -> ConvexBodies {
+        let mut by_entity: Vec<Vec<u32>> = vec![Vec::new(); mesh.entity_names.len()];
+        for (t, source) in mesh.sources.iter().enumerate() {
+            if let Some(list) = by_entity.get_mut(source.entity.0 as usize) {
+                list.push(t as u32);
+            }
+        }
+        let plane = |t: u32| {
+            let [a, b, c] = triangles[t as usize].map(|i| vertices[i as usize]);
+            let n = (b - a).cross(c - a).normalize_or_zero();
+            (n, n.dot(a))
+        };
+        let mut found = ConvexBodies {
+            body_of: vec![u32::MAX; triangles.len()],
+            planes: triangles.iter().map(|_| (DVec3::ZERO, 0.0)).collect(),
+            bodies: Vec::new(),
+        };
+        for list in by_entity {
+            if list.len() < 4 || !Self::is_closed(&list, triangles) {
+                continue;
+            }
+            let mut corners: Vec<u32> = list.iter().flat_map(|&t| triangles[t as usize]).collect();
+            corners.sort_unstable();
+            corners.dedup();
+            let (lo, hi) = corners.iter().fold(
+                (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
+                |(lo, hi), &i| (lo.min(vertices[i as usize]), hi.max(vertices[i as usize])),
+            );
+            let tolerance = 1e-9 * (hi - lo).length();
+            let convex = list.iter().all(|&t| {
+                let (n, d) = plane(t);
+                n != DVec3::ZERO
+                    && corners
+                        .iter()
+                        .all(|&i| n.dot(vertices[i as usize]) - d <= tolerance)
+            });
+            if !convex {
+                continue;
+            }
+            let body = found.bodies.len() as u32;
+            for &t in &list {
+                found.body_of[t as usize] = body;
+                found.planes[t as usize] = plane(t);
+            }
+            found.bodies.push((list, tolerance));
+        }
+        found
+    }
+
+    /// Whether every directed edge of the triangles `list` is matched by
+    /// exactly one edge running the other way.
+    fn is_closed(list: &[u32], triangles: &[[u32; 3]]) -> bool {
+        let mut edges: Vec<(u32, u32)> = list
+            .iter()
+            .flat_map(|&t| {
+                let [a, b, c] = triangles[t as usize];
+                [(a, b), (b, c), (c, a)]
+            })
+            .collect();
+        edges.sort_unstable();
+        let unique = edges.windows(2).all(|w| w[0] != w[1]);
+        unique
+            && edges
+                .iter()
+                .all(|&(a, b)| a != b && edges.binary_search(&(b, a)).is_ok())
+    }
+
+    /// For every body: whether `eye` lies outside it (strictly in front of
+    /// one of its planes).
+    fn bodies_seen_from_outside(&self, eye: DVec3) -> Vec<bool> {
+        self.bodies
+            .iter()
+            .map(|(list, tolerance)| {
+                list.iter().any(|&t| {
+                    let (n, d) = self.planes[t as usize];
+                    n.dot(eye) - d > *tolerance
+                })
+            })
+            .collect()
+    }
+
+    /// Whether source triangle `t` is a back face of a body that `eye` sees
+    /// from outside (`outside` from [`ConvexBodies::bodies_seen_from_outside`]).
+    #[inline]
+    fn is_hidden_back_face(&self, t: usize, eye: DVec3, outside: &[bool]) -> bool {
+        let body = self.body_of[t];
+        if body == u32::MAX || !outside[body as usize] {
+            return false;
+        }
+        let (n, d) = self.planes[t];
+        n.dot(eye) - d < 0.0
+    }
+}
+
 /// The frame of one hemicube: eye, tangent frame, near distance.
 #[derive(Clone, Copy, Debug)]
 struct HemicubeFrame {
@@ -235,6 +411,92 @@ fn outcode(x: f64, y: f64, w: f64, near: f64) -> u8 {
         | ((w < near) as u8) << 4
 }
 
+/// Clip coordinates (x, y, w) of a point with frame coordinates
+/// (a, b, c) = (u, v, n) . (p - eye) in face `face` (the order of
+/// [`HemicubeFace::ALL`]), as [`HemicubeFrame::clip_from_world`] maps them
+/// before placing the face in the atlas: a side face maps heights 0..1
+/// above the receiver's plane to y = -1..1.
+fn face_clip(face: usize, p: DVec3) -> DVec3 {
+    let (a, b, c) = (p.x, p.y, p.z);
+    match face {
+        0 => DVec3::new(-a, b, c),
+        1 => DVec3::new(-b, 2.0 * c - a, a),
+        2 => DVec3::new(b, 2.0 * c + a, -a),
+        3 => DVec3::new(a, 2.0 * c - b, b),
+        _ => DVec3::new(-a, 2.0 * c + b, -b),
+    }
+}
+
+/// How far, in pixels, a pixel centre may lie outside a triangle and still
+/// count as covered by [`covers_a_pixel_centre`]: far more than the
+/// rasterizer's snapping of vertices (1/256 pixel on llvmpipe, finer on
+/// GPUs) and the f32 rounding of the GPU's transform.
+const PIXEL_CENTRE_MARGIN: f64 = 1.0 / 16.0;
+
+/// Pixel centres a triangle's box may hold for the exact test of
+/// [`covers_a_pixel_centre`]; larger triangles are kept untested.
+const CENTRES_TESTED: i64 = 6;
+
+/// The largest integer at most `v` (saturating), without a call into libm
+/// on targets without a rounding instruction.
+fn floor_i64(v: f64) -> i64 {
+    let t = v as i64;
+    if (t as f64) > v {
+        t - 1
+    } else {
+        t
+    }
+}
+
+/// Whether the triangle with clip coordinates `clip` (x, y, w; every w
+/// positive) may cover a pixel centre of a face `size` = (width, height)
+/// pixels across, where x/w and y/w run over -1..1. False only when no
+/// centre lies within [`PIXEL_CENTRE_MARGIN`] of the triangle: then the
+/// rasterizer writes nothing for it. Seen from afar, a finely tessellated
+/// object (the teapot's 3520 triangles) is mostly such triangles.
+fn covers_a_pixel_centre(clip: &[DVec3; 3], size: (f64, f64)) -> bool {
+    let m = PIXEL_CENTRE_MARGIN;
+    let p = clip.map(|c| {
+        glam::DVec2::new(
+            (c.x / c.z + 1.0) * 0.5 * size.0,
+            (c.y / c.z + 1.0) * 0.5 * size.1,
+        )
+    });
+    let lo = p[0].min(p[1]).min(p[2]);
+    let hi = p[0].max(p[1]).max(p[2]);
+    // Centres k + 1/2 within the margin of the box, inside the face.
+    let first = |v: f64| (-floor_i64(0.5 + m - v)).max(0);
+    let last = |v: f64, extent: f64| floor_i64(v - 0.5 + m).min(extent as i64 - 1);
+    let (x0, x1) = (first(lo.x), last(hi.x, size.0));
+    let (y0, y1) = (first(lo.y), last(hi.y, size.1));
+    if x0 > x1 || y0 > y1 {
+        return false;
+    }
+    if (x1 - x0 + 1) * (y1 - y0 + 1) > CENTRES_TESTED {
+        return true;
+    }
+    let area2 = (p[1] - p[0]).perp_dot(p[2] - p[0]);
+    if area2 == 0.0 || !area2.is_finite() {
+        return true;
+    }
+    let sign = area2.signum();
+    let edges = [(p[0], p[1]), (p[1], p[2]), (p[2], p[0])];
+    let reach = edges.map(|(s, e)| m * (e - s).length());
+    for y in y0..=y1 {
+        for x in x0..=x1 {
+            let c = glam::DVec2::new(x as f64 + 0.5, y as f64 + 0.5);
+            let inside = edges
+                .iter()
+                .zip(&reach)
+                .all(|((s, e), r)| sign * (*e - *s).perp_dot(c - *s) >= -r);
+            if inside {
+                return true;
+            }
+        }
+    }
+    false
+}
+
 /// Where the cells of a batch lie in the atlas.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 struct AtlasLayout {
@@ -284,8 +546,15 @@ struct Geometry {
     params: HemicubeParams,
     weights: HemicubeWeights,
     layout: AtlasLayout,
-    /// Source-triangle corners relative to `origin`, three per source.
+    /// Source-triangle corners relative to `origin`, three per source (the
+    /// GPU's vertices).
     corners: Vec<DVec3>,
+    /// The distinct corners, and each source's three as indices into them
+    /// (so that culling transforms a shared vertex once).
+    vertices: Vec<DVec3>,
+    triangles: Vec<[u32; 3]>,
+    /// The closed convex bodies among the entities (see [`ConvexBodies`]).
+    convex: ConvexBodies,
     origin: DVec3,
     scene_radius: f64,
 }
@@ -327,53 +596,102 @@ impl Geometry {
         })
     }
 
-    /// Vertex indices of the source triangles that may show in each face.
+    /// Vertex indices of the source triangles that may show in each face:
+    /// those not entirely outside the face's frustum (behind the receiver
+    /// included) and, when wholly in front of the near plane, covering at
+    /// least one pixel centre of the face (see [`covers_a_pixel_centre`]);
+    /// back faces of closed convex bodies seen from outside are left out
+    /// too. Dropping the others changes no pixel: a triangle that covers no
+    /// pixel centre writes no fragment, and such a back face lies behind a
+    /// front face of its body wherever it projects.
     fn visible_triangles(&self, frame: &HemicubeFrame) -> [Vec<u32>; 5] {
         let mut lists: [Vec<u32>; 5] = Default::default();
+        if !self.params.cull {
+            let all: Vec<u32> = (0..self.corners.len() as u32).collect();
+            return [0, 1, 2, 3, 4].map(|_| all.clone());
+        }
         let near = frame.near;
-        for (t, tri) in self.corners.chunks_exact(3).enumerate() {
-            let mut codes = [0x1fu8; 5];
-            if self.params.cull {
-                for p in tri {
-                    let q = *p - frame.eye;
-                    let a = frame.u.dot(q);
-                    let b = frame.v.dot(q);
-                    let c = frame.n.dot(q);
-                    // (x, y, w) of each face, as clip_from_world computes them.
-                    codes[0] &= outcode(-a, b, c, near);
-                    codes[1] &= outcode(-b, 2.0 * c - a, a, near);
-                    codes[2] &= outcode(b, 2.0 * c + a, -a, near);
-                    codes[3] &= outcode(a, 2.0 * c - b, b, near);
-                    codes[4] &= outcode(-a, 2.0 * c + b, -b, near);
-                }
-            } else {
-                codes = [0; 5];
+        // Every distinct vertex in the hemicube's frame, (a, b, c) =
+        // (u, v, n) . (p - eye), and its outcodes in the five faces (five
+        // bits a face).
+        let (local, codes): (Vec<DVec3>, Vec<u32>) = self
+            .vertices
+            .iter()
+            .map(|p| {
+                let q = *p - frame.eye;
+                let abc = DVec3::new(frame.u.dot(q), frame.v.dot(q), frame.n.dot(q));
+                let codes = (0..5).fold(0u32, |codes, face| {
+                    let c = face_clip(face, abc);
+                    codes | (outcode(c.x, c.y, c.z, near) as u32) << (5 * face)
+                });
+                (abc, codes)
+            })
+            .unzip();
+        let n = self.layout.resolution as f64;
+        let outside = self.convex.bodies_seen_from_outside(frame.eye);
+        for (t, tri) in self.triangles.iter().enumerate() {
+            if self.convex.is_hidden_back_face(t, frame.eye, &outside) {
+                continue;
             }
+            let [i0, i1, i2] = tri.map(|i| i as usize);
+            // A face draws the triangle unless its three corners share an
+            // outside bit there.
+            let shared = codes[i0] & codes[i1] & codes[i2];
             let base = 3 * t as u32;
-            for (face, code) in codes.iter().enumerate() {
-                if *code == 0 {
-                    lists[face].extend_from_slice(&[base, base + 1, base + 2]);
+            for (face, list) in lists.iter_mut().enumerate() {
+                if (shared >> (5 * face)) & 0x1f != 0 {
+                    continue;
                 }
+                let clip = [i0, i1, i2].map(|i| face_clip(face, local[i]));
+                let size = if face == 0 { (n, n) } else { (n, 0.5 * n) };
+                if clip.iter().all(|c| c.z >= near) && !covers_a_pixel_centre(&clip, size) {
+                    continue;
+                }
+                list.extend_from_slice(&[base, base + 1, base + 2]);
             }
         }
         lists
     }
 
-    /// Frames, face matrices, index lists and draw ranges of one batch.
-    fn prepare_batch(&self, receivers: &[PatchId]) -> PreparedBatch {
-        let per_cell: Vec<(Option<HemicubeFrame>, [Vec<u32>; 5])> = receivers
+    /// Frames and per-face triangle lists of `receivers`, culled in parallel.
+    fn cull(&self, receivers: &[PatchId]) -> Vec<CulledHemicube> {
+        receivers
             .par_iter()
             .map(|&id| match self.frame(id) {
-                Some(frame) => (Some(frame), self.visible_triangles(&frame)),
-                None => (None, Default::default()),
+                Some(frame) => {
+                    let lists = self.visible_triangles(&frame);
+                    let triangles = lists.iter().map(|l| l.len() / 3).sum();
+                    CulledHemicube {
+                        frame: Some(frame),
+                        lists,
+                        triangles,
+                    }
+                }
+                None => CulledHemicube {
+                    frame: None,
+                    lists: Default::default(),
+                    triangles: 0,
+                },
             })
-            .collect();
-        let mut batch = PreparedBatch::default();
-        for (cell, (frame, lists)) in per_cell.iter().enumerate() {
+            .collect()
+    }
+
+    /// Face matrices, index lists and draw ranges of one batch: hemicube k
+    /// of `hemicubes` in atlas cell k.
+    fn assemble<'h>(
+        &self,
+        hemicubes: impl ExactSizeIterator<Item = &'h CulledHemicube>,
+    ) -> PreparedBatch {
+        let mut batch = PreparedBatch {
+            cells: hemicubes.len(),
+            ..PreparedBatch::default()
+        };
+        for (cell, hemicube) in hemicubes.enumerate() {
             for (f, face) in HemicubeFace::ALL.iter().enumerate() {
                 let face_slot = batch.matrices.len() as u32;
                 batch.matrices.push(
-                    frame
+                    hemicube
+                        .frame
                         .map(|fr| {
                             let rect = self.layout.face_rect(cell, *face);
                             let size = (self.layout.width(), self.layout.height());
@@ -383,9 +701,10 @@ impl Geometry {
                         })
                         .unwrap_or([0.0; 16]),
                 );
-                if frame.is_some() && !lists[f].is_empty() {
+                let list = &hemicube.lists[f];
+                if hemicube.frame.is_some() && !list.is_empty() {
                     let start = batch.indices.len() as u32;
-                    batch.indices.extend_from_slice(&lists[f]);
+                    batch.indices.extend_from_slice(list);
                     batch.draws.push(FaceDraw {
                         cell,
                         face: *face,
@@ -395,7 +714,6 @@ impl Geometry {
                 }
             }
         }
-        batch.cells = receivers.len();
         batch
     }
 
@@ -512,6 +830,16 @@ struct FaceDraw {
     /// Index of the face's matrix in the batch's uniform blocks.
     face_slot: u32,
     indices: std::ops::Range<u32>,
+}
+
+/// One receiver's hemicube after culling.
+struct CulledHemicube {
+    /// `None` for a degenerate receiver (an empty row).
+    frame: Option<HemicubeFrame>,
+    /// Vertex indices of the triangles to draw in each face.
+    lists: [Vec<u32>; 5],
+    /// Triangles over the five lists.
+    triangles: usize,
 }
 
 /// A batch ready for the GPU.
@@ -810,7 +1138,7 @@ impl BatchRenderer {
 pub struct GpuHemicubeEngine {
     geometry: Geometry,
     renderer: BatchRenderer,
-    readbacks: [ReadbackBuffer; 2],
+    readbacks: [ReadbackBuffer; READBACK_SLOTS],
     stats: HemicubeStats,
 }
 
@@ -892,8 +1220,17 @@ impl GpuHemicubeEngine {
             .iter()
             .flat_map(|s| s.vertices.map(|v| v - origin))
             .collect();
+        let (vertices, triangles) = distinct_vertices(&corners);
+        let convex = if params.cull_back_faces {
+            ConvexBodies::find(&mesh, &vertices, &triangles)
+        } else {
+            ConvexBodies::none(triangles.len())
+        };
         let geometry = Geometry {
             cell_to_patch: cell_to_patch_table(&mesh),
+            convex,
+            vertices,
+            triangles,
             mesh,
             params,
             weights,
@@ -907,7 +1244,7 @@ impl GpuHemicubeEngine {
         let validation = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let out_of_memory = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
         let renderer = BatchRenderer::new(context, &geometry);
-        let readbacks = [0, 1].map(|i| {
+        let readbacks = std::array::from_fn(|i| {
             ReadbackBuffer::new(
                 &device,
                 PaddedLayout::new(layout.width(), layout.height(), 4),
@@ -992,6 +1329,19 @@ impl FormFactorEngine for GpuHemicubeEngine {
         &mut self,
         receivers: &[PatchId],
     ) -> Result<Vec<FormFactorRow>, FormFactorError> {
+        let mut rows = Vec::with_capacity(receivers.len());
+        self.stream_rows(receivers, &mut |_, row| {
+            rows.push(row);
+            ControlFlow::Continue(())
+        })?;
+        Ok(rows)
+    }
+
+    fn stream_rows(
+        &mut self,
+        receivers: &[PatchId],
+        sink: &mut dyn FnMut(usize, FormFactorRow) -> ControlFlow<()>,
+    ) -> Result<(), FormFactorError> {
         let patch_count = self.geometry.mesh.patch_count();
         if let Some(bad) = receivers.iter().find(|r| r.index() >= patch_count) {
             return Err(FormFactorError::InvalidParameter(format!(
@@ -999,86 +1349,90 @@ impl FormFactorEngine for GpuHemicubeEngine {
                 bad.0
             )));
         }
-        let capacity = self.batch_capacity();
+        let capacity = self.batch_capacity().max(1);
         let context = self.renderer.context.clone();
         let validation = context
             .device
             .push_error_scope(wgpu::ErrorFilter::Validation);
-        let mut rows = Vec::with_capacity(receivers.len());
-        let mut in_flight: Option<InFlight> = None;
+        // Batches submitted and not yet reduced, oldest first. Up to
+        // IN_FLIGHT of them keep the GPU (llvmpipe's queue thread) fed
+        // while this thread culls the next batch and reduces the oldest.
+        let mut in_flight: std::collections::VecDeque<InFlight> = Default::default();
         let mut failure = None;
-        for (k, start) in (0..receivers.len()).step_by(capacity.max(1)).enumerate() {
-            let range = start..(start + capacity).min(receivers.len());
-            let slot = k % 2;
-            let prepared = self.geometry.prepare_batch(&receivers[range.clone()]);
+        let mut stopped = false;
+        // Culled hemicubes not yet submitted, with their receiver's position.
+        let mut culled: std::collections::VecDeque<(usize, CulledHemicube)> = Default::default();
+        let mut next_to_cull = 0;
+        let budget = self.geometry.params.max_triangles_per_batch.max(1);
+        for k in 0.. {
+            while culled.len() < capacity && next_to_cull < receivers.len() {
+                let end = (next_to_cull + capacity).min(receivers.len());
+                let fresh = self.geometry.cull(&receivers[next_to_cull..end]);
+                culled.extend((next_to_cull..end).zip(fresh));
+                next_to_cull = end;
+            }
+            // A batch: up to `capacity` hemicubes and `budget` triangles
+            // (the driver's memory grows with the triangles in flight), at
+            // least one hemicube.
+            let mut count = 0;
+            let mut triangles = 0;
+            for (_, hemicube) in culled.iter().take(capacity) {
+                if count > 0 && triangles + hemicube.triangles > budget {
+                    break;
+                }
+                count += 1;
+                triangles += hemicube.triangles;
+            }
+            if count == 0 {
+                break;
+            }
+            let batch: Vec<(usize, CulledHemicube)> = culled.drain(..count).collect();
+            let range = batch[0].0..batch[count - 1].0 + 1;
+            let prepared = self.geometry.assemble(batch.iter().map(|(_, h)| h));
+            drop(batch);
             self.stats.hemicubes += range.len() as u64;
             self.stats.batches += 1;
             self.stats.triangles_drawn += prepared.indices.len() as u64 / 3;
-            // Reduce the previous batch on another thread while this one is
-            // submitted and renders; the submission stays on this thread,
-            // where the error scope is.
-            let geometry = &self.geometry;
-            let readbacks = &self.readbacks;
-            let renderer = &mut self.renderer;
-            // On a driver that renders inside submit (llvmpipe) the previous
-            // batch is done by now; on a GPU this waits for it to finish.
-            let previous = match in_flight.take().map(|b| Self::wait_mapped(&context, b)) {
-                Some(Ok(batch)) => Some(batch),
-                Some(Err(e)) => {
-                    failure = Some(e);
-                    break;
-                }
-                None => None,
-            };
-            let previous_slot = previous.as_ref().map(|b| b.slot);
-            let (reduced, (submission, pending)) = std::thread::scope(|scope| {
-                let reduction = previous.map(|batch| {
-                    scope.spawn(move || {
-                        geometry.reduce_batch(&readbacks[batch.slot], &receivers[batch.range])
-                    })
-                });
-                let submitted = renderer.submit(&prepared, geometry.layout, &readbacks[slot]);
-                let reduced = reduction.map(|handle| {
-                    handle.join().unwrap_or_else(|_| {
-                        Err(FormFactorError::Gpu(
-                            "the hemicube reduction panicked".to_owned(),
-                        ))
-                    })
-                });
-                (reduced, submitted)
-            });
-            if let Some(slot) = previous_slot {
-                self.readbacks[slot].buffer.unmap();
-            }
-            in_flight = Some(InFlight {
+            let slot = k % READBACK_SLOTS;
+            let (submission, pending) =
+                self.renderer
+                    .submit(&prepared, self.geometry.layout, &self.readbacks[slot]);
+            in_flight.push_back(InFlight {
                 slot,
                 submission,
                 pending,
                 range,
             });
-            match reduced {
-                Some(Ok(batch_rows)) => rows.extend(batch_rows),
-                Some(Err(e)) => {
-                    failure = Some(e);
-                    break;
+            if in_flight.len() > IN_FLIGHT {
+                let oldest = in_flight.pop_front().expect("more than one in flight");
+                match self.finish_batch(&context, oldest, receivers, sink) {
+                    Ok(true) => {}
+                    Ok(false) => {
+                        stopped = true;
+                        break;
+                    }
+                    Err(e) => {
+                        failure = Some(e);
+                        break;
+                    }
                 }
-                None => {}
             }
         }
-        if let Some(batch) = in_flight.take() {
-            match Self::wait_mapped(&context, batch) {
-                Ok(batch) => {
-                    let readback = &self.readbacks[batch.slot];
-                    match self
-                        .geometry
-                        .reduce_batch(readback, &receivers[batch.range])
-                    {
-                        Ok(batch_rows) => rows.extend(batch_rows),
-                        Err(e) => failure = failure.or(Some(e)),
-                    }
-                    readback.buffer.unmap();
+        // The batches still in flight: delivered in order, or, after a stop
+        // or a failure, waited for so that their read-backs are unmapped.
+        while let Some(batch) = in_flight.pop_front() {
+            if failure.is_some() || stopped {
+                let slot = batch.slot;
+                if let Err(e) = Self::wait_mapped(&context, batch) {
+                    failure = failure.or(Some(e));
                 }
-                Err(e) => failure = failure.or(Some(e)),
+                self.readbacks[slot].buffer.unmap();
+                continue;
+            }
+            match self.finish_batch(&context, batch, receivers, sink) {
+                Ok(true) => {}
+                Ok(false) => stopped = true,
+                Err(e) => failure = Some(e),
             }
         }
         if let Some(e) = pollster::block_on(validation.pop()) {
@@ -1086,8 +1440,38 @@ impl FormFactorEngine for GpuHemicubeEngine {
         }
         match failure {
             Some(e) => Err(e),
-            None => Ok(rows),
+            None => Ok(()),
         }
+    }
+}
+
+/// Batches submitted ahead of the one being reduced.
+const IN_FLIGHT: usize = 1;
+/// Read-back buffers: one per batch in flight and one being reduced.
+const READBACK_SLOTS: usize = IN_FLIGHT + 1;
+
+impl GpuHemicubeEngine {
+    /// Waits for a submitted batch, reduces it to rows and hands them to
+    /// the sink in order. Returns false when the sink stopped.
+    fn finish_batch(
+        &self,
+        context: &GpuContext,
+        batch: InFlight,
+        receivers: &[PatchId],
+        sink: &mut dyn FnMut(usize, FormFactorRow) -> ControlFlow<()>,
+    ) -> Result<bool, FormFactorError> {
+        let mapped = Self::wait_mapped(context, batch)?;
+        let readback = &self.readbacks[mapped.slot];
+        let rows = self
+            .geometry
+            .reduce_batch(readback, &receivers[mapped.range.clone()]);
+        readback.buffer.unmap();
+        for (k, row) in mapped.range.zip(rows?) {
+            if sink(k, row).is_break() {
+                return Ok(false);
+            }
+        }
+        Ok(true)
     }
 }
 
@@ -1136,6 +1520,99 @@ mod tests {
                 let b2 = (d11 * d2 - d12 * d1) / det;
                 let cell = 2 * source.local_table_offset + grid_cell(b1, b2, source.depth);
                 assert_eq!(table[cell as usize], index as u32);
+            }
+        }
+    }
+
+    /// Clip coordinates (w = 1) of a triangle given in pixels of a face
+    /// `size` pixels across.
+    fn from_pixels(points: [(f64, f64); 3], size: (f64, f64)) -> [DVec3; 3] {
+        points.map(|(x, y)| DVec3::new(2.0 * x / size.0 - 1.0, 2.0 * y / size.1 - 1.0, 1.0))
+    }
+
+    #[test]
+    fn only_triangles_that_miss_every_pixel_centre_are_dropped() {
+        let size = (8.0, 4.0);
+        let covers = |points| covers_a_pixel_centre(&from_pixels(points, size), size);
+        // Between the centres (2.5, 1.5), (3.5, 1.5), (2.5, 2.5), (3.5, 2.5).
+        assert!(!covers([(2.7, 1.7), (3.3, 1.7), (3.0, 2.3)]));
+        // A sliver whose box holds a centre that the triangle misses.
+        assert!(!covers([(2.0, 1.2), (3.0, 2.2), (2.95, 2.2)]));
+        // Around a centre, either winding.
+        assert!(covers([(2.3, 1.3), (2.8, 1.4), (2.5, 1.8)]));
+        assert!(covers([(2.3, 1.3), (2.5, 1.8), (2.8, 1.4)]));
+        // An edge through a centre, and a corner on one: kept.
+        assert!(covers([(2.5, 1.0), (2.5, 2.0), (2.0, 1.5)]));
+        assert!(covers([(3.5, 2.5), (3.9, 2.6), (3.7, 2.9)]));
+        // Large triangles are kept without the exact test.
+        assert!(covers([(0.0, 0.0), (8.0, 0.0), (0.0, 4.0)]));
+        // A centre of the face is needed: one past the edge does not count.
+        assert!(!covers([(8.2, 1.2), (8.8, 1.2), (8.5, 1.8)]));
+        assert!(!covers([(-0.8, 1.2), (-0.2, 1.2), (-0.5, 1.8)]));
+        assert!(covers([(7.3, 1.2), (7.8, 1.2), (7.5, 1.8)]));
+    }
+
+    /// The convex bodies found in a scene of entities.
+    fn bodies_of(entities: Vec<crate::scene::Entity>) -> (Mesh, ConvexBodies) {
+        let scene = crate::scene::Scene {
+            entities,
+            ..Default::default()
+        };
+        let mesh = divide(&scene, 0.3).unwrap();
+        let corners: Vec<DVec3> = mesh.sources.iter().flat_map(|s| s.vertices).collect();
+        let (vertices, triangles) = distinct_vertices(&corners);
+        let bodies = ConvexBodies::find(&mesh, &vertices, &triangles);
+        (mesh, bodies)
+    }
+
+    #[test]
+    fn only_closed_convex_outward_bodies_drop_their_back_faces() {
+        use crate::scene::shapes::axis_box;
+        let m = Material::default();
+        let room = axis_box("room", DVec3::splat(-5.0), DVec3::splat(5.0), true, m);
+        let block = axis_box("block", DVec3::ZERO, DVec3::ONE, false, m);
+        let mut open = axis_box("open", DVec3::splat(2.0), DVec3::splat(3.0), false, m);
+        open.triangles.truncate(10);
+        let (mesh, bodies) = bodies_of(vec![room, block, open]);
+        assert_eq!(
+            bodies.bodies.len(),
+            1,
+            "only the block is a closed convex body"
+        );
+        let block_sources = mesh.sources.iter().filter(|s| s.entity.0 == 1).count();
+        assert_eq!(bodies.bodies[0].0.len(), block_sources);
+        // Seen from outside, the three faces turned away are back faces.
+        let eye = DVec3::new(2.0, 0.5, 0.5);
+        let outside = bodies.bodies_seen_from_outside(eye);
+        assert_eq!(outside, vec![true]);
+        let hidden = (0..mesh.sources.len())
+            .filter(|&t| bodies.is_hidden_back_face(t, eye, &outside))
+            .count();
+        assert_eq!(
+            hidden,
+            block_sources - block_sources / 6,
+            "all but the +x face"
+        );
+        // From inside nothing is dropped.
+        let inside = bodies.bodies_seen_from_outside(DVec3::splat(0.5));
+        assert_eq!(inside, vec![false]);
+        assert!((0..mesh.sources.len()).all(|t| !bodies.is_hidden_back_face(
+            t,
+            DVec3::splat(0.5),
+            &inside
+        )));
+    }
+
+    #[test]
+    fn shared_corners_are_transformed_once() {
+        let mesh = divide(&unit_cube_inward(Material::default()), 0.5001).unwrap();
+        let corners: Vec<DVec3> = mesh.sources.iter().flat_map(|s| s.vertices).collect();
+        let (vertices, triangles) = distinct_vertices(&corners);
+        assert_eq!(vertices.len(), 8, "a cube has eight corners");
+        assert_eq!(triangles.len(), 12);
+        for (t, tri) in triangles.iter().enumerate() {
+            for k in 0..3 {
+                assert_eq!(vertices[tri[k] as usize], corners[3 * t + k]);
             }
         }
     }
