@@ -340,6 +340,23 @@ fn matrix_market_round_trip_and_patch_count_check() {
 }
 
 #[test]
+fn matrix_market_files_interchange_with_nalgebra_sparse() {
+    let (_, f) = system_and_matrix(90, 7);
+    let dir = tempfile::tempdir().unwrap();
+    // Written by nalgebra-sparse, read by rrv.
+    let theirs = dir.path().join("theirs.mtx");
+    nalgebra_sparse::io::save_to_matrix_market_file(&f.to_nalgebra(), &theirs).unwrap();
+    assert_eq!(load_matrix_market(&theirs, 90).unwrap(), f);
+    // Written by rrv, read by nalgebra-sparse.
+    let ours = dir.path().join("ours.mtx");
+    save_matrix_market(&ours, &f).unwrap();
+    let coo: nalgebra_sparse::CooMatrix<f32> =
+        nalgebra_sparse::io::load_coo_from_matrix_market_file(&ours).unwrap();
+    let back = CompactCsr::from_nalgebra(&nalgebra_sparse::CsrMatrix::from(&coo)).unwrap();
+    assert_eq!(back, f);
+}
+
+#[test]
 fn compact_csr_checks_its_invariants() {
     let bad = [
         (

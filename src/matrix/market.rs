@@ -1,24 +1,58 @@
-//! Matrix Market files of the form-factor matrix (coordinate, real,
-//! general; written and read through nalgebra-sparse's io), so that a
-//! repeated or resumed run need not recompute its form factors. Writing goes
-//! through a temporary file renamed into place, so a killed run never
-//! leaves half a matrix; reading checks the size against the mesh.
+//! Matrix Market files of the form-factor matrix (`coordinate real
+//! general`, 1-based), so that a repeated or resumed run need not recompute
+//! its form factors. Both directions stream: the writer emits the compact
+//! CSR row by row, and the reader parses line by line straight into CSR
+//! when the entries come in row order (as rrv writes them), so a matrix is
+//! never held twice, nor as a triplet list, and a 48-million-factor file
+//! loads in seconds (nalgebra-sparse's reader took minutes and four times
+//! the memory). Files in any other entry order are sorted after reading.
+//! Writing goes through a temporary file renamed into place, so a killed
+//! run never leaves half a matrix; reading checks the size against the mesh
+//! and names the line of anything it cannot accept.
 
 use super::{CompactCsr, MatrixError};
-use nalgebra_sparse::io::{load_coo_from_matrix_market_file, save_to_matrix_market};
-use nalgebra_sparse::{CooMatrix, CsrMatrix};
+use std::io::{BufRead, BufReader, BufWriter, Write};
 use std::path::Path;
 
-/// Writes `matrix` (its stored f32 factors; row scales are not saved) to
-/// `path` atomically.
+/// The header rrv writes and the only kind it reads.
+const HEADER: &str = "%%MatrixMarket matrix coordinate real general";
+
+/// Writes `matrix` (its stored f32 factors, in shortest round-trip form;
+/// row scales are not saved) to `path` atomically.
 pub fn save_matrix_market(path: &Path, matrix: &CompactCsr) -> Result<(), MatrixError> {
     let io_err = |source| MatrixError::Io {
         path: path.to_path_buf(),
         source,
     };
     crate::atomic_file::write_atomically(path, |out| {
-        save_to_matrix_market(out, &matrix.to_nalgebra())
-            .map_err(|e| std::io::Error::other(e.to_string()))
+        let mut out = BufWriter::with_capacity(1 << 20, out);
+        writeln!(out, "{HEADER}")?;
+        writeln!(
+            out,
+            "% form factors F_ij written by rrv: row i receives from column j"
+        )?;
+        let n = matrix.patch_count();
+        writeln!(out, "{n} {n} {}", matrix.nnz())?;
+        let mut line = String::with_capacity(64);
+        let mut row_number = itoa::Buffer::new();
+        let mut column_number = itoa::Buffer::new();
+        let mut float = ryu::Buffer::new();
+        for i in 0..n {
+            let row = matrix.row_view(i);
+            let r = row_number.format(i + 1);
+            for (&j, &f) in row.senders.iter().zip(row.factors) {
+                line.clear();
+                line.push_str(r);
+                line.push(' ');
+                line.push_str(column_number.format(j as u64 + 1));
+                line.push(' ');
+                // The shortest text that reads back to the same f32.
+                line.push_str(float.format_finite(f));
+                line.push('\n');
+                out.write_all(line.as_bytes())?;
+            }
+        }
+        out.flush()
     })
     .map_err(io_err)
 }
@@ -27,28 +61,369 @@ pub fn save_matrix_market(path: &Path, matrix: &CompactCsr) -> Result<(), Matrix
 /// `expected_patches` square. Duplicate entries are summed (as Matrix Market
 /// readers do); negative or non-finite factors are refused.
 pub fn load_matrix_market(path: &Path, expected_patches: usize) -> Result<CompactCsr, MatrixError> {
-    if !path.exists() {
-        return Err(MatrixError::Io {
-            path: path.to_path_buf(),
-            source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
-        });
-    }
-    let coo: CooMatrix<f32> =
-        load_coo_from_matrix_market_file(path).map_err(|e| MatrixError::MatrixMarket {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })?;
-    if coo.nrows() != expected_patches || coo.ncols() != expected_patches {
-        return Err(MatrixError::PatchCountMismatch {
-            path: path.to_path_buf(),
-            expected: expected_patches,
-            rows: coo.nrows(),
-            cols: coo.ncols(),
-        });
-    }
-    let csr = CsrMatrix::from(&coo);
-    CompactCsr::from_nalgebra(&csr).map_err(|e| MatrixError::MatrixMarket {
+    let file = std::fs::File::open(path).map_err(|source| MatrixError::Io {
         path: path.to_path_buf(),
-        message: e.to_string(),
+        source,
+    })?;
+    // An entry takes at least six bytes ("1 1 0\n"): no more room is
+    // reserved than the file can fill, whatever its size line claims.
+    let capacity_hint = file.metadata().map_or(0, |m| m.len() as usize / 6);
+    let mut reader = MarketReader {
+        input: BufReader::with_capacity(1 << 20, file),
+        path,
+        line: Vec::with_capacity(128),
+        line_number: 0,
+    };
+    reader.read(expected_patches, capacity_hint)
+}
+
+/// The state of one read: the input, its name and the current line.
+struct MarketReader<'p, R> {
+    input: R,
+    path: &'p Path,
+    line: Vec<u8>,
+    line_number: usize,
+}
+
+impl<R: BufRead> MarketReader<'_, R> {
+    fn error(&self, message: impl std::fmt::Display) -> MatrixError {
+        MatrixError::MatrixMarket {
+            path: self.path.to_path_buf(),
+            message: match self.line_number {
+                0 => message.to_string(),
+                line => format!("line {line}: {message}"),
+            },
+        }
+    }
+
+    /// The next line without its end, or `None` at the end of the file.
+    fn next_line(&mut self) -> Result<Option<&[u8]>, MatrixError> {
+        self.line.clear();
+        let read = self
+            .input
+            .read_until(b'\n', &mut self.line)
+            .map_err(|source| MatrixError::Io {
+                path: self.path.to_path_buf(),
+                source,
+            })?;
+        if read == 0 {
+            return Ok(None);
+        }
+        self.line_number += 1;
+        while matches!(self.line.last(), Some(b'\n' | b'\r')) {
+            self.line.pop();
+        }
+        Ok(Some(&self.line))
+    }
+
+    fn read(
+        &mut self,
+        expected_patches: usize,
+        capacity_hint: usize,
+    ) -> Result<CompactCsr, MatrixError> {
+        let header = match self.next_line()? {
+            Some(line) => String::from_utf8_lossy(line).to_lowercase(),
+            None => return Err(self.error("the file is empty")),
+        };
+        let words: Vec<&str> = header.split_whitespace().collect();
+        if words.first() != Some(&"%%matrixmarket") {
+            return Err(self.error("not a Matrix Market file (no %%MatrixMarket header)"));
+        }
+        if words[1..] != ["matrix", "coordinate", "real", "general"] {
+            return Err(self.error(format!(
+                "only 'matrix coordinate real general' is read, the header says '{}'",
+                words[1..].join(" ")
+            )));
+        }
+        // Comments, then the size line.
+        let (rows, cols, entries) = loop {
+            let Some(line) = self.next_line()? else {
+                return Err(self.error("the file ends before its size line"));
+            };
+            if line.starts_with(b"%") || line.iter().all(u8::is_ascii_whitespace) {
+                continue;
+            }
+            let mut fields = line
+                .split(u8::is_ascii_whitespace)
+                .filter(|f| !f.is_empty());
+            let mut number = || fields.next().and_then(parse_integer);
+            match (number(), number(), number(), fields.next()) {
+                (Some(r), Some(c), Some(e), None) => break (r, c, e),
+                _ => return Err(self.error("expected the size line 'rows columns entries'")),
+            }
+        };
+        if rows != expected_patches || cols != expected_patches {
+            return Err(MatrixError::PatchCountMismatch {
+                path: self.path.to_path_buf(),
+                expected: expected_patches,
+                rows,
+                cols,
+            });
+        }
+        let mut assembly = Assembly::new(rows, entries.min(capacity_hint));
+        let mut seen = 0usize;
+        while let Some(line) = self.next_line()? {
+            if line.starts_with(b"%") || line.iter().all(u8::is_ascii_whitespace) {
+                continue;
+            }
+            let entry = parse_entry(line);
+            let (i, j, f) = match entry {
+                Some(entry) => entry,
+                None => {
+                    return Err(self.error("expected an entry 'row column value'"));
+                }
+            };
+            if i == 0 || j == 0 || i > rows || j > cols {
+                return Err(self.error(format!(
+                    "entry ({i}, {j}) lies outside the {rows} x {cols} matrix (indices are 1-based)"
+                )));
+            }
+            if !f.is_finite() || f < 0.0 {
+                return Err(self.error(format!("factor {f} is not a finite value >= 0")));
+            }
+            seen += 1;
+            if seen > entries {
+                return Err(self.error(format!(
+                    "more entries than the {entries} the size line announces"
+                )));
+            }
+            assembly.push(i - 1, j - 1, f);
+        }
+        if seen < entries {
+            return Err(self.error(format!(
+                "the file ends after {seen} of the {entries} entries its size line announces"
+            )));
+        }
+        let (offsets, columns, values) = assembly.finish();
+        CompactCsr::try_from_parts(rows, offsets, columns, values).map_err(|e| {
+            MatrixError::MatrixMarket {
+                path: self.path.to_path_buf(),
+                message: e.to_string(),
+            }
+        })
+    }
+}
+
+/// A non-negative decimal integer.
+fn parse_integer(field: &[u8]) -> Option<usize> {
+    if field.is_empty() || field.len() > 19 {
+        return None;
+    }
+    field.iter().try_fold(0usize, |n, &d| {
+        d.is_ascii_digit().then(|| n * 10 + (d - b'0') as usize)
     })
+}
+
+/// `row column value` of one entry line (fields separated by spaces or
+/// tabs), scanned by hand: this runs once per factor of the matrix.
+fn parse_entry(line: &[u8]) -> Option<(usize, usize, f32)> {
+    let mut at = 0;
+    let mut field = || {
+        while at < line.len() && line[at].is_ascii_whitespace() {
+            at += 1;
+        }
+        let start = at;
+        while at < line.len() && !line[at].is_ascii_whitespace() {
+            at += 1;
+        }
+        (at > start).then(|| &line[start..at])
+    };
+    let i = parse_integer(field()?)?;
+    let j = parse_integer(field()?)?;
+    let f: f32 = std::str::from_utf8(field()?).ok()?.parse().ok()?;
+    field().is_none().then_some((i, j, f))
+}
+
+/// Entries turned into CSR as they arrive: appended while they come in row
+/// order, collected and sorted once one does not.
+struct Assembly {
+    rows: usize,
+    /// Row-ordered so far: offsets of the rows started, columns, values.
+    offsets: Vec<usize>,
+    columns: Vec<u32>,
+    values: Vec<f32>,
+    /// Entries out of order (row, column, value), once any came.
+    unordered: Option<Vec<(u32, u32, f32)>>,
+}
+
+impl Assembly {
+    fn new(rows: usize, expected_entries: usize) -> Assembly {
+        let mut offsets = Vec::with_capacity(rows + 1);
+        offsets.push(0);
+        Assembly {
+            rows,
+            offsets,
+            columns: Vec::with_capacity(expected_entries),
+            values: Vec::with_capacity(expected_entries),
+            unordered: None,
+        }
+    }
+
+    fn push(&mut self, i: usize, j: usize, f: f32) {
+        if let Some(list) = &mut self.unordered {
+            list.push((i as u32, j as u32, f));
+            return;
+        }
+        let current = self.offsets.len() - 1;
+        let last_column = (self.columns.len() > self.offsets[current])
+            .then(|| *self.columns.last().expect("the row has an entry"));
+        if i == current && last_column.is_some_and(|c| c as usize == j) {
+            *self.values.last_mut().expect("the row has an entry") += f;
+        } else if i > current || (i == current && last_column.is_none_or(|c| (c as usize) < j)) {
+            while self.offsets.len() <= i {
+                self.offsets.push(self.columns.len());
+            }
+            self.columns.push(j as u32);
+            self.values.push(f);
+        } else {
+            // Out of order: everything so far becomes triplets.
+            let mut list = Vec::with_capacity(self.columns.len() + 1);
+            for r in 0..self.offsets.len() {
+                let end = self
+                    .offsets
+                    .get(r + 1)
+                    .copied()
+                    .unwrap_or(self.columns.len());
+                for k in self.offsets[r]..end {
+                    list.push((r as u32, self.columns[k], self.values[k]));
+                }
+            }
+            list.push((i as u32, j as u32, f));
+            self.columns = Vec::new();
+            self.values = Vec::new();
+            self.unordered = Some(list);
+        }
+    }
+
+    fn finish(mut self) -> (Vec<usize>, Vec<u32>, Vec<f32>) {
+        if let Some(mut list) = self.unordered.take() {
+            list.sort_unstable_by_key(|&(i, j, _)| (i, j));
+            self.offsets.truncate(1);
+            for (i, j, f) in list {
+                self.push(i as usize, j as usize, f);
+            }
+        }
+        while self.offsets.len() <= self.rows {
+            self.offsets.push(self.columns.len());
+        }
+        (self.offsets, self.columns, self.values)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn read(text: &str, n: usize) -> Result<CompactCsr, MatrixError> {
+        let mut reader = MarketReader {
+            input: text.as_bytes(),
+            path: Path::new("test.mtx"),
+            line: Vec::new(),
+            line_number: 0,
+        };
+        reader.read(n, text.len())
+    }
+
+    fn dense(m: &CompactCsr) -> Vec<Vec<f32>> {
+        (0..m.patch_count())
+            .map(|i| {
+                let mut row = vec![0.0; m.patch_count()];
+                let v = m.row_view(i);
+                for (&j, &f) in v.senders.iter().zip(v.factors) {
+                    row[j as usize] = f;
+                }
+                row
+            })
+            .collect()
+    }
+
+    #[test]
+    fn entries_in_any_order_with_duplicates_give_the_same_matrix() {
+        let ordered = "%%MatrixMarket matrix coordinate real general\n% c\n3 3 4\n1 2 0.5\n1 3 0.25\n3 1 1\n3 2 0.125\n";
+        let shuffled = "%%MatrixMarket matrix coordinate real general\n3 3 5\n3 2 0.125\n1 3 0.25\n\n3 1 0.5\n1 2 0.5\n3 1 0.5\n";
+        let a = read(ordered, 3).unwrap();
+        let b = read(shuffled, 3).unwrap();
+        assert_eq!(a, b);
+        assert_eq!(
+            dense(&a),
+            vec![
+                vec![0.0, 0.5, 0.25],
+                vec![0.0, 0.0, 0.0],
+                vec![1.0, 0.125, 0.0]
+            ]
+        );
+    }
+
+    #[test]
+    fn bad_files_are_refused_with_the_line_and_the_reason() {
+        let head = "%%MatrixMarket matrix coordinate real general\n";
+        let cases = [
+            ("", "the file is empty"),
+            ("hello\n", "line 1: not a Matrix Market file"),
+            (
+                "%%MatrixMarket matrix coordinate real symmetric\n",
+                "line 1: only 'matrix coordinate real general'",
+            ),
+            (
+                &format!("{head}% only comments\n"),
+                "line 2: the file ends before its size line",
+            ),
+            (&format!("{head}2 2\n"), "line 2: expected the size line"),
+            (
+                &format!("{head}2 2 1\n1 x 0.5\n"),
+                "line 3: expected an entry",
+            ),
+            (
+                &format!("{head}2 2 1\n1 3 0.5\n"),
+                "line 3: entry (1, 3) lies outside",
+            ),
+            (
+                &format!("{head}2 2 1\n0 1 0.5\n"),
+                "line 3: entry (0, 1) lies outside",
+            ),
+            (
+                &format!("{head}2 2 1\n1 2 -0.5\n"),
+                "line 3: factor -0.5 is not",
+            ),
+            (
+                &format!("{head}2 2 1\n1 2 NaN\n"),
+                "line 3: factor NaN is not",
+            ),
+            (
+                &format!("{head}2 2 1\n1 2 0.5\n2 1 0.5\n"),
+                "line 4: more entries",
+            ),
+            (
+                &format!("{head}2 2 3\n1 2 0.5\n"),
+                "line 3: the file ends after 1 of the 3",
+            ),
+        ];
+        for (text, expected) in cases {
+            let err = read(text, 2).unwrap_err().to_string();
+            assert!(
+                err.contains("test.mtx") && err.contains(expected),
+                "{text:?}: {err}"
+            );
+        }
+        let err = read(&format!("{head}3 3 0\n"), 2).unwrap_err();
+        assert!(matches!(
+            err,
+            MatrixError::PatchCountMismatch { rows: 3, .. }
+        ));
+    }
+
+    #[test]
+    fn what_is_written_reads_back_bit_for_bit() {
+        let m = CompactCsr::try_from_parts(
+            3,
+            vec![0, 2, 2, 4],
+            vec![1, 2, 0, 1],
+            vec![0.1, 1.0 / 3.0, f32::MIN_POSITIVE, 0.999_999_94],
+        )
+        .unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.mtx");
+        save_matrix_market(&path, &m).unwrap();
+        assert_eq!(load_matrix_market(&path, 3).unwrap(), m);
+    }
 }
