@@ -84,6 +84,42 @@ fn the_readme_main_command_lights_the_cornell_box() {
     }
 }
 
+#[test]
+fn a_large_energy_imbalance_is_explained() {
+    // The Cornell box undivided: 32 patches, each wall two triangles, so
+    // hemicubes at their centroids give rows far from reciprocal.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("coarse.xml");
+    let scene = repo("scenes/cornell-box.xml");
+    let coarse = run(&[
+        "compute",
+        scene.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(coarse.status.success(), "{}", text(&coarse));
+    let summary = text(&coarse);
+    assert!(
+        summary.contains("note         the balance misses by"),
+        "{summary}"
+    );
+    assert!(summary.contains("smaller --divide"), "{summary}");
+    // Divided, the balance closes within a percent and nothing is noted.
+    let fine = run(&[
+        "compute",
+        scene.to_str().unwrap(),
+        "--divide",
+        "5000",
+        "-o",
+        out.to_str().unwrap(),
+        "--quiet",
+    ]);
+    let summary = text(&fine);
+    assert!(summary.contains("balance error"), "{summary}");
+    assert!(!summary.contains("the balance misses"), "{summary}");
+}
+
 /// A closed inward sphere (the furnace-sphere geometry) with a bright
 /// material, so that Jacobi needs a couple of thousand sweeps.
 fn bright_sphere(dir: &Path) -> PathBuf {

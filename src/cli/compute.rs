@@ -503,6 +503,17 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
             )
         }
     );
+    let missed = balance_error(emitted[channel], accounted);
+    if balance.unaccounted == 0 && missed > BALANCE_NOTE_ABOVE {
+        let _ = writeln!(
+            out,
+            "note         the balance misses by {:.0}%: the rows are that far from reciprocal \
+             (A_i F_ij against A_j F_ji), as hemicubes at patch centroids are where patches are \
+             large or surfaces closer together than a patch is wide; a smaller --divide \
+             brings it down",
+            100.0 * missed
+        );
+    }
     let _ = writeln!(
         out,
         "time         {:.3} s form factors, {:.3} s solve, {:.3} s in all",
@@ -580,6 +591,9 @@ fn energy_balance(
     }
     balance
 }
+
+/// A relative energy-balance error above which the summary explains it.
+const BALANCE_NOTE_ABOVE: f64 = 0.05;
 
 fn balance_error(emitted: f64, accounted: f64) -> f64 {
     if emitted == 0.0 {

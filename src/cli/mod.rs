@@ -77,8 +77,25 @@ impl Failure {
 
 impl fmt::Display for Failure {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{:#}", self.error())
+        f.write_str(&error_chain(self.error().as_ref()))
     }
+}
+
+/// The error and its causes, joined by ": ", each said once: the library's
+/// messages often carry their cause's text already (`path: cause`), and
+/// a cause already in the message is not repeated.
+fn error_chain(error: &(dyn std::error::Error + 'static)) -> String {
+    let mut text = error.to_string();
+    let mut cause = error.source();
+    while let Some(e) = cause {
+        let said = e.to_string();
+        if !text.contains(&said) {
+            text.push_str(": ");
+            text.push_str(&said);
+        }
+        cause = e.source();
+    }
+    text
 }
 
 /// Marks an error as bad input (exit 2).
@@ -187,5 +204,43 @@ pub fn run() -> i32 {
             eprintln!("rrv: error: {failure}");
             failure.exit_code()
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, thiserror::Error)]
+    enum Outer {
+        #[error("{path}: {source}")]
+        Says {
+            path: String,
+            source: std::io::Error,
+        },
+        #[error("reading {path} failed")]
+        Hides {
+            path: String,
+            source: std::io::Error,
+        },
+    }
+
+    #[test]
+    fn every_cause_is_said_once() {
+        let io = || std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        let says = anyhow::Error::new(Outer::Says {
+            path: "a.xml".into(),
+            source: io(),
+        });
+        assert_eq!(error_chain(says.as_ref()), "a.xml: no such file");
+        let hides = anyhow::Error::new(Outer::Hides {
+            path: "a.xml".into(),
+            source: io(),
+        })
+        .context("loading the scene");
+        assert_eq!(
+            error_chain(hides.as_ref()),
+            "loading the scene: reading a.xml failed: no such file"
+        );
     }
 }
