@@ -20,6 +20,19 @@ fn run(args: &[&str]) -> Output {
     rrv().args(args).output().expect("rrv runs")
 }
 
+/// `rrv compute SCENE -o OUT --quiet` with `extra` arguments.
+fn compute(scene: &Path, out: &Path, extra: &[&str]) -> Output {
+    let mut args = vec![
+        "compute",
+        scene.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--quiet",
+    ];
+    args.extend_from_slice(extra);
+    run(&args)
+}
+
 fn text(output: &Output) -> String {
     format!(
         "{}{}",
@@ -52,15 +65,7 @@ fn the_readme_main_command_lights_the_cornell_box() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("cornell-lit.xml");
     let scene = repo("scenes/cornell-box.xml");
-    let result = run(&[
-        "compute",
-        scene.to_str().unwrap(),
-        "--divide",
-        "5000",
-        "-o",
-        out.to_str().unwrap(),
-        "--quiet",
-    ]);
+    let result = compute(&scene, &out, &["--divide", "5000"]);
     assert!(result.status.success(), "{}", text(&result));
     let summary = text(&result);
     assert!(summary.contains("converged"), "{summary}");
@@ -91,13 +96,7 @@ fn a_large_energy_imbalance_is_explained() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("coarse.xml");
     let scene = repo("scenes/cornell-box.xml");
-    let coarse = run(&[
-        "compute",
-        scene.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-        "--quiet",
-    ]);
+    let coarse = compute(&scene, &out, &[]);
     assert!(coarse.status.success(), "{}", text(&coarse));
     let summary = text(&coarse);
     assert!(
@@ -106,15 +105,7 @@ fn a_large_energy_imbalance_is_explained() {
     );
     assert!(summary.contains("smaller --divide"), "{summary}");
     // Divided, the balance closes within a percent and nothing is noted.
-    let fine = run(&[
-        "compute",
-        scene.to_str().unwrap(),
-        "--divide",
-        "5000",
-        "-o",
-        out.to_str().unwrap(),
-        "--quiet",
-    ]);
+    let fine = compute(&scene, &out, &["--divide", "5000"]);
     let summary = text(&fine);
     assert!(summary.contains("balance error"), "{summary}");
     assert!(!summary.contains("the balance misses"), "{summary}");
