@@ -735,7 +735,7 @@ impl Geometry {
             .par_iter()
             .enumerate()
             .map_init(
-                || RowAccumulator::new(&self.cell_to_patch),
+                || RowAccumulator::new(&self.cell_to_patch, self.mesh.patch_count()),
                 |acc, (cell, &receiver)| {
                     if self.frame(receiver).is_none() {
                         return FormFactorRow::default();
@@ -756,20 +756,21 @@ impl Geometry {
     }
 }
 
-/// Dense scratch for summing one hemicube, keyed by cell number (one
-/// memory access per run of equal pixels), with the list of cells touched
-/// so that clearing costs only what was used.
+/// Dense scratch for summing one hemicube, keyed by patch (one memory
+/// access per run of equal pixels), with a bit per patch touched, so that
+/// the row comes out in sender order by scanning the bits (no sort) and
+/// clearing costs only what was used.
 struct RowAccumulator<'a> {
     sums: Vec<f32>,
-    touched: Vec<u32>,
+    touched: Vec<u64>,
     cell_to_patch: &'a [u32],
 }
 
 impl<'a> RowAccumulator<'a> {
-    fn new(cell_to_patch: &'a [u32]) -> RowAccumulator<'a> {
+    fn new(cell_to_patch: &'a [u32], patch_count: usize) -> RowAccumulator<'a> {
         RowAccumulator {
-            sums: vec![0.0; cell_to_patch.len()],
-            touched: Vec::new(),
+            sums: vec![0.0; patch_count],
+            touched: vec![0; patch_count.div_ceil(64)],
             cell_to_patch,
         }
     }
@@ -793,32 +794,37 @@ impl<'a> RowAccumulator<'a> {
 
     #[inline]
     fn flush(&mut self, cell: u32, run: f32) {
-        if let Some(slot) = self.sums.get_mut(cell as usize) {
-            if *slot == 0.0 {
-                self.touched.push(cell);
-            }
+        let Some(&patch) = self.cell_to_patch.get(cell as usize) else {
+            return;
+        };
+        if let Some(slot) = self.sums.get_mut(patch as usize) {
             *slot += run;
+            self.touched[patch as usize / 64] |= 1 << (patch % 64);
         }
     }
 
     /// The accumulated row without the receiver (senders increasing); the
     /// scratch is left clear.
     fn take_row(&mut self, receiver: u32) -> FormFactorRow {
-        let mut pairs: Vec<(u32, f32)> = Vec::with_capacity(self.touched.len());
-        for &cell in &self.touched {
-            let slot = &mut self.sums[cell as usize];
-            let patch = self.cell_to_patch[cell as usize];
-            if patch != receiver && patch != u32::MAX && *slot > 0.0 {
-                pairs.push((patch, *slot));
+        let count: u32 = self.touched.iter().map(|w| w.count_ones()).sum();
+        let mut row = FormFactorRow {
+            senders: Vec::with_capacity(count as usize),
+            factors: Vec::with_capacity(count as usize),
+        };
+        for (w, word) in self.touched.iter_mut().enumerate() {
+            let mut bits = std::mem::take(word);
+            while bits != 0 {
+                let patch = (64 * w) as u32 + bits.trailing_zeros();
+                bits &= bits - 1;
+                let slot = &mut self.sums[patch as usize];
+                if patch != receiver && *slot > 0.0 {
+                    row.senders.push(patch);
+                    row.factors.push(*slot);
+                }
+                *slot = 0.0;
             }
-            *slot = 0.0;
         }
-        self.touched.clear();
-        pairs.sort_unstable_by_key(|p| p.0);
-        FormFactorRow {
-            senders: pairs.iter().map(|p| p.0).collect(),
-            factors: pairs.iter().map(|p| p.1).collect(),
-        }
+        row
     }
 }
 
