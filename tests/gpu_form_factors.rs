@@ -608,7 +608,10 @@ fn the_default_resolution_keeps_the_accuracy_table() {
         .map(|r| (r.sum() - 1.0).abs())
         .fold(0.0, f64::max);
     eprintln!("default resolution, cube with a box: worst row-sum error {worst:.2e}");
-    assert!(worst <= 1e-3, "a row misses 1 by {worst}");
+    // Rows of a closed room sum to 1 up to f32 summation, now that the
+    // box's back faces no longer win silhouette pixels (they missed by
+    // 2.4e-4 when they did).
+    assert!(worst <= 1e-5, "a row misses 1 by {worst}");
     let (mesh, rows) = rows_of(
         &parallel_squares(1.0, 0.5, Material::default()),
         divide_for(128),

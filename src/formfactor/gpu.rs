@@ -56,9 +56,11 @@ use std::sync::Arc;
 use wgpu::util::DeviceExt;
 
 /// The default pixels across the top face: the smallest power of two that
-/// keeps the accuracy table of issue #3 (face-to-face factors within 0.3%,
-/// closed-room rows within 2.4e-4 of 1 at 64; at 32 a room's rows miss 1 by
-/// 1.3e-3). Per patch pair the factors are coarser than at 128 (area-weighted
+/// keeps the accuracy table of issue #3 (face-to-face factors within 0.3%;
+/// at 32 the per-patch rms error is 1.23%, at 64 0.47%, `docs/accuracy.md`).
+/// Closed-room rows sum to 1
+/// within 2e-7 at 64 since the back faces of convex bodies are culled
+/// (2.4e-4 before: they won silhouette pixels in depth ties). Per patch pair the factors are coarser than at 128 (area-weighted
 /// reciprocity error 14% on a 3072-patch cube against 7%); ask for 128 or
 /// 256 where single rows matter. See `tests/gpu_form_factors.rs`.
 pub const DEFAULT_RESOLUTION: u32 = 64;
