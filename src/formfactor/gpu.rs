@@ -246,6 +246,11 @@ struct ConvexBodies {
     bodies: Vec<(Vec<u32>, f64)>,
 }
 
+/// The most source triangles an entity may have to be tested as a convex
+/// body (the test compares every vertex with every plane): globes, barrels
+/// and cuboids have hundreds at most; a larger body is drawn whole.
+const MAX_BODY_TRIANGLES: usize = 2048;
+
 impl ConvexBodies {
     /// No bodies: every back face is drawn.
     fn none(triangle_count: usize) -> ConvexBodies {
@@ -274,7 +279,10 @@ impl ConvexBodies {
             bodies: Vec::new(),
         };
         for list in by_entity {
-            if list.len() < 4 || !Self::is_closed(&list, triangles) {
+            if list.len() < 4
+                || list.len() > MAX_BODY_TRIANGLES
+                || !Self::is_closed(&list, triangles)
+            {
                 continue;
             }
             let mut corners: Vec<u32> = list.iter().flat_map(|&t| triangles[t as usize]).collect();
