@@ -223,7 +223,7 @@ impl<R: BufRead> MarketReader<'_, R> {
             if blocks.is_empty() {
                 break;
             }
-            let parsed: Vec<Result<Vec<(u32, u32, f32)>, (usize, String)>> = blocks
+            let parsed: Vec<ParsedBlock> = blocks
                 .par_iter()
                 .map(|block| parse_block(block, rows, cols))
                 .collect();
@@ -272,13 +272,12 @@ const BLOCK_BYTES: usize = 8 << 20;
 /// Blocks read before they are parsed, in parallel.
 const PARALLEL_BLOCKS: usize = 4;
 
-/// The entries of a block of whole lines as 0-based (row, column, value),
-/// or the 0-based line within the block and what is wrong with it.
-fn parse_block(
-    block: &[u8],
-    rows: usize,
-    cols: usize,
-) -> Result<Vec<(u32, u32, f32)>, (usize, String)> {
+/// The entries of a block as 0-based (row, column, value), or the 1-based
+/// line within the block and what is wrong with it.
+type ParsedBlock = Result<Vec<(u32, u32, f32)>, (usize, String)>;
+
+/// The entries of a block of whole lines (see [`ParsedBlock`]).
+fn parse_block(block: &[u8], rows: usize, cols: usize) -> ParsedBlock {
     let mut list = Vec::with_capacity(block.len() / 16);
     for (k, line) in block.split(|&c| c == b'\n').enumerate() {
         let line = line.strip_suffix(b"\r").unwrap_or(line);
