@@ -1461,7 +1461,10 @@ impl FormFactorEngine for GpuHemicubeEngine {
     }
 }
 
-/// Batches submitted ahead of the one being reduced.
+/// Batches submitted ahead of the one being reduced. One: lavapipe's
+/// submit blocks until the previous submission has finished (wgpu orders
+/// submissions with a relay semaphore), and two in flight measured slower
+/// on room3 (8.45 s against 8.25 s) for more driver memory.
 const IN_FLIGHT: usize = 1;
 /// Read-back buffers: one per batch in flight and one being reduced.
 const READBACK_SLOTS: usize = IN_FLIGHT + 1;
