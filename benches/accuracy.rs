@@ -7,7 +7,6 @@
 //! adapter.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use glam::DVec3;
 use rrv::formfactor::cpu::{CpuParams, CpuReferenceEngine};
 use rrv::formfactor::gpu::{GpuHemicubeEngine, HemicubeParams};
 use rrv::formfactor::FormFactorEngine;
@@ -17,7 +16,7 @@ use rrv::mesh::{divide, Mesh, PatchId};
 use rrv::scene::{shapes, Material, Rgb};
 use rrv::solve::compare::{reciprocal_average, reference_solution, run_compared, ReferenceKind};
 use rrv::solve::{GaussSeidel, RadiositySystem, SolveParams};
-use rrv::study::{box_hemicube_face_factors, hemicube_table, HemicubeTable};
+use rrv::study::{unit_cube_hemicube_rows, HemicubeTable};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -58,22 +57,12 @@ fn bench(c: &mut Criterion) {
         }
         Err(e) => eprintln!("no GPU adapter ({e}); GPU benches skipped"),
     }
-    let table = hemicube_table(256, HemicubeTable::Weights2007).unwrap();
     group.bench_function("cpu_hemicube_2007_weights_cube_192_256px", |b| {
         b.iter(|| {
-            mesh.patches
+            unit_cube_hemicube_rows(&mesh, 256, HemicubeTable::Weights2007)
+                .unwrap()
                 .iter()
-                .map(|p| {
-                    box_hemicube_face_factors(
-                        p.centroid,
-                        p.normal,
-                        DVec3::ZERO,
-                        DVec3::ONE,
-                        256,
-                        &table,
-                        0.123,
-                    )[0]
-                })
+                .map(|r| r[0])
                 .sum::<f64>()
         })
     });

@@ -10,8 +10,6 @@
 //! Needs a GPU adapter (a software one such as Mesa llvmpipe will do); a
 //! few minutes on a 2-core machine with llvmpipe.
 
-use glam::DVec3;
-use rayon::prelude::*;
 use rrv::formfactor::analytic::{parallel_rectangles, perpendicular_rectangles};
 use rrv::formfactor::cpu::{CpuParams, CpuReferenceEngine};
 use rrv::formfactor::gpu::{GpuHemicubeEngine, HemicubeParams};
@@ -23,8 +21,8 @@ use rrv::scene::{shapes, Material, Rgb, Scene};
 use rrv::solve::compare::{reciprocal_average, relative_errors, run_compared};
 use rrv::solve::{Direct, GaussSeidel, Jacobi, RadiositySystem, SolveParams, Solver};
 use rrv::study::{
-    analytic_patch_to_entity, box_hemicube_face_factors, hemicube_table, relative_error_stats,
-    rows_to_entity_factors, write_panels, HemicubeTable, Panel, RelativeErrorStats, Series,
+    analytic_patch_to_entity, relative_error_stats, rows_to_entity_factors,
+    unit_cube_hemicube_rows, write_panels, HemicubeTable, Panel, RelativeErrorStats, Series,
 };
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -73,21 +71,10 @@ fn cpu_rows(mesh: &Arc<Mesh>) -> (Vec<FormFactorRow>, f64) {
 /// Per-patch factors to the six faces of the unit cube by the CPU
 /// hemicube on the GPU's pixel grid, with `table`.
 fn cpu_hemicube(mesh: &Mesh, resolution: u32, table: HemicubeTable) -> Vec<Vec<f64>> {
-    let weights = hemicube_table(resolution, table).expect("table");
-    mesh.patches
-        .par_iter()
-        .map(|p| {
-            box_hemicube_face_factors(
-                p.centroid,
-                p.normal,
-                DVec3::ZERO,
-                DVec3::ONE,
-                resolution,
-                &weights,
-                0.123,
-            )
-            .to_vec()
-        })
+    unit_cube_hemicube_rows(mesh, resolution, table)
+        .expect("table")
+        .iter()
+        .map(|r| r.to_vec())
         .collect()
 }
 

@@ -37,7 +37,7 @@ pub enum PlotError {
     #[error("drawing the plot failed: {0}")]
     Draw(String),
     /// Writing the file failed.
-    #[error("{}: {source}", path.display())]
+    #[error("{}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
@@ -372,6 +372,33 @@ fn pixel_directions(resolution: u32) -> Vec<DVec3> {
     dirs
 }
 
+/// For every patch of `mesh` (inside the unit cube `[0, 1]^3`), its
+/// factors to the cube's six faces by [`box_hemicube_face_factors`] with
+/// `table` at `resolution`, the hemicube turned as the GPU engine turns it.
+pub fn unit_cube_hemicube_rows(
+    mesh: &Mesh,
+    resolution: u32,
+    table: HemicubeTable,
+) -> Result<Vec<[f64; 6]>, HemicubeError> {
+    let weights = hemicube_table(resolution, table)?;
+    use rayon::prelude::*;
+    Ok(mesh
+        .patches
+        .par_iter()
+        .map(|p| {
+            box_hemicube_face_factors(
+                p.centroid,
+                p.normal,
+                DVec3::ZERO,
+                DVec3::ONE,
+                resolution,
+                &weights,
+                crate::formfactor::gpu::FRAME_ROTATION,
+            )
+        })
+        .collect())
+}
+
 /// The factors from a point inside the axis-aligned box `[lo, hi]` (on a
 /// face, `normal` pointing in) to the box's six faces, ordered
 /// x-low, x-high, y-low, y-high, z-low, z-high, found by a CPU hemicube:
@@ -528,21 +555,10 @@ mod tests {
         let mesh = divide(&scene, 0.05).unwrap();
         let exact = analytic_patch_to_entity(&mesh, &scene);
         let estimate_with = |kind: HemicubeTable| -> Vec<Vec<f64>> {
-            let table = hemicube_table(128, kind).unwrap();
-            mesh.patches
+            unit_cube_hemicube_rows(&mesh, 128, kind)
+                .unwrap()
                 .iter()
-                .map(|p| {
-                    box_hemicube_face_factors(
-                        p.centroid,
-                        p.normal,
-                        DVec3::ZERO,
-                        DVec3::ONE,
-                        128,
-                        &table,
-                        0.123,
-                    )
-                    .to_vec()
-                })
+                .map(|r| r.to_vec())
                 .collect()
         };
         let estimate = estimate_with(HemicubeTable::Exact);

@@ -132,7 +132,7 @@ pub enum ExportError {
     #[error("scale must be a positive finite number, got {0}")]
     Scale(f64),
     /// The output could not be written.
-    #[error("cannot write {path}: {source}")]
+    #[error("cannot write {path}")]
     Io {
         /// The output path.
         path: PathBuf,
@@ -148,7 +148,7 @@ pub enum ExportError {
         detail: String,
     },
     /// The glTF JSON could not be serialized.
-    #[error("glTF serialization failed: {0}")]
+    #[error("glTF serialization failed")]
     Json(#[from] gltf_json::Error),
 }
 

@@ -80,7 +80,7 @@ const BACK_FACE_ID: u32 = 0xffff_fffe;
 /// the front face (the fill rule flips with the winding), losing a line of
 /// pixels; axis-aligned scenes seen along the axes do that systematically
 /// (row-sum errors of 8e-4 at 128 pixels in a room with a box, 3e-4 turned).
-const FRAME_ROTATION: f64 = 0.123;
+pub const FRAME_ROTATION: f64 = 0.123;
 
 /// Id the atlas is cleared to: nothing seen.
 const EMPTY_ID: u32 = 0xffff_ffff;

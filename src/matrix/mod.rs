@@ -142,7 +142,7 @@ pub fn needed_rows(emission: &[Rgb], reflectivity: &[Rgb], row_use: RowUse) -> V
 #[derive(Debug, thiserror::Error)]
 pub enum MatrixError {
     /// The engine failed to compute rows.
-    #[error("form-factor engine failed: {0}")]
+    #[error("form-factor engine failed")]
     Engine(#[from] FormFactorError),
     /// The engine returned a different number of rows than asked for.
     #[error("form-factor engine returned {got} rows for {asked} receivers")]
@@ -184,7 +184,7 @@ pub enum MatrixError {
         message: String,
     },
     /// Reading or writing a file failed.
-    #[error("{}: {source}", path.display())]
+    #[error("{}", path.display())]
     Io {
         /// The file.
         path: PathBuf,

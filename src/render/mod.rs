@@ -74,7 +74,7 @@ pub enum RenderError {
     #[error("could not encode the PNG: {0}")]
     Encode(String),
     /// The picture could not be written.
-    #[error("cannot write {path}: {source}")]
+    #[error("cannot write {path}")]
     Write {
         /// The output path.
         path: PathBuf,

@@ -92,7 +92,7 @@ impl fmt::Display for Location {
 #[derive(Debug, thiserror::Error)]
 pub enum SceneError {
     /// The file could not be read or written.
-    #[error("{}: {source}", path.display())]
+    #[error("{}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
@@ -223,7 +223,7 @@ pub enum SceneError {
         chain: String,
     },
     /// A `file=` target that cannot be read.
-    #[error("{at}: file= target {} cannot be read: {source}", target.display())]
+    #[error("{at}: file= target {} cannot be read", target.display())]
     MissingFile {
         /// Where the reference is.
         at: Location,
