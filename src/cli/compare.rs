@@ -7,7 +7,7 @@
 
 use super::engine::{make_engine, EngineArgs};
 use super::rows::compute_rows;
-use super::{bad_input, failure, load, parse_divide, print_stdout, Failure};
+use super::{bad_input, failure, load, parse_divide, parse_tolerance, print_stdout, Failure};
 use clap::{Args, ValueEnum};
 use rrv::matrix::{load_matrix_market, needed_rows, CompactCsr, RowUse};
 use rrv::mesh::divide;
@@ -73,17 +73,6 @@ pub struct CompareArgs {
     /// No progress bar or engine message.
     #[arg(short, long)]
     quiet: bool,
-}
-
-fn parse_tolerance(s: &str) -> Result<f64, String> {
-    let v: f64 = s
-        .trim()
-        .parse()
-        .map_err(|_| format!("'{s}' is not a number"))?;
-    if !v.is_finite() || v <= 0.0 || v >= 1.0 {
-        return Err(format!("tolerance must be in (0, 1), got {s}"));
-    }
-    Ok(v)
 }
 
 /// Refuses an output path whose directory does not exist or is not a directory.

@@ -9,7 +9,10 @@ use super::engine::{make_engine, EngineArgs};
 use super::form_factors::parse_threshold;
 use super::info::human_bytes;
 use super::progress::Progress;
-use super::{bad_input, check_output_path, failure, load, parse_divide, print_stdout, Failure};
+use super::{
+    bad_input, check_output_path, failure, load, parse_divide, parse_tolerance, print_stdout,
+    Failure,
+};
 use anyhow::anyhow;
 use clap::{Args, ValueEnum};
 use rrv::matrix::reciprocity::{make_reciprocal, ReciprocityOptions, ReciprocityReport};
@@ -99,17 +102,6 @@ pub struct ComputeArgs {
     /// No progress bars or engine messages (the summary is still printed).
     #[arg(short, long)]
     quiet: bool,
-}
-
-fn parse_tolerance(s: &str) -> Result<f64, String> {
-    let v: f64 = s
-        .trim()
-        .parse()
-        .map_err(|_| format!("'{s}' is not a number"))?;
-    if !v.is_finite() || v <= 0.0 {
-        return Err(format!("tolerance must be a positive number, got {s}"));
-    }
-    Ok(v)
 }
 
 impl ComputeArgs {

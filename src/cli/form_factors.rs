@@ -38,14 +38,10 @@ pub struct FormFactorArgs {
 
 /// Parses a `--threshold`: a finite value in [0, 1).
 pub fn parse_threshold(s: &str) -> Result<f32, String> {
-    let v: f32 = s
-        .trim()
-        .parse()
-        .map_err(|_| format!("'{s}' is not a number"))?;
-    if !v.is_finite() || !(0.0..1.0).contains(&v) {
-        return Err(format!("threshold must be in [0, 1), got {s}"));
+    match super::parse_finite(s).ok().map(|v| v as f32) {
+        Some(v) if (0.0..1.0).contains(&v) => Ok(v),
+        _ => Err(format!("threshold must be in [0, 1), got {s}")),
     }
-    Ok(v)
 }
 
 /// Runs `rrv form-factors`.

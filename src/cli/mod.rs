@@ -108,16 +108,34 @@ pub fn failure<E: Into<anyhow::Error>>(e: E) -> Failure {
     Failure::Other(e.into())
 }
 
-/// A parsed `--divide` value: a positive, finite area.
-pub fn parse_divide(s: &str) -> Result<f64, String> {
+/// A number from the command line, finite.
+pub fn parse_finite(s: &str) -> Result<f64, String> {
     let v: f64 = s
         .trim()
         .parse()
         .map_err(|_| format!("'{s}' is not a number"))?;
-    if !v.is_finite() || v <= 0.0 {
-        return Err(format!("divide must be a positive finite area, got {s}"));
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(format!("'{s}' is not a finite number"))
     }
-    Ok(v)
+}
+
+/// A parsed `--divide` value: a positive, finite area.
+pub fn parse_divide(s: &str) -> Result<f64, String> {
+    match parse_finite(s)? {
+        v if v > 0.0 => Ok(v),
+        _ => Err(format!("divide must be a positive finite area, got {s}")),
+    }
+}
+
+/// A parsed `--tolerance`: a relative residual in (0, 1) (at 1 or more
+/// the start is already converged).
+pub fn parse_tolerance(s: &str) -> Result<f64, String> {
+    match parse_finite(s).ok() {
+        Some(v) if v > 0.0 && v < 1.0 => Ok(v),
+        _ => Err(format!("tolerance must be a number in (0, 1), got {s}")),
+    }
 }
 
 /// Loads a scene, printing the degenerate-triangle warning once.
