@@ -9,9 +9,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use rrv::matrix::synthetic::{random_reciprocal, RandomSystemShape, SplitMix64};
 use rrv::matrix::CompactCsr;
 use rrv::scene::Rgb;
-use rrv::solve::{
-    ConjugateGradient, GaussSeidel, Jacobi, Progressive, RadiositySystem, SolveParams, Solver, Sor,
-};
+use rrv::solve::{RadiositySystem, SolveParams, Solver};
 use std::time::Duration;
 
 fn system(n: usize) -> (RadiositySystem, CompactCsr) {
@@ -39,13 +37,11 @@ fn system(n: usize) -> (RadiositySystem, CompactCsr) {
 }
 
 fn solvers() -> Vec<Box<dyn Solver>> {
-    vec![
-        Box::new(Jacobi::default()),
-        Box::new(GaussSeidel),
-        Box::new(Sor::default()),
-        Box::new(ConjugateGradient),
-        Box::new(Progressive::default()),
-    ]
+    // Every method but the dense reference, which does not scale to 10k.
+    rrv::solve::every_solver()
+        .into_iter()
+        .filter(|s| s.name() != "direct")
+        .collect()
 }
 
 fn bench(c: &mut Criterion) {

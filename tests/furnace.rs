@@ -34,10 +34,7 @@ use rrv::scene::builder::Primitive;
 use rrv::scene::shapes::unit_cube_inward;
 use rrv::scene::transform::Transform;
 use rrv::scene::{load_scene, Entity, Material, Rgb, Scene, SceneBuilder, Triangle};
-use rrv::solve::{
-    ConjugateGradient, Direct, GaussSeidel, Jacobi, Progressive, RadiositySystem, SolveParams,
-    Solver, Sor,
-};
+use rrv::solve::{ConjugateGradient, GaussSeidel, RadiositySystem, SolveParams, Solver};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -139,14 +136,7 @@ fn closed_matrix(name: &str, scene: &Scene, mesh: Mesh) -> ClosedMatrix {
 }
 
 fn solvers() -> Vec<Box<dyn Solver>> {
-    vec![
-        Box::new(Jacobi::default()),
-        Box::new(GaussSeidel),
-        Box::new(Sor::default()),
-        Box::new(ConjugateGradient),
-        Box::new(Progressive::default()),
-        Box::new(Direct::default()),
-    ]
+    rrv::solve::every_solver()
 }
 
 /// The furnace-cube scene cut into 192 patches (32 per face).

@@ -10,10 +10,7 @@ use rrv::matrix::{
     PatchCache, RowSource,
 };
 use rrv::scene::Rgb;
-use rrv::solve::{
-    ConjugateGradient, Direct, GaussSeidel, Jacobi, Progressive, RadiositySystem, SolveParams,
-    Solver, Sor,
-};
+use rrv::solve::{GaussSeidel, RadiositySystem, SolveParams, Solver};
 use std::sync::Arc;
 
 fn system_and_matrix(n: usize, seed: u64) -> (RadiositySystem, CompactCsr) {
@@ -61,14 +58,7 @@ fn total_bytes(f: &CompactCsr) -> usize {
 fn tiny_budget_recomputes_and_matches_unlimited() {
     let (system, f) = system_and_matrix(300, 3);
     let budget = total_bytes(&f) / 10;
-    let solvers: Vec<Box<dyn Solver>> = vec![
-        Box::new(Jacobi::default()),
-        Box::new(GaussSeidel),
-        Box::new(Sor::default()),
-        Box::new(ConjugateGradient),
-        Box::new(Progressive::default()),
-        Box::new(Direct::default()),
-    ];
+    let solvers = rrv::solve::every_solver();
     let p = SolveParams {
         tolerance: 1e-9,
         max_iterations: 5000,

@@ -17,14 +17,7 @@ use std::ops::ControlFlow;
 use std::sync::Arc;
 
 fn all_solvers() -> Vec<Box<dyn Solver>> {
-    vec![
-        Box::new(Jacobi::default()),
-        Box::new(GaussSeidel),
-        Box::new(Sor::default()),
-        Box::new(ConjugateGradient),
-        Box::new(Progressive::default()),
-        Box::new(Direct::default()),
-    ]
+    rrv::solve::every_solver()
 }
 
 fn params(tolerance: f64, max_iterations: usize) -> SolveParams<'static> {

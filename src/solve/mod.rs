@@ -406,6 +406,15 @@ pub const SOLVER_NAMES: [&str; 6] = [
     "direct",
 ];
 
+/// Every method with its default settings, in the order of
+/// [`SOLVER_NAMES`] (for comparisons, tests and benchmarks).
+pub fn every_solver() -> Vec<Box<dyn Solver>> {
+    SOLVER_NAMES
+        .iter()
+        .map(|name| solver_by_name(name).expect("every listed name is a solver"))
+        .collect()
+}
+
 /// What every method derives from the system before iterating.
 pub(crate) struct Prepared {
     /// Channels with emission somewhere.
