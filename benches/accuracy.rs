@@ -41,6 +41,7 @@ fn bench(c: &mut Criterion) {
         .sample_size(10)
         .measurement_time(Duration::from_secs(5))
         .warm_up_time(Duration::from_secs(1));
+    rrv::gpu::rasterize_software_passes_inline();
     match GpuContext::new() {
         Ok(ctx) => {
             let ctx = Arc::new(ctx);

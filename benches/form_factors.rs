@@ -68,6 +68,7 @@ fn room_mesh(target: usize) -> Mesh {
 }
 
 fn hemicubes(c: &mut Criterion) {
+    rrv::gpu::rasterize_software_passes_inline();
     let context = match GpuContext::new() {
         Ok(context) => Arc::new(context),
         Err(e) => {

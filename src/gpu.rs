@@ -10,6 +10,29 @@
 
 use std::sync::mpsc;
 
+/// The environment variable with which Mesa's software rasterizer
+/// (llvmpipe, and lavapipe, its Vulkan driver) reads its number of
+/// rasterizer threads when the driver loads.
+pub const SOFTWARE_RASTERIZER_THREADS: &str = "LP_NUM_THREADS";
+
+/// Makes Mesa's software rasterizer draw on the thread that submits
+/// instead of handing each pass to its rasterizer threads, unless the user
+/// chose a thread count in [`SOFTWARE_RASTERIZER_THREADS`]. The hemicube
+/// engine renders each hemicube in its own pass of three 64-pixel tiles
+/// (see `formfactor::gpu`), too little for rasterizer threads to share:
+/// they wait at the end of every pass, and on 2 cores the rows came 25%
+/// slower with them than inline, where the other core culls and reduces
+/// (room3 at divide 1: 5.9 s with 2 threads, 4.6 s inline;
+/// docs/performance.md). Hardware drivers ignore the variable.
+///
+/// Call it at the start of `main`, before any thread exists and before any
+/// [`GpuContext`] is made (the driver reads the variable once).
+pub fn rasterize_software_passes_inline() {
+    if std::env::var_os(SOFTWARE_RASTERIZER_THREADS).is_none() {
+        std::env::set_var(SOFTWARE_RASTERIZER_THREADS, "0");
+    }
+}
+
 /// Everything that can go wrong while setting up or talking to the GPU.
 #[derive(Debug, thiserror::Error)]
 pub enum GpuError {
@@ -343,6 +366,41 @@ impl ReadbackBuffer {
                 width: self.layout.width,
                 height: rows,
                 depth_or_array_layers: 1,
+            },
+        );
+    }
+
+    /// Records a copy of the first `layers` layers of the array texture
+    /// `texture` (each as wide as the layout and `layout.height / layers`
+    /// rows tall, for a layout that stacks every layer of the texture)
+    /// into the start of the buffer, layer after layer.
+    pub fn copy_layers_from(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        texture: &wgpu::Texture,
+        layers: u32,
+    ) {
+        let total = texture.depth_or_array_layers().max(1);
+        let rows_per_layer = self.layout.height / total;
+        encoder.copy_texture_to_buffer(
+            wgpu::TexelCopyTextureInfo {
+                texture,
+                mip_level: 0,
+                origin: wgpu::Origin3d::ZERO,
+                aspect: wgpu::TextureAspect::All,
+            },
+            wgpu::TexelCopyBufferInfo {
+                buffer: &self.buffer,
+                layout: wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(self.layout.padded_bytes_per_row),
+                    rows_per_image: Some(rows_per_layer),
+                },
+            },
+            wgpu::Extent3d {
+                width: self.layout.width,
+                height: rows_per_layer,
+                depth_or_array_layers: layers.min(total),
             },
         );
     }

@@ -7,6 +7,7 @@ mod cli;
 
 fn main() {
     keep_freed_memory_for_reuse();
+    rrv::gpu::rasterize_software_passes_inline();
     std::process::exit(cli::run());
 }
 

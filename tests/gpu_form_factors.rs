@@ -379,49 +379,139 @@ fn l1_distance(a: &FormFactorRow, b: &FormFactorRow) -> f64 {
     difference.values().map(|d: &f64| d.abs()).sum()
 }
 
+/// `scenes/contacts.xml`: a lamp whose globe interpenetrates its shade, a
+/// panel 1 mm under the ceiling, a box resting on the floor and a ball half
+/// sunk into it, in a closed room.
+fn contacts_scene() -> Scene {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/contacts.xml");
+    rrv::scene::load_scene(&path).expect("contacts scene loads")
+}
+
+/// The rows of `ids` (in that order) with `params`, filed by patch.
+fn rows_by_patch(
+    context: &Arc<GpuContext>,
+    mesh: &Arc<Mesh>,
+    params: HemicubeParams,
+    ids: &[PatchId],
+) -> Vec<FormFactorRow> {
+    let mut engine = GpuHemicubeEngine::new(context.clone(), mesh.clone(), params).unwrap();
+    let rows = engine.compute_rows(ids).unwrap();
+    let mut filed = vec![FormFactorRow::default(); mesh.patch_count()];
+    for (id, row) in ids.iter().zip(rows) {
+        filed[id.index()] = row;
+    }
+    filed
+}
+
+/// A row is a function of its receiver and the scene alone: computed one
+/// hemicube per batch, in the default batches, in reversed and shuffled
+/// order, or with padding entities in front of every other, it comes out
+/// bit for bit the same. Checked on the closed room with a box and on the
+/// hard contacts (interpenetrating bodies, a body resting on the floor, a
+/// receiver inside a closed body, an emitter close under the ceiling),
+/// where batch positions once moved rows by up to 0.36 in L1.
 #[test]
-fn batching_and_order_do_not_change_rows() {
-    let mesh = Arc::new(divide(&cube_with_box(), divide_for(32)).unwrap());
+fn rows_do_not_depend_on_batch_position_order_or_padding() {
     let Some(context) = context() else {
         return;
     };
-    let ids: Vec<PatchId> = (0..mesh.patch_count() as u32).map(PatchId).collect();
-    let rows_with = |batch_size: usize, order: &[PatchId]| {
-        let params = HemicubeParams {
-            resolution: 64,
-            batch_size,
-            ..HemicubeParams::default()
+    let defaults = HemicubeParams::default();
+    let one_per_batch = HemicubeParams {
+        batch_size: 1,
+        ..defaults
+    };
+    for (name, scene, max_area) in [
+        ("cube with a box", cube_with_box(), divide_for(32)),
+        ("contacts", contacts_scene(), 0.2),
+    ] {
+        let mesh = Arc::new(divide(&scene, max_area).unwrap());
+        let n = mesh.patch_count();
+        let ids: Vec<PatchId> = (0..n as u32).map(PatchId).collect();
+        let reference = rows_by_patch(&context, &mesh, one_per_batch, &ids);
+        let reversed: Vec<PatchId> = ids.iter().rev().copied().collect();
+        // A fixed permutation (multiplication by a unit modulo n).
+        let step = (1..n)
+            .rev()
+            .find(|k| gcd(*k, n) == 1 && *k < n / 2)
+            .unwrap_or(1);
+        let shuffled: Vec<PatchId> = (0..n).map(|k| PatchId(((k * step) % n) as u32)).collect();
+        let odd_batches = HemicubeParams {
+            batch_size: 7,
+            ..defaults
         };
-        let mut engine = GpuHemicubeEngine::new(context.clone(), mesh.clone(), params).unwrap();
-        engine.compute_rows(order).unwrap()
-    };
-    let reference = rows_with(1, &ids);
-    assert_eq!(rows_with(1, &ids), reference, "the engine is deterministic");
-    // A triangle budget smaller than one hemicube's triangles: every batch
-    // holds a single hemicube (in the first cell of a 64-cell atlas).
-    let params = HemicubeParams {
-        resolution: 64,
-        batch_size: 64,
-        max_triangles_per_batch: 1,
-        ..HemicubeParams::default()
-    };
-    let mut engine = GpuHemicubeEngine::new(context.clone(), mesh.clone(), params).unwrap();
-    let one_per_batch = engine.compute_rows(&ids).unwrap();
-    assert_eq!(engine.stats().batches, ids.len() as u64);
-    let reversed: Vec<PatchId> = ids.iter().rev().copied().collect();
-    let mut backwards = rows_with(64, &reversed);
-    backwards.reverse();
-    // Another atlas cell moves a face by whole pixels, which may flip a
-    // pixel whose centre lies on an edge (to the neighbouring patch, or a
-    // silhouette pixel to the back face behind it), nothing more.
-    for rows in [rows_with(7, &ids), backwards, one_per_batch] {
-        let (mut worst_sum, mut worst_l1) = (0.0f64, 0.0f64);
-        for (row, expected) in rows.iter().zip(&reference) {
-            worst_sum = worst_sum.max((row.sum() - expected.sum()).abs());
-            worst_l1 = worst_l1.max(l1_distance(row, expected));
+        for (how, params, order) in [
+            ("default batches", defaults, &ids),
+            ("reversed", defaults, &reversed),
+            ("shuffled in batches of 7", odd_batches, &shuffled),
+        ] {
+            let rows = rows_by_patch(&context, &mesh, params, order);
+            let differing = (0..n).filter(|&i| rows[i] != reference[i]).count();
+            assert_eq!(
+                differing, 0,
+                "{name}, {how}: {differing} of {n} rows differ"
+            );
         }
-        eprintln!("moved cells: row sums differ by {worst_sum:.1e}, rows by L1 {worst_l1:.1e}");
-        assert!(worst_sum < 1e-3 && worst_l1 < 0.01);
+
+        // Five tiny triangles first in the scene, inside the scene's box and
+        // out of every hemicube's sight (inside the panel, or the box):
+        // every patch moves five places in every batch.
+        let (lo, hi) = mesh.bounding_box();
+        let hidden_spot = if name == "contacts" {
+            DVec3::new(0.0, 2.489, 0.0)
+        } else {
+            // Inside the box floating in the cube.
+            DVec3::new(0.45, 0.35, 0.525)
+        };
+        let mut padded = scene.clone();
+        let padding: Vec<_> = (0..5)
+            .map(|k| {
+                let p = hidden_spot + DVec3::new(1e-3 * k as f64, 0.0, 0.0);
+                rrv::scene::Triangle {
+                    vertices: [
+                        p,
+                        p + DVec3::new(1e-3, 0.0, 0.0),
+                        p + DVec3::new(0.0, 0.0, 1e-3),
+                    ],
+                    material: Material::default(),
+                }
+            })
+            .collect();
+        padded.entities.insert(
+            0,
+            Entity {
+                name: "padding".into(),
+                triangles: padding,
+            },
+        );
+        let padded_mesh = Arc::new(divide(&padded, max_area).unwrap());
+        assert_eq!(padded_mesh.patch_count(), n + 5);
+        assert_eq!(padded_mesh.bounding_box(), (lo, hi));
+        let padded_ids: Vec<PatchId> = (5..n as u32 + 5).map(PatchId).collect();
+        let padded_rows = rows_by_patch(&context, &padded_mesh, defaults, &padded_ids);
+        let mut differing = 0;
+        for i in 0..n {
+            let row = &padded_rows[i + 5];
+            let shifted = FormFactorRow {
+                senders: row.senders.iter().map(|&s| s.wrapping_sub(5)).collect(),
+                factors: row.factors.clone(),
+            };
+            if shifted != reference[i] {
+                differing += 1;
+            }
+        }
+        assert_eq!(
+            differing, 0,
+            "{name}, padded: {differing} of {n} rows differ"
+        );
+        eprintln!("{name}: {n} rows bit for bit the same in every batch position and order");
+    }
+}
+
+fn gcd(a: usize, b: usize) -> usize {
+    if b == 0 {
+        a
+    } else {
+        gcd(b, a % b)
     }
 }
 

@@ -23,14 +23,18 @@
 //!   hide. Shared corners are transformed once per hemicube. The rest go in
 //!   one index buffer per batch. On room3 this leaves 1343 of 4888 source
 //!   triangles per hemicube (summed over its faces).
-//! - Many hemicubes share one submission: each hemicube gets an `N x 3N`
-//!   cell of an atlas texture, each face a viewport and scissor in it, and
-//!   its world-to-clip matrix as a uniform block chosen by a dynamic offset
+//! - Many hemicubes share one submission: each hemicube is drawn in its
+//!   own pass into its own layer (`N x 3N`) of an array texture, each face
+//!   a scissor in it, under one viewport that every layer shares, and its
+//!   world-to-clip matrix as a uniform block chosen by a dynamic offset
 //!   (a storage array indexed per vertex cost llvmpipe a gather per lane).
 //!   The read-back of one batch (padded rows, `map_async`) is reduced to
 //!   rows on the CPU with rayon, and the next batch culled, while the
 //!   current one renders; rows stream out through
 //!   [`FormFactorEngine::stream_rows`]. There is no per-patch round trip.
+//!   Because every hemicube meets the same arithmetic wherever it falls in
+//!   a batch, a row is a function of its receiver and the scene alone, bit
+//!   for bit (`tests/gpu_form_factors.rs`).
 //!   A batch holds at most [`HemicubeParams::max_triangles_per_batch`]
 //!   triangles, because llvmpipe bins a whole submission before it
 //!   rasterizes and its memory grows with what it binned.
@@ -385,18 +389,16 @@ impl HemicubeFrame {
     /// a side face maps heights 0..1 above the receiver's plane to face
     /// coordinates -1..1, so only the upper half of its frustum is drawn.
     /// The face's square of coordinates -1..1 is then placed on the pixel
-    /// rectangle `rect` (x, y, width, height) of an atlas `size` pixels
-    /// across, whose whole extent is the viewport: the clip volume is the
-    /// atlas, the scissor keeps the face. llvmpipe has no guard band and
-    /// clips (in C, at about three times the cost of drawing) every triangle
-    /// that crosses the clip volume's sides; many triangles cross a face's
-    /// edges, few cross the atlas's.
-    fn clip_from_world(&self, face: HemicubeFace, rect: [u32; 4], size: (u32, u32)) -> DMat4 {
+    /// rectangle `rect` (x, y, width, height) of its layer, under the
+    /// `viewport` (x, y, width, height) that every layer shares; the
+    /// scissor keeps the face (see [`AtlasLayout`]).
+    fn clip_from_world(&self, face: HemicubeFace, rect: [u32; 4], viewport: [f64; 4]) -> DMat4 {
         let (right, up, forward, side) = self.face_axes(face);
         let vertical = if side { 2.0 * up - forward } else { up };
         let row = |axis: DVec3| DVec4::new(axis.x, axis.y, axis.z, -axis.dot(self.eye));
         let [x, y, w, h] = rect.map(|v| v as f64);
-        let (width, height) = (size.0 as f64, size.1 as f64);
+        let [vx, vy, width, height] = viewport;
+        let (x, y) = (x - vx, y - vy);
         // NDC of the face's left, right, top and bottom edges (NDC y is up,
         // pixel rows go down).
         let (left, right_edge) = (2.0 * x / width - 1.0, 2.0 * (x + w) / width - 1.0);
@@ -507,43 +509,75 @@ fn covers_a_pixel_centre(clip: &[DVec3; 3], size: (f64, f64)) -> bool {
     false
 }
 
-/// Where the cells of a batch lie in the atlas.
+/// Where the cells of a batch lie: hemicube k of a batch is drawn into
+/// layer k of an array texture, every layer `N x 3N` pixels (the five faces
+/// of [`HemicubeFace::rect_in_cell`]), under one viewport that is the same
+/// for every layer. A hemicube's pixels are thus a function of its own
+/// frame and triangles alone: the same arithmetic, vertex for vertex and
+/// pixel for pixel, wherever it falls in a batch. (An atlas of cells side by
+/// side in one texture gave each cell its own clip transform, whose f32
+/// rounding moved edges and broke depth ties by position: rows differed by
+/// up to 0.36 in L1 with the batch position.) The read-back image is the
+/// layers stacked top to bottom.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 struct AtlasLayout {
     resolution: u32,
-    columns: u32,
-    rows: u32,
+    layers: u32,
+    /// Pixels the viewport reaches past the layer on each side: the clip
+    /// volume is larger than the layer, because llvmpipe has no guard band
+    /// and clips (in C, at about three times the cost of drawing) every
+    /// triangle that crosses the clip volume's sides; many triangles cross
+    /// a face's edges, few cross a viewport several faces wide.
+    margin: u32,
 }
 
 impl AtlasLayout {
+    /// The layout for `layers` hemicubes of `resolution` pixels, with a
+    /// viewport margin that fits `max_dimension` (the adapter's largest
+    /// viewport side).
+    fn new(resolution: u32, layers: u32, max_dimension: u32) -> AtlasLayout {
+        let wanted = 4 * resolution;
+        let fits = max_dimension.saturating_sub(3 * resolution) / 2;
+        AtlasLayout {
+            resolution,
+            layers,
+            margin: wanted.min(fits),
+        }
+    }
     fn capacity(&self) -> usize {
-        (self.columns * self.rows) as usize
+        self.layers as usize
     }
-    /// Width of the cells (what is read back).
+    /// Width of a layer (what is read back).
     fn width(&self) -> u32 {
-        self.columns * self.resolution
+        self.resolution
     }
-    /// Height of the cells (what is read back).
+    /// Height of one layer.
+    fn layer_height(&self) -> u32 {
+        3 * self.resolution
+    }
+    /// Height of the read-back image: every layer, stacked.
     fn height(&self) -> u32 {
-        self.rows * 3 * self.resolution
+        self.layers * self.layer_height()
     }
-    /// Pixel rectangle (x, y, width, height) of a face of cell `index`.
-    fn face_rect(&self, index: usize, face: HemicubeFace) -> [u32; 4] {
-        let (cx, cy) = self.cell_origin(index);
+    /// Pixel rectangle (x, y, width, height) of a face in its layer.
+    fn face_rect(&self, face: HemicubeFace) -> [u32; 4] {
         let (fx, fy, w, h) = face.rect_in_cell(self.resolution);
-        [cx + fx, cy + fy, w, h]
+        [fx, fy, w, h]
     }
-    /// Top-left pixel of cell `index`.
+    /// The viewport of every layer (x, y, width, height): the layer with
+    /// `margin` pixels around it.
+    fn viewport(&self) -> [f64; 4] {
+        let m = self.margin as f64;
+        [
+            -m,
+            -m,
+            self.width() as f64 + 2.0 * m,
+            self.layer_height() as f64 + 2.0 * m,
+        ]
+    }
+    /// Top-left pixel of cell `index` in the read-back image.
     fn cell_origin(&self, index: usize) -> (u32, u32) {
-        let index = index as u32;
-        (
-            (index % self.columns) * self.resolution,
-            (index / self.columns) * 3 * self.resolution,
-        )
-    }
-    /// Atlas rows that hold the first `cells` cells.
-    fn rows_used(&self, cells: usize) -> u32 {
-        (cells as u32).div_ceil(self.columns) * 3 * self.resolution
+        (0, index as u32 * self.layer_height())
     }
 }
 
@@ -703,9 +737,8 @@ impl Geometry {
                     hemicube
                         .frame
                         .map(|fr| {
-                            let rect = self.layout.face_rect(cell, *face);
-                            let size = (self.layout.width(), self.layout.height());
-                            fr.clip_from_world(*face, rect, size)
+                            let rect = self.layout.face_rect(*face);
+                            fr.clip_from_world(*face, rect, self.layout.viewport())
                                 .as_mat4()
                                 .to_cols_array()
                         })
@@ -878,8 +911,9 @@ struct BatchRenderer {
     face_stride: u64,
     vertex_buffer: wgpu::Buffer,
     index_buffer: wgpu::Buffer,
+    /// The id layers, one hemicube each, and a view of every layer.
     atlas: wgpu::Texture,
-    atlas_view: wgpu::TextureView,
+    layer_views: Vec<wgpu::TextureView>,
     depth_view: wgpu::TextureView,
 }
 
@@ -984,14 +1018,17 @@ impl BatchRenderer {
             multiview_mask: None,
             cache: None,
         });
-        let size = wgpu::Extent3d {
+        let layer_size = wgpu::Extent3d {
             width: layout.width(),
-            height: layout.height(),
+            height: layout.layer_height(),
             depth_or_array_layers: 1,
         };
         let atlas = device.create_texture(&wgpu::TextureDescriptor {
-            label: Some("hemicube id atlas"),
-            size,
+            label: Some("hemicube id layers"),
+            size: wgpu::Extent3d {
+                depth_or_array_layers: layout.layers,
+                ..layer_size
+            },
             mip_level_count: 1,
             sample_count: 1,
             dimension: wgpu::TextureDimension::D2,
@@ -999,9 +1036,10 @@ impl BatchRenderer {
             usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
             view_formats: &[],
         });
+        // One depth layer serves every pass: each clears it.
         let depth = device.create_texture(&wgpu::TextureDescriptor {
-            label: Some("hemicube depth atlas"),
-            size,
+            label: Some("hemicube depth"),
+            size: layer_size,
             mip_level_count: 1,
             sample_count: 1,
             dimension: wgpu::TextureDimension::D2,
@@ -1009,7 +1047,17 @@ impl BatchRenderer {
             usage: wgpu::TextureUsages::RENDER_ATTACHMENT,
             view_formats: &[],
         });
-        let atlas_view = atlas.create_view(&Default::default());
+        let layer_views = (0..layout.layers)
+            .map(|layer| {
+                atlas.create_view(&wgpu::TextureViewDescriptor {
+                    label: Some("hemicube id layer"),
+                    dimension: Some(wgpu::TextureViewDimension::D2),
+                    base_array_layer: layer,
+                    array_layer_count: Some(1),
+                    ..Default::default()
+                })
+            })
+            .collect();
         let depth_view = depth.create_view(&Default::default());
         let bind_group = Self::bind_group(device, &bind_group_layout, &face_buffer);
         BatchRenderer {
@@ -1021,7 +1069,7 @@ impl BatchRenderer {
             vertex_buffer,
             index_buffer,
             atlas,
-            atlas_view,
+            layer_views,
             depth_view,
         }
     }
@@ -1092,11 +1140,16 @@ impl BatchRenderer {
         let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
             label: Some("hemicube batch"),
         });
-        {
+        // One pass per hemicube, each into its own layer under the same
+        // viewport (see `AtlasLayout`); a cell with nothing to draw is still
+        // cleared, so that it reads back as nothing seen.
+        let [vx, vy, vw, vh] = layout.viewport().map(|v| v as f32);
+        let mut draws = batch.draws.iter().peekable();
+        for cell in 0..batch.cells {
             let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
                 label: Some("hemicube faces"),
                 color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                    view: &self.atlas_view,
+                    view: &self.layer_views[cell],
                     depth_slice: None,
                     resolve_target: None,
                     ops: wgpu::Operations {
@@ -1126,25 +1179,16 @@ impl BatchRenderer {
                 pass.set_index_buffer(self.index_buffer.slice(..), wgpu::IndexFormat::Uint32);
             }
             pass.set_pipeline(&self.pipeline);
-            // One viewport for every face: the whole atlas (see
-            // `HemicubeFrame::clip_from_world`).
-            pass.set_viewport(
-                0.0,
-                0.0,
-                layout.width() as f32,
-                layout.height() as f32,
-                0.0,
-                1.0,
-            );
-            for draw in &batch.draws {
-                let [x, y, w, h] = layout.face_rect(draw.cell, draw.face);
+            pass.set_viewport(vx, vy, vw, vh, 0.0, 1.0);
+            while let Some(draw) = draws.next_if(|d| d.cell == cell) {
+                let [x, y, w, h] = layout.face_rect(draw.face);
                 pass.set_scissor_rect(x, y, w, h);
                 let offset = draw.face_slot as u64 * self.face_stride;
                 pass.set_bind_group(0, &self.bind_group, &[offset as u32]);
                 pass.draw_indexed(draw.indices.clone(), 0, 0..1);
             }
         }
-        readback.copy_rows_from(&mut encoder, &self.atlas, layout.rows_used(batch.cells));
+        readback.copy_layers_from(&mut encoder, &self.atlas, batch.cells as u32);
         let submission = queue.submit([encoder.finish()]);
         (submission, readback.map())
     }
@@ -1215,13 +1259,8 @@ impl GpuHemicubeEngine {
         // Batches are also bounded by memory: at most 32 Mi pixels per atlas.
         let by_memory = ((32usize << 20) / (3 * n as usize * n as usize)).max(1);
         let wanted = params.batch_size.min(by_memory) as u32;
-        let columns = wanted.min(max_dim / n).max(1);
-        let rows = wanted.div_ceil(columns).min(max_dim / (3 * n)).max(1);
-        let layout = AtlasLayout {
-            resolution: n,
-            columns,
-            rows,
-        };
+        let layers = wanted.min(limits.max_texture_array_layers).max(1);
+        let layout = AtlasLayout::new(n, layers, max_dim);
         let weights = HemicubeWeights::new(params.resolution, params.normalize)
             .map_err(|e| FormFactorError::InvalidParameter(e.to_string()))?;
 
