@@ -90,10 +90,10 @@
   </head>
   <body>
     <object name="room"/>
-    <!-- the lamp: a barrel shade 0.4 wide and 0.3 tall around a globe
+    <!-- the lamp: a barrel shade 0.4 wide and 0.5 tall around a globe
          0.5 across, both centred at (1.2, 1.2, -1.2) -->
     <translate dx="1.2" dy="1.2" dz="-1.2">
-      <scale dx=".4" dy=".3" dz=".4">
+      <scale dx=".4" dy=".5" dz=".4">
         <object name="shade"/>
       </scale>
       <scale dx=".5" dy=".5" dz=".5">

@@ -374,8 +374,10 @@ fn cube_with_a_box_inside_rows_sum_to_one() {
     let worst = worst_row_sum_error(&rows);
     let mean = rows.iter().map(|r| (r.sum() - 1.0).abs()).sum::<f64>() / rows.len() as f64;
     println!("occluded cube |row sum - 1|: worst {worst:.2e}, mean {mean:.2e}");
-    assert!(mean < 1e-3, "occluded cube mean row-sum error {mean}");
-    assert!(worst < 5e-3, "occluded cube row sums off by {worst}");
+    // Exact shadows from every point (measured: mean 6.6e-5, worst 5.6e-4;
+    // with sixteen rays per point the bounds were 1e-3 and 5e-3).
+    assert!(mean < 2e-4, "occluded cube mean row-sum error {mean}");
+    assert!(worst < 1e-3, "occluded cube row sums off by {worst}");
     // The box hides part of the opposite wall from every wall patch: the
     // wall-to-wall factor drops below the empty cube's.
     let (x0, x1) = (entity(&mesh, "x0"), entity(&mesh, "x1"));

@@ -217,7 +217,6 @@ fn face_to_face_factors_of_the_room_agree() {
                 .unwrap_or_else(|| panic!("no entity {name}")) as u32,
         )
     };
-    let walls = ["back-wall", "left-wall", "right-wall"];
     let room = ["floor", "ceiling", "back-wall", "left-wall", "right-wall"];
     let mut failures = Vec::new();
     for from in room {
@@ -240,20 +239,15 @@ fn face_to_face_factors_of_the_room_agree() {
                     100.0 * to_centroid
                 ));
             }
-            // Against the exact F only from the walls: the ceiling and the
-            // floor carry footprints (the light hangs 0.1 mm below the
-            // ceiling and hides it; the blocks stand on the floor) that a
-            // patch's centroid either lies under or not, so their factors
-            // sampled at the centroids miss by the footprints' area error
-            // (at this divide the ceiling patches whose centroids lie under
-            // the light cover 6.25% of the ceiling, the light 4.39%: about
-            // -1.6% on every factor from the ceiling). A finer divide
-            // resolves the footprints better.
-            let bound = if walls.contains(&from) {
-                FACE_TO_FACE
-            } else {
-                3.0 * FACE_TO_FACE
-            };
+            // Against the exact F from every face, the floor and the
+            // ceiling included: the footprints they carry (the blocks stand
+            // on the floor, the light hangs 0.1 mm below the ceiling and
+            // hides it) are hidden patches now, and a patch that straddles
+            // one is sampled on its exposed part and weighs its exposed
+            // area. (When hemicubes stood on the centroids, a centroid lay
+            // under a footprint or not, and these factors missed by up to
+            // 3.6%.)
+            let bound = FACE_TO_FACE;
             if to_area.abs() > bound {
                 failures.push(format!(
                     "{from} -> {to}: {:+.2}% to the area reference (allowed {:.0}%)",

@@ -367,18 +367,6 @@ fn raw_weights_keep_the_discretization_bias() {
     }
 }
 
-/// Sum over senders of |a_j - b_j|.
-fn l1_distance(a: &FormFactorRow, b: &FormFactorRow) -> f64 {
-    let mut difference = std::collections::BTreeMap::new();
-    for (s, f) in a.senders.iter().zip(&a.factors) {
-        *difference.entry(*s).or_insert(0.0) += *f as f64;
-    }
-    for (s, f) in b.senders.iter().zip(&b.factors) {
-        *difference.entry(*s).or_insert(0.0) -= *f as f64;
-    }
-    difference.values().map(|d: &f64| d.abs()).sum()
-}
-
 /// `scenes/contacts.xml`: a lamp whose globe interpenetrates its shade, a
 /// panel 1 mm under the ceiling, a box resting on the floor and a ball half
 /// sunk into it, in a closed room.
@@ -709,4 +697,109 @@ fn the_default_resolution_keeps_the_accuracy_table() {
     let (bottom, top) = (entity(&mesh, "bottom"), entity(&mesh, "top"));
     let near = entity_to_entity(&mesh, &rows, bottom, top);
     assert_relative("default resolution, squares at 0.5", near, 0.415253, 0.01);
+}
+
+/// Patches inside another body (a bulb's globe inside its shade, the floor
+/// under a block, the ceiling over the back of a light) get no row and are
+/// not drawn; a patch that straddles such a body is sampled on its exposed
+/// part. So no patch that is drawn comes out black: in the Cornell box at
+/// the README's divide and in the hard contacts, every drawn patch of every
+/// entity that reflects gets at least a hundredth of its entity's median
+/// radiosity (the darkest, a floor patch in the short block's shadow with
+/// half its view on the block's dark front and the box's open front, gets
+/// 5.6%). (With hemicubes on the centroids, floor patches whose
+/// centroid lay under a block, ceiling patches over the light and the
+/// shade's slivers inside the globe came out black.)
+#[test]
+fn no_drawn_patch_comes_out_black_at_contacts() {
+    use rrv::matrix::CompactCsr;
+    use rrv::solve::{GaussSeidel, RadiositySystem, SolveParams, Solver};
+    let Some(context) = context() else {
+        return;
+    };
+    let cornell = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/cornell-box.xml");
+    for (name, scene, max_area) in [
+        (
+            "Cornell box",
+            rrv::scene::load_scene(&cornell).unwrap(),
+            2000.0,
+        ),
+        ("contacts", contacts_scene(), 0.2),
+    ] {
+        let mesh = Arc::new(divide(&scene, max_area).unwrap());
+        let (hidden, partial) = mesh.hidden_and_partial_counts();
+        assert!(
+            hidden > 0 && partial > 0,
+            "{name}: {hidden} hidden, {partial} partial"
+        );
+        let ids: Vec<PatchId> = (0..mesh.patch_count() as u32).map(PatchId).collect();
+        let mut engine =
+            GpuHemicubeEngine::new(context.clone(), mesh.clone(), HemicubeParams::default())
+                .unwrap();
+        let rows = engine.compute_rows(&ids).unwrap();
+        for (id, row) in ids.iter().zip(&rows) {
+            if mesh.is_hidden(*id) {
+                assert!(
+                    row.senders.is_empty(),
+                    "{name}: hidden patch {} has a row",
+                    id.0
+                );
+            }
+            assert!(
+                row.senders.iter().all(|&s| !mesh.is_hidden(PatchId(s))),
+                "{name}: patch {} sees a hidden patch",
+                id.0
+            );
+        }
+        let system = RadiositySystem::from_mesh(&mesh);
+        let mut matrix = CompactCsr::from_rows(&rows).unwrap();
+        let params = SolveParams {
+            tolerance: 1e-8,
+            max_iterations: 10_000,
+            reference: None,
+        };
+        let b = GaussSeidel
+            .solve_silent(&system, &mut matrix, &params)
+            .unwrap()
+            .radiosity;
+        let colored = rrv::mesh::vertex_colors::flat_mesh(&mesh, &b).unwrap();
+        let drawn: std::collections::HashSet<u32> =
+            colored.triangle_patches.iter().map(|p| p.0).collect();
+        assert_eq!(
+            drawn.len(),
+            mesh.patch_count() - hidden,
+            "{name}: hidden patches are drawn"
+        );
+        for (e, range) in mesh.entity_patch_ranges.iter().enumerate() {
+            let luminance = |i: u32| b[i as usize].0.iter().sum::<f64>();
+            let mut values: Vec<f64> = range
+                .clone()
+                .filter(|i| drawn.contains(i))
+                .filter(|&i| !mesh.patches[i as usize].material.reflectivity.is_black())
+                .map(luminance)
+                .collect();
+            if values.is_empty() {
+                continue;
+            }
+            values.sort_by(f64::total_cmp);
+            let median = values[values.len() / 2];
+            let darkest = values[0];
+            let which = range
+                .clone()
+                .filter(|i| drawn.contains(i))
+                .find(|&i| luminance(i) == darkest)
+                .unwrap();
+            let exposure = mesh.exposure(PatchId(which));
+            assert!(
+                darkest >= 0.01 * median,
+                "{name}: drawn patch {which} of {} ({:.1}% exposed, sampled at {:?}, centroid {:?}) \
+                 has radiosity {darkest:.4}, its median {median:.4}",
+                mesh.entity_names[e],
+                100.0 * exposure.fraction,
+                exposure.point,
+                mesh.patches[which as usize].centroid
+            );
+        }
+        eprintln!("{name}: {hidden} hidden patches undrawn, {partial} sampled on their exposed part, none drawn black");
+    }
 }

@@ -378,12 +378,19 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
             let computed = stats.distinct_rows;
             let _ = writeln!(
                 out,
-                "rows         {} computed, {} skipped (no reflectivity: B = E), {:.3} s, {:.0} per second",
+                "rows         {} computed, {} skipped (no reflectivity: B = E; or hidden), {:.3} s, {:.0} per second",
                 computed,
                 stats.skipped_rows,
                 seconds,
                 computed as f64 / seconds.max(1e-9)
             );
+            let (hidden, partial) = mesh.hidden_and_partial_counts();
+            if hidden + partial > 0 {
+                let _ = writeln!(
+                    out,
+                    "hidden       {hidden} patches inside another body or pressed against a surface (no row, B = 0, not in the balance), {partial} partly (exposed area, hemicube on the exposed part)"
+                );
+            }
             let _ = writeln!(
                 out,
                 "non-zeros    {} ({})",

@@ -52,20 +52,15 @@ pub fn run(args: &FormFactorArgs) -> Result<(), Failure> {
     let scene = load(&args.scene)?;
     let closed = enclosure_report(&scene).is_closed();
     let mesh = Arc::new(divide(&scene, args.divide.unwrap_or(f64::INFINITY)).map_err(bad_input)?);
-    let emission: Vec<_> = mesh.patches.iter().map(|p| p.material.emission).collect();
-    let reflectivity: Vec<_> = mesh
-        .patches
-        .iter()
-        .map(|p| p.material.reflectivity)
-        .collect();
-    let needed = needed_rows(&emission, &reflectivity, RowUse::Gathering);
+    // The system's view of the patches: hidden ones neither emit nor reflect.
+    let system = rrv::solve::RadiositySystem::from_mesh(&mesh);
+    let needed = needed_rows(&system.emission, &system.reflectivity, RowUse::Gathering);
     let mut engine = make_engine(mesh.clone(), &args.engine, args.quiet)?;
     let description = engine.describe();
     let rows = compute_rows(engine.as_mut(), &needed, args.threshold, args.quiet)?;
     let stats = row_sum_stats(&rows.rows, &needed);
-    let areas: Vec<f64> = mesh.patches.iter().map(|p| p.area).collect();
     let matrix = CompactCsr::from_rows(&rows.rows).map_err(failure)?;
-    let reciprocity = reciprocity_error(&matrix, &areas).map_err(failure)?;
+    let reciprocity = reciprocity_error(&matrix, &system.area).map_err(failure)?;
 
     let seconds = rows.elapsed.as_secs_f64();
     let mut out = String::new();
@@ -73,8 +68,13 @@ pub fn run(args: &FormFactorArgs) -> Result<(), Failure> {
     let _ = writeln!(out, "patches     {}", mesh.patch_count());
     let _ = writeln!(
         out,
-        "rows        {} computed, {} skipped (no reflectivity: B = E)",
+        "rows        {} computed, {} skipped (no reflectivity: B = E; or hidden)",
         rows.computed, rows.skipped
+    );
+    let (hidden, partial) = mesh.hidden_and_partial_counts();
+    let _ = writeln!(
+        out,
+        "hidden      {hidden} patches inside another body or pressed against a surface (no row), {partial} partly (row from the exposed part)"
     );
     let _ = writeln!(
         out,

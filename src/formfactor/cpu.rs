@@ -24,7 +24,9 @@
 //! a convex enclosure (every patch on or in front of every patch's plane:
 //! nothing can come between two patches) visibility is skipped entirely;
 //! the test runs once on the source triangles, whose planes and corners
-//! bound those of their patches. Rows are computed in parallel with rayon.
+//! bound those of their patches. Rows are computed on every core: each
+//! thread takes the next receiver when it is free, and streamed rows come
+//! out in order.
 //!
 //! [`ReceiverSampling::Centroid`] replaces the mean over the receiver by
 //! the exact factor from the receiver's centroid alone: the quantity a
@@ -44,18 +46,21 @@
 
 #[path = "cpu_quadrature.rs"]
 mod quadrature;
-#[path = "cpu_visibility.rs"]
-mod visibility;
+#[path = "cpu_shadows.rs"]
+mod shadows;
 
 use super::analytic::{clip_into, point_to_polygon_in_front, point_to_triangle_in_front};
 use super::{FormFactorEngine, FormFactorError, FormFactorRow};
+use crate::mesh::exposure::ExposureTest;
+use crate::mesh::occluders::Occluders;
 use crate::mesh::{Mesh, PatchId};
 use glam::DVec3;
 use quadrature::{adaptive_mean, point_triangle_distance, Thresholds};
 use rayon::prelude::*;
-use std::collections::HashSet;
-use std::sync::Arc;
-use visibility::Occluders;
+use std::collections::{BTreeMap, HashSet};
+use std::ops::ControlFlow;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{mpsc, Arc};
 
 /// When the CPU engine casts visibility rays.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -168,8 +173,13 @@ struct PatchGeometry {
     centroid: DVec3,
     /// Largest distance from the centroid to a corner.
     radius: f64,
-    /// False for a zero-area patch, which neither sends nor receives.
+    /// False for a zero-area patch, and for one hidden inside another
+    /// closed body: neither sends nor receives.
     usable: bool,
+    /// Fraction of the patch outside every other closed body, and the
+    /// point where a centroid-sampled row stands ([`Mesh::exposure`]).
+    exposed_pieces: u16,
+    eye: DVec3,
 }
 
 /// True when every source triangle of `mesh` lies on or in front of every
@@ -228,6 +238,9 @@ pub struct CpuReferenceEngine {
     occluders: Option<Occluders>,
     /// Plane tolerance as a distance.
     tolerance: f64,
+    /// The point test of [`crate::mesh::exposure`], when some patch is
+    /// partly hidden.
+    exposure_test: Option<ExposureTest>,
 }
 
 impl CpuReferenceEngine {
@@ -250,14 +263,18 @@ impl CpuReferenceEngine {
         let geometry = mesh
             .patches
             .iter()
-            .map(|p| {
+            .enumerate()
+            .map(|(i, p)| {
                 let (centroid, radius) = quadrature::centroid_and_radius(&p.vertices);
+                let exposure = mesh.exposure(PatchId(i as u32));
                 PatchGeometry {
                     vertices: p.vertices,
                     normal: p.normal,
                     centroid,
                     radius,
-                    usable: p.area > 0.0 && p.normal != DVec3::ZERO,
+                    usable: p.area > 0.0 && p.normal != DVec3::ZERO && !exposure.is_hidden(),
+                    exposed_pieces: exposure.exposed_pieces,
+                    eye: exposure.point,
                 }
             })
             .collect();
@@ -269,6 +286,8 @@ impl CpuReferenceEngine {
         };
         let occluders = needs_rays
             .then(|| Occluders::new(mesh.patches.iter().map(|p| p.vertices).collect(), extent));
+        let partly_hidden = mesh.hidden_and_partial_counts().1 > 0;
+        let exposure_test = partly_hidden.then(|| ExposureTest::new(&mesh));
         CpuReferenceEngine {
             mesh,
             params,
@@ -276,6 +295,7 @@ impl CpuReferenceEngine {
             convex_enclosure,
             occluders,
             tolerance,
+            exposure_test,
         }
     }
 
@@ -304,6 +324,9 @@ impl CpuReferenceEngine {
         let mut pairs: Vec<(u32, f32)> = Vec::new();
         let mut clipped: Vec<DVec3> = Vec::with_capacity(5);
         let mut stack: Vec<usize> = Vec::with_capacity(64);
+        let mut candidates: Vec<u32> = Vec::new();
+        let exposed_part = self.exposed_part(receiver);
+        let mut shadow_scratch = shadows::ShadowScratch::default();
         let tol = self.tolerance;
         for (sender, s) in self.geometry.iter().enumerate() {
             if sender == receiver || !s.usable {
@@ -358,21 +381,37 @@ impl CpuReferenceEngine {
                     point_triangle_distance(x, &s.vertices)
                 }
             };
+            // Every triangle that may come between the two; none, and the
+            // pair sees itself whole. Otherwise each point's visible part of
+            // the sender is found exactly (see `shadows`): probing with a
+            // few rays first would call a pair whose rays all pass visible
+            // although an occluder covers part of it.
             let visibility = match &self.occluders {
                 None => PairVisibility::Visible,
-                Some(occluders) => self.probe(
-                    occluders,
-                    receiver,
-                    sender,
-                    &r.vertices,
-                    &four_points(&r.vertices),
-                    &mut stack,
-                ),
+                Some(occluders) => {
+                    let (lo, hi) = pair_box(&r.vertices, &s.vertices);
+                    occluders.collect_between(
+                        lo,
+                        hi,
+                        [(r.normal, r.vertices[0]), (s.normal, s.vertices[0])],
+                        receiver as u32,
+                        sender as u32,
+                        tol,
+                        &mut stack,
+                        &mut candidates,
+                    );
+                    if candidates.is_empty() {
+                        PairVisibility::Visible
+                    } else {
+                        PairVisibility::Partial
+                    }
+                }
             };
             let mean = match visibility {
                 PairVisibility::Hidden => 0.0,
-                PairVisibility::Visible => adaptive_mean(
+                PairVisibility::Visible => mean_over_exposed(
                     &r.vertices,
+                    exposed_part.as_ref(),
                     &thresholds,
                     self.params.max_refinement,
                     &mut distance,
@@ -381,26 +420,44 @@ impl CpuReferenceEngine {
                 PairVisibility::Partial => {
                     let occluders = self.occluders.as_ref().expect("partial needs rays");
                     let sender_points = sixteen_points(&s.vertices);
-                    adaptive_mean(
+                    let blockers: Vec<[DVec3; 3]> =
+                        candidates.iter().map(|&t| occluders.triangle(t)).collect();
+                    let polygon: &[DVec3] = if whole_sender { &s.vertices } else { &clipped };
+                    mean_over_exposed(
                         &r.vertices,
+                        exposed_part.as_ref(),
                         &thresholds,
                         self.params.max_refinement_occluded,
                         &mut distance,
                         &mut |x| {
-                            let k = kernel(x);
-                            if k == 0.0 {
+                            if receiver_straddles && s.normal.dot(x - s.vertices[0]) <= 0.0 {
                                 return 0.0;
                             }
-                            k * visible_fraction(
-                                occluders,
+                            let exact = shadows::visible_factor(
                                 x,
                                 r.normal,
+                                polygon,
                                 s.normal,
-                                &sender_points,
-                                receiver as u32,
-                                sender as u32,
-                                &mut stack,
-                            )
+                                s.vertices[0],
+                                &blockers,
+                                &mut shadow_scratch,
+                            );
+                            match exact {
+                                Some(f) => f,
+                                None => {
+                                    kernel(x)
+                                        * visible_fraction(
+                                            occluders,
+                                            x,
+                                            r.normal,
+                                            s.normal,
+                                            &sender_points,
+                                            receiver as u32,
+                                            sender as u32,
+                                            &mut stack,
+                                        )
+                                }
+                            }
                         },
                     )
                 }
@@ -431,7 +488,7 @@ impl CpuReferenceEngine {
     ) -> f64 {
         let r = &self.geometry[receiver];
         let s = &self.geometry[sender];
-        let c = r.centroid;
+        let c = r.eye;
         // A centroid behind the sender's plane sees its back.
         if s.normal.dot(c - s.vertices[0]) <= 0.0 {
             return 0.0;
@@ -545,6 +602,45 @@ impl CpuReferenceEngine {
     }
 }
 
+/// The exposed points of a receiving patch partly inside another closed
+/// body (or pressed against a surface): the centroids of those of its 256
+/// equal pieces (four midpoint splits) that are exposed.
+struct ExposedPart {
+    points: Vec<DVec3>,
+}
+
+/// The mean of `f` over the part of the receiving triangle `v` outside
+/// every other closed body: adaptive quadrature over the whole triangle,
+/// or, when `exposed` says part of it is hidden, the mean over its exposed
+/// points. A hidden part sees nothing and is seen by nothing, so a row is
+/// the exposed part's, as the hemicube standing on the exposed part
+/// estimates it. (Adaptive rules choose one to seven points by distance,
+/// and one point inside or outside a body would count for the whole
+/// patch.)
+fn mean_over_exposed(
+    v: &[DVec3; 3],
+    exposed: Option<&ExposedPart>,
+    thresholds: &Thresholds,
+    max_depth: u8,
+    distance: &mut impl FnMut(DVec3) -> f64,
+    f: &mut impl FnMut(DVec3) -> f64,
+) -> f64 {
+    match exposed {
+        None => adaptive_mean(v, thresholds, max_depth, distance, f),
+        Some(part) if part.points.is_empty() => 0.0,
+        Some(part) => part.points.iter().map(|&x| f(x)).sum::<f64>() / part.points.len() as f64,
+    }
+}
+
+/// The box around two triangles.
+fn pair_box(a: &[DVec3; 3], b: &[DVec3; 3]) -> (DVec3, DVec3) {
+    a.iter()
+        .chain(b)
+        .fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), &v| {
+            (lo.min(v), hi.max(v))
+        })
+}
+
 /// What the probes found for one pair.
 enum PairVisibility {
     Visible,
@@ -639,6 +735,101 @@ impl FormFactorEngine for CpuReferenceEngine {
         &mut self,
         receivers: &[PatchId],
     ) -> Result<Vec<FormFactorRow>, FormFactorError> {
+        self.check_receivers(receivers)?;
+        Ok(receivers
+            .par_iter()
+            .map(|id| self.row(id.index()))
+            .collect())
+    }
+
+    /// Every core takes the next receiver as soon as it is free, over the
+    /// whole list, and the rows reach `sink` in order. (Chunks of a fixed
+    /// size wait for their slowest row: on scenes where neighbouring
+    /// patches are all slow, such as a ball sunk into a box, one core did
+    /// the work while the other idled.) At most [`ROWS_AHEAD_PER_THREAD`]
+    /// rows per thread wait for their turn.
+    fn stream_rows(
+        &mut self,
+        receivers: &[PatchId],
+        sink: &mut dyn FnMut(usize, FormFactorRow) -> ControlFlow<()>,
+    ) -> Result<(), FormFactorError> {
+        self.check_receivers(receivers)?;
+        let threads = rayon::current_num_threads().clamp(1, receivers.len().max(1));
+        let ahead = ROWS_AHEAD_PER_THREAD * threads;
+        let next = AtomicUsize::new(0);
+        let emitted = AtomicUsize::new(0);
+        let stop = AtomicBool::new(false);
+        let engine = &*self;
+        std::thread::scope(|scope| {
+            let (sender, finished) = mpsc::channel::<(usize, FormFactorRow)>();
+            for _ in 0..threads {
+                let sender = sender.clone();
+                let (next, emitted, stop) = (&next, &emitted, &stop);
+                scope.spawn(move || loop {
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    if k >= receivers.len() {
+                        break;
+                    }
+                    while k >= emitted.load(Ordering::Acquire) + ahead {
+                        if stop.load(Ordering::Relaxed) {
+                            return;
+                        }
+                        std::thread::sleep(std::time::Duration::from_micros(200));
+                    }
+                    if stop.load(Ordering::Relaxed) {
+                        return;
+                    }
+                    let row = engine.row(receivers[k].index());
+                    if sender.send((k, row)).is_err() {
+                        return;
+                    }
+                });
+            }
+            drop(sender);
+            let mut waiting: BTreeMap<usize, FormFactorRow> = BTreeMap::new();
+            let mut turn = 0;
+            for (k, row) in finished {
+                waiting.insert(k, row);
+                while let Some(row) = waiting.remove(&turn) {
+                    if sink(turn, row).is_break() {
+                        stop.store(true, Ordering::Relaxed);
+                        return;
+                    }
+                    turn += 1;
+                    emitted.store(turn, Ordering::Release);
+                }
+            }
+        });
+        Ok(())
+    }
+}
+
+/// Rows per thread that [`CpuReferenceEngine`]'s stream may compute ahead of
+/// the one the sink waits for.
+const ROWS_AHEAD_PER_THREAD: usize = 64;
+
+impl CpuReferenceEngine {
+    /// The exposed part of a receiver partly inside another body, `None`
+    /// for one wholly exposed.
+    fn exposed_part(&self, receiver: usize) -> Option<ExposedPart> {
+        let r = &self.geometry[receiver];
+        if r.exposed_pieces == u16::MAX || self.params.receiver == ReceiverSampling::Centroid {
+            return None;
+        }
+        let test = self.exposure_test.as_ref()?;
+        let patch = &self.mesh.patches[receiver];
+        let mut stack = Vec::new();
+        let points = crate::mesh::exposure::pieces(patch.vertices)
+            .iter()
+            .flat_map(|piece| crate::mesh::exposure::pieces(*piece))
+            .map(|g| (g[0] + g[1] + g[2]) / 3.0)
+            .filter(|&p| test.is_exposed(patch, p, &mut stack))
+            .collect();
+        Some(ExposedPart { points })
+    }
+
+    /// Checks the parameters and that every receiver exists.
+    fn check_receivers(&self, receivers: &[PatchId]) -> Result<(), FormFactorError> {
         self.params.validate()?;
         let count = self.geometry.len();
         if let Some(bad) = receivers.iter().find(|id| id.index() >= count) {
@@ -647,10 +838,7 @@ impl FormFactorEngine for CpuReferenceEngine {
                 bad.0
             )));
         }
-        Ok(receivers
-            .par_iter()
-            .map(|id| self.row(id.index()))
-            .collect())
+        Ok(())
     }
 }
 

@@ -196,10 +196,13 @@ fn local_centroid(local_index: u32, depth: u8) -> (f64, f64) {
 }
 
 /// For every cell number the shader can write, the patch it lies in
-/// (`u32::MAX` for the numbers of the unused half of each rhombus grid).
+/// (`u32::MAX` for the numbers of the unused half of each rhombus grid, and
+/// for hidden patches: a pixel that reaches one through a rim, between
+/// surfaces in contact, delivers nothing, as the hidden patch sends
+/// nothing).
 fn cell_to_patch_table(mesh: &Mesh) -> Vec<u32> {
     let mut table = vec![u32::MAX; 2 * mesh.patch_of_local.len()];
-    for patch_index in 0..mesh.patch_count() {
+    for patch_index in (0..mesh.patch_count()).filter(|&p| !mesh.is_hidden(PatchId(p as u32))) {
         let patch = &mesh.patches[patch_index];
         let source = &mesh.sources[patch.source.0 as usize];
         let (b1, b2) = local_centroid(patch.local_index, source.depth);
@@ -605,11 +608,15 @@ struct Geometry {
 
 impl Geometry {
     /// The hemicube frame of a patch, or `None` for a degenerate patch
-    /// (zero area: it has no hemisphere and gets an empty row).
+    /// (zero area: it has no hemisphere) and for a patch hidden inside
+    /// another closed body ([`Mesh::is_hidden`]): both get an empty row. The
+    /// hemicube stands on the patch's exposed point ([`Mesh::exposure`]):
+    /// its centroid, unless the centroid lies inside another body.
     fn frame(&self, id: PatchId) -> Option<HemicubeFrame> {
         let patch = self.mesh.patch(id);
         let n = patch.normal;
-        if patch.area <= 0.0 || n == DVec3::ZERO || !n.is_finite() {
+        let exposure = self.mesh.exposure(id);
+        if patch.area <= 0.0 || n == DVec3::ZERO || !n.is_finite() || exposure.is_hidden() {
             return None;
         }
         // A tangent from the axis least aligned with n, turned by a generic
@@ -632,7 +639,7 @@ impl Geometry {
         let lift = 4.0 * f32::EPSILON as f64 * self.scene_radius;
         let near = (1e-3 * patch.area.sqrt()).max(4.0 * lift);
         Some(HemicubeFrame {
-            eye: patch.centroid - self.origin + n * lift,
+            eye: exposure.point - self.origin + n * lift,
             u,
             v,
             n,

@@ -155,7 +155,8 @@ pub trait FormFactorEngine: Send {
 pub const STREAM_CHUNK: usize = 64;
 
 /// The face-to-face factor F_{from,to} of two entities from per-patch rows:
-/// `A_from F_from,to = sum over i in from, j in to of A_i F_ij`. `rows[i]`
+/// `A_from F_from,to = sum over i in from, j in to of A_i F_ij`, with A_i the
+/// exposed area of patch i ([`Mesh::exposed_area`]). `rows[i]`
 /// must be the row of patch i for every patch of `from`.
 pub fn entity_to_entity(
     mesh: &Mesh,
@@ -168,8 +169,10 @@ pub fn entity_to_entity(
     let mut weighted = 0.0;
     let mut area = 0.0;
     for i in from_range {
-        let patch = &mesh.patches[i as usize];
-        area += patch.area;
+        // A patch partly inside another body sends from its exposed part
+        // (its row is that part's), a hidden one not at all.
+        let patch_area = mesh.exposed_area(crate::mesh::PatchId(i));
+        area += patch_area;
         let row = &rows[i as usize];
         let sum: f64 = row
             .senders
@@ -178,7 +181,7 @@ pub fn entity_to_entity(
             .filter(|(s, _)| to_range.contains(s))
             .map(|(_, &f)| f as f64)
             .sum();
-        weighted += patch.area * sum;
+        weighted += patch_area * sum;
     }
     weighted / area
 }

@@ -207,6 +207,7 @@ pub fn mesh_with_areas(areas: &[f64]) -> Mesh {
         patches,
         sources: Vec::new(),
         max_area: f64::INFINITY,
+        exposure: Vec::new(),
     }
 }
 

@@ -21,6 +21,8 @@
 //! patch under a point of a source triangle from its barycentric
 //! coordinates.
 
+pub mod exposure;
+pub(crate) mod occluders;
 pub mod topology;
 pub mod vertex_colors;
 
@@ -29,6 +31,7 @@ use glam::DVec3;
 use std::collections::VecDeque;
 use std::ops::Range;
 
+pub use exposure::PatchExposure;
 pub use topology::{enclosure_report, EnclosureReport};
 
 /// Index of a patch in a [`Mesh`]; patches are numbered from 0 in the order
@@ -134,6 +137,11 @@ pub struct Mesh {
     pub patch_of_local: Vec<PatchId>,
     /// The area limit the mesh was cut with (`f64::INFINITY` for none).
     pub max_area: f64,
+    /// For every patch, how much of it lies outside every other closed
+    /// body and where it is sampled as a receiver ([`exposure`]); empty
+    /// for a mesh not made by [`divide`], where every patch counts as
+    /// exposed at its centroid (read it through [`Mesh::exposure`]).
+    pub exposure: Vec<PatchExposure>,
 }
 
 /// The ways subdivision can be asked for wrongly.
@@ -304,6 +312,7 @@ pub fn divide(scene: &Scene, max_area: f64) -> Result<Mesh, DivideError> {
         mesh.entity_patch_ranges
             .push(first..mesh.patches.len() as u32);
     }
+    mesh.exposure = exposure::exposure(&mesh);
     Ok(mesh)
 }
 
@@ -324,6 +333,37 @@ impl Mesh {
     /// The patch with the given id.
     pub fn patch(&self, id: PatchId) -> &Patch {
         &self.patches[id.index()]
+    }
+
+    /// How much of patch `id` is exposed, and where it is sampled as a
+    /// receiver (see [`exposure`]).
+    pub fn exposure(&self, id: PatchId) -> PatchExposure {
+        self.exposure
+            .get(id.index())
+            .copied()
+            .unwrap_or(PatchExposure {
+                fraction: 1.0,
+                point: self.patches[id.index()].centroid,
+                exposed_pieces: u16::MAX,
+            })
+    }
+
+    /// True when patch `id` lies wholly inside another closed body: it
+    /// needs no row, sends nothing and is not drawn.
+    pub fn is_hidden(&self, id: PatchId) -> bool {
+        self.exposure(id).is_hidden()
+    }
+
+    /// The area of patch `id` outside every other closed body.
+    pub fn exposed_area(&self, id: PatchId) -> f64 {
+        self.patches[id.index()].area * self.exposure(id).fraction
+    }
+
+    /// Patches wholly inside another closed body, and patches partly so.
+    pub fn hidden_and_partial_counts(&self) -> (usize, usize) {
+        self.exposure.iter().fold((0, 0), |(h, p), e| {
+            (h + e.is_hidden() as usize, p + e.is_partial() as usize)
+        })
     }
 
     /// Total surface area.

@@ -6,7 +6,10 @@
 //! patches that meet at that point, within one entity, counting only the
 //! patches whose normal is within the crease angle of the corner's own
 //! patch (so a box keeps its faces distinct while a tessellated sphere
-//! shades smoothly). Entities never blend.
+//! shades smoothly). Entities never blend. Patches hidden inside another
+//! body ([`Mesh::is_hidden`]) are left out of every colouring and weigh
+//! nothing in their neighbours' means; a patch partly inside one weighs its
+//! exposed area.
 //!
 //! Subdivision by area cuts neighbouring source triangles to different
 //! depths and leaves T-junctions: a corner of the finer side lies inside an
@@ -180,7 +183,7 @@ pub fn flat_mesh(mesh: &Mesh, radiosity: &[Rgb]) -> Result<ColoredMesh, VertexCo
     for range in &mesh.entity_patch_ranges {
         let first_vertex = out.positions.len() as u32;
         let first_triangle = out.triangles.len() as u32;
-        for p in range.clone() {
+        for p in range.clone().filter(|&p| !mesh.is_hidden(PatchId(p))) {
             let patch = &mesh.patches[p as usize];
             let base = out.positions.len() as u32;
             out.positions.extend_from_slice(&patch.vertices);
@@ -208,7 +211,7 @@ pub fn interpolated_mesh(
         let first_vertex = out.positions.len() as u32;
         let first_triangle = out.triangles.len() as u32;
         let mut shared: HashMap<(u32, [u64; 3]), u32> = HashMap::new();
-        for p in range.clone() {
+        for p in range.clone().filter(|&p| !mesh.is_hidden(PatchId(p))) {
             let mut tri = [0u32; 3];
             for (c, slot) in tri.iter_mut().enumerate() {
                 let point = corners.corner_points[p as usize][c];
@@ -467,7 +470,9 @@ impl EntityCorners {
                 let mut weight = 0.0;
                 for &(q, _) in self.incident_at(point) {
                     if compatible(mesh, p, q, cos_crease) {
-                        let area = mesh.patches[q as usize].area;
+                        // A hidden patch (inside another body) weighs
+                        // nothing: it must not darken its neighbours.
+                        let area = mesh.exposed_area(PatchId(q));
                         sum = sum + radiosity[q as usize] * area;
                         weight += area;
                     }

@@ -72,15 +72,34 @@ impl RadiositySystem {
 
     /// The system of a mesh's patches, starting where the 2007 program
     /// started: B = max(radiosity attribute, emission), channel-wise.
+    ///
+    /// A patch wholly inside another closed body ([`Mesh::is_hidden`])
+    /// takes no part: no emission, no reflection, B = 0 (it needs no row,
+    /// and its light, which nothing could see, stays out of the energy
+    /// balance; its area stays, unused). A patch partly inside one counts
+    /// with its exposed area ([`Mesh::exposed_area`]).
     pub fn from_mesh(mesh: &Mesh) -> RadiositySystem {
         let p = &mesh.patches;
+        let hidden = |i: usize| mesh.is_hidden(crate::mesh::PatchId(i as u32));
+        let unless_hidden = |i: usize, c: Rgb| if hidden(i) { Rgb::default() } else { c };
         RadiositySystem {
-            area: p.iter().map(|p| p.area).collect(),
-            emission: p.iter().map(|p| p.material.emission).collect(),
-            reflectivity: p.iter().map(|p| p.material.reflectivity).collect(),
-            initial: p
-                .iter()
-                .map(|p| p.material.radiosity.max(p.material.emission))
+            area: (0..p.len())
+                .map(|i| {
+                    if hidden(i) {
+                        p[i].area
+                    } else {
+                        mesh.exposed_area(crate::mesh::PatchId(i as u32))
+                    }
+                })
+                .collect(),
+            emission: (0..p.len())
+                .map(|i| unless_hidden(i, p[i].material.emission))
+                .collect(),
+            reflectivity: (0..p.len())
+                .map(|i| unless_hidden(i, p[i].material.reflectivity))
+                .collect(),
+            initial: (0..p.len())
+                .map(|i| unless_hidden(i, p[i].material.radiosity.max(p[i].material.emission)))
                 .collect(),
         }
     }

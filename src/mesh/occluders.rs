@@ -1,6 +1,8 @@
-//! Visibility for the CPU reference engine: is the open segment between a
-//! point on the receiving patch and a point on the sending patch free of
-//! every other patch?
+//! Segment occlusion against a set of triangles: is the open segment
+//! between two points free of every triangle but two named ones? The CPU
+//! reference engine asks it for visibility between a point on the receiving
+//! patch and one on the sending patch; [`super::exposure`] asks it whether
+//! a patch is pressed against another surface.
 //!
 //! The hierarchy is built by the `bvh` crate (SAH, over padded patch
 //! boxes, in f64 so that rays between nearly touching patches keep their
@@ -187,6 +189,68 @@ impl Occluders {
     /// pair fully visible without casting a ray, because every such
     /// segment runs inside the pair's convex hull and in front of both
     /// planes.
+    /// Every triangle but `skip_a` and `skip_b` whose box overlaps
+    /// `lo..hi` (shrunk by `tol`) and that reaches in front of both planes
+    /// by more than `tol`, into `out` (cleared first): the triangles that
+    /// may come between two patches whose box that is.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn collect_between(
+        &self,
+        lo: DVec3,
+        hi: DVec3,
+        planes: [(DVec3, DVec3); 2],
+        skip_a: u32,
+        skip_b: u32,
+        tol: f64,
+        stack: &mut Vec<usize>,
+        out: &mut Vec<u32>,
+    ) {
+        out.clear();
+        if self.bvh.nodes.is_empty() {
+            return;
+        }
+        let (lo, hi) = (lo + DVec3::splat(tol), hi - DVec3::splat(tol));
+        let overlaps =
+            |aabb: &Aabb<f64, 3>| (0..3).all(|k| aabb.min[k] < hi[k] && aabb.max[k] > lo[k]);
+        stack.clear();
+        stack.push(0);
+        while let Some(node) = stack.pop() {
+            match &self.bvh.nodes[node] {
+                BvhNode::Leaf { shape_index, .. } => {
+                    let shape = &self.shapes[*shape_index];
+                    if shape.patch == skip_a || shape.patch == skip_b || !overlaps(&shape.aabb) {
+                        continue;
+                    }
+                    let t = &self.triangles[shape.patch as usize];
+                    let in_front = |(n, p): (DVec3, DVec3)| t.iter().any(|&v| n.dot(v - p) > tol);
+                    if in_front(planes[0]) && in_front(planes[1]) {
+                        out.push(shape.patch);
+                    }
+                }
+                BvhNode::Node {
+                    child_l_index,
+                    child_l_aabb,
+                    child_r_index,
+                    child_r_aabb,
+                    ..
+                } => {
+                    if overlaps(child_l_aabb) {
+                        stack.push(*child_l_index);
+                    }
+                    if overlaps(child_r_aabb) {
+                        stack.push(*child_r_index);
+                    }
+                }
+            }
+        }
+        out.sort_unstable();
+    }
+
+    /// Triangle `index` of the set.
+    pub(crate) fn triangle(&self, index: u32) -> [DVec3; 3] {
+        self.triangles[index as usize]
+    }
+
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn may_block(
         &self,

@@ -1,0 +1,878 @@
+//! Which patches lie inside another closed body, wholly or in part.
+//!
+//! Scenes of the 2007 program let bodies touch and interpenetrate: a bulb
+//! whose globe passes through its barrel shade, a block standing on the
+//! floor, a ball sunk into a box. The part of a surface inside another
+//! closed body can neither see nor be seen: it receives nothing and sends
+//! nothing. Left in, it costs rows, comes out black in pictures (and darkens
+//! its visible neighbours' vertex colours), and an emitting one adds power
+//! to the energy balance that nothing can absorb. A hemicube standing on a
+//! patch's centroid inside another body sees only that body's back faces,
+//! even when most of the patch is in the open.
+//!
+//! [`exposure`] finds, for every patch, the fraction of its area outside
+//! every other closed body (sampled at the centroids of its sixteen
+//! grand-children, each lifted a hair off the surface along the patch's
+//! normal) and the point where it should be sampled as a receiver: its
+//! centroid, or, for a patch partly hidden, the exposed sample farthest
+//! from every hidden one (clear of the body that hides the rest). A body is a connected set of
+//! source triangles (connected through shared edges, corners welded on a
+//! grid of 1e-9 of the scene's extent, as in [`super::topology`]) whose
+//! every edge is matched by exactly one edge running the other way; its
+//! solid is the inside when its faces point outwards (positive volume, a
+//! box or a globe) and the outside when they point inwards (a closed room).
+//! A body open along one planar convex loop (a block without a bottom,
+//! standing on the floor) is closed by a cap across the loop, when its faces
+//! then point outwards. A point is in a body's solid by the parity of the crossings of three rays
+//! in fixed generic directions (majority vote). Patches never test against
+//! the body they belong to. Only samples near another body's surface (their
+//! patch's box meets the box of one of the body's triangles) are tested
+//! sixteen times; the others share their centroid's answer.
+
+use super::occluders::Occluders;
+use super::{split_triangle, Mesh, Patch};
+use glam::DVec3;
+use rayon::prelude::*;
+use std::collections::HashMap;
+
+/// A gap between a patch and the surface in front of it narrower than this
+/// fraction of the patch's size (the square root of its area) counts as
+/// contact: the part of the patch under it sees nothing and is seen by
+/// nothing (the Cornell box's ceiling 0.1 mm over the back of its light, a
+/// box face standing on the floor). A hemicube stands a thousandth of the
+/// patch's size above it; light between closer surfaces is a matter of
+/// a few pixels at their rims.
+pub const CONTACT_GAP: f64 = 1e-2;
+
+/// Whether some surface may lie within `contact` in front of part of the
+/// patch: a segment along the normal from each corner (pulled a tenth of
+/// the way towards the centroid) meets one.
+fn patch_may_touch(
+    surfaces: &Occluders,
+    patch: &Patch,
+    contact: f64,
+    lift: f64,
+    stack: &mut Vec<usize>,
+) -> bool {
+    let n = patch.normal;
+    patch.vertices.iter().any(|&v| {
+        let p = v + (patch.centroid - v) * 0.1 + n * lift;
+        surfaces.blocked(p, p + n * contact, patch.source.0, patch.source.0, stack)
+    })
+}
+
+/// How much of a patch is exposed (outside every other closed body), and
+/// where a receiver's hemicube stands.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PatchExposure {
+    /// Fraction of the patch's area outside every other closed body, in
+    /// sixteenths: 1 for a patch in the open, 0 for a hidden one.
+    pub fraction: f64,
+    /// A point of the patch (on its plane) that is exposed: the centroid of
+    /// a patch wholly exposed (or hidden); for one partly hidden, the
+    /// exposed sample farthest from every hidden one.
+    pub point: DVec3,
+    /// Bit k set when piece k of [`pieces`] is exposed (its centroid is the
+    /// sample): the exposed part as sampled.
+    pub exposed_pieces: u16,
+}
+
+impl PatchExposure {
+    /// True when nothing of the patch is exposed.
+    pub fn is_hidden(&self) -> bool {
+        self.fraction <= 0.0
+    }
+
+    /// True when the patch is partly inside another body.
+    pub fn is_partial(&self) -> bool {
+        self.fraction > 0.0 && self.fraction < 1.0
+    }
+}
+
+/// Samples per patch (the centroids of the sixteen pieces of two midpoint
+/// splits).
+pub const SAMPLES_PER_PATCH: usize = 16;
+
+/// Generic ray directions for the parity test: no axis, diagonal or simple
+/// ratio, so that rays from points on grids do not graze edges.
+const RAY_DIRECTIONS: [DVec3; 3] = [
+    DVec3::new(0.570_632_718, 0.618_273_501, 0.540_498_133),
+    DVec3::new(-0.702_381_211, 0.291_766_353, 0.649_279_008),
+    DVec3::new(0.188_211_497, -0.731_062_779, 0.655_821_913),
+];
+
+/// A closed body: its triangles, their boxes, its box, and which side is
+/// solid.
+struct Body {
+    triangles: Vec<[DVec3; 3]>,
+    boxes: Vec<(DVec3, DVec3)>,
+    lo: DVec3,
+    hi: DVec3,
+    /// True when the faces point inwards (a room): the solid is outside.
+    inward: bool,
+}
+
+impl Body {
+    /// Whether `p` lies in the body's solid.
+    fn contains(&self, p: DVec3) -> bool {
+        let inside_box = p.cmpge(self.lo).all() && p.cmple(self.hi).all();
+        let inside = inside_box && {
+            let votes = RAY_DIRECTIONS
+                .iter()
+                .filter(|&&d| {
+                    let crossings = self
+                        .triangles
+                        .iter()
+                        .filter(|t| ray_crosses_triangle(p, d, t))
+                        .count();
+                    crossings % 2 == 1
+                })
+                .count();
+            votes >= 2
+        };
+        inside != self.inward
+    }
+
+    /// Whether a triangle of the body comes within the box `lo..hi`.
+    fn surface_meets_box(&self, lo: DVec3, hi: DVec3) -> bool {
+        if !(lo.cmple(self.hi).all() && hi.cmpge(self.lo).all()) {
+            return false;
+        }
+        self.boxes
+            .iter()
+            .any(|(tlo, thi)| lo.cmple(*thi).all() && hi.cmpge(*tlo).all())
+    }
+}
+
+/// Whether the ray `p + t d` (t > 0) crosses the triangle `v`
+/// (Möller–Trumbore).
+fn ray_crosses_triangle(p: DVec3, d: DVec3, v: &[DVec3; 3]) -> bool {
+    let e1 = v[1] - v[0];
+    let e2 = v[2] - v[0];
+    let h = d.cross(e2);
+    let det = e1.dot(h);
+    if det.abs() < 1e-300 {
+        return false;
+    }
+    let inv = 1.0 / det;
+    let s = p - v[0];
+    let u = inv * s.dot(h);
+    if !(0.0..=1.0).contains(&u) {
+        return false;
+    }
+    let q = s.cross(e1);
+    let w = inv * d.dot(q);
+    if w < 0.0 || u + w > 1.0 {
+        return false;
+    }
+    inv * e2.dot(q) > 0.0
+}
+
+/// The closed bodies among the source triangles of `mesh`, and for every
+/// source triangle the body it belongs to (`usize::MAX` for none).
+fn closed_bodies(mesh: &Mesh) -> (Vec<Body>, Vec<usize>) {
+    let sources = &mesh.sources;
+    let mut body_of = vec![usize::MAX; sources.len()];
+    if sources.is_empty() {
+        return (Vec::new(), body_of);
+    }
+    let (lo, hi) = sources
+        .iter()
+        .flat_map(|s| s.vertices)
+        .fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(l, h), v| {
+            (l.min(v), h.max(v))
+        });
+    let extent = (hi - lo).max_element();
+    if !extent.is_finite() || extent <= 0.0 {
+        return (Vec::new(), body_of);
+    }
+    let cell = extent * 1e-9;
+    let mut ids: HashMap<[i64; 3], u32> = HashMap::new();
+    let corners: Vec<[u32; 3]> = sources
+        .iter()
+        .map(|s| {
+            s.vertices.map(|v| {
+                let key = [
+                    ((v.x - lo.x) / cell).round() as i64,
+                    ((v.y - lo.y) / cell).round() as i64,
+                    ((v.z - lo.z) / cell).round() as i64,
+                ];
+                let next = ids.len() as u32;
+                *ids.entry(key).or_insert(next)
+            })
+        })
+        .collect();
+    let mut position: Vec<DVec3> = vec![DVec3::ZERO; ids.len()];
+    for (t, c) in corners.iter().enumerate() {
+        for k in 0..3 {
+            position[c[k] as usize] = sources[t].vertices[k];
+        }
+    }
+    // Every triangle's directed edges, an edge that ends in T-junctions
+    // (a coarse triangle beside finer ones, as in a computed file where
+    // every patch is a triangle) split at the corners that lie on it.
+    let mut tri_edges: Vec<Vec<(u32, u32)>> = corners
+        .iter()
+        .map(|c| {
+            (0..3)
+                .map(|k| (c[k], c[(k + 1) % 3]))
+                .filter(|(a, b)| a != b)
+                .collect()
+        })
+        .collect();
+    split_at_t_junctions(&mut tri_edges, &position, cell);
+    // Directed edges, and the triangles that own them.
+    let mut edges: HashMap<(u32, u32), Vec<usize>> = HashMap::new();
+    for (t, list) in tri_edges.iter().enumerate() {
+        for &e in list {
+            edges.entry(e).or_default().push(t);
+        }
+    }
+    // Union-find over triangles sharing an edge (either direction).
+    let mut parent: Vec<usize> = (0..sources.len()).collect();
+    fn root(parent: &mut [usize], mut x: usize) -> usize {
+        while parent[x] != x {
+            parent[x] = parent[parent[x]];
+            x = parent[x];
+        }
+        x
+    }
+    for (&(a, b), owners) in &edges {
+        let others = edges.get(&(b, a)).into_iter().flatten();
+        for &u in owners.iter().skip(1).chain(others) {
+            let (ra, rb) = (root(&mut parent, owners[0]), root(&mut parent, u));
+            if ra != rb {
+                parent[ra] = rb;
+            }
+        }
+    }
+    let mut members: HashMap<usize, Vec<usize>> = HashMap::new();
+    for t in 0..sources.len() {
+        let r = root(&mut parent, t);
+        members.entry(r).or_default().push(t);
+    }
+    let mut bodies = Vec::new();
+    let mut groups: Vec<Vec<usize>> = members.into_values().collect();
+    groups.sort_unstable_by_key(|g| g[0]);
+    for group in groups {
+        let count = |a: u32, b: u32| edges.get(&(a, b)).map_or(0, Vec::len);
+        let manifold = group.len() >= 2
+            && group.iter().all(|&t| {
+                tri_edges[t]
+                    .iter()
+                    .all(|&(a, b)| count(a, b) == 1 && count(b, a) <= 1)
+            });
+        if !manifold {
+            continue;
+        }
+        // Edges without a partner running the other way: none for a closed
+        // body; one planar convex loop for a body standing open on the
+        // surface it rests on (the Cornell box's blocks have no bottoms),
+        // which a cap across the loop closes.
+        let boundary: HashMap<u32, u32> = group
+            .iter()
+            .flat_map(|&t| tri_edges[t].iter().copied())
+            .filter(|&(a, b)| count(b, a) == 0)
+            .collect();
+        let mut triangles: Vec<[DVec3; 3]> = group.iter().map(|&t| sources[t].vertices).collect();
+        if !boundary.is_empty() {
+            match planar_cap(&boundary, &position) {
+                Some(cap) => triangles.extend(cap),
+                None => continue,
+            }
+        }
+        if triangles.len() < 4 {
+            continue;
+        }
+        let origin = triangles[0][0];
+        let volume: f64 = triangles
+            .iter()
+            .map(|v| (v[0] - origin).dot((v[1] - origin).cross(v[2] - origin)))
+            .sum();
+        let size = (blo_of(&triangles) - bhi_of(&triangles)).length();
+        // Flat groups (a wall, a double-sided panel) enclose nothing; a
+        // capped group must face outwards (an open room facing in is no
+        // body: its opening lets light out).
+        if !volume.is_finite() || volume.abs() <= 1e-9 * size * size * size {
+            continue;
+        }
+        if !boundary.is_empty() && volume < 0.0 {
+            continue;
+        }
+        let boxes: Vec<(DVec3, DVec3)> = triangles
+            .iter()
+            .map(|v| (v[0].min(v[1]).min(v[2]), v[0].max(v[1]).max(v[2])))
+            .collect();
+        let (blo, bhi) = boxes
+            .iter()
+            .fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(l, h), b| {
+                (l.min(b.0), h.max(b.1))
+            });
+        let index = bodies.len();
+        for &t in &group {
+            body_of[t] = index;
+        }
+        bodies.push(Body {
+            triangles,
+            boxes,
+            lo: blo,
+            hi: bhi,
+            inward: volume < 0.0,
+        });
+    }
+    (bodies, body_of)
+}
+
+/// Replaces every directed edge that no edge runs against by the pieces
+/// between the corners of other such edges that lie on it (within `weld`,
+/// the welding distance): a coarse patch's edge beside the edges of finer
+/// patches then meets their reversed pieces one for one.
+fn split_at_t_junctions(tri_edges: &mut [Vec<(u32, u32)>], position: &[DVec3], weld: f64) {
+    let mut all: HashMap<(u32, u32), u32> = HashMap::new();
+    for list in tri_edges.iter() {
+        for &e in list {
+            *all.entry(e).or_default() += 1;
+        }
+    }
+    let unmatched: Vec<(u32, u32)> = all
+        .keys()
+        .copied()
+        .filter(|&(a, b)| !all.contains_key(&(b, a)))
+        .collect();
+    if unmatched.is_empty() {
+        return;
+    }
+    // The corners of unmatched edges, on a grid as fine as their mean length.
+    let mean = unmatched
+        .iter()
+        .map(|&(a, b)| position[a as usize].distance(position[b as usize]))
+        .sum::<f64>()
+        / unmatched.len() as f64;
+    let cell = mean.max(weld * 16.0);
+    let key = |p: DVec3| (p / cell).floor().as_i64vec3().to_array();
+    let mut grid: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
+    let mut seen: HashMap<u32, ()> = HashMap::new();
+    for &(a, b) in &unmatched {
+        for v in [a, b] {
+            if seen.insert(v, ()).is_none() {
+                grid.entry(key(position[v as usize])).or_default().push(v);
+            }
+        }
+    }
+    let mut pieces: HashMap<(u32, u32), Vec<(u32, u32)>> = HashMap::new();
+    for &(a, b) in &unmatched {
+        let (pa, pb) = (position[a as usize], position[b as usize]);
+        let d = pb - pa;
+        let length2 = d.length_squared();
+        if length2 <= 0.0 {
+            continue;
+        }
+        let (lo, hi) = (key(pa.min(pb) - weld), key(pa.max(pb) + weld));
+        // An edge across many cells (a long edge among tiny patches) is
+        // left alone rather than scanned.
+        let cells = (0..3).map(|k| (hi[k] - lo[k] + 1) as u64).product::<u64>();
+        if cells > 4096 {
+            continue;
+        }
+        let mut on_edge: Vec<(f64, u32)> = Vec::new();
+        for x in lo[0]..=hi[0] {
+            for y in lo[1]..=hi[1] {
+                for z in lo[2]..=hi[2] {
+                    for &v in grid.get(&[x, y, z]).into_iter().flatten() {
+                        if v == a || v == b {
+                            continue;
+                        }
+                        let p = position[v as usize];
+                        let t = (p - pa).dot(d) / length2;
+                        if t > 0.0 && t < 1.0 && (pa + d * t).distance(p) <= weld {
+                            on_edge.push((t, v));
+                        }
+                    }
+                }
+            }
+        }
+        if on_edge.is_empty() {
+            continue;
+        }
+        on_edge.sort_by(|x, y| x.0.total_cmp(&y.0));
+        let mut chain = vec![a];
+        chain.extend(on_edge.iter().map(|&(_, v)| v));
+        chain.push(b);
+        pieces.insert((a, b), chain.windows(2).map(|w| (w[0], w[1])).collect());
+    }
+    if pieces.is_empty() {
+        return;
+    }
+    for list in tri_edges.iter_mut() {
+        if list.iter().any(|e| pieces.contains_key(e)) {
+            *list = list
+                .iter()
+                .flat_map(|e| pieces.get(e).cloned().unwrap_or_else(|| vec![*e]))
+                .collect();
+        }
+    }
+}
+
+fn blo_of(triangles: &[[DVec3; 3]]) -> DVec3 {
+    triangles
+        .iter()
+        .flatten()
+        .fold(DVec3::INFINITY, |l, &v| l.min(v))
+}
+
+fn bhi_of(triangles: &[[DVec3; 3]]) -> DVec3 {
+    triangles
+        .iter()
+        .flatten()
+        .fold(DVec3::NEG_INFINITY, |h, &v| h.max(v))
+}
+
+/// Triangles that close the boundary `next` (each boundary corner to the
+/// next, as the group's triangles run) when it is one loop, planar within
+/// a millionth of its size and convex: a fan over the loop, wound against
+/// it so that every boundary edge meets its opposite. `None` otherwise.
+fn planar_cap(next: &HashMap<u32, u32>, position: &[DVec3]) -> Option<Vec<[DVec3; 3]>> {
+    let (&start, _) = next.iter().min_by_key(|(a, _)| **a)?;
+    let mut loop_ = vec![start];
+    let mut at = start;
+    loop {
+        at = *next.get(&at)?;
+        if at == start {
+            break;
+        }
+        if loop_.len() > next.len() {
+            return None;
+        }
+        loop_.push(at);
+    }
+    if loop_.len() != next.len() || loop_.len() < 3 {
+        return None;
+    }
+    let points: Vec<DVec3> = loop_.iter().map(|&i| position[i as usize]).collect();
+    // Newell's normal of the loop.
+    let normal: DVec3 = (0..points.len())
+        .map(|k| points[k].cross(points[(k + 1) % points.len()]))
+        .sum();
+    let size = points
+        .iter()
+        .map(|p| (*p - points[0]).length())
+        .fold(0.0, f64::max);
+    let n = normal.normalize_or_zero();
+    if n == DVec3::ZERO
+        || points
+            .iter()
+            .any(|p| n.dot(*p - points[0]).abs() > 1e-6 * size)
+    {
+        return None;
+    }
+    let fan: Vec<[DVec3; 3]> = (1..points.len() - 1)
+        .map(|k| [points[0], points[k + 1], points[k]])
+        .collect();
+    // Convex: every fan triangle turns against the loop's normal.
+    if fan
+        .iter()
+        .any(|t| (t[1] - t[0]).cross(t[2] - t[0]).dot(n) >= 0.0)
+    {
+        return None;
+    }
+    Some(fan)
+}
+
+/// The sixteen pieces of two midpoint splits of `v`, of equal area; the
+/// first is the middle piece of the middle piece, whose centroid is the
+/// centroid of `v`.
+pub fn pieces(v: [DVec3; 3]) -> [[DVec3; 3]; SAMPLES_PER_PATCH] {
+    let mut out = [[DVec3::ZERO; 3]; SAMPLES_PER_PATCH];
+    let mut k = 0;
+    for child in [3, 0, 1, 2] {
+        let c = split_triangle(v)[child];
+        for grandchild in [3, 0, 1, 2] {
+            out[k] = split_triangle(c)[grandchild];
+            k += 1;
+        }
+    }
+    out
+}
+
+/// The centroids of [`pieces`].
+fn samples(v: [DVec3; 3]) -> [DVec3; SAMPLES_PER_PATCH] {
+    pieces(v).map(|g| (g[0] + g[1] + g[2]) / 3.0)
+}
+
+/// The exposure of every patch of `mesh` (see the module documentation).
+/// The test of single points of a patch: is a point outside every other
+/// closed body and not pressed against a surface? Built once per mesh; the
+/// CPU reference engine asks it for the quadrature points of the patches
+/// that are partly hidden.
+pub struct ExposureTest {
+    bodies: Vec<Body>,
+    body_of: Vec<usize>,
+    surfaces: Occluders,
+    lift: f64,
+}
+
+impl ExposureTest {
+    /// The bodies and surfaces of `mesh`.
+    pub fn new(mesh: &Mesh) -> ExposureTest {
+        let (bodies, body_of) = closed_bodies(mesh);
+        let (lo, hi) = if mesh.patches.is_empty() {
+            (DVec3::ZERO, DVec3::ONE)
+        } else {
+            mesh.bounding_box()
+        };
+        let extent = (hi - lo).max_element().max(f64::MIN_POSITIVE);
+        ExposureTest {
+            bodies,
+            body_of,
+            surfaces: Occluders::new(mesh.sources.iter().map(|s| s.vertices).collect(), extent),
+            lift: 1e-7 * extent,
+        }
+    }
+
+    /// Whether the point `p` of `patch` (on its plane) is exposed: a hair
+    /// in front of it lies in no other closed body's solid, and no surface
+    /// comes within [`CONTACT_GAP`] of the patch's size in front of it.
+    /// `stack` is scratch space.
+    pub fn is_exposed(&self, patch: &Patch, p: DVec3, stack: &mut Vec<usize>) -> bool {
+        let own = self.body_of[patch.source.0 as usize];
+        let n = patch.normal;
+        let lifted = p + n * self.lift;
+        let contact = CONTACT_GAP * patch.area.sqrt();
+        self.bodies
+            .iter()
+            .enumerate()
+            .all(|(b, body)| b == own || !body.contains(lifted))
+            && !self.surfaces.blocked(
+                lifted,
+                lifted + n * contact,
+                patch.source.0,
+                patch.source.0,
+                stack,
+            )
+    }
+}
+
+/// The exposure of every patch of `mesh` (see the module documentation).
+pub fn exposure(mesh: &Mesh) -> Vec<PatchExposure> {
+    let test = ExposureTest::new(mesh);
+    let (bodies, body_of, surfaces, lift) =
+        (&test.bodies, &test.body_of, &test.surfaces, test.lift);
+    mesh.patches
+        .par_iter()
+        .map_init(Vec::new, |stack, patch| {
+            let centroid = patch.centroid;
+            let own = body_of[patch.source.0 as usize];
+            let others = || {
+                bodies
+                    .iter()
+                    .enumerate()
+                    .filter(move |(b, _)| *b != own)
+                    .map(|(_, body)| body)
+            };
+            if patch.area <= 0.0 {
+                return PatchExposure {
+                    fraction: 1.0,
+                    point: centroid,
+                    exposed_pieces: u16::MAX,
+                };
+            }
+            let n = patch.normal;
+            let own_source = patch.source.0;
+            let contact = CONTACT_GAP * patch.area.sqrt();
+            let v = patch.vertices;
+            let margin = DVec3::splat(2.0 * lift);
+            let (plo, phi) = (
+                v[0].min(v[1]).min(v[2]) - margin,
+                v[0].max(v[1]).max(v[2]) + margin,
+            );
+            let near_a_surface = others().any(|body| body.surface_meets_box(plo, phi))
+                || surfaces.blocked(
+                    centroid + n * lift,
+                    centroid + n * (lift + contact),
+                    own_source,
+                    own_source,
+                    stack,
+                )
+                || patch_may_touch(surfaces, patch, contact, lift, stack);
+            let mut exposed = |p: DVec3| test.is_exposed(patch, p, stack);
+            if !near_a_surface {
+                let open = exposed(centroid);
+                return PatchExposure {
+                    fraction: if open { 1.0 } else { 0.0 },
+                    point: centroid,
+                    exposed_pieces: if open { u16::MAX } else { 0 },
+                };
+            }
+            let points = samples(v);
+            let open: Vec<bool> = points.iter().map(|&p| exposed(p)).collect();
+            let count = open.iter().filter(|&&o| o).count();
+            let fraction = count as f64 / SAMPLES_PER_PATCH as f64;
+            // The hemicube of a partly hidden patch stands on the exposed
+            // sample farthest from every hidden one: a point at the foot of
+            // the body that hides the rest would see the body's wall nearer
+            // than its near plane, and through it.
+            let point = if count == 0 || count == SAMPLES_PER_PATCH {
+                centroid
+            } else {
+                let hidden: Vec<DVec3> = points
+                    .iter()
+                    .zip(&open)
+                    .filter(|(_, &o)| !o)
+                    .map(|(&p, _)| p)
+                    .collect();
+                let clearance = |p: DVec3| {
+                    hidden
+                        .iter()
+                        .map(|h| (*h - p).length_squared())
+                        .fold(f64::INFINITY, f64::min)
+                };
+                points
+                    .iter()
+                    .zip(&open)
+                    .filter(|(_, &o)| o)
+                    .map(|(&p, _)| p)
+                    .max_by(|a, b| {
+                        clearance(*a).total_cmp(&clearance(*b)).then(
+                            (*b - centroid)
+                                .length_squared()
+                                .total_cmp(&(*a - centroid).length_squared()),
+                        )
+                    })
+                    .expect("at least one exposed sample")
+            };
+            let exposed_pieces = open
+                .iter()
+                .enumerate()
+                .fold(0u16, |mask, (k, &o)| mask | ((o as u16) << k));
+            PatchExposure {
+                fraction,
+                point,
+                exposed_pieces,
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::divide;
+    use crate::scene::shapes::axis_box;
+    use crate::scene::{Material, Scene};
+
+    fn scene(boxes: &[(DVec3, DVec3, bool)]) -> Scene {
+        Scene {
+            entities: boxes
+                .iter()
+                .enumerate()
+                .map(|(k, &(lo, hi, inward))| {
+                    axis_box(&format!("box{k}"), lo, hi, inward, Material::default())
+                })
+                .collect(),
+            ..Scene::default()
+        }
+    }
+
+    #[test]
+    fn a_box_on_the_floor_hides_its_bottom_and_the_floor_under_it() {
+        // A room [0,4]^3 facing in, a unit box on its floor, off the grid
+        // of the floor's patches.
+        let s = scene(&[
+            (DVec3::ZERO, DVec3::splat(4.0), true),
+            (
+                DVec3::new(1.1, 0.0, 0.95),
+                DVec3::new(2.1, 0.5, 1.95),
+                false,
+            ),
+        ]);
+        // Its top and bottom are cut once more than its sides: T-junctions.
+        let mesh = divide(&s, 0.07).unwrap();
+        let exposure = exposure(&mesh);
+        let mut hidden_area = [0.0; 2];
+        let mut partial = 0;
+        for (p, e) in mesh.patches.iter().zip(&exposure) {
+            hidden_area[p.entity.0 as usize] += p.area * (1.0 - e.fraction);
+            if e.is_partial() {
+                partial += 1;
+                assert!(e.point != p.centroid || e.fraction >= 0.5);
+            }
+            if e.is_hidden() {
+                // Only the floor under the box and the box's bottom.
+                assert!(p.centroid.y.abs() < 1e-12, "{:?} hidden", p.centroid);
+            }
+        }
+        // The floor loses the box's footprint, the box its bottom face.
+        assert!(
+            (hidden_area[0] - 1.0).abs() < 0.05,
+            "floor {}",
+            hidden_area[0]
+        );
+        assert!(
+            (hidden_area[1] - 1.0).abs() < 1e-9,
+            "box {}",
+            hidden_area[1]
+        );
+        assert!(partial > 0, "floor patches straddle the box's edge");
+
+        // The computed file's mesh (every patch its own triangle, T-junctions
+        // where source triangles were cut to different depths) finds the
+        // same bodies and the same hidden patches.
+        let computed = divide(&mesh.to_scene(None), f64::INFINITY).unwrap();
+        assert_eq!(computed.patch_count(), mesh.patch_count());
+        let again = super::exposure(&computed);
+        let differing = again
+            .iter()
+            .zip(&exposure)
+            .filter(|(a, b)| a.is_hidden() != b.is_hidden())
+            .count();
+        assert_eq!(differing, 0, "hidden patches differ in the computed mesh");
+    }
+
+    #[test]
+    fn a_ball_sunk_into_a_box_loses_the_part_inside() {
+        let mut s = scene(&[(DVec3::splat(-1.0), DVec3::splat(1.0), false)]);
+        // The 2007 globe (radius 0.5) centred on the box's top face.
+        let centre = DVec3::new(0.0, 1.0, 0.0);
+        s.entities.push(crate::scene::Entity {
+            name: "ball".into(),
+            triangles: crate::scene::primitives::globe()
+                .into_iter()
+                .map(|v| crate::scene::Triangle {
+                    vertices: v.map(|p| centre + p),
+                    material: Material::default(),
+                })
+                .collect(),
+        });
+        let mesh = divide(&s, 0.01).unwrap();
+        let exposure = exposure(&mesh);
+        let (mut ball_area, mut ball_exposed) = (0.0, 0.0);
+        for (p, e) in mesh.patches.iter().zip(&exposure) {
+            if p.entity.0 == 1 {
+                ball_area += p.area;
+                ball_exposed += p.area * e.fraction;
+                if e.is_hidden() {
+                    assert!(p.centroid.y < 1.0);
+                }
+            }
+            if e.fraction == 1.0 && p.entity.0 == 1 {
+                assert!(p.centroid.y > 1.0 - 0.1);
+            }
+        }
+        let share = ball_exposed / ball_area;
+        assert!(
+            (share - 0.5).abs() < 0.03,
+            "exposed share of the ball {share}"
+        );
+    }
+
+    #[test]
+    fn a_block_without_a_bottom_hides_the_floor_under_it() {
+        // The Cornell box's blocks are five faces standing open on the floor.
+        let floor = crate::scene::shapes::quad(
+            DVec3::new(0.0, 0.0, 0.0),
+            DVec3::new(0.0, 0.0, 4.0),
+            DVec3::new(4.0, 0.0, 4.0),
+            DVec3::new(4.0, 0.0, 0.0),
+            Material::default(),
+        );
+        let mut s = scene(&[(
+            DVec3::new(1.1, 0.0, 0.95),
+            DVec3::new(2.1, 1.0, 1.95),
+            false,
+        )]);
+        // Drop the box's bottom (the two triangles facing -y).
+        s.entities[0].triangles.retain(|t| {
+            let n = (t.vertices[1] - t.vertices[0]).cross(t.vertices[2] - t.vertices[0]);
+            n.y >= 0.0 || n.x != 0.0 || n.z != 0.0
+        });
+        assert_eq!(s.entities[0].triangles.len(), 10);
+        s.entities.push(crate::scene::Entity {
+            name: "floor".into(),
+            triangles: floor.to_vec(),
+        });
+        let mesh = divide(&s, 0.05).unwrap();
+        let exposure = exposure(&mesh);
+        let hidden_floor: f64 = mesh
+            .patches
+            .iter()
+            .zip(&exposure)
+            .filter(|(p, _)| p.entity.0 == 1)
+            .map(|(p, e)| p.area * (1.0 - e.fraction))
+            .sum();
+        assert!(
+            (hidden_floor - 1.0).abs() < 0.05,
+            "floor under the block {hidden_floor}"
+        );
+        // The block's own faces stay exposed.
+        assert!(mesh
+            .patches
+            .iter()
+            .zip(&exposure)
+            .all(|(p, e)| p.entity.0 == 1 || e.fraction == 1.0));
+    }
+
+    #[test]
+    fn a_ceiling_over_the_back_of_a_light_is_pressed_against_it() {
+        // The Cornell box's light: a one-sided quad facing down, 0.1 mm
+        // under the ceiling (millimetres), off the ceiling's patch grid.
+        let down = |y: f64, lo: f64, hi: f64, lz: f64, hz: f64| {
+            crate::scene::shapes::quad(
+                DVec3::new(lo, y, lz),
+                DVec3::new(hi, y, lz),
+                DVec3::new(hi, y, hz),
+                DVec3::new(lo, y, hz),
+                Material::default(),
+            )
+        };
+        let ceiling = down(548.8, 0.0, 556.0, 0.0, 559.2);
+        let light = down(548.7, 213.0, 343.0, 227.0, 332.0);
+        let n = (ceiling[0].vertices[1] - ceiling[0].vertices[0])
+            .cross(ceiling[0].vertices[2] - ceiling[0].vertices[0]);
+        assert!(n.y < 0.0, "the quads face down");
+        let s = Scene {
+            entities: vec![
+                crate::scene::Entity {
+                    name: "ceiling".into(),
+                    triangles: ceiling.to_vec(),
+                },
+                crate::scene::Entity {
+                    name: "light".into(),
+                    triangles: light.to_vec(),
+                },
+            ],
+            ..Scene::default()
+        };
+        let mesh = divide(&s, 2000.0).unwrap();
+        let exposure = exposure(&mesh);
+        let hidden: f64 = mesh
+            .patches
+            .iter()
+            .zip(&exposure)
+            .map(|(p, e)| p.area * (1.0 - e.fraction))
+            .sum();
+        let light_area = 130.0 * 105.0;
+        assert!(
+            (hidden / light_area - 1.0).abs() < 0.05,
+            "hidden {hidden} of {light_area}"
+        );
+        // The light itself faces the open room.
+        assert!(mesh.entity_patch_ranges[1]
+            .clone()
+            .all(|p| exposure[p as usize].fraction == 1.0));
+    }
+
+    #[test]
+    fn separate_bodies_and_open_surfaces_hide_nothing() {
+        let s = scene(&[
+            (DVec3::ZERO, DVec3::splat(4.0), true),
+            (DVec3::splat(1.0), DVec3::splat(2.0), false),
+        ]);
+        let mesh = divide(&s, 0.1).unwrap();
+        assert!(exposure(&mesh).iter().all(|e| e.fraction == 1.0));
+        // An open surface (one face of a box) is no body.
+        let mut open = scene(&[(DVec3::ZERO, DVec3::splat(1.0), false)]);
+        open.entities[0].triangles.truncate(10);
+        let mesh = divide(&open, 0.1).unwrap();
+        assert!(exposure(&mesh).iter().all(|e| e.fraction == 1.0));
+    }
+}
