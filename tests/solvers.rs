@@ -637,3 +637,46 @@ fn row_source_mismatch_is_an_error() {
     assert_eq!(other.patch_count(), 41);
     let _ = other.clone().row(0).unwrap();
 }
+
+/// Rows summing to 3 (every factor of a closed sphere tripled) have no
+/// physical solution: the iterates grow without bound and become inf, then
+/// NaN. A NaN residual once compared as 0 (`f64::max` drops a NaN) and
+/// Gauss-Seidel called the NaN result converged; now no method returns
+/// such a result, converged or not.
+#[test]
+fn rows_summing_above_one_never_give_a_converged_or_non_finite_result() {
+    let (areas, f) = sphere(40, 83);
+    let (offsets, columns, values) = f.parts();
+    let tripled = CompactCsr::try_from_parts(
+        40,
+        offsets.to_vec(),
+        columns.to_vec(),
+        values.iter().map(|v| 3.0 * v).collect(),
+    )
+    .unwrap();
+    let system = RadiositySystem::new(
+        areas,
+        vec![Rgb([1.0, 1.0, 1.0]); 40],
+        vec![Rgb([0.8, 0.8, 0.8]); 40],
+    );
+    for solver in all_solvers() {
+        let result = solver.solve_silent(&system, &mut tripled.clone(), &params(1e-6, 100_000));
+        match result {
+            Err(SolveError::NotPhysical { value, .. }) => {
+                assert!(
+                    !value.is_finite() || value < 0.0,
+                    "{}: {value}",
+                    solver.name()
+                )
+            }
+            Err(SolveError::Breakdown { .. } | SolveError::Singular { .. }) => {}
+            Err(other) => panic!("{}: unexpected error {other}", solver.name()),
+            Ok(solution) => panic!(
+                "{}: a result ({}converged, B_0 = {:?}) for a system without one",
+                solver.name(),
+                if solution.info.converged { "" } else { "not " },
+                solution.radiosity[0]
+            ),
+        }
+    }
+}

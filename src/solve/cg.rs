@@ -20,7 +20,10 @@
 //! Memory: W is assembled once from the rows (u32 columns, f64 values, both
 //! triangles), about 1.5 to 2 times the f32 matrix.
 
-use super::{Observer, Prefetcher, Prepared, Recorder, Solution, SolveError, SolveParams, Solver};
+use super::{
+    checked_solution, max_or_nan, Observer, Prefetcher, Prepared, Recorder, Solution, SolveError,
+    SolveParams, Solver,
+};
 use crate::matrix::RowSource;
 use crate::scene::Rgb;
 use rayon::prelude::*;
@@ -242,7 +245,10 @@ impl Solver for ConjugateGradient {
             r.par_iter()
                 .zip(&res_scale)
                 .map(|(ri, si)| [0, 1, 2].map(|c| (ri[c] * si[c]).abs()))
-                .reduce(|| [0.0; 3], |a, b| [0, 1, 2].map(|c| a[c].max(b[c])))
+                .reduce(
+                    || [0.0; 3],
+                    |a, b| [0, 1, 2].map(|c| max_or_nan(a[c], b[c])),
+                )
         };
         // z = M^-1 r, p = z (+ beta p); returns <r, z> per channel.
         let precondition = |r: &[V3], z: &mut [V3]| -> V3 {
@@ -339,7 +345,7 @@ impl Solver for ConjugateGradient {
                 });
             }
             write_back(&x, &act, &mut b_out);
-            let residual = res_c.iter().copied().fold(0.0, f64::max);
+            let residual = res_c.iter().copied().fold(0.0, max_or_nan);
             if rec.record(iteration, residual, &b_out, None) {
                 break;
             }
@@ -347,10 +353,7 @@ impl Solver for ConjugateGradient {
         write_back(&x, &act, &mut b_out);
         let final_residual = prep.residual(system, rows, &b_out)?;
         let info = rec.finish("cg", &prep, system, converged, final_residual, None);
-        Ok(Solution {
-            radiosity: b_out,
-            info,
-        })
+        checked_solution(&prep, params, b_out, info)
     }
 }
 

@@ -7,7 +7,9 @@
 //! and it reports a singular system (reflectivity 1 in a closed scene)
 //! instead of returning a meaningless solution.
 
-use super::{Observer, Prepared, Recorder, Solution, SolveError, SolveParams, Solver};
+use super::{
+    checked_solution, Observer, Prepared, Recorder, Solution, SolveError, SolveParams, Solver,
+};
 use crate::matrix::RowSource;
 use nalgebra::{DMatrix, DVector};
 
@@ -126,6 +128,6 @@ impl Solver for Direct {
         rec.record(1, final_residual, &b, None);
         let converged = final_residual <= params.tolerance;
         let info = rec.finish("direct", &prep, system, converged, final_residual, None);
-        Ok(Solution { radiosity: b, info })
+        checked_solution(&prep, params, b, info)
     }
 }

@@ -10,7 +10,10 @@
 //! |1 - omega| max|d| + max(rho_i sum_j F_ij) max|dB| bounds it. The history
 //! records this rigorous bound.
 
-use super::{Observer, Prefetcher, Prepared, Recorder, Solution, SolveError, SolveParams, Solver};
+use super::{
+    checked_solution, max_or_nan, Observer, Prefetcher, Prepared, Recorder, Solution, SolveError,
+    SolveParams, Solver,
+};
 use crate::matrix::RowSource;
 
 /// The default relaxation factor of [`Sor`]. Measured on 400-patch random
@@ -117,12 +120,12 @@ fn relaxed_sweeps(
                 if prep.active[c] && rho[c] > 0.0 {
                     d[c] = e[c] + rho[c] * g[c] - bi[c];
                     bi[c] += omega * d[c];
-                    contraction = contraction.max(rho[c] * sum);
+                    contraction = max_or_nan(contraction, rho[c] * sum);
                 }
             }
             let nd = prep.norm(d);
-            max_d = max_d.max(nd);
-            max_delta = max_delta.max(omega * nd);
+            max_d = max_or_nan(max_d, nd);
+            max_delta = max_or_nan(max_delta, omega * nd);
         }
         let bound = (1.0 - omega).abs() * max_d + contraction * max_delta;
         let stop = rec.record(iteration, bound, &b, None);
@@ -143,5 +146,5 @@ fn relaxed_sweeps(
         final_residual,
         None,
     );
-    Ok(Solution { radiosity: b, info })
+    checked_solution(&prep, params, b, info)
 }

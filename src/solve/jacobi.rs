@@ -10,7 +10,10 @@
 //! done from the starting vector (from B^(0) = E that is
 //! sum_{k=0..S} (rho F)^k E), tolerance or not, as the 2007 program did.
 
-use super::{Observer, Prefetcher, Prepared, Recorder, Solution, SolveError, SolveParams, Solver};
+use super::{
+    checked_solution, max_or_nan, Observer, Prefetcher, Prepared, Recorder, Solution, SolveError,
+    SolveParams, Solver,
+};
 use crate::matrix::RowSource;
 use crate::scene::Rgb;
 use rayon::prelude::*;
@@ -33,8 +36,8 @@ struct Sweep {
 impl Sweep {
     fn merge(a: Sweep, b: Sweep) -> Sweep {
         Sweep {
-            change: a.change.max(b.change),
-            contraction: a.contraction.max(b.contraction),
+            change: max_or_nan(a.change, b.change),
+            contraction: max_or_nan(a.contraction, b.contraction),
         }
     }
 }
@@ -56,7 +59,7 @@ fn update(
             let v = e[c] + rho[c] * g[c];
             d[c] = v - old[c];
             new[c] = v;
-            contraction = contraction.max(rho[c] * row_sum);
+            contraction = max_or_nan(contraction, rho[c] * row_sum);
         }
     }
     Sweep {
@@ -176,6 +179,6 @@ impl Solver for Jacobi {
             final_residual,
             None,
         );
-        Ok(Solution { radiosity: b, info })
+        checked_solution(&prep, params, b, info)
     }
 }

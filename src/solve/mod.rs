@@ -325,6 +325,22 @@ pub enum SolveError {
         /// Why it was judged singular.
         reason: String,
     },
+    /// The result is not a radiosity: a value is not finite, or negative
+    /// beyond the tolerance (the system has no physical solution, as when
+    /// form factors of a row sum to more than 1).
+    #[error("the {method} solve gave patch {patch}{} the radiosity {value} after {iterations} iterations, which no light can have: the system has no physical solution (do form factors of a row sum to more than 1?)", channel_name(Some(*channel)))]
+    NotPhysical {
+        /// The method.
+        method: &'static str,
+        /// The first patch found with such a value.
+        patch: usize,
+        /// Its channel.
+        channel: usize,
+        /// The value.
+        value: f64,
+        /// Iterations done.
+        iterations: usize,
+    },
     /// The method broke down numerically.
     #[error("{method} broke down: {reason}")]
     Breakdown {
@@ -501,12 +517,15 @@ impl Prepared {
             .collect()
     }
 
-    /// Largest of `|v_c| / max E_c` over active channels.
+    /// Largest of `|v_c| / max E_c` over active channels (NaN when any
+    /// active component is NaN).
     #[inline]
     pub(crate) fn norm(&self, v: [f64; 3]) -> f64 {
         let mut m = 0.0f64;
         for c in 0..3 {
-            m = m.max(v[c].abs() * self.inv_max_e[c]);
+            if self.active[c] {
+                m = max_or_nan(m, v[c].abs() * self.inv_max_e[c]);
+            }
         }
         m
     }
@@ -543,7 +562,7 @@ impl Prepared {
                     };
                     one(i, g)
                 })
-                .reduce(|| 0.0, f64::max));
+                .reduce(|| 0.0, max_or_nan));
         }
         let mut prefetch = Prefetcher::new(&self.reflects);
         let mut worst = 0.0f64;
@@ -554,7 +573,7 @@ impl Prepared {
             } else {
                 Rgb::BLACK
             };
-            worst = worst.max(one(i, g));
+            worst = max_or_nan(worst, one(i, g));
         }
         Ok(worst)
     }
@@ -574,6 +593,55 @@ impl Prepared {
         }
         None
     }
+}
+
+/// The larger of two values, NaN when either is NaN. `f64::max` returns
+/// the other operand of a NaN, which would let a diverged iterate's NaN
+/// residual pass for 0 and the stopping rule call it converged; every
+/// residual and bound of the solvers is reduced with this instead.
+#[inline]
+pub(crate) fn max_or_nan(a: f64, b: f64) -> f64 {
+    if a.is_nan() || b.is_nan() {
+        f64::NAN
+    } else {
+        a.max(b)
+    }
+}
+
+/// The solution a method returns, checked: every value finite, none
+/// negative beyond `tolerance * max E` of its channel (rounding in the
+/// iterations; those are set to 0, so that the result is a radiosity the
+/// reader accepts). Anything else is [`SolveError::NotPhysical`]: a result
+/// is never returned, written or reported with such a value.
+pub(crate) fn checked_solution(
+    prep: &Prepared,
+    params: &SolveParams,
+    mut radiosity: Vec<Rgb>,
+    info: SolveInfo,
+) -> Result<Solution, SolveError> {
+    for (i, b) in radiosity.iter_mut().enumerate() {
+        for c in 0..3 {
+            let v = b[c];
+            let slack = if prep.inv_max_e[c] > 0.0 {
+                params.tolerance / prep.inv_max_e[c]
+            } else {
+                0.0
+            };
+            if !v.is_finite() || v < -slack {
+                return Err(SolveError::NotPhysical {
+                    method: info.method,
+                    patch: i,
+                    channel: c,
+                    value: v,
+                    iterations: info.iterations,
+                });
+            }
+            if v < 0.0 {
+                b[c] = 0.0;
+            }
+        }
+    }
+    Ok(Solution { radiosity, info })
 }
 
 /// Prefetches rows ahead of a sequential sweep over a cache, in batches,
@@ -681,7 +749,9 @@ impl<'o, 'p> Recorder<'o, 'p> {
         if (self.observer)(&rec, b).is_break() {
             self.stopped = true;
         }
-        self.stopped
+        // A residual that is no longer a number (or infinite) never comes
+        // back: the iterate has diverged, and iterating on is wasted.
+        self.stopped || !residual.is_finite()
     }
 
     /// The finished report.

@@ -18,7 +18,10 @@
 //! raises the bounds it touches, and a stale bound is tightened only when
 //! its block is chosen, so a shot costs O(row + sqrt(N)), not O(N).
 
-use super::{Observer, Prepared, Recorder, Solution, SolveError, SolveParams, Solver};
+use super::{
+    checked_solution, max_or_nan, Observer, Prepared, Recorder, Solution, SolveError, SolveParams,
+    Solver,
+};
 use crate::matrix::{RowSource, RowUse};
 use crate::scene::Rgb;
 
@@ -166,7 +169,7 @@ impl Solver for Progressive {
         let inv_area: Vec<f64> = system.area.iter().map(|a| 1.0 / a).collect();
         let mut blocks = Blocks::new(&power);
         let unshot_norm =
-            |u: &[Rgb]| -> f64 { u.iter().map(|ui| prep.norm(ui.0)).fold(0.0, f64::max) };
+            |u: &[Rgb]| -> f64 { u.iter().map(|ui| prep.norm(ui.0)).fold(0.0, max_or_nan) };
         let ambient_of = |u: &[Rgb]| -> Option<Rgb> {
             let mut amb = Rgb::BLACK;
             for c in 0..3 {
@@ -263,7 +266,7 @@ impl Solver for Progressive {
         info.skipped_rows = (0..n)
             .filter(|&i| !prep.reflects[i] && prep.norm(system.emission[i].0) == 0.0)
             .count();
-        Ok(Solution { radiosity: b, info })
+        checked_solution(&prep, params, b, info)
     }
 }
 
