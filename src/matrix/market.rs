@@ -8,12 +8,21 @@
 //! reader took 100 s). Files in any other entry order are sorted after reading.
 //! Writing goes through a temporary file renamed into place, so a killed
 //! run never leaves half a matrix; reading checks the size against the mesh
-//! and names the line of anything it cannot accept.
+//! and refuses, naming the line, anything that is not a form-factor matrix:
+//! an entry on the diagonal (a patch sees nothing of itself), an entry
+//! listed twice, a factor outside [0, 1], or a row whose factors sum to
+//! more than 1 + [`ROW_SUM_TOLERANCE`] (light would be created; the solvers
+//! diverge on such a matrix).
 
 use super::{CompactCsr, MatrixError};
 use rayon::prelude::*;
 use std::io::{BufRead, BufReader, BufWriter, Write};
 use std::path::Path;
+
+/// How far above 1 the factors of a loaded row (or one factor) may sum:
+/// the tolerance within which rrv closes the rows of closed scenes, whose
+/// saved factors carry the engine's rounding but not the closing scale.
+pub const ROW_SUM_TOLERANCE: f64 = 1e-2;
 
 /// The header rrv writes and the only kind it reads.
 const HEADER: &str = "%%MatrixMarket matrix coordinate real general";
@@ -59,8 +68,8 @@ pub fn save_matrix_market(path: &Path, matrix: &CompactCsr) -> Result<(), Matrix
 }
 
 /// Reads a form-factor matrix from `path` and checks that it is
-/// `expected_patches` square. Duplicate entries are summed (as Matrix Market
-/// readers do); negative or non-finite factors are refused.
+/// `expected_patches` square and a form-factor matrix (see the module
+/// notes); each refusal names the line.
 pub fn load_matrix_market(path: &Path, expected_patches: usize) -> Result<CompactCsr, MatrixError> {
     let file = std::fs::File::open(path).map_err(|source| MatrixError::Io {
         path: path.to_path_buf(),
@@ -240,8 +249,14 @@ impl<R: BufRead> MarketReader<'_, R> {
                             )));
                         }
                         seen += list.len();
-                        for (i, j, f) in list {
-                            assembly.push(i as usize, j as usize, f);
+                        for (i, j, f, line) in list {
+                            let line = self.line_number + line as usize;
+                            if let Err((line, problem)) =
+                                assembly.push(i as usize, j as usize, f, line)
+                            {
+                                self.line_number = line;
+                                return Err(self.error(problem));
+                            }
                         }
                     }
                     Err((line, message)) => {
@@ -257,7 +272,10 @@ impl<R: BufRead> MarketReader<'_, R> {
                 "the file ends after {seen} of the {entries} entries its size line announces"
             )));
         }
-        let (offsets, columns, values) = assembly.finish();
+        let (offsets, columns, values) = assembly.finish().map_err(|(line, problem)| {
+            self.line_number = line;
+            self.error(problem)
+        })?;
         CompactCsr::try_from_parts(rows, offsets, columns, values).map_err(|e| {
             MatrixError::MatrixMarket {
                 path: self.path.to_path_buf(),
@@ -272,9 +290,9 @@ const BLOCK_BYTES: usize = 8 << 20;
 /// Blocks read before they are parsed, in parallel.
 const PARALLEL_BLOCKS: usize = 4;
 
-/// The entries of a block as 0-based (row, column, value), or the 1-based
-/// line within the block and what is wrong with it.
-type ParsedBlock = Result<Vec<(u32, u32, f32)>, (usize, String)>;
+/// The entries of a block as 0-based (row, column, value, 1-based line
+/// within the block), or that line and what is wrong with it.
+type ParsedBlock = Result<Vec<(u32, u32, f32, u32)>, (usize, String)>;
 
 /// The entries of a block of whole lines (see [`ParsedBlock`]).
 fn parse_block(block: &[u8], rows: usize, cols: usize) -> ParsedBlock {
@@ -295,10 +313,21 @@ fn parse_block(block: &[u8], rows: usize, cols: usize) -> ParsedBlock {
                 ),
             ));
         }
-        if !f.is_finite() || f < 0.0 {
-            return Err((k + 1, format!("factor {f} is not a finite value >= 0")));
+        if !(0.0..=1.0 + ROW_SUM_TOLERANCE as f32).contains(&f) {
+            return Err((
+                k + 1,
+                format!("factor {f} of entry ({i}, {j}) is not in [0, 1]"),
+            ));
         }
-        list.push(((i - 1) as u32, (j - 1) as u32, f));
+        if i == j {
+            return Err((
+                k + 1,
+                format!(
+                    "entry ({i}, {i}) is on the diagonal: a patch receives nothing from itself"
+                ),
+            ));
+        }
+        list.push(((i - 1) as u32, (j - 1) as u32, f, (k + 1) as u32));
     }
     Ok(list)
 }
@@ -349,16 +378,43 @@ fn parse_entry(line: &[u8]) -> Option<(usize, usize, f32)> {
     field().is_none().then_some((i, j, f))
 }
 
+/// An entry listed twice, or a row summing above 1: the line (of the
+/// file) where it shows, and what is wrong.
+type AssemblyProblem = (usize, String);
+
+fn listed_twice(i: usize, j: usize, line: usize) -> AssemblyProblem {
+    (
+        line,
+        format!("entry ({}, {}) is listed a second time", i + 1, j + 1),
+    )
+}
+
+fn row_sum_above_one(i: usize, sum: f64, line: usize) -> AssemblyProblem {
+    (
+        line,
+        format!(
+            "the factors of row {} sum to {sum:.4} here, more than 1 + {ROW_SUM_TOLERANCE} \
+             (a patch cannot send more light than leaves it)",
+            i + 1
+        ),
+    )
+}
+
 /// Entries turned into CSR as they arrive: appended while they come in row
-/// order, collected and sorted once one does not.
+/// order, collected and sorted once one does not. Duplicates and row sums
+/// above 1 are found on the way.
 struct Assembly {
     rows: usize,
     /// Row-ordered so far: offsets of the rows started, columns, values.
     offsets: Vec<usize>,
     columns: Vec<u32>,
     values: Vec<f32>,
-    /// Entries out of order (row, column, value), once any came.
-    unordered: Option<Vec<(u32, u32, f32)>>,
+    /// The sum of the current (last started) row so far.
+    row_sum: f64,
+    /// Entries out of order (row, column, value, line), once any came; the
+    /// entries that came in order before them have line 0 (they precede
+    /// every line kept here, so a duplicate of one is named by its own line).
+    unordered: Option<Vec<(u32, u32, f32, usize)>>,
 }
 
 impl Assembly {
@@ -370,26 +426,35 @@ impl Assembly {
             offsets,
             columns: Vec::with_capacity(expected_entries),
             values: Vec::with_capacity(expected_entries),
+            row_sum: 0.0,
             unordered: None,
         }
     }
 
-    fn push(&mut self, i: usize, j: usize, f: f32) {
+    /// Adds entry (i, j) = f, read at `line`.
+    fn push(&mut self, i: usize, j: usize, f: f32, line: usize) -> Result<(), AssemblyProblem> {
         if let Some(list) = &mut self.unordered {
-            list.push((i as u32, j as u32, f));
-            return;
+            list.push((i as u32, j as u32, f, line));
+            return Ok(());
         }
         let current = self.offsets.len() - 1;
         let last_column = (self.columns.len() > self.offsets[current])
             .then(|| *self.columns.last().expect("the row has an entry"));
         if i == current && last_column.is_some_and(|c| c as usize == j) {
-            *self.values.last_mut().expect("the row has an entry") += f;
+            return Err(listed_twice(i, j, line));
         } else if i > current || (i == current && last_column.is_none_or(|c| (c as usize) < j)) {
+            if i > current {
+                self.row_sum = 0.0;
+            }
             while self.offsets.len() <= i {
                 self.offsets.push(self.columns.len());
             }
             self.columns.push(j as u32);
             self.values.push(f);
+            self.row_sum += f64::from(f);
+            if self.row_sum > 1.0 + ROW_SUM_TOLERANCE {
+                return Err(row_sum_above_one(i, self.row_sum, line));
+            }
         } else {
             // Out of order: everything so far becomes triplets.
             let mut list = Vec::with_capacity(self.columns.len() + 1);
@@ -400,28 +465,47 @@ impl Assembly {
                     .copied()
                     .unwrap_or(self.columns.len());
                 for k in self.offsets[r]..end {
-                    list.push((r as u32, self.columns[k], self.values[k]));
+                    list.push((r as u32, self.columns[k], self.values[k], 0));
                 }
             }
-            list.push((i as u32, j as u32, f));
+            list.push((i as u32, j as u32, f, line));
             self.columns = Vec::new();
             self.values = Vec::new();
             self.unordered = Some(list);
         }
+        Ok(())
     }
 
-    fn finish(mut self) -> (Vec<usize>, Vec<u32>, Vec<f32>) {
+    fn finish(mut self) -> Result<(Vec<usize>, Vec<u32>, Vec<f32>), AssemblyProblem> {
         if let Some(mut list) = self.unordered.take() {
-            list.sort_unstable_by_key(|&(i, j, _)| (i, j));
+            list.sort_unstable_by_key(|&(i, j, _, line)| (i, j, line));
             self.offsets.truncate(1);
-            for (i, j, f) in list {
-                self.push(i as usize, j as usize, f);
+            let mut previous: Option<(u32, u32)> = None;
+            // The sum of the current row and the last line among its entries.
+            let mut row = (0.0f64, 0usize);
+            for (k, &(i, j, f, line)) in list.iter().enumerate() {
+                if previous == Some((i, j)) {
+                    return Err(listed_twice(i as usize, j as usize, line));
+                }
+                previous = Some((i, j));
+                row = (row.0 + f64::from(f), row.1.max(line));
+                if list.get(k + 1).is_none_or(|next| next.0 != i) {
+                    if row.0 > 1.0 + ROW_SUM_TOLERANCE {
+                        return Err(row_sum_above_one(i as usize, row.0, row.1));
+                    }
+                    row = (0.0, 0);
+                }
+                while self.offsets.len() <= i as usize {
+                    self.offsets.push(self.columns.len());
+                }
+                self.columns.push(j);
+                self.values.push(f);
             }
         }
         while self.offsets.len() <= self.rows {
             self.offsets.push(self.columns.len());
         }
-        (self.offsets, self.columns, self.values)
+        Ok((self.offsets, self.columns, self.values))
     }
 }
 
@@ -448,9 +532,10 @@ mod tests {
     fn small_blocks_read_the_same_and_name_the_same_lines() {
         let mut text = String::from("%%MatrixMarket matrix coordinate real general\n4 4 12\n");
         for i in 1..=4 {
-            for j in [1, 2, 4] {
-                text.push_str(&format!("{i} {j} 0.{i}{j}\n"));
-                if j == 2 {
+            // The three other patches (no diagonal), a comment after the second.
+            for (k, j) in (1..=4).filter(|&j| j != i).enumerate() {
+                text.push_str(&format!("{i} {j} 0.0{i}{j}\n"));
+                if k == 1 {
                     text.push_str("% a comment between entries\n");
                 }
             }
@@ -460,7 +545,7 @@ mod tests {
             assert_eq!(read_in_blocks(&text, 4, block_bytes).unwrap(), whole);
         }
         // Line 10 is the entry (2, 4); break it, and add one entry too many.
-        let broken = text.replace("2 4 0.24", "2 4 oops");
+        let broken = text.replace("2 4 0.024", "2 4 oops");
         let extra = format!("{text}1 3 0.5\n");
         for block_bytes in [1, 7, 13, BLOCK_BYTES] {
             let err = read_in_blocks(&broken, 4, block_bytes)
@@ -494,9 +579,9 @@ mod tests {
     }
 
     #[test]
-    fn entries_in_any_order_with_duplicates_give_the_same_matrix() {
-        let ordered = "%%MatrixMarket matrix coordinate real general\n% c\n3 3 4\n1 2 0.5\n1 3 0.25\n3 1 1\n3 2 0.125\n";
-        let shuffled = "%%MatrixMarket matrix coordinate real general\n3 3 5\n3 2 0.125\n1 3 0.25\n\n3 1 0.5\n1 2 0.5\n3 1 0.5\n";
+    fn entries_in_any_order_give_the_same_matrix() {
+        let ordered = "%%MatrixMarket matrix coordinate real general\n% c\n3 3 4\n1 2 0.5\n1 3 0.25\n3 1 0.75\n3 2 0.125\n";
+        let shuffled = "%%MatrixMarket matrix coordinate real general\n3 3 4\n3 2 0.125\n1 3 0.25\n\n3 1 0.75\n1 2 0.5\n";
         let a = read(ordered, 3).unwrap();
         let b = read(shuffled, 3).unwrap();
         assert_eq!(a, b);
@@ -505,9 +590,61 @@ mod tests {
             vec![
                 vec![0.0, 0.5, 0.25],
                 vec![0.0, 0.0, 0.0],
-                vec![1.0, 0.125, 0.0]
+                vec![0.75, 0.125, 0.0]
             ]
         );
+    }
+
+    #[test]
+    fn what_is_not_a_form_factor_matrix_is_refused_at_its_line_in_any_order() {
+        let head = "%%MatrixMarket matrix coordinate real general\n3 3 4\n";
+        let cases = [
+            // Listed twice: in row order, and after the order broke.
+            (
+                "1 2 0.25\n1 2 0.25\n2 1 0.5\n3 1 0.5\n",
+                "line 4: entry (1, 2) is listed a second time",
+            ),
+            (
+                "2 1 0.5\n1 2 0.25\n3 1 0.5\n1 2 0.25\n",
+                "line 6: entry (1, 2) is listed a second time",
+            ),
+            (
+                "2 1 0.5\n1 2 0.25\n1 3 0.5\n2 1 0.5\n",
+                "line 6: entry (2, 1) is listed a second time",
+            ),
+            // Rows summing to 3 (every factor tripled), in order and not.
+            (
+                "1 2 1\n1 3 1\n2 1 1\n3 1 1\n",
+                "line 4: the factors of row 1 sum to 2",
+            ),
+            (
+                "2 1 1\n1 2 1\n3 1 1\n1 3 1\n",
+                "line 6: the factors of row 1 sum to 2",
+            ),
+            (
+                "1 2 0.5\n1 3 5\n2 1 1\n3 1 1\n",
+                "line 4: factor 5 of entry (1, 3) is not in [0, 1]",
+            ),
+            (
+                "1 2 0.5\n2 2 0.5\n2 1 1\n3 1 1\n",
+                "line 4: entry (2, 2) is on the diagonal",
+            ),
+        ];
+        for (entries, expected) in cases {
+            let text = format!("{head}{entries}");
+            for block_bytes in [1, 7, BLOCK_BYTES] {
+                let err = read_in_blocks(&text, 3, block_bytes)
+                    .unwrap_err()
+                    .to_string();
+                assert!(
+                    err.contains("test.mtx") && err.contains(expected),
+                    "{entries:?} in blocks of {block_bytes}: {err}"
+                );
+            }
+        }
+        // Just within the stated tolerance is accepted.
+        let within = format!("{head}1 2 0.5\n1 3 0.505\n2 1 1\n3 1 1\n");
+        assert!(read(&within, 3).is_ok());
     }
 
     #[test]
@@ -539,11 +676,11 @@ mod tests {
             ),
             (
                 &format!("{head}2 2 1\n1 2 -0.5\n"),
-                "line 3: factor -0.5 is not",
+                "line 3: factor -0.5 of entry (1, 2) is not in [0, 1]",
             ),
             (
                 &format!("{head}2 2 1\n1 2 NaN\n"),
-                "line 3: factor NaN is not",
+                "line 3: factor NaN of entry (1, 2) is not in [0, 1]",
             ),
             (
                 &format!("{head}2 2 1\n1 2 0.5\n2 1 0.5\n"),
