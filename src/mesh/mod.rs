@@ -21,6 +21,7 @@
 //! patch under a point of a source triangle from its barycentric
 //! coordinates.
 
+pub mod estimate;
 pub mod topology;
 pub mod vertex_colors;
 
@@ -29,6 +30,7 @@ use glam::DVec3;
 use std::collections::VecDeque;
 use std::ops::Range;
 
+pub use estimate::{estimate_subdivision, facing_pairs, FacingPairs, SubdivisionEstimate};
 pub use topology::{enclosure_report, EnclosureReport};
 
 /// Index of a patch in a [`Mesh`]; patches are numbered from 0 in the order
@@ -219,28 +221,8 @@ pub fn depth_for_area(area: f64, max_area: f64) -> u8 {
 /// Cuts every triangle of `scene` into patches of area at most `max_area`.
 /// `f64::INFINITY` keeps the triangles as they are.
 pub fn divide(scene: &Scene, max_area: f64) -> Result<Mesh, DivideError> {
-    if max_area.is_nan() || max_area <= 0.0 {
-        return Err(DivideError::NotPositive(max_area));
-    }
     // Count first, so that an absurd limit is refused before any allocation.
-    let mut total: u64 = 0;
-    for t in scene.triangles() {
-        let depth = depth_for_triangle(&t.vertices, max_area);
-        if depth >= MAX_DEPTH && triangle_area(&t.vertices) / 4f64.powi(MAX_DEPTH as i32) > max_area
-        {
-            return Err(DivideError::TooManyPatches {
-                max_area,
-                limit: u32::MAX as u64,
-            });
-        }
-        total += 1u64 << (2 * depth as u64);
-    }
-    if total > u32::MAX as u64 {
-        return Err(DivideError::TooManyPatches {
-            max_area,
-            limit: u32::MAX as u64,
-        });
-    }
+    let total = estimate_subdivision(scene, max_area)?.patches;
 
     let mut mesh = Mesh {
         max_area,
