@@ -131,6 +131,15 @@ pub enum ExportError {
     /// The unit scale is not a positive finite number.
     #[error("scale must be a positive finite number, got {0}")]
     Scale(f64),
+    /// The scale puts vertices where a 32-bit float (every format's
+    /// coordinate type) is infinite.
+    #[error("scale {scale} puts a vertex at {coordinate:e} (a scene coordinate times the scale), beyond the largest 32-bit float coordinate (3.4e38) the exported files hold")]
+    ScaledOutOfRange {
+        /// The scale asked for.
+        scale: f64,
+        /// The first scaled coordinate out of range.
+        coordinate: f64,
+    },
     /// The output could not be written.
     #[error("cannot write {path}")]
     Io {
@@ -207,6 +216,32 @@ pub fn display_mesh(
         },
     )?;
     let tone = ToneMap::new(options.exposure, options.tone_scale, radiosity)?;
+    let positions: Vec<[f32; 3]> = colored
+        .positions
+        .iter()
+        .map(|p| (*p * options.scale).as_vec3().to_array())
+        .collect();
+    if let Some(p) = positions
+        .iter()
+        .position(|p| p.iter().any(|c| !c.is_finite()))
+    {
+        let scaled = colored.positions[p] * options.scale;
+        let coordinate =
+            scaled.to_array().into_iter().fold(
+                0.0,
+                |m: f64, c| {
+                    if m.abs() >= c.abs() {
+                        m
+                    } else {
+                        c
+                    }
+                },
+            );
+        return Err(ExportError::ScaledOutOfRange {
+            scale: options.scale,
+            coordinate,
+        });
+    }
     let groups = mesh
         .entity_names
         .iter()
@@ -223,11 +258,7 @@ pub fn display_mesh(
         })
         .collect();
     Ok(DisplayMesh {
-        positions: colored
-            .positions
-            .iter()
-            .map(|p| (*p * options.scale).as_vec3().to_array())
-            .collect(),
+        positions,
         colors: colored
             .colors
             .iter()
@@ -352,6 +383,32 @@ mod tests {
             display_mesh(&mesh, &b, &bad),
             Err(ExportError::Scale(_))
         ));
+    }
+
+    /// `--scale 1e308` once wrote inf coordinates into OBJ, PLY and glTF
+    /// (the glTF accessor got null bounds).
+    #[test]
+    fn a_scale_beyond_32_bit_floats_is_refused() {
+        let scene = shapes::parallel_squares(1.0, 2.0, Material::default());
+        let mesh = divide(&scene, f64::INFINITY).unwrap();
+        let b = vec![Rgb::splat(1.0); mesh.patch_count()];
+        for scale in [1e308, 1e39] {
+            let huge = ExportOptions {
+                scale,
+                ..ExportOptions::default()
+            };
+            let e = display_mesh(&mesh, &b, &huge).unwrap_err();
+            assert!(
+                matches!(e, ExportError::ScaledOutOfRange { .. }),
+                "{scale}: {e}"
+            );
+            assert!(e.to_string().contains("32-bit"), "{e}");
+        }
+        let large = ExportOptions {
+            scale: 1e30,
+            ..ExportOptions::default()
+        };
+        assert!(display_mesh(&mesh, &b, &large).is_ok());
     }
 
     #[test]
