@@ -133,17 +133,12 @@ fn ensure_font() -> Result<(), PlotError> {
     .map_err(PlotError::NoFont)
 }
 
-/// Writes `panels` side by side to `path` (format by extension), through a
-/// temporary file renamed into place. Each panel is 640 x 480 pixels.
+/// Writes `panels` side by side to `path` (format by extension), through
+/// [`crate::atomic_file`]. Each panel is 640 x 480 pixels.
 pub fn write_panels(path: &Path, panels: &[Panel]) -> Result<(), PlotError> {
     let format = PlotFormat::from_path(path)?;
     ensure_font()?;
     let size = (640 * panels.len().max(1) as u32, 480u32);
-    let file_name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "plot".into());
-    let tmp = path.with_file_name(format!(".{file_name}.tmp{}", std::process::id()));
     let io = |source| PlotError::Io {
         path: path.to_path_buf(),
         source,
@@ -172,11 +167,7 @@ pub fn write_panels(path: &Path, panels: &[Panel]) -> Result<(), PlotError> {
             png
         }
     };
-    let result = std::fs::write(&tmp, &bytes).and_then(|()| std::fs::rename(&tmp, path));
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result.map_err(io)
+    crate::atomic_file::write_atomically(path, |out| out.write_all(&bytes)).map_err(io)
 }
 
 use image::ImageEncoder as _;
