@@ -29,7 +29,7 @@
 //! assert_eq!(scene.triangle_count(), 12);
 //! ```
 
-use super::reader::{Location, SceneError};
+use super::reader::{shown, Location, SceneError};
 use super::transform::Transform;
 use super::{primitives, teapot, Camera, Entity, Material, Scene, Triangle};
 use glam::{DMat4, DVec3};
@@ -171,20 +171,23 @@ impl SceneBuilder {
 
     /// Defines object `name` as the given parts. A name may be defined once.
     pub fn define(&mut self, name: &str, parts: Vec<Part>) -> Result<(), SceneError> {
-        self.define_at(name, parts, code_location(&self.origin))
+        let origin = self.origin.clone();
+        self.define_at(name, parts, || code_location(&origin))
     }
 
-    /// [`SceneBuilder::define`] reporting `at` on error.
+    /// [`SceneBuilder::define`] reporting `at()` on error. The location is
+    /// found only then: finding it costs a scan of the file so far, and
+    /// doing that for every objectdef made loading quadratic.
     pub(crate) fn define_at(
         &mut self,
         name: &str,
         parts: Vec<Part>,
-        at: Location,
+        at: impl FnOnce() -> Location,
     ) -> Result<(), SceneError> {
         if self.definitions.contains_key(name) {
             return Err(SceneError::DuplicateObject {
-                at,
-                name: name.to_owned(),
+                at: at(),
+                name: shown(name),
             });
         }
         self.definitions.insert(name.to_owned(), parts);
@@ -260,15 +263,21 @@ impl SceneBuilder {
 
     /// Adds one entity per part of object `name` under the current transform.
     pub fn instance(&mut self, name: &str) -> Result<(), SceneError> {
-        self.instance_at(name, code_location(&self.origin))
+        let origin = self.origin.clone();
+        self.instance_at(name, || code_location(&origin))
     }
 
-    /// [`SceneBuilder::instance`] reporting `at` on error.
-    pub(crate) fn instance_at(&mut self, name: &str, at: Location) -> Result<(), SceneError> {
+    /// [`SceneBuilder::instance`] reporting `at()` on error (found only
+    /// then, as for [`SceneBuilder::define_at`]).
+    pub(crate) fn instance_at(
+        &mut self,
+        name: &str,
+        at: impl FnOnce() -> Location,
+    ) -> Result<(), SceneError> {
         let Some(parts) = self.definitions.get(name) else {
             return Err(SceneError::UnknownObject {
-                at,
-                name: name.to_owned(),
+                at: at(),
+                name: shown(name),
             });
         };
         let matrix = *self.matrices.last().unwrap_or(&DMat4::IDENTITY);

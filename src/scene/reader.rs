@@ -99,6 +99,16 @@ pub enum SceneError {
         /// The cause.
         source: std::io::Error,
     },
+    /// The file is not UTF-8 text.
+    #[error("{at}: not UTF-8 text: byte {byte} of the file (0x{value:02x}) is not part of a valid UTF-8 sequence")]
+    NotUtf8 {
+        /// Where (line and column of the first bad byte).
+        at: Location,
+        /// Its offset in the file, from 0.
+        byte: usize,
+        /// Its value.
+        value: u8,
+    },
     /// The text is not well-formed XML.
     #[error("{at}: not an XML scene: {detail}")]
     NotXml {
@@ -250,6 +260,14 @@ pub enum SceneError {
         /// How many it has.
         found: usize,
     },
+    /// A `rotate` about no axis (dx, dy, dz all 0, or too large to scale).
+    #[error("{at}: rotate has no axis to turn about: dx,dy,dz = {direction} (give a direction that is not zero)")]
+    NoRotationAxis {
+        /// Where.
+        at: Location,
+        /// The direction given.
+        direction: String,
+    },
     /// A builder `pop` without a `push`.
     #[error("{at}: pop without a pushed transform")]
     TransformStack {
@@ -282,13 +300,41 @@ fn dropped_note(dropped: usize) -> String {
     }
 }
 
+/// The longest attribute value or name an error message repeats whole.
+const SHOWN_CHARS: usize = 80;
+
+/// `text` as an error message shows it: whole up to [`SHOWN_CHARS`]
+/// characters, else cut there with its length said (a 50 MB value once
+/// went whole into the message).
+pub(crate) fn shown(text: &str) -> String {
+    match text.char_indices().nth(SHOWN_CHARS) {
+        None => text.to_owned(),
+        Some((cut, _)) => format!("{}... ({} bytes in all)", &text[..cut], text.len()),
+    }
+}
+
+/// The bytes of file `path` as text, or where they stop being UTF-8.
+fn decode(bytes: Vec<u8>, path: &Path) -> Result<String, SceneError> {
+    String::from_utf8(bytes).map_err(|e| {
+        let byte = e.utf8_error().valid_up_to();
+        let bytes = e.as_bytes();
+        let valid = std::str::from_utf8(&bytes[..byte]).unwrap_or_default();
+        let source = SourceText { text: valid, path };
+        SceneError::NotUtf8 {
+            at: source.locate(byte),
+            byte,
+            value: bytes[byte],
+        }
+    })
+}
+
 /// Loads a scene file.
 pub fn load_scene(path: &Path) -> Result<Scene, SceneError> {
-    let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io {
+    let bytes = std::fs::read(path).map_err(|source| SceneError::Io {
         path: path.to_owned(),
         source,
     })?;
-    parse_scene(&text, path)
+    parse_scene(&decode(bytes, path)?, path)
 }
 
 /// Parses scene text; `origin` names the file in errors and resolves `file=`.
@@ -372,8 +418,8 @@ impl FileReader<'_, '_> {
     fn unknown(&self, element: &XmlElement, parent: &str) -> SceneError {
         SceneError::UnknownElement {
             at: self.at(element.offset),
-            element: element.name.clone(),
-            parent: parent.to_owned(),
+            element: shown(&element.name),
+            parent: shown(parent),
         }
     }
 
@@ -383,7 +429,7 @@ impl FileReader<'_, '_> {
             .map(|a| a.value.as_str())
             .ok_or_else(|| SceneError::MissingAttribute {
                 at: self.at(element.offset),
-                element: element.name.clone(),
+                element: shown(&element.name),
                 attribute: name.to_owned(),
             })
     }
@@ -397,14 +443,14 @@ impl FileReader<'_, '_> {
             at: self.at(offset),
             element: element.name.clone(),
             attribute: attribute.to_owned(),
-            value: text.to_owned(),
+            value: shown(text),
         })?;
         if !value.is_finite() {
             return Err(SceneError::NotFinite {
                 at: self.at(offset),
                 element: element.name.clone(),
                 attribute: attribute.to_owned(),
-                value: text.to_owned(),
+                value: shown(text),
             });
         }
         Ok(value)
@@ -429,7 +475,7 @@ impl FileReader<'_, '_> {
                 at: self.at(attribute.offset),
                 element: element.name.clone(),
                 attribute: name.to_owned(),
-                value: attribute.value.clone(),
+                value: shown(&attribute.value),
                 count: parts.len(),
             });
         }
@@ -451,14 +497,14 @@ impl FileReader<'_, '_> {
                 at: self.at(attribute.offset),
                 element: element.name.clone(),
                 attribute: name.to_owned(),
-                value: attribute.value.clone(),
+                value: shown(&attribute.value),
             });
         }
         if kind == ColourKind::Reflectivity && rgb.iter().any(|&c| c > 1.0) {
             return Err(SceneError::ReflectivityAboveOne {
                 at: self.at(attribute.offset),
                 element: element.name.clone(),
-                value: attribute.value.clone(),
+                value: shown(&attribute.value),
             });
         }
         Ok(Some(Rgb(rgb)))
@@ -493,7 +539,7 @@ impl FileReader<'_, '_> {
                 "objectdef" => {
                     let name = self.required(child, "name")?.to_owned();
                     let parts = self.read_objectdef(child)?;
-                    builder.define_at(&name, parts, self.at(child.offset))?;
+                    builder.define_at(&name, parts, || self.at(child.offset))?;
                 }
                 "camera" => builder.set_camera(self.read_camera(child)?),
                 _ => return Err(self.unknown(child, "<head>")),
@@ -528,7 +574,7 @@ impl FileReader<'_, '_> {
     fn read_objectdef(&mut self, def: &XmlElement) -> Result<Vec<Part>, SceneError> {
         let mut parts = Vec::new();
         if let Some(file) = def.attribute("file") {
-            parts.extend(self.read_definition_file(&file.value, self.at(file.offset))?);
+            parts.extend(self.read_definition_file(&file.value, file.offset)?);
         }
         for child in &def.children {
             if child.name == "triangleset" {
@@ -543,15 +589,17 @@ impl FileReader<'_, '_> {
         Ok(parts)
     }
 
-    /// Reads a definition from another file (relative to this file's folder).
-    fn read_definition_file(&mut self, file: &str, at: Location) -> Result<Vec<Part>, SceneError> {
+    /// Reads a definition from another file (relative to this file's
+    /// folder), named by the `file=` attribute at `offset`.
+    fn read_definition_file(&mut self, file: &str, offset: usize) -> Result<Vec<Part>, SceneError> {
         let folder = self.source.path.parent().unwrap_or(Path::new(""));
         let target = folder.join(file);
-        let text = std::fs::read_to_string(&target).map_err(|source| SceneError::MissingFile {
-            at: at.clone(),
+        let bytes = std::fs::read(&target).map_err(|source| SceneError::MissingFile {
+            at: self.at(offset),
             target: target.clone(),
             source,
         })?;
+        let text = decode(bytes, &target)?;
         let key = canonical(&target);
         if let Some(first) = self.loading.iter().position(|p| *p == key) {
             let mut chain: Vec<String> = self.loading[first..]
@@ -560,7 +608,7 @@ impl FileReader<'_, '_> {
                 .collect();
             chain.push(key.display().to_string());
             return Err(SceneError::FileCycle {
-                at,
+                at: self.at(offset),
                 chain: chain.join(" -> "),
             });
         }
@@ -646,6 +694,28 @@ impl FileReader<'_, '_> {
         Ok(vertices)
     }
 
+    /// A `rotate`: an angle is required (without one the 2007 program
+    /// silently did not rotate), and a direction that is not zero.
+    fn read_rotate(&self, element: &XmlElement) -> Result<Transform, SceneError> {
+        let angle = self.required(element, "angle")?;
+        let angle_degrees = self.number(element, "angle", angle)?;
+        let direction = DVec3::new(
+            self.number_or(element, "dx", 0.0)?,
+            self.number_or(element, "dy", 0.0)?,
+            self.number_or(element, "dz", 0.0)?,
+        );
+        if direction == DVec3::ZERO || !direction.length().is_finite() {
+            return Err(SceneError::NoRotationAxis {
+                at: self.at(element.offset),
+                direction: format!("{},{},{}", direction.x, direction.y, direction.z),
+            });
+        }
+        Ok(Transform::Rotate {
+            angle_degrees,
+            direction,
+        })
+    }
+
     fn read_body_children(
         &mut self,
         parent: &XmlElement,
@@ -655,7 +725,7 @@ impl FileReader<'_, '_> {
             let transform = match child.name.as_str() {
                 "object" => {
                     let name = self.required(child, "name")?;
-                    builder.instance_at(name, self.at(child.offset))?;
+                    builder.instance_at(name, || self.at(child.offset))?;
                     continue;
                 }
                 "translate" => Transform::Translate(DVec3::new(
@@ -668,14 +738,7 @@ impl FileReader<'_, '_> {
                     self.number_or(child, "dy", 1.0)?,
                     self.number_or(child, "dz", 1.0)?,
                 )),
-                "rotate" => Transform::Rotate {
-                    angle_degrees: self.number_or(child, "angle", 0.0)?,
-                    direction: DVec3::new(
-                        self.number_or(child, "dx", 0.0)?,
-                        self.number_or(child, "dy", 0.0)?,
-                        self.number_or(child, "dz", 0.0)?,
-                    ),
-                },
+                "rotate" => self.read_rotate(child)?,
                 "shear" => Transform::Shear,
                 _ => return Err(self.unknown(child, &format!("<{}>", parent.name))),
             };
@@ -804,7 +867,7 @@ mod tests {
     fn missing_transform_components_take_their_neutral_values() {
         let scene = parse(
             r#"<scene><head><objectdef name="o"><cuboid/></objectdef></head><body>
-            <translate dy="2"><scale dx="3"><rotate dz="1"><shear dx="5">
+            <translate dy="2"><scale dx="3"><rotate angle="0" dz="1"><shear dx="5">
             <object name="o"/></shear></rotate></scale></translate></body></scene>"#,
         )
         .unwrap();
@@ -849,5 +912,82 @@ mod tests {
         .unwrap();
         assert_eq!(scene.triangle_count(), 2);
         assert_eq!(scene.degenerate_dropped, 2);
+    }
+
+    /// 20,000 objectdefs took 5.8 s to load (5,000: 0.48 s): the line and
+    /// column of every objectdef and object were found, each by a scan of
+    /// the file up to it, although only an error needs them.
+    #[test]
+    fn a_valid_scene_finds_no_line_and_column() {
+        let count = 2000;
+        let mut text = String::from("<scene><head>");
+        for k in 0..count {
+            text.push_str(&format!(
+                "<objectdef name=\"o{k}\"><cuboid reflectivity=\".5,.5,.5\"/></objectdef>\n"
+            ));
+        }
+        text.push_str("</head><body>");
+        for k in 0..count {
+            text.push_str(&format!(
+                "<translate dx=\"{k}\"><rotate angle=\"10\" dy=\"1\"><object name=\"o{k}\"/></rotate></translate>\n"
+            ));
+        }
+        text.push_str("</body></scene>");
+        super::super::xml_tree::LOCATED.with(|n| n.set(0));
+        let scene = parse(&text).unwrap();
+        assert_eq!(scene.entities.len(), count);
+        assert_eq!(super::super::xml_tree::LOCATED.with(|n| n.get()), 0);
+        // An error still names its place.
+        let broken = text.replace("<object name=\"o1999\"/>", "<object name=\"nothing\"/>");
+        let message = parse(&broken).unwrap_err().to_string();
+        assert!(message.contains(&format!(":{}:", 2 * count)), "{message}");
+    }
+
+    #[test]
+    fn long_values_are_cut_in_messages() {
+        let long = "7".repeat(10_000) + "x";
+        let text = format!(
+            "<scene><head><objectdef name=\"o\"><cuboid reflectivity=\"{long},0,0\"/></objectdef></head><body><object name=\"o\"/></body></scene>"
+        );
+        let message = parse(&text).unwrap_err().to_string();
+        assert!(message.len() < 400, "{} bytes", message.len());
+        assert!(message.contains("10001 bytes in all"), "{message}");
+        assert_eq!(shown("short"), "short");
+    }
+
+    #[test]
+    fn invalid_utf8_is_reported_with_line_column_and_byte() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("latin1.xml");
+        std::fs::write(&path, b"<scene>\n  <head name=\"caf\xe9\"/></scene>").unwrap();
+        let message = load_scene(&path).unwrap_err().to_string();
+        assert!(message.contains("latin1.xml:2:18"), "{message}");
+        assert!(message.contains("byte 25"), "{message}");
+        assert!(message.contains("0xe9"), "{message}");
+    }
+
+    #[test]
+    fn a_rotation_needs_an_angle_and_an_axis() {
+        let with = |rotate: &str| {
+            format!(
+                "<scene><head><objectdef name=\"o\"><cuboid/></objectdef></head><body>\n{rotate}<object name=\"o\"/></rotate></body></scene>"
+            )
+        };
+        let no_angle = parse(&with("<rotate dy=\"1\">")).unwrap_err().to_string();
+        assert!(
+            no_angle.contains(":2:1") && no_angle.contains("no attribute angle"),
+            "{no_angle}"
+        );
+        for zero in [
+            "<rotate angle=\"90\">",
+            "<rotate angle=\"90\" dx=\"0\" dy=\"0\" dz=\"0\">",
+        ] {
+            let message = parse(&with(zero)).unwrap_err().to_string();
+            assert!(
+                message.contains(":2:1") && message.contains("no axis"),
+                "{message}"
+            );
+        }
+        assert!(parse(&with("<rotate angle=\"90\" dz=\"2\">")).is_ok());
     }
 }

@@ -8,7 +8,13 @@
 //! than a streaming expansion and costs little. Comments, processing
 //! instructions, the XML declaration and any `<!DOCTYPE>` are skipped (a
 //! DTD is never fetched); text between elements is ignored, since the
-//! format keeps everything in attributes.
+//! format keeps everything in attributes. Characters XML forbids anywhere
+//! (NUL and the other C0 controls but tab, newline and carriage return;
+//! U+FFFE, U+FFFF) are refused wherever they are, comments included, as
+//! they are in attribute values written as character references.
+//!
+//! Finding a line and column scans the text up to the offset, so it is
+//! done only for an error, never for every element.
 
 use super::reader::{Location, SceneError};
 use quick_xml::events::{BytesStart, Event};
@@ -58,6 +64,8 @@ pub(crate) struct SourceText<'a> {
 impl SourceText<'_> {
     /// The location (1-based line and column, in characters) of a byte offset.
     pub fn locate(&self, offset: usize) -> Location {
+        #[cfg(test)]
+        LOCATED.with(|n| n.set(n.get() + 1));
         let offset = offset.min(self.text.len());
         // Step back to a character boundary so slicing cannot panic.
         let mut end = offset;
@@ -76,6 +84,33 @@ impl SourceText<'_> {
     }
 }
 
+#[cfg(test)]
+thread_local! {
+    /// Locations found on this thread (tests check that a valid file needs none).
+    pub(crate) static LOCATED: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+}
+
+/// True for a character XML 1.0 allows nowhere.
+fn is_forbidden(c: char) -> bool {
+    matches!(c, '\u{0}'..='\u{8}' | '\u{b}' | '\u{c}' | '\u{e}'..='\u{1f}' | '\u{fffe}' | '\u{ffff}')
+}
+
+/// The byte offset and the character of the first forbidden character.
+fn forbidden_character(text: &str) -> Option<(usize, char)> {
+    // Every forbidden character but two is one byte below 0x20; scan bytes
+    // first (this runs over the whole file).
+    let bytes = text.as_bytes();
+    let control = bytes
+        .iter()
+        .position(|&b| b < 0x20 && !matches!(b, b'\t' | b'\n' | b'\r'));
+    let non_character = text.find(['\u{fffe}', '\u{ffff}']);
+    let first = match (control, non_character) {
+        (Some(a), Some(b)) => a.min(b),
+        (a, b) => a.or(b)?,
+    };
+    text[first..].chars().next().map(|c| (first, c))
+}
+
 /// Removes a UTF-8 byte-order mark.
 pub(crate) fn strip_bom(text: &str) -> &str {
     text.strip_prefix('\u{feff}').unwrap_or(text)
@@ -88,6 +123,12 @@ pub(crate) const MAX_NESTING: usize = 256;
 
 /// Parses `source` into its root element.
 pub(crate) fn parse_tree(source: &SourceText<'_>) -> Result<XmlElement, SceneError> {
+    if let Some((offset, c)) = forbidden_character(source.text) {
+        return Err(SceneError::NotXml {
+            at: source.locate(offset),
+            detail: format!("character U+{:04X} is not allowed in XML", c as u32),
+        });
+    }
     let mut reader = Reader::from_str(source.text);
     let config = reader.config_mut();
     config.check_end_names = true;
@@ -240,6 +281,15 @@ fn element_of(
             })?
             .into_owned();
         let within = find_attribute(raw, attribute.key.as_ref()).unwrap_or(0);
+        if let Some(c) = value.chars().find(|&c| is_forbidden(c)) {
+            return Err(SceneError::NotXml {
+                at: source.locate(raw_start + within),
+                detail: format!(
+                    "attribute {key} of <{name}> holds character U+{:04X}, which XML does not allow",
+                    c as u32
+                ),
+            });
+        }
         attributes.push(XmlAttribute {
             name: key,
             value,
@@ -319,6 +369,38 @@ mod tests {
     fn open_elements_at_the_end_are_a_truncation() {
         let error = parse("<scene><head>").unwrap_err();
         assert!(matches!(error, SceneError::Truncated { .. }), "{error}");
+    }
+
+    #[test]
+    fn characters_xml_forbids_are_refused_where_they_are() {
+        let cases = [
+            (
+                "<scene><!-- a \u{0} in a comment --></scene>",
+                (1, 15),
+                "U+0000",
+            ),
+            (
+                "<scene>\n<object name=\"a\u{7}b\"/></scene>",
+                (2, 16),
+                "U+0007",
+            ),
+            (
+                "<scene>\n <object name=\"a&#1;b\"/></scene>",
+                (2, 10),
+                "U+0001",
+            ),
+            ("<scene>\u{ffff}</scene>", (1, 8), "U+FFFF"),
+        ];
+        for (text, (line, column), what) in cases {
+            let error = parse(text).unwrap_err();
+            let SceneError::NotXml { at, detail } = &error else {
+                panic!("{text:?}: {error}");
+            };
+            assert_eq!((at.line, at.column), (line, column), "{text:?}: {error}");
+            assert!(detail.contains(what), "{text:?}: {error}");
+        }
+        // Tab, newline and carriage return are allowed.
+        assert!(parse("<scene>\t\r\n</scene>").is_ok());
     }
 
     #[test]
