@@ -480,3 +480,394 @@ fn jacobi_with_steps_stops_after_exactly_that_many() {
         text(&result)
     );
 }
+
+/// The furnace cube with reflectivity `rho` everywhere, written to `dir`.
+fn furnace_cube_with(dir: &Path, rho: &str) -> PathBuf {
+    let text = std::fs::read_to_string(repo("scenes/furnace-cube.xml"))
+        .unwrap()
+        .replace(
+            "reflectivity=\".5,.5,.5\"",
+            &format!("reflectivity=\"{rho}\""),
+        );
+    let path = dir.join("cube.xml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[cfg(unix)]
+#[test]
+fn outputs_that_are_devices_fifos_or_links_are_written_through_or_followed() {
+    use std::os::unix::fs::FileTypeExt;
+    let dir = tempfile::tempdir().unwrap();
+    let scene = repo("scenes/furnace-cube.xml");
+    // A device stays a device (as root the rename once replaced it).
+    for args in [
+        vec![
+            "divide",
+            scene.to_str().unwrap(),
+            "--divide",
+            "0.5",
+            "-o",
+            "/dev/null",
+        ],
+        vec![
+            "compute",
+            scene.to_str().unwrap(),
+            "-o",
+            "/dev/null",
+            "--quiet",
+        ],
+    ] {
+        let result = run(&args);
+        assert!(result.status.success(), "{args:?}: {}", text(&result));
+        assert!(
+            text(&result).contains("/dev/null (a character device: written through, not replaced)"),
+            "{args:?}: {}",
+            text(&result)
+        );
+        let null = std::fs::metadata("/dev/null").unwrap();
+        assert!(null.file_type().is_char_device());
+    }
+    // A FIFO receives the whole file and stays a FIFO.
+    let fifo = dir.path().join("pipe.xml");
+    let made = Command::new("mkfifo").arg(&fifo).status();
+    if made.is_ok_and(|s| s.success()) {
+        let reader = {
+            let fifo = fifo.clone();
+            std::thread::spawn(move || std::fs::read_to_string(fifo).unwrap())
+        };
+        let result = run(&[
+            "divide",
+            scene.to_str().unwrap(),
+            "--divide",
+            "0.5",
+            "-o",
+            fifo.to_str().unwrap(),
+        ]);
+        assert!(result.status.success(), "{}", text(&result));
+        let received = reader.join().unwrap();
+        let parsed = rrv::scene::parse_scene(&received, &fifo).unwrap();
+        assert_eq!(parsed.triangle_count(), 48);
+        assert!(std::fs::symlink_metadata(&fifo)
+            .unwrap()
+            .file_type()
+            .is_fifo());
+    }
+    // A link is followed: its target is replaced, the link stays.
+    let target = dir.path().join("target.xml");
+    std::fs::write(&target, "old").unwrap();
+    let link = dir.path().join("link.xml");
+    std::os::unix::fs::symlink(&target, &link).unwrap();
+    let result = compute(&scene, &link, &[]);
+    assert!(result.status.success(), "{}", text(&result));
+    assert!(text(&result).contains("its target"), "{}", text(&result));
+    assert!(std::fs::symlink_metadata(&link)
+        .unwrap()
+        .file_type()
+        .is_symlink());
+    assert_eq!(radiosity(&target).len(), 12);
+    // compare --csv through a link too.
+    let csv_target = dir.path().join("histories.csv");
+    let csv_link = dir.path().join("csv-link.csv");
+    std::os::unix::fs::symlink(&csv_target, &csv_link).unwrap();
+    let result = run(&[
+        "compare",
+        scene.to_str().unwrap(),
+        "--solvers",
+        "jacobi",
+        "--csv",
+        csv_link.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(result.status.success(), "{}", text(&result));
+    assert!(std::fs::read_to_string(&csv_target)
+        .unwrap()
+        .contains("jacobi"));
+    assert!(std::fs::symlink_metadata(&csv_link)
+        .unwrap()
+        .file_type()
+        .is_symlink());
+}
+
+#[test]
+fn an_output_that_is_the_input_is_refused_unless_allowed() {
+    let dir = tempfile::tempdir().unwrap();
+    let same = dir.path().join("same.xml");
+    std::fs::copy(repo("scenes/furnace-cube.xml"), &same).unwrap();
+    let original = std::fs::read(&same).unwrap();
+    let sub = dir.path().join("sub");
+    std::fs::create_dir(&sub).unwrap();
+    let roundabout = sub.join("..").join("same.xml");
+    let hard_link = dir.path().join("hard.xml");
+    std::fs::hard_link(&same, &hard_link).unwrap();
+    for out in [&same, &roundabout, &hard_link] {
+        let result = compute(&same, out, &["--max-iterations", "1"]);
+        assert_eq!(result.status.code(), Some(2), "{}", text(&result));
+        assert!(
+            text(&result).contains("the output is the input"),
+            "{}",
+            text(&result)
+        );
+        assert!(
+            text(&result).contains("--overwrite-input"),
+            "{}",
+            text(&result)
+        );
+        assert_eq!(std::fs::read(&same).unwrap(), original);
+    }
+    let s = same.to_str().unwrap();
+    for args in [
+        vec!["divide", s, "--divide", "1", "-o", s],
+        vec!["export", s, "-o", s],
+        vec![
+            "compute",
+            s,
+            "-o",
+            dir.path().join("o.xml").to_str().unwrap(),
+            "--save-matrix",
+            s,
+        ],
+    ] {
+        let result = run(&args);
+        assert_eq!(result.status.code(), Some(2), "{args:?}: {}", text(&result));
+        assert_eq!(std::fs::read(&same).unwrap(), original, "{args:?}");
+    }
+    // Asked for, the input is replaced (here by an unconverged result, exit 1).
+    let allowed = compute(
+        &same,
+        &same,
+        &["--max-iterations", "1", "--overwrite-input"],
+    );
+    assert_eq!(allowed.status.code(), Some(1), "{}", text(&allowed));
+    assert_ne!(std::fs::read(&same).unwrap(), original);
+}
+
+#[test]
+fn a_later_run_removes_only_its_own_stale_temporaries() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.xml");
+    let old = std::time::SystemTime::now() - Duration::from_secs(3600);
+    let make = |name: &str| {
+        let path = dir.path().join(name);
+        std::fs::File::create(&path)
+            .unwrap()
+            .set_modified(old)
+            .unwrap();
+        path
+    };
+    // What a kill during the final write leaves, and look-alikes.
+    let stale = make(".out.xml.k3Jd9Q.tmp");
+    let kept = [
+        make(".out.xml.notmine.tmp"),
+        make(".other.xml.k3Jd9Q.tmp"),
+        make("out.xml.k3Jd9Q.tmp"),
+    ];
+    let scene = repo("scenes/furnace-cube.xml");
+    let result = run(&[
+        "divide",
+        scene.to_str().unwrap(),
+        "--divide",
+        "1",
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(result.status.success(), "{}", text(&result));
+    assert!(!stale.exists());
+    for path in kept {
+        assert!(path.exists(), "{}", path.display());
+    }
+    assert!(out.exists());
+}
+
+#[test]
+fn an_impossible_saved_matrix_is_refused_at_its_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = repo("scenes/furnace-cube.xml");
+    let out = dir.path().join("out.xml");
+    let good = dir.path().join("good.mtx");
+    let saved = compute(&scene, &out, &["--save-matrix", good.to_str().unwrap()]);
+    assert!(saved.status.success(), "{}", text(&saved));
+    std::fs::remove_file(&out).unwrap();
+    let lines: Vec<String> = std::fs::read_to_string(&good)
+        .unwrap()
+        .lines()
+        .map(str::to_owned)
+        .collect();
+    // rrv writes the header, a comment and the size line, then entries.
+    let entry = |k: usize| lines[3 + k].clone();
+    let tripled: Vec<String> = lines[..3]
+        .iter()
+        .cloned()
+        .chain(lines[3..].iter().map(|l| {
+            let f: Vec<&str> = l.split(' ').collect();
+            format!("{} {} {}", f[0], f[1], 3.0 * f[2].parse::<f64>().unwrap())
+        }))
+        .collect();
+    let with_entry = |replace: usize, by: String| {
+        let mut l = lines.clone();
+        l[3 + replace] = by;
+        l
+    };
+    let first: Vec<String> = entry(0).split(' ').map(str::to_owned).collect();
+    let cases: Vec<(&str, Vec<String>, &str)> = vec![
+        ("tripled", tripled, "sum to"),
+        ("twice", with_entry(1, entry(0)), "line 5: entry"),
+        (
+            "diagonal",
+            with_entry(0, format!("{} {} 0.1", first[0], first[0])),
+            "line 4: entry",
+        ),
+        (
+            "five",
+            with_entry(0, format!("{} {} 5", first[0], first[1])),
+            "line 4: factor 5",
+        ),
+    ];
+    for (name, text_lines, expected) in cases {
+        let matrix = dir.path().join(format!("{name}.mtx"));
+        std::fs::write(&matrix, text_lines.join("\n") + "\n").unwrap();
+        std::fs::copy(
+            good.with_extension("patches.xml"),
+            matrix.with_extension("patches.xml"),
+        )
+        .unwrap();
+        for solver in ["gauss-seidel", "jacobi", "direct"] {
+            let result = compute(
+                &scene,
+                &out,
+                &["--matrix", matrix.to_str().unwrap(), "--solver", solver],
+            );
+            assert_eq!(
+                result.status.code(),
+                Some(2),
+                "{name} {solver}: {}",
+                text(&result)
+            );
+            let message = text(&result);
+            assert!(
+                message.contains(&format!("{name}.mtx:")),
+                "{name}: {message}"
+            );
+            assert!(message.contains(expected), "{name}: {message}");
+            assert!(
+                !message.contains("NaN") && !message.contains("converged"),
+                "{message}"
+            );
+            assert!(!out.exists(), "{name} {solver} wrote a result");
+        }
+    }
+    // A missing matrix is named itself, not the patch table beside it.
+    let nope = dir.path().join("nope.mtx");
+    let result = compute(&scene, &out, &["--matrix", nope.to_str().unwrap()]);
+    assert_eq!(result.status.code(), Some(2), "{}", text(&result));
+    assert!(text(&result).contains("nope.mtx"), "{}", text(&result));
+    assert!(
+        !text(&result).contains("nope.patches.xml"),
+        "{}",
+        text(&result)
+    );
+}
+
+#[test]
+fn reflectivity_one_in_a_closed_box_is_not_blamed_on_reciprocity() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = furnace_cube_with(dir.path(), "1,1,1");
+    let out = dir.path().join("out.xml");
+    let result = compute(&scene, &out, &["--max-iterations", "50"]);
+    assert_eq!(result.status.code(), Some(1), "{}", text(&result));
+    let summary = text(&result);
+    assert!(summary.contains("reflectivity 1"), "{summary}");
+    assert!(summary.contains("stopped before it converged"), "{summary}");
+    assert!(!summary.contains("reciprocal (A_i F_ij"), "{summary}");
+    assert!(!summary.contains("smaller --divide"), "{summary}");
+}
+
+#[test]
+fn a_subdivision_too_large_is_refused_naming_the_file_and_the_memory() {
+    let dir = tempfile::tempdir().unwrap();
+    let triangle = |name: &str, size: f64| {
+        let path = dir.path().join(name);
+        std::fs::write(
+            &path,
+            format!(
+                "<scene><head><objectdef name=\"t\"><triangleset><triangle>\
+                 <vertex x=\"0\" y=\"0\" z=\"0\"/><vertex x=\"{size}\" y=\"0\" z=\"0\"/>\
+                 <vertex x=\"0\" y=\"{size}\" z=\"0\"/></triangle></triangleset></objectdef>\
+                 </head><body><object name=\"t\"/></body></scene>"
+            ),
+        )
+        .unwrap();
+        path
+    };
+    // 4^15 patches: under the id limit, over 200 GiB (once SIGABRT).
+    let wide = triangle("wide.xml", 40_000.0);
+    let result = run(&["info", wide.to_str().unwrap(), "--divide", "1"]);
+    assert_eq!(result.status.code(), Some(2), "{}", text(&result));
+    let message = text(&result);
+    assert!(
+        message.contains("wide.xml") && message.contains("1073741824 patches"),
+        "{message}"
+    );
+    assert!(
+        message.contains("GiB") && message.contains("available on this machine"),
+        "{message}"
+    );
+    // Past the id limit the file is named too.
+    let wider = triangle("wider.xml", 1e7);
+    let result = run(&[
+        "divide",
+        wider.to_str().unwrap(),
+        "--divide",
+        "1",
+        "-o",
+        dir.path().join("o.xml").to_str().unwrap(),
+    ]);
+    assert_eq!(result.status.code(), Some(2), "{}", text(&result));
+    assert!(
+        text(&result).contains("wider.xml: divide 1 would make more than 4294967295 patches"),
+        "{}",
+        text(&result)
+    );
+}
+
+#[test]
+fn info_samples_facing_pairs_on_a_large_mesh_and_says_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("big-cube.xml");
+    std::fs::write(
+        &scene,
+        "<scene><head><objectdef name=\"c\"><cuboid/></objectdef></head>\
+         <body><scale dx=\"60\" dy=\"60\" dz=\"60\"><object name=\"c\"/></scale></body></scene>",
+    )
+    .unwrap();
+    let result = run(&["info", scene.to_str().unwrap(), "--divide", "1"]);
+    assert!(result.status.success(), "{}", text(&result));
+    assert!(
+        text(&result).contains("patches    49152"),
+        "{}",
+        text(&result)
+    );
+    assert!(
+        text(&result).contains("estimated from 2000 x 2000 sampled pairs"),
+        "{}",
+        text(&result)
+    );
+}
+
+#[test]
+fn snapshot_every_zero_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.xml");
+    let result = compute(
+        &repo("scenes/furnace-cube.xml"),
+        &out,
+        &["--snapshot-every", "0"],
+    );
+    assert_eq!(result.status.code(), Some(2), "{}", text(&result));
+    assert!(
+        text(&result).contains("--snapshot-every"),
+        "{}",
+        text(&result)
+    );
+    assert!(!out.exists());
+}

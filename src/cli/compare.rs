@@ -7,10 +7,12 @@
 
 use super::engine::{make_engine, EngineArgs};
 use super::rows::compute_rows;
-use super::{bad_input, failure, load, parse_divide, parse_tolerance, print_stdout, Failure};
+use super::{
+    bad_input, check_output_path, divide_scene, failure, load, parse_divide, parse_tolerance,
+    print_stdout, refuse_inputs_as_outputs, written, Failure, OverwriteArgs,
+};
 use clap::{Args, ValueEnum};
 use rrv::matrix::{load_matrix_market, needed_rows, CompactCsr, RowUse};
-use rrv::mesh::divide;
 use rrv::solve::compare::{
     reciprocal_average, reference_solution, run_compared, ReferenceKind, SolverRun,
 };
@@ -73,28 +75,8 @@ pub struct CompareArgs {
     /// No progress bar or engine message.
     #[arg(short, long)]
     quiet: bool,
-}
-
-/// Refuses an output path whose directory does not exist or is not a directory.
-fn check_output(path: &Path, what: &str) -> Result<(), Failure> {
-    let parent = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    if !parent.is_dir() {
-        return Err(bad_input(anyhow::anyhow!(
-            "{what} {}: directory {} does not exist",
-            path.display(),
-            parent.display()
-        )));
-    }
-    if path.is_dir() {
-        return Err(bad_input(anyhow::anyhow!(
-            "{what} {} is a directory",
-            path.display()
-        )));
-    }
-    Ok(())
+    #[command(flatten)]
+    overwrite: OverwriteArgs,
 }
 
 /// Runs `rrv compare`.
@@ -109,14 +91,26 @@ pub fn run(args: &CompareArgs) -> Result<(), Failure> {
     }
     if let Some(plot) = &args.plot {
         PlotFormat::from_path(plot).map_err(bad_input)?;
-        check_output(plot, "--plot")?;
     }
-    if let Some(csv) = &args.csv {
-        check_output(csv, "--csv")?;
+    let outputs: Vec<&Path> = [args.plot.as_deref(), args.csv.as_deref()]
+        .into_iter()
+        .flatten()
+        .collect();
+    for output in &outputs {
+        check_output_path(output)?;
     }
+    let inputs: Vec<&Path> = [Some(args.scene.as_path()), args.matrix.as_deref()]
+        .into_iter()
+        .flatten()
+        .collect();
+    refuse_inputs_as_outputs(&outputs, &inputs, args.overwrite)?;
 
     let scene = load(&args.scene)?;
-    let mesh = Arc::new(divide(&scene, args.divide.unwrap_or(f64::INFINITY)).map_err(bad_input)?);
+    let mesh = Arc::new(divide_scene(
+        &args.scene,
+        &scene,
+        args.divide.unwrap_or(f64::INFINITY),
+    )?);
     let n = mesh.patch_count();
     let system = RadiositySystem::from_mesh(&mesh);
     // Shooting reads the rows of emitters too: compute the union, so every
@@ -195,11 +189,11 @@ pub fn run(args: &CompareArgs) -> Result<(), Failure> {
     }
     if let Some(path) = &args.csv {
         write_csv(path, &runs).map_err(bad_input)?;
-        let _ = writeln!(out, "csv         {}", path.display());
+        let _ = writeln!(out, "csv         {}", written(path));
     }
     if let Some(path) = &args.plot {
         write_panels(path, &panels(&runs, kind)).map_err(bad_input)?;
-        let _ = writeln!(out, "plot        {}", path.display());
+        let _ = writeln!(out, "plot        {}", written(path));
     }
     print_stdout(&out)
 }
@@ -261,18 +255,12 @@ fn csv_text(runs: &[SolverRun]) -> String {
     text
 }
 
-/// Writes the CSV through a temporary file renamed into place.
+/// Writes the CSV through the atomic writer (a link followed, a device
+/// written through).
 fn write_csv(path: &Path, runs: &[SolverRun]) -> anyhow::Result<()> {
-    let file_name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "compare.csv".into());
-    let tmp = path.with_file_name(format!(".{file_name}.tmp{}", std::process::id()));
-    let result = std::fs::write(&tmp, csv_text(runs)).and_then(|()| std::fs::rename(&tmp, path));
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result.map_err(|e| anyhow::Error::new(e).context(format!("writing {}", path.display())))
+    let text = csv_text(runs);
+    rrv::atomic_file::write_atomically(path, |out| out.write_all(text.as_bytes()))
+        .map_err(|e| anyhow::Error::new(e).context(format!("writing {}", path.display())))
 }
 
 /// Error against time (log-log) and against iterations (log error).

@@ -10,17 +10,17 @@ use super::form_factors::parse_threshold;
 use super::info::human_bytes;
 use super::progress::Progress;
 use super::{
-    bad_input, check_output_path, failure, load, parse_divide, parse_tolerance, print_stdout,
-    Failure,
+    bad_input, check_output_path, divide_scene, failure, load, parse_divide, parse_tolerance,
+    print_stdout, refuse_inputs_as_outputs, written, Failure, OverwriteArgs,
 };
 use anyhow::anyhow;
 use clap::{Args, ValueEnum};
 use rrv::matrix::reciprocity::{make_reciprocal, ReciprocityOptions, ReciprocityReport};
 use rrv::matrix::{
     load_matrix_market, needed_rows, save_matrix_market, CacheConfig, CacheStats, CompactCsr,
-    IntoCsrError, PatchCache, RowSource,
+    IntoCsrError, MatrixError, PatchCache, RowSource,
 };
-use rrv::mesh::{divide, enclosure_report, Mesh};
+use rrv::mesh::{enclosure_report, Mesh};
 use rrv::scene::{load_scene, write_computed, Rgb};
 use rrv::solve::{
     ConjugateGradient, Direct, GaussSeidel, Jacobi, Progressive, RadiositySystem, SolveParams,
@@ -87,9 +87,9 @@ pub struct ComputeArgs {
     /// Drop form factors below this value (the lost mass is reported).
     #[arg(long, default_value_t = 0.0, value_parser = parse_threshold)]
     threshold: f32,
-    /// Write an intermediate result every K iterations (OUT.snapshot-NNNNNN.xml).
-    #[arg(long, value_name = "K")]
-    snapshot_every: Option<usize>,
+    /// Write an intermediate result every K iterations (OUT.snapshot-NNNNNN.xml), K >= 1.
+    #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
+    snapshot_every: Option<u64>,
     /// Start from the radiosity of a computed file (a snapshot or an earlier output).
     #[arg(long, value_name = "FILE")]
     resume: Option<PathBuf>,
@@ -102,6 +102,8 @@ pub struct ComputeArgs {
     /// No progress bars or engine messages (the summary is still printed).
     #[arg(short, long)]
     quiet: bool,
+    #[command(flatten)]
+    overwrite: OverwriteArgs,
 }
 
 impl ComputeArgs {
@@ -202,9 +204,30 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
     if let Some(path) = &args.save_matrix {
         check_output_path(path)?;
     }
+    let saved_table = args.save_matrix.as_deref().map(patch_table_path);
+    let loaded_table = args.matrix.as_deref().map(patch_table_path);
+    let outputs: Vec<&Path> = [Some(args.output.as_path()), args.save_matrix.as_deref()]
+        .into_iter()
+        .chain([saved_table.as_deref()])
+        .flatten()
+        .collect();
+    let inputs: Vec<&Path> = [
+        Some(args.scene.as_path()),
+        args.resume.as_deref(),
+        args.matrix.as_deref(),
+        loaded_table.as_deref(),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    refuse_inputs_as_outputs(&outputs, &inputs, args.overwrite)?;
     let scene = load(&args.scene)?;
     let closed = enclosure_report(&scene).is_closed();
-    let mesh = Arc::new(divide(&scene, args.divide.unwrap_or(f64::INFINITY)).map_err(bad_input)?);
+    let mesh = Arc::new(divide_scene(
+        &args.scene,
+        &scene,
+        args.divide.unwrap_or(f64::INFINITY),
+    )?);
     let mut system = RadiositySystem::from_mesh(&mesh);
     // Bad values are refused before any form factor is computed.
     system.validate().map_err(bad_input)?;
@@ -221,6 +244,13 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
     let mut cache_storage: Option<Box<PatchCache>> = None;
     let mut reciprocity: Option<ReciprocityReport> = None;
     let origin = if let Some(path) = &args.matrix {
+        // The matrix itself is named when it is missing, not the table beside it.
+        if let Err(source) = std::fs::metadata(path) {
+            return Err(bad_input(MatrixError::Io {
+                path: path.clone(),
+                source,
+            }));
+        }
         patches_of_file(&patch_table_path(path), &mesh, "patch table of the matrix")?;
         let mut csr = load_matrix_market(path, mesh.patch_count()).map_err(bad_input)?;
         if let Some(t) = close_tolerance {
@@ -329,7 +359,7 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
                 &format!("residual {:.3e}", record.residual),
             );
             if let Some(k) = args.snapshot_every {
-                if k > 0 && record.iteration % k == 0 {
+                if record.iteration as u64 % k == 0 {
                     let path = snapshot_path(&args.output, record.iteration);
                     if let Err(e) = write_computed(&path, &mesh.to_scene(Some(radiosity))) {
                         snapshot_error = Some(failure(e));
@@ -496,7 +526,22 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
         }
     );
     let missed = balance_error(emitted[channel], accounted);
-    if balance.unaccounted == 0 && missed > BALANCE_NOTE_ABOVE {
+    if balance.unaccounted == 0 && missed > BALANCE_NOTE_ABOVE && !info.converged {
+        // Unconverged, the balance cannot close whatever the rows are; the
+        // reason (reflectivity 1 in a closed scene, too few iterations) is
+        // the solve's, not the rows'.
+        let _ = writeln!(
+            out,
+            "note         the balance misses by {:.0}% because the solve stopped before it \
+             converged{}",
+            100.0 * missed,
+            if info.note.is_some() {
+                " (see the note above)"
+            } else {
+                ""
+            }
+        );
+    } else if balance.unaccounted == 0 && missed > BALANCE_NOTE_ABOVE {
         let _ = writeln!(
             out,
             "note         the balance misses by {:.0}%: the rows are that far from reciprocal \
@@ -520,7 +565,7 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
             args.output.display()
         );
     }
-    let _ = writeln!(out, "written      {}", args.output.display());
+    let _ = writeln!(out, "written      {}", written(&args.output));
     print_stdout(&out)?;
     if !info.converged && args.steps.is_none() {
         return Err(failure(anyhow!(

@@ -1,7 +1,10 @@
 //! `rrv divide`: cut a scene into patches and write them in the computed
 //! format, numbered as every later command numbers them.
 
-use super::{bad_input, failure, load, parse_divide, Failure};
+use super::{
+    divide_scene, failure, load, parse_divide, refuse_inputs_as_outputs, written, Failure,
+    OverwriteArgs,
+};
 use clap::Args;
 use std::path::PathBuf;
 
@@ -16,13 +19,16 @@ pub struct DivideArgs {
     /// Where to write the patches (RRV XML, the computed format).
     #[arg(short, long)]
     output: PathBuf,
+    #[command(flatten)]
+    overwrite: OverwriteArgs,
 }
 
 /// Runs `rrv divide`.
 pub fn run(args: &DivideArgs) -> Result<(), Failure> {
     super::check_output_path(&args.output)?;
+    refuse_inputs_as_outputs(&[&args.output], &[&args.scene], args.overwrite)?;
     let scene = load(&args.scene)?;
-    let mesh = rrv::mesh::divide(&scene, args.divide).map_err(bad_input)?;
+    let mesh = divide_scene(&args.scene, &scene, args.divide)?;
     let mut patches = mesh.to_scene(None);
     patches.camera = scene.camera;
     rrv::scene::write_computed(&args.output, &patches).map_err(failure)?;
@@ -30,7 +36,7 @@ pub fn run(args: &DivideArgs) -> Result<(), Failure> {
         "rrv: wrote {} patches of {} entities to {}",
         mesh.patch_count(),
         mesh.entity_names.len(),
-        args.output.display()
+        written(&args.output)
     );
     Ok(())
 }

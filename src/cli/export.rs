@@ -1,7 +1,10 @@
 //! `rrv export`: write a scene's patches with their radiosity as vertex
 //! colours to PLY, OBJ or glTF (format from the output's extension).
 
-use super::{bad_input, failure, load, parse_divide, Failure};
+use super::{
+    bad_input, check_output_path, divide_scene, failure, load, parse_divide,
+    refuse_inputs_as_outputs, written, Failure, OverwriteArgs,
+};
 use clap::{Args, ValueEnum};
 use rrv::export::{ExportError, ExportOptions, PlyColorType, PlyEncoding};
 use rrv::mesh::vertex_colors::{ColorMode, ToneScale, DEFAULT_CREASE_ANGLE_DEGREES};
@@ -61,15 +64,18 @@ pub struct ExportArgs {
     /// PLY only: linear float colours instead of sRGB 8-bit.
     #[arg(long)]
     ply_float_colors: bool,
+    #[command(flatten)]
+    overwrite: OverwriteArgs,
 }
 
 /// Runs `rrv export`.
 pub fn run(args: &ExportArgs) -> Result<(), Failure> {
     // Refuse a wrong extension before loading anything.
     rrv::export::ExportFormat::from_path(&args.output).map_err(bad_input)?;
+    check_output_path(&args.output)?;
+    refuse_inputs_as_outputs(&[&args.output], &[&args.scene], args.overwrite)?;
     let scene = load(&args.scene)?;
-    let mesh =
-        rrv::mesh::divide(&scene, args.divide.unwrap_or(f64::INFINITY)).map_err(bad_input)?;
+    let mesh = divide_scene(&args.scene, &scene, args.divide.unwrap_or(f64::INFINITY))?;
     let radiosity = rrv::export::patch_radiosity(&mesh);
     let options = ExportOptions {
         colors: match args.colors {
@@ -105,7 +111,7 @@ pub fn run(args: &ExportArgs) -> Result<(), Failure> {
         summary.vertices,
         summary.triangles,
         mesh.patch_count(),
-        args.output.display()
+        written(&args.output)
     );
     Ok(())
 }

@@ -6,11 +6,14 @@
 use super::engine::{make_engine, EngineArgs};
 use super::info::human_bytes;
 use super::rows::{compute_rows, row_sum_stats};
-use super::{bad_input, failure, load, parse_divide, print_stdout, Failure};
+use super::{
+    divide_scene, failure, load, parse_divide, print_stdout, refuse_inputs_as_outputs, written,
+    Failure, OverwriteArgs,
+};
 use clap::Args;
 use rrv::matrix::reciprocity::reciprocity_error;
 use rrv::matrix::{needed_rows, save_matrix_market, CompactCsr, RowUse};
-use rrv::mesh::{divide, enclosure_report};
+use rrv::mesh::enclosure_report;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -34,6 +37,8 @@ pub struct FormFactorArgs {
     /// No progress bar or engine message.
     #[arg(short, long)]
     quiet: bool,
+    #[command(flatten)]
+    overwrite: OverwriteArgs,
 }
 
 /// Parses a `--threshold`: a finite value in [0, 1).
@@ -48,10 +53,15 @@ pub fn parse_threshold(s: &str) -> Result<f32, String> {
 pub fn run(args: &FormFactorArgs) -> Result<(), Failure> {
     if let Some(path) = &args.output {
         super::check_output_path(path)?;
+        refuse_inputs_as_outputs(&[path], &[&args.scene], args.overwrite)?;
     }
     let scene = load(&args.scene)?;
     let closed = enclosure_report(&scene).is_closed();
-    let mesh = Arc::new(divide(&scene, args.divide.unwrap_or(f64::INFINITY)).map_err(bad_input)?);
+    let mesh = Arc::new(divide_scene(
+        &args.scene,
+        &scene,
+        args.divide.unwrap_or(f64::INFINITY),
+    )?);
     let emission: Vec<_> = mesh.patches.iter().map(|p| p.material.emission).collect();
     let reflectivity: Vec<_> = mesh
         .patches
@@ -118,7 +128,7 @@ pub fn run(args: &FormFactorArgs) -> Result<(), Failure> {
     );
     if let Some(path) = &args.output {
         save_matrix_market(path, &matrix).map_err(failure)?;
-        let _ = writeln!(out, "written     {}", path.display());
+        let _ = writeln!(out, "written     {}", written(path));
     }
     print_stdout(&out)
 }

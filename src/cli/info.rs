@@ -1,9 +1,8 @@
 //! `rrv info`: what a scene holds and what computing it would cost.
 
-use super::{bad_input, load, parse_divide, Failure};
+use super::{divide_scene, load, parse_divide, Failure};
 use clap::Args;
-use rayon::prelude::*;
-use rrv::mesh::{divide, enclosure_report, Mesh};
+use rrv::mesh::{enclosure_report, facing_pairs};
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
@@ -40,41 +39,11 @@ pub fn human_bytes(bytes: f64) -> String {
     }
 }
 
-/// The number of ordered pairs (i, j), i != j, whose patches face each other
-/// (each centroid in front of the other's plane): an upper bound on the
-/// non-zeros of the form-factor matrix, since occlusion only removes pairs.
-/// Large meshes are estimated from an even sample of receivers.
-fn facing_pairs(mesh: &Mesh) -> f64 {
-    const SAMPLE: usize = 2000;
-    let n = mesh.patch_count();
-    if n == 0 {
-        return 0.0;
-    }
-    let step = n.div_ceil(SAMPLE).max(1);
-    let receivers: Vec<usize> = (0..n).step_by(step).collect();
-    let counted: usize = receivers
-        .par_iter()
-        .map(|&i| {
-            let pi = &mesh.patches[i];
-            mesh.patches
-                .iter()
-                .enumerate()
-                .filter(|&(j, pj)| {
-                    j != i
-                        && pi.normal.dot(pj.centroid - pi.centroid) > 0.0
-                        && pj.normal.dot(pi.centroid - pj.centroid) > 0.0
-                })
-                .count()
-        })
-        .sum();
-    counted as f64 * n as f64 / receivers.len() as f64
-}
-
 /// Runs `rrv info`.
 pub fn run(args: &InfoArgs) -> Result<(), Failure> {
     let scene = load(&args.scene)?;
     let max_area = args.divide.unwrap_or(f64::INFINITY);
-    let mesh = divide(&scene, max_area).map_err(bad_input)?;
+    let mesh = divide_scene(&args.scene, &scene, max_area)?;
     let closure = enclosure_report(&scene);
     let (lo, hi) = mesh.bounding_box();
     let emitters = mesh
@@ -136,14 +105,18 @@ pub fn run(args: &InfoArgs) -> Result<(), Failure> {
         scene.degenerate_dropped
     );
     let dense = n * n * 4.0;
-    let pairs = facing_pairs(&mesh);
-    let sparse = pairs * 8.0 + (n + 1.0) * 8.0;
+    let facing = facing_pairs(&mesh);
+    let sparse = facing.pairs * 8.0 + (n + 1.0) * 8.0;
     outln!(out, "matrix     dense f32: {}", human_bytes(dense));
     outln!(
         out,
-        "           sparse (u32 index + f32 value), at most: {} ({:.0} facing pairs, before occlusion)",
+        "           sparse (u32 index + f32 value), at most: {} ({:.0} facing pairs, before occlusion{})",
         human_bytes(sparse),
-        pairs
+        facing.pairs,
+        match facing.sample {
+            Some(k) => format!("; estimated from {k} x {k} sampled pairs"),
+            None => String::new(),
+        }
     );
     super::print_stdout(&out)
 }

@@ -179,6 +179,107 @@ pub fn check_output_path(path: &std::path::Path) -> Result<(), Failure> {
     Ok(())
 }
 
+/// `--overwrite-input`, shared by every command that writes files.
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct OverwriteArgs {
+    /// Allow an output to be one of the inputs (the same file, through any
+    /// path or link). Refused otherwise, so that a failed run never
+    /// replaces what it read.
+    #[arg(long)]
+    pub overwrite_input: bool,
+}
+
+/// Refuses, before any work, an output that is one of the inputs (same
+/// device and inode) unless `--overwrite-input` allows it. A device or
+/// FIFO as the output is written through, not replaced, and is not
+/// refused.
+pub fn refuse_inputs_as_outputs(
+    outputs: &[&std::path::Path],
+    inputs: &[&std::path::Path],
+    overwrite: OverwriteArgs,
+) -> Result<(), Failure> {
+    if overwrite.overwrite_input {
+        return Ok(());
+    }
+    for output in outputs {
+        let special = rrv::atomic_file::Destination::of(output)
+            .map(|d| d.special.is_some())
+            .unwrap_or(false);
+        if special {
+            continue;
+        }
+        if let Some(input) = inputs
+            .iter()
+            .find(|input| rrv::atomic_file::same_file(output, input))
+        {
+            return Err(bad_input(anyhow::anyhow!(
+                "{}: the output is the input {} (the same file); name another output, \
+                 or give --overwrite-input to replace it",
+                output.display(),
+                input.display()
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// An output path as a "written" line names it, with what happened when
+/// it is a link or a device ("out.xml (a symbolic link: its target ...
+/// replaced)").
+pub fn written(path: &std::path::Path) -> String {
+    let how = rrv::atomic_file::Destination::of(path)
+        .map(|d| d.describe())
+        .unwrap_or_default();
+    format!("{}{how}", path.display())
+}
+
+/// The memory this machine has: (available, total) bytes, from
+/// /proc/meminfo where there is one.
+fn machine_memory() -> Option<(u64, u64)> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let field = |name: &str| -> Option<u64> {
+        let line = text.lines().find(|l| l.starts_with(name))?;
+        let kib: u64 = line[name.len()..]
+            .trim()
+            .trim_end_matches("kB")
+            .trim()
+            .parse()
+            .ok()?;
+        Some(kib * 1024)
+    };
+    Some((field("MemAvailable:")?, field("MemTotal:")?))
+}
+
+/// Cuts the scene of file `path` at `max_area` (infinity: one patch per
+/// triangle), first refusing (exit 2) a cut that needs more patches than
+/// ids can number or more memory than the machine has available, with the
+/// estimate and the machine's memory in the message.
+pub fn divide_scene(
+    path: &std::path::Path,
+    scene: &rrv::scene::Scene,
+    max_area: f64,
+) -> Result<rrv::mesh::Mesh, Failure> {
+    let named = |e: rrv::mesh::DivideError| {
+        bad_input(anyhow::Error::new(e).context(path.display().to_string()))
+    };
+    let estimate = rrv::mesh::estimate_subdivision(scene, max_area).map_err(named)?;
+    if let Some((available, total)) = machine_memory() {
+        if estimate.bytes > available {
+            return Err(bad_input(anyhow::anyhow!(
+                "{}: divide {max_area} would make {} patches, and cutting them needs about {} \
+                 of memory, more than the {} available on this machine ({} in all); a larger \
+                 --divide makes fewer patches",
+                path.display(),
+                estimate.patches,
+                info::human_bytes(estimate.bytes as f64),
+                info::human_bytes(available as f64),
+                info::human_bytes(total as f64)
+            )));
+        }
+    }
+    rrv::mesh::divide(scene, max_area).map_err(named)
+}
+
 /// Writes a command's report to stdout. A closed pipe (`rrv info | head`)
 /// is not an error; any other write failure is.
 pub fn print_stdout(text: &str) -> Result<(), Failure> {
@@ -198,6 +299,8 @@ pub fn print_stdout(text: &str) -> Result<(), Failure> {
 
 /// Parses the arguments, runs the command and returns the exit code.
 pub fn run() -> i32 {
+    // Temporaries older than this, left by a killed run, are removed.
+    rrv::atomic_file::mark_run_start();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {

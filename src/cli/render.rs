@@ -2,7 +2,10 @@
 //! The camera, drawing mode, colours and tone mapping options are shared
 //! with `rrv view` ([`PictureArgs`]).
 
-use super::{bad_input, failure, load, parse_divide, Failure};
+use super::{
+    bad_input, check_output_path, divide_scene, failure, load, parse_divide,
+    refuse_inputs_as_outputs, written, Failure, OverwriteArgs,
+};
 use clap::{Args, ValueEnum};
 use glam::DVec3;
 use rrv::gpu::GpuContext;
@@ -61,6 +64,8 @@ pub struct PictureArgs {
     /// already cut: one patch per triangle).
     #[arg(long, value_parser = parse_divide)]
     pub divide: Option<f64>,
+    #[command(flatten)]
+    pub overwrite: OverwriteArgs,
     /// Eye position "x,y,z" (default: the scene's camera, else framed from
     /// the bounding box).
     #[arg(long, value_parser = parse_point, allow_hyphen_values = true)]
@@ -148,8 +153,7 @@ impl PictureArgs {
     /// Loads and cuts the scene.
     pub fn load(&self) -> Result<Loaded, Failure> {
         let scene = load(&self.scene)?;
-        let mesh =
-            rrv::mesh::divide(&scene, self.divide.unwrap_or(f64::INFINITY)).map_err(bad_input)?;
+        let mesh = divide_scene(&self.scene, &scene, self.divide.unwrap_or(f64::INFINITY))?;
         let radiosity = rrv::export::patch_radiosity(&mesh);
         Ok(Loaded {
             scene,
@@ -217,9 +221,9 @@ pub fn render_failure(e: RenderError) -> Failure {
     }
 }
 
-/// Refuses an output that is not a .png or whose folder does not exist,
-/// before any work.
-pub fn check_png_output(path: &Path) -> Result<(), Failure> {
+/// Refuses a picture output that is not a .png, whose folder does not
+/// exist, or that is the scene itself, before any work.
+pub fn check_png_output(path: &Path, picture: &PictureArgs) -> Result<(), Failure> {
     let is_png = path
         .extension()
         .and_then(|e| e.to_str())
@@ -230,29 +234,13 @@ pub fn check_png_output(path: &Path) -> Result<(), Failure> {
             path.display()
         )));
     }
-    let folder = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    if !folder.is_dir() {
-        return Err(bad_input(anyhow::anyhow!(
-            "cannot write {}: folder {} does not exist",
-            path.display(),
-            folder.display()
-        )));
-    }
-    if path.is_dir() {
-        return Err(bad_input(anyhow::anyhow!(
-            "cannot write {}: it is a folder",
-            path.display()
-        )));
-    }
-    Ok(())
+    check_output_path(path)?;
+    refuse_inputs_as_outputs(&[path], &[&picture.scene], picture.overwrite)
 }
 
 /// Runs `rrv render`.
 pub fn run(args: &RenderArgs) -> Result<(), Failure> {
-    check_png_output(&args.output)?;
+    check_png_output(&args.output, &args.picture)?;
     let loaded = args.picture.load()?;
     let camera = args.picture.camera(&loaded, args.width, args.height)?;
     let options = args.picture.options(args.width, args.height);
@@ -268,7 +256,7 @@ pub fn run(args: &RenderArgs) -> Result<(), Failure> {
         args.width,
         args.height,
         loaded.mesh.patch_count(),
-        args.output.display()
+        written(&args.output)
     );
     Ok(())
 }

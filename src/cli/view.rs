@@ -43,7 +43,7 @@ pub fn run(args: &ViewArgs) -> Result<(), Failure> {
                     ))
                 })?;
             let path = PathBuf::from(&values[1]);
-            check_png_output(&path)?;
+            check_png_output(&path, &args.picture)?;
             Some((frames, path))
         }
     };
