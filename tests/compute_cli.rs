@@ -871,3 +871,224 @@ fn snapshot_every_zero_is_refused() {
     );
     assert!(!out.exists());
 }
+
+/// A small seeded generator (xorshift64*), so every run mutates alike.
+struct Mutator(u64);
+
+impl Mutator {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
+    }
+
+    fn below(&mut self, n: usize) -> usize {
+        (self.next() % n.max(1) as u64) as usize
+    }
+
+    /// `bytes` with one to four edits: a byte replaced, inserted or
+    /// removed, a line repeated or dropped, a number replaced by a nasty
+    /// value, or the end cut off.
+    fn mutate(&mut self, bytes: &[u8]) -> Vec<u8> {
+        const NASTY: [&str; 12] = [
+            "",
+            "nan",
+            "-inf",
+            "1e309",
+            "-1",
+            "2",
+            "5",
+            "0",
+            "1,2",
+            "\u{0}",
+            "\u{ff}",
+            "99999999999",
+        ];
+        let mut out = bytes.to_vec();
+        for _ in 0..1 + self.below(4) {
+            if out.is_empty() {
+                break;
+            }
+            let at = self.below(out.len());
+            match self.below(7) {
+                0 => out[at] = self.next() as u8,
+                1 => out.insert(at, self.next() as u8),
+                2 => {
+                    out.remove(at);
+                }
+                3 | 4 => {
+                    // A line repeated (4: dropped).
+                    let start = out[..at]
+                        .iter()
+                        .rposition(|&b| b == b'\n')
+                        .map_or(0, |p| p + 1);
+                    let end = out[at..]
+                        .iter()
+                        .position(|&b| b == b'\n')
+                        .map_or(out.len(), |p| at + p + 1);
+                    let line: Vec<u8> = out[start..end].to_vec();
+                    if self.below(2) == 0 {
+                        out.splice(start..start, line);
+                    } else {
+                        out.drain(start..end);
+                    }
+                }
+                5 => {
+                    // The number (or word) under `at` replaced.
+                    let is_word = |b: u8| b.is_ascii_alphanumeric() || b == b'.' || b == b'-';
+                    let start = out[..at]
+                        .iter()
+                        .rposition(|&b| !is_word(b))
+                        .map_or(0, |p| p + 1);
+                    let end = out[at..]
+                        .iter()
+                        .position(|&b| !is_word(b))
+                        .map_or(out.len(), |p| at + p);
+                    let nasty = NASTY[self.below(NASTY.len())].as_bytes().to_vec();
+                    out.splice(start..end.max(start), nasty);
+                }
+                _ => out.truncate(at),
+            }
+        }
+        out
+    }
+}
+
+/// Mutates `base` `cases` times into `file` and runs `args` (with FILE
+/// standing for it) on each: no signal, no panic, exit 0, 1 or 2, and on
+/// exit 2 a message naming the file. Returns how many were refused.
+fn survives_mutations(seed: u64, base: &[u8], file: &Path, args: &[&str], cases: usize) -> usize {
+    let mut mutator = Mutator(seed);
+    let name = file.file_name().unwrap().to_string_lossy().into_owned();
+    let mut refused = 0;
+    for case in 0..cases {
+        let mutated = mutator.mutate(base);
+        std::fs::write(file, &mutated).unwrap();
+        let args: Vec<&str> = args
+            .iter()
+            .map(|a| {
+                if *a == "FILE" {
+                    file.to_str().unwrap()
+                } else {
+                    a
+                }
+            })
+            .collect();
+        let result = run(&args);
+        let said = text(&result);
+        let keep = || {
+            let kept = file.with_extension(format!("case{case}"));
+            std::fs::write(&kept, &mutated).unwrap();
+            kept.display().to_string()
+        };
+        match result.status.code() {
+            Some(0 | 1) => {}
+            Some(2) => {
+                refused += 1;
+                assert!(
+                    said.contains(&name),
+                    "seed {seed} case {case} ({}): {said}",
+                    keep()
+                );
+            }
+            other => panic!(
+                "seed {seed} case {case} ({}): exit {other:?}: {said}",
+                keep()
+            ),
+        }
+        assert!(
+            !said.contains("panicked"),
+            "seed {seed} case {case} ({}): {said}",
+            keep()
+        );
+    }
+    refused
+}
+
+/// The seeded mutation fuzz of every reader the binary has (scenes,
+/// snapshots given to --resume, matrices given to --matrix): 240 runs of
+/// a small case, a few seconds.
+#[test]
+fn every_reader_survives_seeded_mutations_with_exit_2_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = repo("scenes/furnace-cube.xml");
+    let out = dir.path().join("out.xml");
+    let matrix = dir.path().join("good.mtx");
+    let saved = compute(
+        &scene,
+        &out,
+        &[
+            "--save-matrix",
+            matrix.to_str().unwrap(),
+            "--max-iterations",
+            "3",
+        ],
+    );
+    assert_eq!(saved.status.code(), Some(1), "{}", text(&saved));
+    let o = out.to_str().unwrap();
+    let m = matrix.to_str().unwrap();
+    let s = scene.to_str().unwrap();
+
+    let scenes = [repo("scenes/cornell-box.xml"), scene.clone()];
+    let mut refused = 0;
+    for (k, base) in scenes.iter().enumerate() {
+        let file = dir.path().join(format!("mutated-{k}.xml"));
+        refused += survives_mutations(
+            11 + k as u64,
+            &std::fs::read(base).unwrap(),
+            &file,
+            &["info", "FILE"],
+            60,
+        );
+    }
+    let snapshot = std::fs::read(&out).unwrap();
+    let resumed = dir.path().join("mutated-snapshot.xml");
+    refused += survives_mutations(
+        23,
+        &snapshot,
+        &resumed,
+        &[
+            "compute",
+            s,
+            "-o",
+            o,
+            "--quiet",
+            "--matrix",
+            m,
+            "--resume",
+            "FILE",
+            "--max-iterations",
+            "3",
+        ],
+        60,
+    );
+    let mutated_matrix = dir.path().join("mutated.mtx");
+    std::fs::copy(
+        matrix.with_extension("patches.xml"),
+        mutated_matrix.with_extension("patches.xml"),
+    )
+    .unwrap();
+    refused += survives_mutations(
+        37,
+        &std::fs::read(&matrix).unwrap(),
+        &mutated_matrix,
+        &[
+            "compute",
+            s,
+            "-o",
+            o,
+            "--quiet",
+            "--matrix",
+            "FILE",
+            "--max-iterations",
+            "3",
+        ],
+        60,
+    );
+    // Most mutations break the file: the property is not vacuous.
+    assert!(
+        refused > 120,
+        "only {refused} of 240 mutated files were refused"
+    );
+}
