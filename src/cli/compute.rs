@@ -233,7 +233,9 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
     system.validate().map_err(bad_input)?;
     if let Some(resume) = &args.resume {
         system.initial = patches_of_file(resume, &mesh, "resumed file")?;
-        system.validate().map_err(bad_input)?;
+        system
+            .validate()
+            .map_err(|e| bad_input(anyhow::Error::new(e).context(resume.display().to_string())))?;
     }
     let needed = needed_rows(&system.emission, &system.reflectivity, solver.row_use());
     let close_tolerance = closed.then_some(1e-2);
@@ -359,7 +361,7 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
                 &format!("residual {:.3e}", record.residual),
             );
             if let Some(k) = args.snapshot_every {
-                if record.iteration as u64 % k == 0 {
+                if (record.iteration as u64).is_multiple_of(k) {
                     let path = snapshot_path(&args.output, record.iteration);
                     if let Err(e) = write_computed(&path, &mesh.to_scene(Some(radiosity))) {
                         snapshot_error = Some(failure(e));

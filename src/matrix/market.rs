@@ -378,6 +378,9 @@ fn parse_entry(line: &[u8]) -> Option<(usize, usize, f32)> {
     field().is_none().then_some((i, j, f))
 }
 
+/// Row offsets, column indices and values of an assembled matrix.
+type CsrParts = (Vec<usize>, Vec<u32>, Vec<f32>);
+
 /// An entry listed twice, or a row summing above 1: the line (of the
 /// file) where it shows, and what is wrong.
 type AssemblyProblem = (usize, String);
@@ -476,7 +479,7 @@ impl Assembly {
         Ok(())
     }
 
-    fn finish(mut self) -> Result<(Vec<usize>, Vec<u32>, Vec<f32>), AssemblyProblem> {
+    fn finish(mut self) -> Result<CsrParts, AssemblyProblem> {
         if let Some(mut list) = self.unordered.take() {
             list.sort_unstable_by_key(|&(i, j, _, line)| (i, j, line));
             self.offsets.truncate(1);
