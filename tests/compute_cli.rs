@@ -3,6 +3,9 @@
 //! and saved matrix, saved-matrix mismatches, a tiny cache budget, and bad
 //! input refused with exit status 2 before any output is written.
 
+mod common;
+
+use common::NASTY_VALUES;
 use rrv::scene::load_scene;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -891,20 +894,6 @@ impl Mutator {
     /// removed, a line repeated or dropped, a number replaced by a nasty
     /// value, or the end cut off.
     fn mutate(&mut self, bytes: &[u8]) -> Vec<u8> {
-        const NASTY: [&str; 12] = [
-            "",
-            "nan",
-            "-inf",
-            "1e309",
-            "-1",
-            "2",
-            "5",
-            "0",
-            "1,2",
-            "\u{0}",
-            "\u{ff}",
-            "99999999999",
-        ];
         let mut out = bytes.to_vec();
         for _ in 0..1 + self.below(4) {
             if out.is_empty() {
@@ -945,7 +934,9 @@ impl Mutator {
                         .iter()
                         .position(|&b| !is_word(b))
                         .map_or(out.len(), |p| at + p);
-                    let nasty = NASTY[self.below(NASTY.len())].as_bytes().to_vec();
+                    let nasty = NASTY_VALUES[self.below(NASTY_VALUES.len())]
+                        .as_bytes()
+                        .to_vec();
                     out.splice(start..end.max(start), nasty);
                 }
                 _ => out.truncate(at),

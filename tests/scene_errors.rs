@@ -2,6 +2,9 @@
 //! (and column) and the problem, and never a panic. A property test mutates
 //! valid scenes at random and checks that loading never panics.
 
+mod common;
+
+use common::NASTY_VALUES;
 use proptest::prelude::*;
 use rrv::scene::{load_scene, parse_scene, SceneError};
 use std::path::{Path, PathBuf};
@@ -322,26 +325,6 @@ const VALID_SCENES: [&str; 2] = [
     "\u{feff}<scene><head><objectdef name=\"s\"><triangleset><triangle>\
      <vertex x=\"0\" y=\"0\" z=\"0\"/><vertex x=\"1\" y=\"0\" z=\"0\"/><vertex x=\"0\" y=\"1\" z=\"0\"/>\
      </triangle></triangleset></objectdef></head><body><object name=\"s\"/></body></scene>",
-];
-
-/// Values an attribute may be replaced with.
-const NASTY_VALUES: [&str; 16] = [
-    "",
-    "nan",
-    "-inf",
-    "1e309",
-    "-1",
-    "2",
-    "1,2",
-    "1,2,3,4",
-    ",,",
-    "abc",
-    ".9",
-    " 1 , 2 , 3 ",
-    "0",
-    "1e-320",
-    "wall",
-    "self.xml",
 ];
 
 fn attribute_value_spans(text: &str) -> Vec<(usize, usize)> {

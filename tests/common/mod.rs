@@ -1,6 +1,7 @@
 //! What several integration tests share: one GPU context per test binary,
 //! with the project's skip rule (a missing adapter fails under CI and
-//! skips, saying so, elsewhere).
+//! skips, saying so, elsewhere), and the values the mutation fuzzes put
+//! into files. Not every test binary uses every item.
 
 use rrv::gpu::GpuContext;
 use std::sync::{Arc, OnceLock};
@@ -9,6 +10,7 @@ use std::sync::{Arc, OnceLock};
 /// llvmpipe); `None` when there is no adapter and `CI` is unset, after
 /// printing that the `what` tests are skipped. With `CI` set a missing
 /// adapter panics: a GPU test that skips in CI is a failing test.
+#[allow(dead_code)]
 pub fn gpu_context(what: &str) -> Option<Arc<GpuContext>> {
     static CONTEXT: OnceLock<Option<Arc<GpuContext>>> = OnceLock::new();
     CONTEXT
@@ -27,3 +29,30 @@ pub fn gpu_context(what: &str) -> Option<Arc<GpuContext>> {
         })
         .clone()
 }
+
+/// Values a mutation fuzz puts where a number, a colour or a name was:
+/// empty, not numbers, non-finite, out of range, wrong component counts,
+/// names of things that exist, control characters, Latin-1 bytes.
+#[allow(dead_code)]
+pub const NASTY_VALUES: [&str; 20] = [
+    "",
+    "nan",
+    "-inf",
+    "1e309",
+    "-1",
+    "2",
+    "5",
+    "1,2",
+    "1,2,3,4",
+    ",,",
+    "abc",
+    ".9",
+    " 1 , 2 , 3 ",
+    "0",
+    "1e-320",
+    "99999999999",
+    "wall",
+    "self.xml",
+    "\u{0}",
+    "\u{ff}",
+];
