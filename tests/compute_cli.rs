@@ -531,6 +531,20 @@ fn outputs_that_are_devices_fifos_or_links_are_written_through_or_followed() {
         let null = std::fs::metadata("/dev/null").unwrap();
         assert!(null.file_type().is_char_device());
     }
+    // A device that refuses the write is a failure of the environment.
+    if Path::new("/dev/full").exists() {
+        let full = compute(&scene, Path::new("/dev/full"), &[]);
+        assert_eq!(full.status.code(), Some(1), "{}", text(&full));
+        assert!(text(&full).contains("/dev/full"), "{}", text(&full));
+    }
+    // Snapshots are written beside the output: a device has no beside.
+    let beside = compute(&scene, Path::new("/dev/null"), &["--snapshot-every", "1"]);
+    assert_eq!(beside.status.code(), Some(2), "{}", text(&beside));
+    assert!(
+        text(&beside).contains("character device"),
+        "{}",
+        text(&beside)
+    );
     // A FIFO receives the whole file and stays a FIFO.
     let fifo = dir.path().join("pipe.xml");
     let made = Command::new("mkfifo").arg(&fifo).status();

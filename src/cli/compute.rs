@@ -221,6 +221,17 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
     .flatten()
     .collect();
     refuse_inputs_as_outputs(&outputs, &inputs, args.overwrite)?;
+    if args.snapshot_every.is_some() {
+        // Snapshots go beside the output: a device or FIFO has no beside.
+        let destination = rrv::atomic_file::Destination::of(&args.output).map_err(failure)?;
+        if let Some(kind) = destination.special {
+            return Err(bad_input(anyhow!(
+                "{}: --snapshot-every writes snapshots beside the output, and the output is a {kind}; \
+                 name a file as the output",
+                args.output.display()
+            )));
+        }
+    }
     let scene = load(&args.scene)?;
     let closed = enclosure_report(&scene).is_closed();
     let mesh = Arc::new(divide_scene(
@@ -381,7 +392,9 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
     let balance = energy_balance(&system, rows, &solution.radiosity, &needed);
     let mut lit = mesh.to_scene(Some(&solution.radiosity));
     lit.camera = scene.camera;
-    write_computed(&args.output, &lit).map_err(bad_input)?;
+    // The output was checked before any work: failing now is the
+    // environment's doing (a full disk, /dev/full), exit 1.
+    write_computed(&args.output, &lit).map_err(failure)?;
 
     // The summary.
     let mut out = String::new();
