@@ -537,14 +537,27 @@ fn outputs_that_are_devices_fifos_or_links_are_written_through_or_followed() {
         assert_eq!(full.status.code(), Some(1), "{}", text(&full));
         assert!(text(&full).contains("/dev/full"), "{}", text(&full));
     }
-    // Snapshots are written beside the output: a device has no beside.
-    let beside = compute(&scene, Path::new("/dev/null"), &["--snapshot-every", "1"]);
-    assert_eq!(beside.status.code(), Some(2), "{}", text(&beside));
-    assert!(
-        text(&beside).contains("character device"),
-        "{}",
-        text(&beside)
-    );
+    // Snapshots are written beside the output, a patch table beside a
+    // saved matrix: a device has no beside.
+    let out = dir.path().join("out.xml");
+    for (output, extra) in [
+        (Path::new("/dev/null"), vec!["--snapshot-every", "1"]),
+        (out.as_path(), vec!["--save-matrix", "/dev/null"]),
+    ] {
+        let beside = compute(&scene, output, &extra);
+        assert_eq!(
+            beside.status.code(),
+            Some(2),
+            "{extra:?}: {}",
+            text(&beside)
+        );
+        assert!(
+            text(&beside).contains("it is a character device"),
+            "{}",
+            text(&beside)
+        );
+        assert!(!Path::new("/dev/null.patches.xml").exists());
+    }
     // A FIFO receives the whole file and stays a FIFO.
     let fifo = dir.path().join("pipe.xml");
     let made = Command::new("mkfifo").arg(&fifo).status();

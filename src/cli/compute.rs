@@ -185,6 +185,19 @@ fn patches_of_file(path: &Path, mesh: &Mesh, what: &str) -> Result<Vec<Rgb>, Fai
     Ok(triangles.iter().map(|t| t.material.radiosity).collect())
 }
 
+/// Refuses `path` as an output when it is a device or FIFO and `what`
+/// ("--snapshot-every writes snapshots") needs files beside it.
+fn refuse_special_with_files_beside(path: &Path, what: &str) -> Result<(), Failure> {
+    let destination = rrv::atomic_file::Destination::of(path).map_err(failure)?;
+    match destination.special {
+        Some(kind) => Err(bad_input(anyhow!(
+            "{}: {what} beside it, and it is a {kind}; name a file instead",
+            path.display()
+        ))),
+        None => Ok(()),
+    }
+}
+
 /// Where the matrix came from, for the summary.
 enum MatrixOrigin {
     Computed {
@@ -221,16 +234,13 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
     .flatten()
     .collect();
     refuse_inputs_as_outputs(&outputs, &inputs, args.overwrite)?;
+    // Snapshots go beside the output, the patch table beside a saved
+    // matrix: a device or FIFO has no beside.
     if args.snapshot_every.is_some() {
-        // Snapshots go beside the output: a device or FIFO has no beside.
-        let destination = rrv::atomic_file::Destination::of(&args.output).map_err(failure)?;
-        if let Some(kind) = destination.special {
-            return Err(bad_input(anyhow!(
-                "{}: --snapshot-every writes snapshots beside the output, and the output is a {kind}; \
-                 name a file as the output",
-                args.output.display()
-            )));
-        }
+        refuse_special_with_files_beside(&args.output, "--snapshot-every writes snapshots")?;
+    }
+    if let Some(path) = &args.save_matrix {
+        refuse_special_with_files_beside(path, "--save-matrix writes the patch table")?;
     }
     let scene = load(&args.scene)?;
     let closed = enclosure_report(&scene).is_closed();
