@@ -268,7 +268,8 @@ impl Solver for ConjugateGradient {
         let tol = params.tolerance;
         true_residual(&x, &mut r);
         let mut res_c = channel_residual(&r);
-        let mut live = [0, 1, 2].map(|c| prep.active[c] && res_c[c] > tol);
+        // Written so that a NaN residual stays live (not converged).
+        let mut live = [0, 1, 2].map(|c| prep.active[c] && !(res_c[c] <= tol));
         let mut rz = precondition(&r, &mut z);
         p.copy_from_slice(&z);
         let mut iteration = 0;
@@ -317,7 +318,7 @@ impl Solver for ConjugateGradient {
                 // Confirm with the true residual; restart where rounding drifted.
                 true_residual(&x, &mut r);
                 res_c = channel_residual(&r);
-                live = [0, 1, 2].map(|c| prep.active[c] && res_c[c] > tol);
+                live = [0, 1, 2].map(|c| prep.active[c] && !(res_c[c] <= tol));
                 if !live.iter().any(|&l| l) || restarts >= 8 {
                     converged = !live.iter().any(|&l| l);
                 } else {

@@ -200,7 +200,13 @@ impl Solver for Progressive {
             iteration += 1;
             for shot in 0..n {
                 let (j, p) = blocks.argmax(&power);
-                if p <= 0.0 {
+                if p.is_nan() || p < 0.0 {
+                    // Only NaN powers are found below 0: the iterate has
+                    // diverged, which is never convergence.
+                    residual = f64::NAN;
+                    break;
+                }
+                if p == 0.0 {
                     residual = 0.0;
                     converged = true;
                     break;
