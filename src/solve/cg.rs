@@ -269,7 +269,7 @@ impl Solver for ConjugateGradient {
         true_residual(&x, &mut r);
         let mut res_c = channel_residual(&r);
         // Written so that a NaN residual stays live (not converged).
-        let mut live = [0, 1, 2].map(|c| prep.active[c] && !(res_c[c] <= tol));
+        let mut live = [0, 1, 2].map(|c| prep.active[c] && (res_c[c] > tol || res_c[c].is_nan()));
         let mut rz = precondition(&r, &mut z);
         p.copy_from_slice(&z);
         let mut iteration = 0;
@@ -318,7 +318,7 @@ impl Solver for ConjugateGradient {
                 // Confirm with the true residual; restart where rounding drifted.
                 true_residual(&x, &mut r);
                 res_c = channel_residual(&r);
-                live = [0, 1, 2].map(|c| prep.active[c] && !(res_c[c] <= tol));
+                live = [0, 1, 2].map(|c| prep.active[c] && (res_c[c] > tol || res_c[c].is_nan()));
                 if !live.iter().any(|&l| l) || restarts >= 8 {
                     converged = !live.iter().any(|&l| l);
                 } else {
