@@ -384,3 +384,33 @@ proptest! {
         try_parse(&text);
     }
 }
+
+/// A 50 MB attribute value once went whole into the message (52 MB of
+/// stderr); names and values from the file, and parser messages quoting
+/// them, are cut wherever they appear.
+#[test]
+fn huge_names_and_values_are_cut_in_every_message() {
+    let big = "a".repeat(200_000);
+    let cases = [
+        format!("<scene><head><objectdef name=\"o\"><cuboid reflectivity=\"{big},0,0\"/></objectdef></head></scene>"),
+        format!("<scene><head><objectdef name=\"o\"><cuboid reflectivity=\"&{big};\"/></objectdef></head></scene>"),
+        format!("<scene><head><{big}/></head></scene>"),
+        format!("<scene><head></{big}></head></scene>"),
+        format!("<scene><body><object name=\"{big}\"/></body></scene>"),
+        format!("<scene><{big}>"),
+    ];
+    for text in cases {
+        let message = error_of(&text);
+        assert!(
+            message.contains("room.xml:1:"),
+            "{}",
+            &message[..200.min(message.len())]
+        );
+        assert!(
+            message.len() < 1000,
+            "{} bytes: {}",
+            message.len(),
+            &message[..300]
+        );
+    }
+}

@@ -303,11 +303,20 @@ fn dropped_note(dropped: usize) -> String {
 /// The longest attribute value or name an error message repeats whole.
 const SHOWN_CHARS: usize = 80;
 
+/// The longest detail (a parser's own message, which may quote the file)
+/// an error message repeats whole.
+pub(crate) const SHOWN_DETAIL_CHARS: usize = 240;
+
 /// `text` as an error message shows it: whole up to [`SHOWN_CHARS`]
 /// characters, else cut there with its length said (a 50 MB value once
 /// went whole into the message).
 pub(crate) fn shown(text: &str) -> String {
-    match text.char_indices().nth(SHOWN_CHARS) {
+    cut_to(text, SHOWN_CHARS)
+}
+
+/// `text` whole up to `chars` characters, else cut there with its length said.
+pub(crate) fn cut_to(text: &str, chars: usize) -> String {
+    match text.char_indices().nth(chars) {
         None => text.to_owned(),
         Some((cut, _)) => format!("{}... ({} bytes in all)", &text[..cut], text.len()),
     }

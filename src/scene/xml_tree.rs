@@ -16,7 +16,7 @@
 //! Finding a line and column scans the text up to the offset, so it is
 //! done only for an error, never for every element.
 
-use super::reader::{Location, SceneError};
+use super::reader::{cut_to, Location, SceneError, SHOWN_DETAIL_CHARS};
 use quick_xml::events::{BytesStart, Event};
 use quick_xml::Reader;
 use std::path::Path;
@@ -213,7 +213,7 @@ pub(crate) fn parse_tree(source: &SourceText<'_>) -> Result<XmlElement, SceneErr
             at: source.locate(source.text.len()),
             detail: format!(
                 "the file ends inside <{}> opened at line {}",
-                open.name,
+                cut_to(&open.name, SHOWN_DETAIL_CHARS),
                 source.locate(open.offset).line
             ),
         });
@@ -232,15 +232,17 @@ fn xml_error(
     error: quick_xml::Error,
 ) -> SceneError {
     let at = source.locate(reader.error_position() as usize);
+    // quick-xml's messages quote names from the file, which may be huge.
+    let detail = |text: String| cut_to(&text, SHOWN_DETAIL_CHARS);
     match error {
         quick_xml::Error::Syntax(syntax) => SceneError::Truncated {
             at,
-            detail: syntax.to_string(),
+            detail: detail(syntax.to_string()),
         },
         quick_xml::Error::IllFormed(quick_xml::errors::IllFormedError::MissingEndTag(name)) => {
             SceneError::Truncated {
                 at: source.locate(source.text.len()),
-                detail: format!("the file ends inside <{name}>"),
+                detail: detail(format!("the file ends inside <{name}>")),
             }
         }
         other => {
@@ -250,7 +252,7 @@ fn xml_error(
                 .unwrap_or_default();
             SceneError::NotXml {
                 at,
-                detail: format!("{other}{context}"),
+                detail: detail(format!("{other}{context}")),
             }
         }
     }
@@ -270,14 +272,20 @@ fn element_of(
     for attribute in start.attributes() {
         let attribute = attribute.map_err(|e| SceneError::NotXml {
             at: source.locate(offset),
-            detail: format!("bad attribute in <{name}>: {e}"),
+            detail: cut_to(
+                &format!("bad attribute in <{name}>: {e}"),
+                SHOWN_DETAIL_CHARS,
+            ),
         })?;
         let key = String::from_utf8_lossy(attribute.key.as_ref()).into_owned();
         let value = attribute
             .unescape_value()
             .map_err(|e| SceneError::NotXml {
                 at: source.locate(offset),
-                detail: format!("bad value of attribute {key} in <{name}>: {e}"),
+                detail: cut_to(
+                    &format!("bad value of attribute {key} in <{name}>: {e}"),
+                    SHOWN_DETAIL_CHARS,
+                ),
             })?
             .into_owned();
         let within = find_attribute(raw, attribute.key.as_ref()).unwrap_or(0);
