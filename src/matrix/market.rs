@@ -194,7 +194,7 @@ impl<R: BufRead> MarketReader<'_, R> {
         if words[1..] != ["matrix", "coordinate", "real", "general"] {
             return Err(self.error(format!(
                 "only 'matrix coordinate real general' is read, the header says '{}'",
-                words[1..].join(" ")
+                crate::scene::reader::cut_to(&words[1..].join(" "), 80)
             )));
         }
         // Comments, then the size line.
@@ -645,6 +645,14 @@ mod tests {
                 );
             }
         }
+        // A huge header is cut in the message.
+        let header = format!("%%MatrixMarket {}\n", "x ".repeat(100_000));
+        let err = read(&header, 3).unwrap_err().to_string();
+        assert!(
+            err.len() < 300 && err.contains("bytes in all"),
+            "{}",
+            err.len()
+        );
         // Just within the stated tolerance is accepted.
         let within = format!("{head}1 2 0.5\n1 3 0.505\n2 1 1\n3 1 1\n");
         assert!(read(&within, 3).is_ok());
