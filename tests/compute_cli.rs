@@ -630,7 +630,14 @@ fn an_output_that_is_the_input_is_refused_unless_allowed() {
     let roundabout = sub.join("..").join("same.xml");
     let hard_link = dir.path().join("hard.xml");
     std::fs::hard_link(&same, &hard_link).unwrap();
-    for out in [&same, &roundabout, &hard_link] {
+    let mut outs = vec![same.clone(), roundabout, hard_link];
+    #[cfg(unix)]
+    {
+        let link = dir.path().join("link.xml");
+        std::os::unix::fs::symlink(&same, &link).unwrap();
+        outs.push(link);
+    }
+    for out in &outs {
         let result = compute(&same, out, &["--max-iterations", "1"]);
         assert_eq!(result.status.code(), Some(2), "{}", text(&result));
         assert!(
