@@ -484,6 +484,15 @@ fn jacobi_with_steps_stops_after_exactly_that_many() {
     );
 }
 
+/// Asserts that what `output` printed (stdout and stderr) contains `words`.
+fn assert_says(output: &Output, words: &str) {
+    assert!(
+        text(output).contains(words),
+        "{words:?} not in: {}",
+        text(output)
+    );
+}
+
 /// The furnace cube with reflectivity `rho` everywhere, written to `dir`.
 fn furnace_cube_with(dir: &Path, rho: &str) -> PathBuf {
     let text = std::fs::read_to_string(repo("scenes/furnace-cube.xml"))
@@ -535,7 +544,7 @@ fn outputs_that_are_devices_fifos_or_links_are_written_through_or_followed() {
     if Path::new("/dev/full").exists() {
         let full = compute(&scene, Path::new("/dev/full"), &[]);
         assert_eq!(full.status.code(), Some(1), "{}", text(&full));
-        assert!(text(&full).contains("/dev/full"), "{}", text(&full));
+        assert_says(&full, "/dev/full");
     }
     // Snapshots are written beside the output, a patch table beside a
     // saved matrix: a device has no beside.
@@ -551,11 +560,7 @@ fn outputs_that_are_devices_fifos_or_links_are_written_through_or_followed() {
             "{extra:?}: {}",
             text(&beside)
         );
-        assert!(
-            text(&beside).contains("it is a character device"),
-            "{}",
-            text(&beside)
-        );
+        assert_says(&beside, "it is a character device");
         assert!(!Path::new("/dev/null.patches.xml").exists());
     }
     // A FIFO receives the whole file and stays a FIFO.
@@ -590,7 +595,7 @@ fn outputs_that_are_devices_fifos_or_links_are_written_through_or_followed() {
     std::os::unix::fs::symlink(&target, &link).unwrap();
     let result = compute(&scene, &link, &[]);
     assert!(result.status.success(), "{}", text(&result));
-    assert!(text(&result).contains("its target"), "{}", text(&result));
+    assert_says(&result, "its target");
     assert!(std::fs::symlink_metadata(&link)
         .unwrap()
         .file_type()
@@ -640,16 +645,8 @@ fn an_output_that_is_the_input_is_refused_unless_allowed() {
     for out in &outs {
         let result = compute(&same, out, &["--max-iterations", "1"]);
         assert_eq!(result.status.code(), Some(2), "{}", text(&result));
-        assert!(
-            text(&result).contains("the output is the input"),
-            "{}",
-            text(&result)
-        );
-        assert!(
-            text(&result).contains("--overwrite-input"),
-            "{}",
-            text(&result)
-        );
+        assert_says(&result, "the output is the input");
+        assert_says(&result, "--overwrite-input");
         assert_eq!(std::fs::read(&same).unwrap(), original);
     }
     let s = same.to_str().unwrap();
@@ -797,7 +794,7 @@ fn an_impossible_saved_matrix_is_refused_at_its_line() {
     let nope = dir.path().join("nope.mtx");
     let result = compute(&scene, &out, &["--matrix", nope.to_str().unwrap()]);
     assert_eq!(result.status.code(), Some(2), "{}", text(&result));
-    assert!(text(&result).contains("nope.mtx"), "{}", text(&result));
+    assert_says(&result, "nope.mtx");
     assert!(
         !text(&result).contains("nope.patches.xml"),
         "{}",
@@ -860,10 +857,9 @@ fn a_subdivision_too_large_is_refused_naming_the_file_and_the_memory() {
         dir.path().join("o.xml").to_str().unwrap(),
     ]);
     assert_eq!(result.status.code(), Some(2), "{}", text(&result));
-    assert!(
-        text(&result).contains("wider.xml: divide 1 would make more than 4294967295 patches"),
-        "{}",
-        text(&result)
+    assert_says(
+        &result,
+        "wider.xml: divide 1 would make more than 4294967295 patches",
     );
 }
 
@@ -879,16 +875,8 @@ fn info_samples_facing_pairs_on_a_large_mesh_and_says_so() {
     .unwrap();
     let result = run(&["info", scene.to_str().unwrap(), "--divide", "1"]);
     assert!(result.status.success(), "{}", text(&result));
-    assert!(
-        text(&result).contains("patches    49152"),
-        "{}",
-        text(&result)
-    );
-    assert!(
-        text(&result).contains("estimated from 2000 x 2000 sampled pairs"),
-        "{}",
-        text(&result)
-    );
+    assert_says(&result, "patches    49152");
+    assert_says(&result, "estimated from 2000 x 2000 sampled pairs");
 }
 
 #[test]
@@ -901,11 +889,7 @@ fn snapshot_every_zero_is_refused() {
         &["--snapshot-every", "0"],
     );
     assert_eq!(result.status.code(), Some(2), "{}", text(&result));
-    assert!(
-        text(&result).contains("--snapshot-every"),
-        "{}",
-        text(&result)
-    );
+    assert_says(&result, "--snapshot-every");
     assert!(!out.exists());
 }
 
