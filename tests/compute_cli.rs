@@ -601,6 +601,12 @@ fn outputs_that_are_devices_fifos_or_links_are_written_through_or_followed() {
         .file_type()
         .is_symlink());
     assert_eq!(radiosity(&target).len(), 12);
+    // A link whose target's folder does not exist is refused before any work.
+    let dangling = dir.path().join("dangling.xml");
+    std::os::unix::fs::symlink("/no/such/folder/out.xml", &dangling).unwrap();
+    let result = compute(&scene, &dangling, &[]);
+    assert_eq!(result.status.code(), Some(2), "{}", text(&result));
+    assert_says(&result, "the folder /no/such/folder does not exist");
     // compare --csv through a link too.
     let csv_target = dir.path().join("histories.csv");
     let csv_link = dir.path().join("csv-link.csv");

@@ -165,7 +165,11 @@ pub fn check_output_path(path: &std::path::Path) -> Result<(), Failure> {
             path.display()
         )));
     }
-    let parent = match path.parent() {
+    // A link is written at its final target: that file's folder must exist.
+    let file = rrv::atomic_file::Destination::of(path)
+        .map_err(|e| bad_input(anyhow::Error::new(e).context(path.display().to_string())))?
+        .file;
+    let parent = match file.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => std::path::Path::new("."),
     };
