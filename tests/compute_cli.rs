@@ -3,6 +3,9 @@
 //! and saved matrix, saved-matrix mismatches, a tiny cache budget, and bad
 //! input refused with exit status 2 before any output is written.
 
+mod common;
+
+use common::NASTY_VALUES;
 use rrv::scene::load_scene;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -478,5 +481,629 @@ fn jacobi_with_steps_stops_after_exactly_that_many() {
         text(&result).contains("jacobi : 3 iterations"),
         "{}",
         text(&result)
+    );
+}
+
+/// Asserts that what `output` printed (stdout and stderr) contains `words`.
+fn assert_says(output: &Output, words: &str) {
+    assert!(
+        text(output).contains(words),
+        "{words:?} not in: {}",
+        text(output)
+    );
+}
+
+/// The furnace cube with reflectivity `rho` everywhere, written to `dir`.
+fn furnace_cube_with(dir: &Path, rho: &str) -> PathBuf {
+    let text = std::fs::read_to_string(repo("scenes/furnace-cube.xml"))
+        .unwrap()
+        .replace(
+            "reflectivity=\".5,.5,.5\"",
+            &format!("reflectivity=\"{rho}\""),
+        );
+    let path = dir.join("cube.xml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[cfg(unix)]
+#[test]
+fn outputs_that_are_devices_fifos_or_links_are_written_through_or_followed() {
+    use std::os::unix::fs::FileTypeExt;
+    let dir = tempfile::tempdir().unwrap();
+    let scene = repo("scenes/furnace-cube.xml");
+    // A device stays a device (as root the rename once replaced it).
+    for args in [
+        vec![
+            "divide",
+            scene.to_str().unwrap(),
+            "--divide",
+            "0.5",
+            "-o",
+            "/dev/null",
+        ],
+        vec![
+            "compute",
+            scene.to_str().unwrap(),
+            "-o",
+            "/dev/null",
+            "--quiet",
+        ],
+    ] {
+        let result = run(&args);
+        assert!(result.status.success(), "{args:?}: {}", text(&result));
+        assert!(
+            text(&result).contains("/dev/null (a character device: written through, not replaced)"),
+            "{args:?}: {}",
+            text(&result)
+        );
+        let null = std::fs::metadata("/dev/null").unwrap();
+        assert!(null.file_type().is_char_device());
+    }
+    // A device that refuses the write is a failure of the environment.
+    if Path::new("/dev/full").exists() {
+        let full = compute(&scene, Path::new("/dev/full"), &[]);
+        assert_eq!(full.status.code(), Some(1), "{}", text(&full));
+        assert_says(&full, "/dev/full");
+    }
+    // Snapshots are written beside the output, a patch table beside a
+    // saved matrix: a device has no beside.
+    let out = dir.path().join("out.xml");
+    for (output, extra) in [
+        (Path::new("/dev/null"), vec!["--snapshot-every", "1"]),
+        (out.as_path(), vec!["--save-matrix", "/dev/null"]),
+    ] {
+        let beside = compute(&scene, output, &extra);
+        assert_eq!(
+            beside.status.code(),
+            Some(2),
+            "{extra:?}: {}",
+            text(&beside)
+        );
+        assert_says(&beside, "it is a character device");
+        assert!(!Path::new("/dev/null.patches.xml").exists());
+    }
+    // A FIFO receives the whole file and stays a FIFO.
+    let fifo = dir.path().join("pipe.xml");
+    let made = Command::new("mkfifo").arg(&fifo).status();
+    if made.is_ok_and(|s| s.success()) {
+        let reader = {
+            let fifo = fifo.clone();
+            std::thread::spawn(move || std::fs::read_to_string(fifo).unwrap())
+        };
+        let result = run(&[
+            "divide",
+            scene.to_str().unwrap(),
+            "--divide",
+            "0.5",
+            "-o",
+            fifo.to_str().unwrap(),
+        ]);
+        assert!(result.status.success(), "{}", text(&result));
+        let received = reader.join().unwrap();
+        let parsed = rrv::scene::parse_scene(&received, &fifo).unwrap();
+        assert_eq!(parsed.triangle_count(), 48);
+        assert!(std::fs::symlink_metadata(&fifo)
+            .unwrap()
+            .file_type()
+            .is_fifo());
+    }
+    // A link is followed: its target is replaced, the link stays.
+    let target = dir.path().join("target.xml");
+    std::fs::write(&target, "old").unwrap();
+    let link = dir.path().join("link.xml");
+    std::os::unix::fs::symlink(&target, &link).unwrap();
+    let result = compute(&scene, &link, &[]);
+    assert!(result.status.success(), "{}", text(&result));
+    assert_says(&result, "its target");
+    assert!(std::fs::symlink_metadata(&link)
+        .unwrap()
+        .file_type()
+        .is_symlink());
+    assert_eq!(radiosity(&target).len(), 12);
+    // A link whose target's folder does not exist is refused before any work.
+    let dangling = dir.path().join("dangling.xml");
+    std::os::unix::fs::symlink("/no/such/folder/out.xml", &dangling).unwrap();
+    let result = compute(&scene, &dangling, &[]);
+    assert_eq!(result.status.code(), Some(2), "{}", text(&result));
+    assert_says(&result, "the folder /no/such/folder does not exist");
+    // compare --csv through a link too.
+    let csv_target = dir.path().join("histories.csv");
+    let csv_link = dir.path().join("csv-link.csv");
+    std::os::unix::fs::symlink(&csv_target, &csv_link).unwrap();
+    let result = run(&[
+        "compare",
+        scene.to_str().unwrap(),
+        "--solvers",
+        "jacobi",
+        "--csv",
+        csv_link.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(result.status.success(), "{}", text(&result));
+    assert!(std::fs::read_to_string(&csv_target)
+        .unwrap()
+        .contains("jacobi"));
+    assert!(std::fs::symlink_metadata(&csv_link)
+        .unwrap()
+        .file_type()
+        .is_symlink());
+}
+
+#[test]
+fn an_output_that_is_the_input_is_refused_unless_allowed() {
+    let dir = tempfile::tempdir().unwrap();
+    let same = dir.path().join("same.xml");
+    std::fs::copy(repo("scenes/furnace-cube.xml"), &same).unwrap();
+    let original = std::fs::read(&same).unwrap();
+    let sub = dir.path().join("sub");
+    std::fs::create_dir(&sub).unwrap();
+    let roundabout = sub.join("..").join("same.xml");
+    let hard_link = dir.path().join("hard.xml");
+    std::fs::hard_link(&same, &hard_link).unwrap();
+    let mut outs = vec![same.clone(), roundabout, hard_link];
+    #[cfg(unix)]
+    {
+        let link = dir.path().join("link.xml");
+        std::os::unix::fs::symlink(&same, &link).unwrap();
+        outs.push(link);
+    }
+    for out in &outs {
+        let result = compute(&same, out, &["--max-iterations", "1"]);
+        assert_eq!(result.status.code(), Some(2), "{}", text(&result));
+        assert_says(&result, "the output is the input");
+        assert_says(&result, "--overwrite-input");
+        assert_eq!(std::fs::read(&same).unwrap(), original);
+    }
+    let s = same.to_str().unwrap();
+    for args in [
+        vec!["divide", s, "--divide", "1", "-o", s],
+        vec!["export", s, "-o", s],
+        vec![
+            "compute",
+            s,
+            "-o",
+            dir.path().join("o.xml").to_str().unwrap(),
+            "--save-matrix",
+            s,
+        ],
+    ] {
+        let result = run(&args);
+        assert_eq!(result.status.code(), Some(2), "{args:?}: {}", text(&result));
+        assert_eq!(std::fs::read(&same).unwrap(), original, "{args:?}");
+    }
+    // Asked for, the input is replaced (here by an unconverged result, exit 1).
+    let allowed = compute(
+        &same,
+        &same,
+        &["--max-iterations", "1", "--overwrite-input"],
+    );
+    assert_eq!(allowed.status.code(), Some(1), "{}", text(&allowed));
+    assert_ne!(std::fs::read(&same).unwrap(), original);
+}
+
+#[test]
+fn a_later_run_removes_only_its_own_stale_temporaries() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.xml");
+    let old = std::time::SystemTime::now() - Duration::from_secs(3600);
+    let make = |name: &str| {
+        let path = dir.path().join(name);
+        std::fs::File::create(&path)
+            .unwrap()
+            .set_modified(old)
+            .unwrap();
+        path
+    };
+    // What a kill during the final write leaves, and look-alikes.
+    let stale = make(".out.xml.k3Jd9Q.tmp");
+    let kept = [
+        make(".out.xml.notmine.tmp"),
+        make(".other.xml.k3Jd9Q.tmp"),
+        make("out.xml.k3Jd9Q.tmp"),
+    ];
+    let scene = repo("scenes/furnace-cube.xml");
+    let result = run(&[
+        "divide",
+        scene.to_str().unwrap(),
+        "--divide",
+        "1",
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(result.status.success(), "{}", text(&result));
+    assert!(!stale.exists());
+    for path in kept {
+        assert!(path.exists(), "{}", path.display());
+    }
+    assert!(out.exists());
+}
+
+#[test]
+fn an_impossible_saved_matrix_is_refused_at_its_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = repo("scenes/furnace-cube.xml");
+    let out = dir.path().join("out.xml");
+    let good = dir.path().join("good.mtx");
+    let saved = compute(&scene, &out, &["--save-matrix", good.to_str().unwrap()]);
+    assert!(saved.status.success(), "{}", text(&saved));
+    std::fs::remove_file(&out).unwrap();
+    let lines: Vec<String> = std::fs::read_to_string(&good)
+        .unwrap()
+        .lines()
+        .map(str::to_owned)
+        .collect();
+    // rrv writes the header, a comment and the size line, then entries.
+    let entry = |k: usize| lines[3 + k].clone();
+    let tripled: Vec<String> = lines[..3]
+        .iter()
+        .cloned()
+        .chain(lines[3..].iter().map(|l| {
+            let f: Vec<&str> = l.split(' ').collect();
+            format!("{} {} {}", f[0], f[1], 3.0 * f[2].parse::<f64>().unwrap())
+        }))
+        .collect();
+    let with_entry = |replace: usize, by: String| {
+        let mut l = lines.clone();
+        l[3 + replace] = by;
+        l
+    };
+    let first: Vec<String> = entry(0).split(' ').map(str::to_owned).collect();
+    let cases: Vec<(&str, Vec<String>, &str)> = vec![
+        ("tripled", tripled, "sum to"),
+        ("twice", with_entry(1, entry(0)), "line 5: entry"),
+        (
+            "diagonal",
+            with_entry(0, format!("{} {} 0.1", first[0], first[0])),
+            "line 4: entry",
+        ),
+        (
+            "five",
+            with_entry(0, format!("{} {} 5", first[0], first[1])),
+            "line 4: factor 5",
+        ),
+    ];
+    for (name, text_lines, expected) in cases {
+        let matrix = dir.path().join(format!("{name}.mtx"));
+        std::fs::write(&matrix, text_lines.join("\n") + "\n").unwrap();
+        std::fs::copy(
+            good.with_extension("patches.xml"),
+            matrix.with_extension("patches.xml"),
+        )
+        .unwrap();
+        for solver in ["gauss-seidel", "jacobi", "direct"] {
+            let result = compute(
+                &scene,
+                &out,
+                &["--matrix", matrix.to_str().unwrap(), "--solver", solver],
+            );
+            assert_eq!(
+                result.status.code(),
+                Some(2),
+                "{name} {solver}: {}",
+                text(&result)
+            );
+            let message = text(&result);
+            assert!(
+                message.contains(&format!("{name}.mtx:")),
+                "{name}: {message}"
+            );
+            assert!(message.contains(expected), "{name}: {message}");
+            assert!(
+                !message.contains("NaN") && !message.contains("converged"),
+                "{message}"
+            );
+            assert!(!out.exists(), "{name} {solver} wrote a result");
+        }
+    }
+    // A missing matrix is named itself, not the patch table beside it.
+    let nope = dir.path().join("nope.mtx");
+    let result = compute(&scene, &out, &["--matrix", nope.to_str().unwrap()]);
+    assert_eq!(result.status.code(), Some(2), "{}", text(&result));
+    assert_says(&result, "nope.mtx");
+    assert!(
+        !text(&result).contains("nope.patches.xml"),
+        "{}",
+        text(&result)
+    );
+}
+
+#[test]
+fn reflectivity_one_in_a_closed_box_is_not_blamed_on_reciprocity() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = furnace_cube_with(dir.path(), "1,1,1");
+    let out = dir.path().join("out.xml");
+    let result = compute(&scene, &out, &["--max-iterations", "50"]);
+    assert_eq!(result.status.code(), Some(1), "{}", text(&result));
+    let summary = text(&result);
+    assert!(summary.contains("reflectivity 1"), "{summary}");
+    assert!(summary.contains("stopped before it converged"), "{summary}");
+    assert!(!summary.contains("reciprocal (A_i F_ij"), "{summary}");
+    assert!(!summary.contains("smaller --divide"), "{summary}");
+}
+
+#[test]
+fn a_subdivision_too_large_is_refused_naming_the_file_and_the_memory() {
+    let dir = tempfile::tempdir().unwrap();
+    let triangle = |name: &str, size: f64| {
+        let path = dir.path().join(name);
+        std::fs::write(
+            &path,
+            format!(
+                "<scene><head><objectdef name=\"t\"><triangleset><triangle>\
+                 <vertex x=\"0\" y=\"0\" z=\"0\"/><vertex x=\"{size}\" y=\"0\" z=\"0\"/>\
+                 <vertex x=\"0\" y=\"{size}\" z=\"0\"/></triangle></triangleset></objectdef>\
+                 </head><body><object name=\"t\"/></body></scene>"
+            ),
+        )
+        .unwrap();
+        path
+    };
+    // 4^15 patches: under the id limit, over 200 GiB (once SIGABRT).
+    let wide = triangle("wide.xml", 40_000.0);
+    let result = run(&["info", wide.to_str().unwrap(), "--divide", "1"]);
+    assert_eq!(result.status.code(), Some(2), "{}", text(&result));
+    let message = text(&result);
+    assert!(
+        message.contains("wide.xml") && message.contains("1073741824 patches"),
+        "{message}"
+    );
+    assert!(
+        message.contains("GiB") && message.contains("available on this machine"),
+        "{message}"
+    );
+    // Past the id limit the file is named too.
+    let wider = triangle("wider.xml", 1e7);
+    let result = run(&[
+        "divide",
+        wider.to_str().unwrap(),
+        "--divide",
+        "1",
+        "-o",
+        dir.path().join("o.xml").to_str().unwrap(),
+    ]);
+    assert_eq!(result.status.code(), Some(2), "{}", text(&result));
+    assert_says(
+        &result,
+        "wider.xml: divide 1 would make more than 4294967295 patches",
+    );
+}
+
+#[test]
+fn info_samples_facing_pairs_on_a_large_mesh_and_says_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("big-cube.xml");
+    std::fs::write(
+        &scene,
+        "<scene><head><objectdef name=\"c\"><cuboid/></objectdef></head>\
+         <body><scale dx=\"60\" dy=\"60\" dz=\"60\"><object name=\"c\"/></scale></body></scene>",
+    )
+    .unwrap();
+    let result = run(&["info", scene.to_str().unwrap(), "--divide", "1"]);
+    assert!(result.status.success(), "{}", text(&result));
+    assert_says(&result, "patches    49152");
+    assert_says(&result, "estimated from 2000 x 2000 sampled pairs");
+}
+
+#[test]
+fn snapshot_every_zero_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.xml");
+    let result = compute(
+        &repo("scenes/furnace-cube.xml"),
+        &out,
+        &["--snapshot-every", "0"],
+    );
+    assert_eq!(result.status.code(), Some(2), "{}", text(&result));
+    assert_says(&result, "--snapshot-every");
+    assert!(!out.exists());
+}
+
+/// A small seeded generator (xorshift64*), so every run mutates alike.
+struct Mutator(u64);
+
+impl Mutator {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
+    }
+
+    fn below(&mut self, n: usize) -> usize {
+        (self.next() % n.max(1) as u64) as usize
+    }
+
+    /// `bytes` with one to four edits: a byte replaced, inserted or
+    /// removed, a line repeated or dropped, a number replaced by a nasty
+    /// value, or the end cut off.
+    fn mutate(&mut self, bytes: &[u8]) -> Vec<u8> {
+        let mut out = bytes.to_vec();
+        for _ in 0..1 + self.below(4) {
+            if out.is_empty() {
+                break;
+            }
+            let at = self.below(out.len());
+            match self.below(7) {
+                0 => out[at] = self.next() as u8,
+                1 => out.insert(at, self.next() as u8),
+                2 => {
+                    out.remove(at);
+                }
+                3 | 4 => {
+                    // A line repeated (4: dropped).
+                    let start = out[..at]
+                        .iter()
+                        .rposition(|&b| b == b'\n')
+                        .map_or(0, |p| p + 1);
+                    let end = out[at..]
+                        .iter()
+                        .position(|&b| b == b'\n')
+                        .map_or(out.len(), |p| at + p + 1);
+                    let line: Vec<u8> = out[start..end].to_vec();
+                    if self.below(2) == 0 {
+                        out.splice(start..start, line);
+                    } else {
+                        out.drain(start..end);
+                    }
+                }
+                5 => {
+                    // The number (or word) under `at` replaced.
+                    let is_word = |b: u8| b.is_ascii_alphanumeric() || b == b'.' || b == b'-';
+                    let start = out[..at]
+                        .iter()
+                        .rposition(|&b| !is_word(b))
+                        .map_or(0, |p| p + 1);
+                    let end = out[at..]
+                        .iter()
+                        .position(|&b| !is_word(b))
+                        .map_or(out.len(), |p| at + p);
+                    let nasty = NASTY_VALUES[self.below(NASTY_VALUES.len())]
+                        .as_bytes()
+                        .to_vec();
+                    out.splice(start..end.max(start), nasty);
+                }
+                _ => out.truncate(at),
+            }
+        }
+        out
+    }
+}
+
+/// Mutates `base` `cases` times into `file` and runs `args` (with FILE
+/// standing for it) on each: no signal, no panic, exit 0, 1 or 2, and on
+/// exit 2 a message naming the file. Returns how many were refused.
+fn survives_mutations(seed: u64, base: &[u8], file: &Path, args: &[&str], cases: usize) -> usize {
+    let mut mutator = Mutator(seed);
+    let name = file.file_name().unwrap().to_string_lossy().into_owned();
+    let mut refused = 0;
+    for case in 0..cases {
+        let mutated = mutator.mutate(base);
+        std::fs::write(file, &mutated).unwrap();
+        let args: Vec<&str> = args
+            .iter()
+            .map(|a| {
+                if *a == "FILE" {
+                    file.to_str().unwrap()
+                } else {
+                    a
+                }
+            })
+            .collect();
+        let result = run(&args);
+        let said = text(&result);
+        let keep = || {
+            let kept = file.with_extension(format!("case{case}"));
+            std::fs::write(&kept, &mutated).unwrap();
+            kept.display().to_string()
+        };
+        match result.status.code() {
+            Some(0 | 1) => {}
+            Some(2) => {
+                refused += 1;
+                assert!(
+                    said.contains(&name),
+                    "seed {seed} case {case} ({}): {said}",
+                    keep()
+                );
+            }
+            other => panic!(
+                "seed {seed} case {case} ({}): exit {other:?}: {said}",
+                keep()
+            ),
+        }
+        assert!(
+            !said.contains("panicked"),
+            "seed {seed} case {case} ({}): {said}",
+            keep()
+        );
+    }
+    refused
+}
+
+/// The seeded mutation fuzz of every reader the binary has (scenes,
+/// snapshots given to --resume, matrices given to --matrix): 240 runs of
+/// a small case, a few seconds.
+#[test]
+fn every_reader_survives_seeded_mutations_with_exit_2_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = repo("scenes/furnace-cube.xml");
+    let out = dir.path().join("out.xml");
+    let matrix = dir.path().join("good.mtx");
+    let saved = compute(
+        &scene,
+        &out,
+        &[
+            "--save-matrix",
+            matrix.to_str().unwrap(),
+            "--max-iterations",
+            "3",
+        ],
+    );
+    assert_eq!(saved.status.code(), Some(1), "{}", text(&saved));
+    let o = out.to_str().unwrap();
+    let m = matrix.to_str().unwrap();
+    let s = scene.to_str().unwrap();
+
+    let scenes = [repo("scenes/cornell-box.xml"), scene.clone()];
+    let mut refused = 0;
+    for (k, base) in scenes.iter().enumerate() {
+        let file = dir.path().join(format!("mutated-{k}.xml"));
+        refused += survives_mutations(
+            11 + k as u64,
+            &std::fs::read(base).unwrap(),
+            &file,
+            &["info", "FILE"],
+            60,
+        );
+    }
+    let snapshot = std::fs::read(&out).unwrap();
+    let resumed = dir.path().join("mutated-snapshot.xml");
+    refused += survives_mutations(
+        23,
+        &snapshot,
+        &resumed,
+        &[
+            "compute",
+            s,
+            "-o",
+            o,
+            "--quiet",
+            "--matrix",
+            m,
+            "--resume",
+            "FILE",
+            "--max-iterations",
+            "3",
+        ],
+        60,
+    );
+    let mutated_matrix = dir.path().join("mutated.mtx");
+    std::fs::copy(
+        matrix.with_extension("patches.xml"),
+        mutated_matrix.with_extension("patches.xml"),
+    )
+    .unwrap();
+    refused += survives_mutations(
+        37,
+        &std::fs::read(&matrix).unwrap(),
+        &mutated_matrix,
+        &[
+            "compute",
+            s,
+            "-o",
+            o,
+            "--quiet",
+            "--matrix",
+            "FILE",
+            "--max-iterations",
+            "3",
+        ],
+        60,
+    );
+    // Most mutations break the file: the property is not vacuous.
+    assert!(
+        refused > 120,
+        "only {refused} of 240 mutated files were refused"
     );
 }

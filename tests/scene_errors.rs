@@ -2,6 +2,9 @@
 //! (and column) and the problem, and never a panic. A property test mutates
 //! valid scenes at random and checks that loading never panics.
 
+mod common;
+
+use common::NASTY_VALUES;
 use proptest::prelude::*;
 use rrv::scene::{load_scene, parse_scene, SceneError};
 use std::path::{Path, PathBuf};
@@ -324,26 +327,6 @@ const VALID_SCENES: [&str; 2] = [
      </triangle></triangleset></objectdef></head><body><object name=\"s\"/></body></scene>",
 ];
 
-/// Values an attribute may be replaced with.
-const NASTY_VALUES: [&str; 16] = [
-    "",
-    "nan",
-    "-inf",
-    "1e309",
-    "-1",
-    "2",
-    "1,2",
-    "1,2,3,4",
-    ",,",
-    "abc",
-    ".9",
-    " 1 , 2 , 3 ",
-    "0",
-    "1e-320",
-    "wall",
-    "self.xml",
-];
-
 fn attribute_value_spans(text: &str) -> Vec<(usize, usize)> {
     let mut spans = Vec::new();
     let bytes = text.as_bytes();
@@ -399,5 +382,35 @@ proptest! {
             text.replace_range(start..end, NASTY_VALUES[value]);
         }
         try_parse(&text);
+    }
+}
+
+/// A 50 MB attribute value once went whole into the message (52 MB of
+/// stderr); names and values from the file, and parser messages quoting
+/// them, are cut wherever they appear.
+#[test]
+fn huge_names_and_values_are_cut_in_every_message() {
+    let big = "a".repeat(200_000);
+    let cases = [
+        format!("<scene><head><objectdef name=\"o\"><cuboid reflectivity=\"{big},0,0\"/></objectdef></head></scene>"),
+        format!("<scene><head><objectdef name=\"o\"><cuboid reflectivity=\"&{big};\"/></objectdef></head></scene>"),
+        format!("<scene><head><{big}/></head></scene>"),
+        format!("<scene><head></{big}></head></scene>"),
+        format!("<scene><body><object name=\"{big}\"/></body></scene>"),
+        format!("<scene><{big}>"),
+    ];
+    for text in cases {
+        let message = error_of(&text);
+        assert!(
+            message.contains("room.xml:1:"),
+            "{}",
+            &message[..200.min(message.len())]
+        );
+        assert!(
+            message.len() < 1000,
+            "{} bytes: {}",
+            message.len(),
+            &message[..300]
+        );
     }
 }
