@@ -643,25 +643,26 @@ on the residual.
 
 ## Against the 2007 program
 
-| | 2007 program (`../shared/design.md`) | rrv (this study) |
+| | 2007 program (as measured for the design notes) | rrv (this study) |
 |---|---|---|
 | per-patch form-factor error | ~13% rms, 5th to 95th percentile -22% to +20% (its weights); 0.16% with exact weights | its table on rrv's pixel grid at 256 pixels: {o256} rms, p5 to p95 {o256_p}; rrv's GPU engine at 256 pixels: {g256} rms, at its default 64: {g64} |
 | time per hemicube | 3 ms at 1.4k patches, 9 to 12 ms at 10k to 20k patches (256 pixels, llvmpipe, 2 cores, single thread) | llvmpipe, 256 pixels: {ms256} ms at 192 patches, {ms256_768} ms at 768 (section 2); 64 pixels: {ms64} ms |
 | rows per run | every hemicube at 256 pixels | 64 pixels by default: section 1 shows 0.5% rms per patch and face-to-face factors within 0.7% there |
+| convergence | fixed 32 Jacobi steps, no test | stops on the relative residual; section 5 |
 
 Caveat on times: the study ran while other builds shared the two cores, so
 single timings can be off by a factor of two (section 5's Gauss-Seidel
 times at 1e-6 are an example); the criterion bench `cargo bench --bench
 accuracy` times the main configurations repeatedly.
 
-Open finding: on the Cornell box the GPU radiosity differs from the CPU
-reference by about 0.6% rms whatever the resolution (section 4), and the
-per-patch factor difference (1.2e-2) does not shrink from 32 to 512
-pixels, so it is not discretization; it is a systematic difference between
-the engines on this scene (the light hangs 0.1 mm below the ceiling, where
-the engines' handling of near-coplanar neighbours and back faces differs)
-and remains to be traced.
-| convergence | fixed 32 Jacobi steps, no test | stops on the relative residual; section 5 |
+The figure to read first is not here: it is the radiosity a user gets
+against the CPU reference engine's on whole scenes (`docs/accuracy-engines.md`,
+measured by `cargo run --release --example engines_radiosity`). The
+finding this study used to end on (the Cornell box's GPU factors 1.2e-2
+from the CPU engine's whatever the resolution) was the footprints: floor
+patches whose centroid lay under a block and ceiling patches whose centroid
+lay over the back of the light saw nothing from there. They are hidden or
+sampled on their exposed part now (`rrv::mesh::exposure`).
 
 To reproduce one number by hand: `rrv form-factors` and `rrv compare` print
 the row sums and solver errors of any scene; this example is the script.

@@ -12,15 +12,17 @@
 //! single evaluation. A sender seen from its back delivers nothing, per
 //! sample point when the receiver straddles the sender's plane.
 //!
-//! Visibility is found by casting segments through a BVH of all patches
-//! (`bvh` crate). A pair whose bounding box no other patch enters in front
-//! of both patches' planes is visible without a ray. Otherwise it is probed
-//! with the sixteen segments between
-//! four points of the receiver and four of the sender (stopping once one
-//! passes and one is blocked); when all pass the pair is fully visible,
-//! when all are blocked it is skipped, and otherwise each sample
-//! point of the receiver gets its own visible fraction of the sender from
-//! sixteen segments, weighted by the point-to-point kernel. When the mesh is
+//! Visibility: the patches that may come between a pair are those whose
+//! box meets the pair's box and that reach in front of both patches'
+//! planes, found in a BVH of all patches (`bvh` crate). None, and the pair
+//! is visible without a ray. Up to `EXACT_WITHOUT_PROBES` (96) of them, and
+//! every sample point of the receiver sees exactly the part of the sender
+//! their shadows leave (`cpu_shadows.rs`: polygon clipping, no rays). More, and
+//! the pair is first probed with the sixteen segments between four points
+//! of the receiver and four of the sender (stopping once one passes and
+//! one is blocked): all pass, visible; all blocked, skipped; otherwise
+//! clipped exactly as above. A receiver partly inside another closed body
+//! is averaged over its exposed points only. When the mesh is
 //! a convex enclosure (every patch on or in front of every patch's plane:
 //! nothing can come between two patches) visibility is skipped entirely;
 //! the test runs once on the source triangles, whose planes and corners
@@ -382,10 +384,11 @@ impl CpuReferenceEngine {
                 }
             };
             // Every triangle that may come between the two; none, and the
-            // pair sees itself whole. Otherwise each point's visible part of
-            // the sender is found exactly (see `shadows`): probing with a
+            // pair sees itself whole. A few, and each point's visible part
+            // of the sender is found exactly (see `shadows`): probing with a
             // few rays first would call a pair whose rays all pass visible
-            // although an occluder covers part of it.
+            // although an occluder covers part of it. Many, and probes
+            // decide first (see `EXACT_WITHOUT_PROBES`).
             let visibility = match &self.occluders {
                 None => PairVisibility::Visible,
                 Some(occluders) => {
@@ -402,8 +405,20 @@ impl CpuReferenceEngine {
                     );
                     if candidates.is_empty() {
                         PairVisibility::Visible
-                    } else {
+                    } else if candidates.len() <= EXACT_WITHOUT_PROBES {
                         PairVisibility::Partial
+                    } else {
+                        // Many triangles in the way (a teapot's): probe
+                        // first, and clip shadows only where the probes
+                        // disagree.
+                        self.probe(
+                            occluders,
+                            receiver,
+                            sender,
+                            &r.vertices,
+                            &four_points(&r.vertices),
+                            &mut stack,
+                        )
                     }
                 }
             };
@@ -803,6 +818,14 @@ impl FormFactorEngine for CpuReferenceEngine {
         Ok(())
     }
 }
+
+/// The most triangles that may come between a pair for its visibility to
+/// be found exactly at every point without probing first. Past it the pair
+/// is probed with sixteen segments, and only a pair whose probes disagree
+/// is clipped exactly: probes that all pass can miss a small occluder, but
+/// exact clipping for every pair made room3 (a teapot of 3520 triangles)
+/// seven times slower.
+const EXACT_WITHOUT_PROBES: usize = 96;
 
 /// Rows per thread that [`CpuReferenceEngine`]'s stream may compute ahead of
 /// the one the sink waits for.
