@@ -405,7 +405,10 @@ impl CpuReferenceEngine {
                     );
                     if candidates.is_empty() {
                         PairVisibility::Visible
-                    } else if candidates.len() <= EXACT_WITHOUT_PROBES {
+                    } else if candidates.len() <= EXACT_WITHOUT_PROBES || exposed_part.is_some() {
+                        // (A partly hidden receiver is never probed: its
+                        // probe points may lie inside the body that hides
+                        // it, and would call the pair hidden.)
                         PairVisibility::Partial
                     } else {
                         // Many triangles in the way (a teapot's): probe
@@ -618,8 +621,8 @@ impl CpuReferenceEngine {
 }
 
 /// The exposed points of a receiving patch partly inside another closed
-/// body (or pressed against a surface): the centroids of those of its 256
-/// equal pieces (four midpoint splits) that are exposed.
+/// body (or pressed against a surface): the centroids of those of its 64
+/// equal pieces (three midpoint splits) that are exposed.
 struct ExposedPart {
     points: Vec<DVec3>,
 }
@@ -844,7 +847,7 @@ impl CpuReferenceEngine {
         let mut stack = Vec::new();
         let points = crate::mesh::exposure::pieces(patch.vertices)
             .iter()
-            .flat_map(|piece| crate::mesh::exposure::pieces(*piece))
+            .flat_map(|piece| crate::mesh::split_triangle(*piece))
             .map(|g| (g[0] + g[1] + g[2]) / 3.0)
             .filter(|&p| test.is_exposed(patch, p, &mut stack))
             .collect();
