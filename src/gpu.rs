@@ -346,28 +346,7 @@ impl ReadbackBuffer {
         texture: &wgpu::Texture,
         rows: u32,
     ) {
-        let rows = rows.min(self.layout.height);
-        encoder.copy_texture_to_buffer(
-            wgpu::TexelCopyTextureInfo {
-                texture,
-                mip_level: 0,
-                origin: wgpu::Origin3d::ZERO,
-                aspect: wgpu::TextureAspect::All,
-            },
-            wgpu::TexelCopyBufferInfo {
-                buffer: &self.buffer,
-                layout: wgpu::TexelCopyBufferLayout {
-                    offset: 0,
-                    bytes_per_row: Some(self.layout.padded_bytes_per_row),
-                    rows_per_image: Some(self.layout.height),
-                },
-            },
-            wgpu::Extent3d {
-                width: self.layout.width,
-                height: rows,
-                depth_or_array_layers: 1,
-            },
-        );
+        self.copy_texture(encoder, texture, rows.min(self.layout.height), 1);
     }
 
     /// Records a copy of the first `layers` layers of the array texture
@@ -381,7 +360,22 @@ impl ReadbackBuffer {
         layers: u32,
     ) {
         let total = texture.depth_or_array_layers().max(1);
-        let rows_per_layer = self.layout.height / total;
+        self.copy_texture(
+            encoder,
+            texture,
+            self.layout.height / total,
+            layers.min(total),
+        );
+    }
+
+    /// `layers` layers of `rows` rows each, one after the other.
+    fn copy_texture(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        texture: &wgpu::Texture,
+        rows: u32,
+        layers: u32,
+    ) {
         encoder.copy_texture_to_buffer(
             wgpu::TexelCopyTextureInfo {
                 texture,
@@ -394,13 +388,13 @@ impl ReadbackBuffer {
                 layout: wgpu::TexelCopyBufferLayout {
                     offset: 0,
                     bytes_per_row: Some(self.layout.padded_bytes_per_row),
-                    rows_per_image: Some(rows_per_layer),
+                    rows_per_image: Some(rows),
                 },
             },
             wgpu::Extent3d {
                 width: self.layout.width,
-                height: rows_per_layer,
-                depth_or_array_layers: layers.min(total),
+                height: rows,
+                depth_or_array_layers: layers,
             },
         );
     }

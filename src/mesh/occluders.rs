@@ -182,19 +182,12 @@ impl Occluders {
 }
 
 impl Occluders {
-    /// True when some patch other than `skip_a` and `skip_b` could block a
-    /// segment between the two patches: its box overlaps the box `lo..hi`
-    /// of the pair with positive volume (shrunk by `tol`) and it reaches
-    /// strictly in front of both planes `(normal, point)`. False proves the
-    /// pair fully visible without casting a ray, because every such
-    /// segment runs inside the pair's convex hull and in front of both
-    /// planes.
-    /// Every triangle but `skip_a` and `skip_b` whose box overlaps
-    /// `lo..hi` (shrunk by `tol`) and that reaches in front of both planes
-    /// by more than `tol`, into `out` (cleared first): the triangles that
-    /// may come between two patches whose box that is.
+    /// Calls `found` with every triangle but `skip_a` and `skip_b` whose
+    /// box overlaps the box `lo..hi` with positive volume (shrunk by `tol`)
+    /// and that reaches in front of both planes `(normal, point)` by more
+    /// than `tol`, until `found` breaks; true when it broke.
     #[allow(clippy::too_many_arguments)]
-    pub(crate) fn collect_between(
+    fn for_each_between(
         &self,
         lo: DVec3,
         hi: DVec3,
@@ -203,64 +196,7 @@ impl Occluders {
         skip_b: u32,
         tol: f64,
         stack: &mut Vec<usize>,
-        out: &mut Vec<u32>,
-    ) {
-        out.clear();
-        if self.bvh.nodes.is_empty() {
-            return;
-        }
-        let (lo, hi) = (lo + DVec3::splat(tol), hi - DVec3::splat(tol));
-        let overlaps =
-            |aabb: &Aabb<f64, 3>| (0..3).all(|k| aabb.min[k] < hi[k] && aabb.max[k] > lo[k]);
-        stack.clear();
-        stack.push(0);
-        while let Some(node) = stack.pop() {
-            match &self.bvh.nodes[node] {
-                BvhNode::Leaf { shape_index, .. } => {
-                    let shape = &self.shapes[*shape_index];
-                    if shape.patch == skip_a || shape.patch == skip_b || !overlaps(&shape.aabb) {
-                        continue;
-                    }
-                    let t = &self.triangles[shape.patch as usize];
-                    let in_front = |(n, p): (DVec3, DVec3)| t.iter().any(|&v| n.dot(v - p) > tol);
-                    if in_front(planes[0]) && in_front(planes[1]) {
-                        out.push(shape.patch);
-                    }
-                }
-                BvhNode::Node {
-                    child_l_index,
-                    child_l_aabb,
-                    child_r_index,
-                    child_r_aabb,
-                    ..
-                } => {
-                    if overlaps(child_l_aabb) {
-                        stack.push(*child_l_index);
-                    }
-                    if overlaps(child_r_aabb) {
-                        stack.push(*child_r_index);
-                    }
-                }
-            }
-        }
-        out.sort_unstable();
-    }
-
-    /// Triangle `index` of the set.
-    pub(crate) fn triangle(&self, index: u32) -> [DVec3; 3] {
-        self.triangles[index as usize]
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    pub(crate) fn may_block(
-        &self,
-        lo: DVec3,
-        hi: DVec3,
-        planes: [(DVec3, DVec3); 2],
-        skip_a: u32,
-        skip_b: u32,
-        tol: f64,
-        stack: &mut Vec<usize>,
+        mut found: impl FnMut(u32) -> std::ops::ControlFlow<()>,
     ) -> bool {
         if self.bvh.nodes.is_empty() {
             return false;
@@ -279,7 +215,7 @@ impl Occluders {
                     }
                     let t = &self.triangles[shape.patch as usize];
                     let in_front = |(n, p): (DVec3, DVec3)| t.iter().any(|&v| n.dot(v - p) > tol);
-                    if in_front(planes[0]) && in_front(planes[1]) {
+                    if in_front(planes[0]) && in_front(planes[1]) && found(shape.patch).is_break() {
                         return true;
                     }
                 }
@@ -300,6 +236,57 @@ impl Occluders {
             }
         }
         false
+    }
+
+    /// Every triangle that may come between two patches whose box is
+    /// `lo..hi` (see [`Occluders::may_block`] for the test), into `out`
+    /// (cleared first, sorted).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn collect_between(
+        &self,
+        lo: DVec3,
+        hi: DVec3,
+        planes: [(DVec3, DVec3); 2],
+        skip_a: u32,
+        skip_b: u32,
+        tol: f64,
+        stack: &mut Vec<usize>,
+        out: &mut Vec<u32>,
+    ) {
+        out.clear();
+        self.for_each_between(lo, hi, planes, skip_a, skip_b, tol, stack, |t| {
+            out.push(t);
+            std::ops::ControlFlow::Continue(())
+        });
+        out.sort_unstable();
+    }
+
+    /// Triangle `index` of the set.
+    pub(crate) fn triangle(&self, index: u32) -> [DVec3; 3] {
+        self.triangles[index as usize]
+    }
+
+    /// True when some patch other than `skip_a` and `skip_b` could block a
+    /// segment between the two patches: its box overlaps the box `lo..hi`
+    /// of the pair with positive volume (shrunk by `tol`) and it reaches
+    /// strictly in front of both planes `(normal, point)`. False proves the
+    /// pair fully visible without casting a ray, because every such
+    /// segment runs inside the pair's convex hull and in front of both
+    /// planes.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn may_block(
+        &self,
+        lo: DVec3,
+        hi: DVec3,
+        planes: [(DVec3, DVec3); 2],
+        skip_a: u32,
+        skip_b: u32,
+        tol: f64,
+        stack: &mut Vec<usize>,
+    ) -> bool {
+        self.for_each_between(lo, hi, planes, skip_a, skip_b, tol, stack, |_| {
+            std::ops::ControlFlow::Break(())
+        })
     }
 }
 
