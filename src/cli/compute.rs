@@ -439,12 +439,8 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
                 seconds,
                 computed as f64 / seconds.max(1e-9)
             );
-            let (hidden, partial) = mesh.hidden_and_partial_counts();
-            if hidden + partial > 0 {
-                let _ = writeln!(
-                    out,
-                    "hidden       {hidden} patches inside another body or pressed against a surface (no row, B = 0, not in the balance), {partial} partly (exposed area, hemicube on the exposed part)"
-                );
+            if mesh.hidden_and_partial_counts() != (0, 0) {
+                let _ = writeln!(out, "hidden       {}", super::hidden_summary(&mesh));
             }
             let _ = writeln!(
                 out,

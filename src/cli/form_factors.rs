@@ -81,11 +81,7 @@ pub fn run(args: &FormFactorArgs) -> Result<(), Failure> {
         "rows        {} computed, {} skipped (no reflectivity: B = E; or hidden)",
         rows.computed, rows.skipped
     );
-    let (hidden, partial) = mesh.hidden_and_partial_counts();
-    let _ = writeln!(
-        out,
-        "hidden      {hidden} patches inside another body or pressed against a surface (no row), {partial} partly (row from the exposed part)"
-    );
+    let _ = writeln!(out, "hidden      {}", super::hidden_summary(&mesh));
     let _ = writeln!(
         out,
         "row sums    min {:.6}  mean {:.6}  max {:.6}",

@@ -76,11 +76,7 @@ pub fn run(args: &InfoArgs) -> Result<(), Failure> {
         out,
         "no reflect {non_reflecting} patches (no form-factor row needed)"
     );
-    let (hidden, partial) = mesh.hidden_and_partial_counts();
-    outln!(
-        out,
-        "hidden     {hidden} patches inside another body or pressed against a surface (no row, not drawn), {partial} partly"
-    );
+    outln!(out, "hidden     {}", super::hidden_summary(&mesh));
     outln!(
         out,
         "bounds     ({:.4}, {:.4}, {:.4}) .. ({:.4}, {:.4}, {:.4})",

@@ -286,6 +286,18 @@ pub fn divide_scene(
 
 /// Writes a command's report to stdout. A closed pipe (`rrv info | head`)
 /// is not an error; any other write failure is.
+/// What the summaries of `info`, `form-factors` and `compute` say of the
+/// patches hidden inside another body (see `rrv::mesh::exposure`), after
+/// the label.
+pub fn hidden_summary(mesh: &rrv::mesh::Mesh) -> String {
+    let (hidden, partial) = mesh.hidden_and_partial_counts();
+    format!(
+        "{hidden} patches inside another body or pressed against a surface (no row, \
+         B = 0, not drawn, not in the balance), {partial} partly (exposed area, \
+         sampled on the exposed part)"
+    )
+}
+
 pub fn print_stdout(text: &str) -> Result<(), Failure> {
     use std::io::Write;
     let mut stdout = std::io::stdout().lock();

@@ -180,7 +180,7 @@ struct PatchGeometry {
     usable: bool,
     /// Fraction of the patch outside every other closed body, and the
     /// point where a centroid-sampled row stands ([`Mesh::exposure`]).
-    exposed_pieces: u16,
+    exposed_fraction: f64,
     eye: DVec3,
 }
 
@@ -275,7 +275,7 @@ impl CpuReferenceEngine {
                     centroid,
                     radius,
                     usable: p.area > 0.0 && p.normal != DVec3::ZERO && !exposure.is_hidden(),
-                    exposed_pieces: exposure.exposed_pieces,
+                    exposed_fraction: exposure.fraction,
                     eye: exposure.point,
                 }
             })
@@ -839,7 +839,7 @@ impl CpuReferenceEngine {
     /// for one wholly exposed.
     fn exposed_part(&self, receiver: usize) -> Option<ExposedPart> {
         let r = &self.geometry[receiver];
-        if r.exposed_pieces == u16::MAX || self.params.receiver == ReceiverSampling::Centroid {
+        if r.exposed_fraction >= 1.0 || self.params.receiver == ReceiverSampling::Centroid {
             return None;
         }
         let test = self.exposure_test.as_ref()?;

@@ -195,6 +195,22 @@ mod tests {
     use super::*;
     use crate::formfactor::analytic::point_to_polygon;
 
+    /// The visible factor from the origin (normal +y) to `sender` on the
+    /// plane y = 1 (facing down) past `occluders`.
+    fn seen(sender: &[DVec3], occluders: &[[DVec3; 3]]) -> f64 {
+        let mut scratch = ShadowScratch::default();
+        visible_factor(
+            DVec3::ZERO,
+            DVec3::Y,
+            sender,
+            -DVec3::Y,
+            sender[0],
+            occluders,
+            &mut scratch,
+        )
+        .unwrap()
+    }
+
     fn square(y: f64, half: f64, facing_down: bool) -> Vec<DVec3> {
         let mut s = vec![
             DVec3::new(-half, y, -half),
@@ -222,17 +238,7 @@ mod tests {
             [blocker[0], blocker[1], blocker[2]],
             [blocker[0], blocker[2], blocker[3]],
         ];
-        let mut scratch = ShadowScratch::default();
-        let visible = visible_factor(
-            x,
-            n,
-            &sender,
-            -DVec3::Y,
-            sender[0],
-            &occluders,
-            &mut scratch,
-        )
-        .unwrap();
+        let visible = seen(&sender, &occluders);
         let whole = point_to_polygon(x, n, &sender);
         let hidden = point_to_polygon(x, n, &square(1.0, 0.25, true));
         assert!(
@@ -252,17 +258,7 @@ mod tests {
             [above[0], above[1], above[2]],
             [below[0], below[1], below[2]],
         ];
-        let mut scratch = ShadowScratch::default();
-        let visible = visible_factor(
-            x,
-            DVec3::Y,
-            &sender,
-            -DVec3::Y,
-            sender[0],
-            &occluders,
-            &mut scratch,
-        )
-        .unwrap();
+        let visible = seen(&sender, &occluders);
         let whole = point_to_polygon(x, DVec3::Y, &sender);
         assert!((visible - whole).abs() < 1e-12);
     }
@@ -270,7 +266,6 @@ mod tests {
     #[test]
     fn overlapping_shadows_are_subtracted_once() {
         // Two blockers that overlap in projection hide their union.
-        let x = DVec3::ZERO;
         let sender = square(1.0, 0.5, true);
         let a = [
             DVec3::new(-0.25, 0.5, -0.25),
@@ -279,41 +274,13 @@ mod tests {
         ];
         // The same triangle a little lower: the same shadow, larger.
         let b = a.map(|p| p * 0.9);
-        let mut scratch = ShadowScratch::default();
-        let both = visible_factor(
-            x,
-            DVec3::Y,
-            &sender,
-            -DVec3::Y,
-            sender[0],
-            &[a, b],
-            &mut scratch,
-        )
-        .unwrap();
-        let only_b = visible_factor(
-            x,
-            DVec3::Y,
-            &sender,
-            -DVec3::Y,
-            sender[0],
-            &[b],
-            &mut scratch,
-        )
-        .unwrap();
+        let both = seen(&sender, &[a, b]);
+        let only_b = seen(&sender, &[b]);
         assert!((both - only_b).abs() < 1e-12, "{both} vs {only_b}");
         // A blocker covering the whole cone hides everything.
         let big = square(0.5, 1.0, true);
         let cover = [[big[0], big[1], big[2]], [big[0], big[2], big[3]]];
-        let none = visible_factor(
-            x,
-            DVec3::Y,
-            &sender,
-            -DVec3::Y,
-            sender[0],
-            &cover,
-            &mut scratch,
-        )
-        .unwrap();
+        let none = seen(&sender, &cover);
         assert_eq!(none, 0.0);
     }
 }

@@ -72,9 +72,6 @@ pub struct PatchExposure {
     /// a patch wholly exposed (or hidden); for one partly hidden, the
     /// exposed sample farthest from every hidden one.
     pub point: DVec3,
-    /// Bit k set when piece k of [`pieces`] is exposed (its centroid is the
-    /// sample): the exposed part as sampled.
-    pub exposed_pieces: u16,
 }
 
 impl PatchExposure {
@@ -483,12 +480,11 @@ fn planar_cap(next: &HashMap<u32, u32>, position: &[DVec3]) -> Option<Vec<[DVec3
 /// centroid of `v`.
 pub fn pieces(v: [DVec3; 3]) -> [[DVec3; 3]; SAMPLES_PER_PATCH] {
     let mut out = [[DVec3::ZERO; 3]; SAMPLES_PER_PATCH];
-    let mut k = 0;
-    for child in [3, 0, 1, 2] {
-        let c = split_triangle(v)[child];
-        for grandchild in [3, 0, 1, 2] {
-            out[k] = split_triangle(c)[grandchild];
-            k += 1;
+    let children = split_triangle(v);
+    for (k, child) in [3, 0, 1, 2].into_iter().enumerate() {
+        let grandchildren = split_triangle(children[child]);
+        for (g, grandchild) in [3, 0, 1, 2].into_iter().enumerate() {
+            out[4 * k + g] = grandchildren[grandchild];
         }
     }
     out
@@ -573,7 +569,6 @@ pub fn exposure(mesh: &Mesh) -> Vec<PatchExposure> {
                 return PatchExposure {
                     fraction: 1.0,
                     point: centroid,
-                    exposed_pieces: u16::MAX,
                 };
             }
             let n = patch.normal;
@@ -600,7 +595,6 @@ pub fn exposure(mesh: &Mesh) -> Vec<PatchExposure> {
                 return PatchExposure {
                     fraction: if open { 1.0 } else { 0.0 },
                     point: centroid,
-                    exposed_pieces: if open { u16::MAX } else { 0 },
                 };
             }
             let points = samples(v);
@@ -640,15 +634,7 @@ pub fn exposure(mesh: &Mesh) -> Vec<PatchExposure> {
                     })
                     .expect("at least one exposed sample")
             };
-            let exposed_pieces = open
-                .iter()
-                .enumerate()
-                .fold(0u16, |mask, (k, &o)| mask | ((o as u16) << k));
-            PatchExposure {
-                fraction,
-                point,
-                exposed_pieces,
-            }
+            PatchExposure { fraction, point }
         })
         .collect()
 }

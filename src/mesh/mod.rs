@@ -326,7 +326,6 @@ impl Mesh {
             .unwrap_or(PatchExposure {
                 fraction: 1.0,
                 point: self.patches[id.index()].centroid,
-                exposed_pieces: u16::MAX,
             })
     }
 

@@ -17,6 +17,7 @@ use bvh::bounding_hierarchy::BHShape;
 use bvh::bvh::{Bvh, BvhNode};
 use glam::DVec3;
 use nalgebra::Point3;
+use std::ops::ControlFlow;
 
 /// One patch as a BVH leaf.
 struct OccluderShape {
@@ -144,20 +145,44 @@ impl Occluders {
         skip_b: u32,
         stack: &mut Vec<usize>,
     ) -> bool {
+        let query = SegmentQuery::new(from, to);
+        self.walk(
+            stack,
+            |aabb| query.intersects_aabb(aabb),
+            |patch| {
+                if patch != skip_a
+                    && patch != skip_b
+                    && segment_hits_triangle(&query, &self.triangles[patch as usize])
+                {
+                    ControlFlow::Break(())
+                } else {
+                    ControlFlow::Continue(())
+                }
+            },
+        )
+    }
+
+    /// Walks the hierarchy into every node whose box `enter` accepts and
+    /// calls `leaf` with each patch reached, until `leaf` breaks; true when
+    /// it broke. Walks the crate's node list with a growable stack
+    /// (`stack`, scratch space): the crate's iterator has a fixed 32-entry
+    /// stack and no early exit.
+    fn walk(
+        &self,
+        stack: &mut Vec<usize>,
+        enter: impl Fn(&Aabb<f64, 3>) -> bool,
+        mut leaf: impl FnMut(u32) -> ControlFlow<()>,
+    ) -> bool {
         if self.bvh.nodes.is_empty() {
             return false;
         }
-        let query = SegmentQuery::new(from, to);
         stack.clear();
         stack.push(0);
         while let Some(node) = stack.pop() {
             match &self.bvh.nodes[node] {
                 BvhNode::Leaf { shape_index, .. } => {
-                    let patch = self.shapes[*shape_index].patch;
-                    if patch == skip_a || patch == skip_b {
-                        continue;
-                    }
-                    if segment_hits_triangle(&query, &self.triangles[patch as usize]) {
+                    let shape = &self.shapes[*shape_index];
+                    if enter(&shape.aabb) && leaf(shape.patch).is_break() {
                         return true;
                     }
                 }
@@ -168,10 +193,10 @@ impl Occluders {
                     child_r_aabb,
                     ..
                 } => {
-                    if query.intersects_aabb(child_l_aabb) {
+                    if enter(child_l_aabb) {
                         stack.push(*child_l_index);
                     }
-                    if query.intersects_aabb(child_r_aabb) {
+                    if enter(child_r_aabb) {
                         stack.push(*child_r_index);
                     }
                 }
@@ -196,46 +221,23 @@ impl Occluders {
         skip_b: u32,
         tol: f64,
         stack: &mut Vec<usize>,
-        mut found: impl FnMut(u32) -> std::ops::ControlFlow<()>,
+        mut found: impl FnMut(u32) -> ControlFlow<()>,
     ) -> bool {
-        if self.bvh.nodes.is_empty() {
-            return false;
-        }
         let (lo, hi) = (lo + DVec3::splat(tol), hi - DVec3::splat(tol));
         let overlaps =
             |aabb: &Aabb<f64, 3>| (0..3).all(|k| aabb.min[k] < hi[k] && aabb.max[k] > lo[k]);
-        stack.clear();
-        stack.push(0);
-        while let Some(node) = stack.pop() {
-            match &self.bvh.nodes[node] {
-                BvhNode::Leaf { shape_index, .. } => {
-                    let shape = &self.shapes[*shape_index];
-                    if shape.patch == skip_a || shape.patch == skip_b || !overlaps(&shape.aabb) {
-                        continue;
-                    }
-                    let t = &self.triangles[shape.patch as usize];
-                    let in_front = |(n, p): (DVec3, DVec3)| t.iter().any(|&v| n.dot(v - p) > tol);
-                    if in_front(planes[0]) && in_front(planes[1]) && found(shape.patch).is_break() {
-                        return true;
-                    }
-                }
-                BvhNode::Node {
-                    child_l_index,
-                    child_l_aabb,
-                    child_r_index,
-                    child_r_aabb,
-                    ..
-                } => {
-                    if overlaps(child_l_aabb) {
-                        stack.push(*child_l_index);
-                    }
-                    if overlaps(child_r_aabb) {
-                        stack.push(*child_r_index);
-                    }
-                }
+        self.walk(stack, overlaps, |patch| {
+            if patch == skip_a || patch == skip_b {
+                return ControlFlow::Continue(());
             }
-        }
-        false
+            let t = &self.triangles[patch as usize];
+            let in_front = |(n, p): (DVec3, DVec3)| t.iter().any(|&v| n.dot(v - p) > tol);
+            if in_front(planes[0]) && in_front(planes[1]) {
+                found(patch)
+            } else {
+                ControlFlow::Continue(())
+            }
+        })
     }
 
     /// Every triangle that may come between two patches whose box is
@@ -256,7 +258,7 @@ impl Occluders {
         out.clear();
         self.for_each_between(lo, hi, planes, skip_a, skip_b, tol, stack, |t| {
             out.push(t);
-            std::ops::ControlFlow::Continue(())
+            ControlFlow::Continue(())
         });
         out.sort_unstable();
     }
@@ -285,7 +287,7 @@ impl Occluders {
         stack: &mut Vec<usize>,
     ) -> bool {
         self.for_each_between(lo, hi, planes, skip_a, skip_b, tol, stack, |_| {
-            std::ops::ControlFlow::Break(())
+            ControlFlow::Break(())
         })
     }
 }

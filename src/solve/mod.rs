@@ -805,3 +805,62 @@ impl<'o, 'p> Recorder<'o, 'p> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::{divide, PatchId};
+    use crate::scene::shapes::axis_box;
+    use crate::scene::{Material, Scene};
+    use glam::DVec3;
+
+    #[test]
+    fn hidden_patches_take_no_part_and_partly_hidden_ones_count_their_exposed_area() {
+        // An emitting box standing on the floor of a closed room, off the
+        // grid of the floor's patches: its bottom is hidden (and must not
+        // emit into the balance), the floor under it too, and floor patches
+        // along its edges are partly hidden.
+        let glowing = Material {
+            emission: Rgb([1.0, 1.0, 1.0]),
+            reflectivity: Rgb([0.5, 0.5, 0.5]),
+            ..Material::default()
+        };
+        let grey = Material {
+            reflectivity: Rgb([0.5, 0.5, 0.5]),
+            ..Material::default()
+        };
+        let scene = Scene {
+            entities: vec![
+                axis_box("room", DVec3::ZERO, DVec3::splat(4.0), true, grey),
+                axis_box(
+                    "box",
+                    DVec3::new(1.1, 0.0, 0.95),
+                    DVec3::new(2.1, 1.0, 1.95),
+                    false,
+                    glowing,
+                ),
+            ],
+            ..Scene::default()
+        };
+        let mesh = divide(&scene, 0.05).unwrap();
+        let system = RadiositySystem::from_mesh(&mesh);
+        let (hidden, partial) = mesh.hidden_and_partial_counts();
+        assert!(hidden > 0 && partial > 0);
+        let mut emitted = 0.0;
+        for i in 0..mesh.patch_count() {
+            let id = PatchId(i as u32);
+            let patch = &mesh.patches[i];
+            if mesh.is_hidden(id) {
+                assert!(system.emission[i].is_black() && system.reflectivity[i].is_black());
+                assert!(system.initial[i].is_black());
+            } else {
+                assert_eq!(system.area[i], mesh.exposed_area(id));
+                assert_eq!(system.emission[i], patch.material.emission);
+                emitted += system.area[i] * system.emission[i].0[0];
+            }
+        }
+        // Five faces of the unit box emit; the bottom, on the floor, does not.
+        assert!((emitted - 5.0).abs() < 1e-9, "emitted power {emitted}");
+        system.validate().unwrap();
+    }
+}
