@@ -54,7 +54,7 @@ mod shadows;
 use super::analytic::{clip_into, point_to_polygon_in_front, point_to_triangle_in_front};
 use super::{FormFactorEngine, FormFactorError, FormFactorRow};
 use crate::mesh::exposure::ExposureTest;
-use crate::mesh::occluders::Occluders;
+use crate::mesh::occluders::{Occluders, PairSpace};
 use crate::mesh::{Mesh, PatchId};
 use glam::DVec3;
 use quadrature::{adaptive_mean, point_triangle_distance, Thresholds};
@@ -392,14 +392,8 @@ impl CpuReferenceEngine {
             let visibility = match &self.occluders {
                 None => PairVisibility::Visible,
                 Some(occluders) => {
-                    let (lo, hi) = pair_box(&r.vertices, &s.vertices);
                     occluders.collect_between(
-                        lo,
-                        hi,
-                        [(r.normal, r.vertices[0]), (s.normal, s.vertices[0])],
-                        receiver as u32,
-                        sender as u32,
-                        tol,
+                        &self.pair_space(receiver, sender, &r.vertices),
                         &mut stack,
                         &mut candidates,
                     );
@@ -573,24 +567,7 @@ impl CpuReferenceEngine {
     ) -> PairVisibility {
         let r = &self.geometry[receiver];
         let s = &self.geometry[sender];
-        let lo = receiver_extent
-            .iter()
-            .chain(&s.vertices)
-            .fold(DVec3::INFINITY, |a, &v| a.min(v));
-        let hi = receiver_extent
-            .iter()
-            .chain(&s.vertices)
-            .fold(DVec3::NEG_INFINITY, |a, &v| a.max(v));
-        let planes = [(r.normal, r.vertices[0]), (s.normal, s.vertices[0])];
-        if !occluders.may_block(
-            lo,
-            hi,
-            planes,
-            receiver as u32,
-            sender as u32,
-            self.tolerance,
-            stack,
-        ) {
+        if !occluders.may_block(&self.pair_space(receiver, sender, receiver_extent), stack) {
             return PairVisibility::Visible;
         }
         let to = four_points(&s.vertices);
@@ -648,15 +625,6 @@ fn mean_over_exposed(
         Some(part) if part.points.is_empty() => 0.0,
         Some(part) => part.points.iter().map(|&x| f(x)).sum::<f64>() / part.points.len() as f64,
     }
-}
-
-/// The box around two triangles.
-fn pair_box(a: &[DVec3; 3], b: &[DVec3; 3]) -> (DVec3, DVec3) {
-    a.iter()
-        .chain(b)
-        .fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), &v| {
-            (lo.min(v), hi.max(v))
-        })
 }
 
 /// What the probes found for one pair.
@@ -852,6 +820,25 @@ impl CpuReferenceEngine {
             .filter(|&p| test.is_exposed(patch, p, &mut stack))
             .collect();
         Some(ExposedPart { points })
+    }
+
+    /// The space between the receiver (its points `receiver_extent`) and
+    /// the sender, where an occluder of the pair must lie.
+    fn pair_space(&self, receiver: usize, sender: usize, receiver_extent: &[DVec3]) -> PairSpace {
+        let (r, s) = (&self.geometry[receiver], &self.geometry[sender]);
+        let (lo, hi) = receiver_extent
+            .iter()
+            .chain(&s.vertices)
+            .fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), &v| {
+                (lo.min(v), hi.max(v))
+            });
+        PairSpace {
+            lo,
+            hi,
+            planes: [(r.normal, r.vertices[0]), (s.normal, s.vertices[0])],
+            pair: [receiver as u32, sender as u32],
+            tol: self.tolerance,
+        }
     }
 
     /// Checks the parameters and that every receiver exists.

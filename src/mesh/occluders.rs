@@ -206,28 +206,42 @@ impl Occluders {
     }
 }
 
+/// Two patches and the space between them: the triangles that may come
+/// between them are those (but the two) whose box overlaps the pair's box
+/// `lo..hi` with positive volume (shrunk by `tol`) and that reach in front
+/// of both patches' planes `(normal, point)` by more than `tol`. Every
+/// segment between the two runs inside the pair's convex hull and in front
+/// of both planes, so no such triangle proves the pair fully visible.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct PairSpace {
+    pub(crate) lo: DVec3,
+    pub(crate) hi: DVec3,
+    pub(crate) planes: [(DVec3, DVec3); 2],
+    pub(crate) pair: [u32; 2],
+    pub(crate) tol: f64,
+}
+
 impl Occluders {
-    /// Calls `found` with every triangle but `skip_a` and `skip_b` whose
-    /// box overlaps the box `lo..hi` with positive volume (shrunk by `tol`)
-    /// and that reaches in front of both planes `(normal, point)` by more
-    /// than `tol`, until `found` breaks; true when it broke.
-    #[allow(clippy::too_many_arguments)]
+    /// Calls `found` with every triangle that may come between the pair
+    /// (see [`PairSpace`]) until `found` breaks; true when it broke.
     fn for_each_between(
         &self,
-        lo: DVec3,
-        hi: DVec3,
-        planes: [(DVec3, DVec3); 2],
-        skip_a: u32,
-        skip_b: u32,
-        tol: f64,
+        space: &PairSpace,
         stack: &mut Vec<usize>,
         mut found: impl FnMut(u32) -> ControlFlow<()>,
     ) -> bool {
+        let PairSpace {
+            lo,
+            hi,
+            planes,
+            pair,
+            tol,
+        } = *space;
         let (lo, hi) = (lo + DVec3::splat(tol), hi - DVec3::splat(tol));
         let overlaps =
             |aabb: &Aabb<f64, 3>| (0..3).all(|k| aabb.min[k] < hi[k] && aabb.max[k] > lo[k]);
         self.walk(stack, overlaps, |patch| {
-            if patch == skip_a || patch == skip_b {
+            if pair.contains(&patch) {
                 return ControlFlow::Continue(());
             }
             let t = &self.triangles[patch as usize];
@@ -240,55 +254,31 @@ impl Occluders {
         })
     }
 
-    /// Every triangle that may come between two patches whose box is
-    /// `lo..hi` (see [`Occluders::may_block`] for the test), into `out`
-    /// (cleared first, sorted).
-    #[allow(clippy::too_many_arguments)]
+    /// Every triangle that may come between the pair, into `out` (cleared
+    /// first, sorted).
     pub(crate) fn collect_between(
         &self,
-        lo: DVec3,
-        hi: DVec3,
-        planes: [(DVec3, DVec3); 2],
-        skip_a: u32,
-        skip_b: u32,
-        tol: f64,
+        space: &PairSpace,
         stack: &mut Vec<usize>,
         out: &mut Vec<u32>,
     ) {
         out.clear();
-        self.for_each_between(lo, hi, planes, skip_a, skip_b, tol, stack, |t| {
+        self.for_each_between(space, stack, |t| {
             out.push(t);
             ControlFlow::Continue(())
         });
         out.sort_unstable();
     }
 
+    /// True when some triangle may come between the pair; false proves the
+    /// pair fully visible without casting a ray.
+    pub(crate) fn may_block(&self, space: &PairSpace, stack: &mut Vec<usize>) -> bool {
+        self.for_each_between(space, stack, |_| ControlFlow::Break(()))
+    }
+
     /// Triangle `index` of the set.
     pub(crate) fn triangle(&self, index: u32) -> [DVec3; 3] {
         self.triangles[index as usize]
-    }
-
-    /// True when some patch other than `skip_a` and `skip_b` could block a
-    /// segment between the two patches: its box overlaps the box `lo..hi`
-    /// of the pair with positive volume (shrunk by `tol`) and it reaches
-    /// strictly in front of both planes `(normal, point)`. False proves the
-    /// pair fully visible without casting a ray, because every such
-    /// segment runs inside the pair's convex hull and in front of both
-    /// planes.
-    #[allow(clippy::too_many_arguments)]
-    pub(crate) fn may_block(
-        &self,
-        lo: DVec3,
-        hi: DVec3,
-        planes: [(DVec3, DVec3); 2],
-        skip_a: u32,
-        skip_b: u32,
-        tol: f64,
-        stack: &mut Vec<usize>,
-    ) -> bool {
-        self.for_each_between(lo, hi, planes, skip_a, skip_b, tol, stack, |_| {
-            ControlFlow::Break(())
-        })
     }
 }
 
