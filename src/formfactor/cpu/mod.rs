@@ -17,7 +17,7 @@
 //! planes, found in a BVH of all patches (`bvh` crate). None, and the pair
 //! is visible without a ray. Up to `EXACT_WITHOUT_PROBES` (96) of them, and
 //! every sample point of the receiver sees exactly the part of the sender
-//! their shadows leave (`cpu_shadows.rs`: polygon clipping, no rays). More, and
+//! their shadows leave (`shadows.rs`: polygon clipping, no rays). More, and
 //! the pair is first probed with the sixteen segments between four points
 //! of the receiver and four of the sender (stopping once one passes and
 //! one is blocked): all pass, visible; all blocked, skipped; otherwise
@@ -46,9 +46,7 @@
 //! centroid is either covered or not); the difference shrinks as the mesh
 //! gets finer.
 
-#[path = "cpu_quadrature.rs"]
 mod quadrature;
-#[path = "cpu_shadows.rs"]
 mod shadows;
 
 use super::analytic::{clip_into, point_to_polygon_in_front, point_to_triangle_in_front};
