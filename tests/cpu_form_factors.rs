@@ -374,10 +374,12 @@ fn cube_with_a_box_inside_rows_sum_to_one() {
     let worst = worst_row_sum_error(&rows);
     let mean = rows.iter().map(|r| (r.sum() - 1.0).abs()).sum::<f64>() / rows.len() as f64;
     println!("occluded cube |row sum - 1|: worst {worst:.2e}, mean {mean:.2e}");
-    // Exact shadows from every point (measured: mean 6.6e-5, worst 5.6e-4;
-    // with sixteen rays per point the bounds were 1e-3 and 5e-3).
-    assert!(mean < 2e-4, "occluded cube mean row-sum error {mean}");
-    assert!(worst < 1e-3, "occluded cube row sums off by {worst}");
+    // Exact shadows from every point and pieces refined until their rule
+    // agrees with their children's (measured: mean 3.4e-6, worst 1.8e-5;
+    // refined by distance alone 6.6e-5 and 5.6e-4, and with sixteen rays
+    // per point 1e-3 and 5e-3).
+    assert!(mean < 1e-5, "occluded cube mean row-sum error {mean}");
+    assert!(worst < 5e-5, "occluded cube row sums off by {worst}");
     // The box hides part of the opposite wall from every wall patch: the
     // wall-to-wall factor drops below the empty cube's.
     let (x0, x1) = (entity(&mesh, "x0"), entity(&mesh, "x1"));
@@ -388,7 +390,7 @@ fn cube_with_a_box_inside_rows_sum_to_one() {
     );
     let reciprocity = reciprocity_error(&mesh, &rows);
     println!("occluded cube reciprocity error (area weighted) {reciprocity:.2e}");
-    assert!(reciprocity < 2e-2, "occluded reciprocity {reciprocity}");
+    assert!(reciprocity < 1e-4, "occluded reciprocity {reciprocity}");
 }
 
 #[test]
@@ -431,4 +433,150 @@ fn bad_parameters_and_receivers_are_errors() {
         other => panic!("expected a patch error, got {other:?}"),
     }
     assert_eq!(good.compute_rows(&[]).expect("empty batch"), Vec::new());
+}
+
+/// Moller-Trumbore on the open segment from `a` to `b` (both faces),
+/// away from its ends: the Monte Carlo check's own visibility, written
+/// apart from the engine's.
+fn segment_crosses(a: DVec3, b: DVec3, t: &[DVec3; 3]) -> bool {
+    let d = b - a;
+    let (e1, e2) = (t[1] - t[0], t[2] - t[0]);
+    let p = d.cross(e2);
+    let det = e1.dot(p);
+    if det.abs() < 1e-15 {
+        return false;
+    }
+    let s = a - t[0];
+    let u = s.dot(p) / det;
+    let q = s.cross(e1);
+    let v = d.dot(q) / det;
+    let along = e2.dot(q) / det;
+    u >= 0.0 && v >= 0.0 && u + v <= 1.0 && along > 1e-9 && along < 1.0 - 1e-9
+}
+
+/// The k-th point of the two-dimensional R2 sequence, shifted by `shift`
+/// (mod 1): a low-discrepancy sequence, so that a few thousand samples
+/// per pair give a tight estimate.
+fn r2(k: usize, shift: [f64; 2]) -> [f64; 2] {
+    const G: f64 = 1.324_717_957_244_746;
+    let x = shift[0] + k as f64 / G;
+    let y = shift[1] + k as f64 / (G * G);
+    [x.fract(), y.fract()]
+}
+
+/// A point of triangle `v` from a point of the unit square (uniform in area).
+fn on_triangle(v: &[DVec3; 3], [a, b]: [f64; 2]) -> DVec3 {
+    let s = a.sqrt();
+    v[0] * (1.0 - s) + v[1] * (s * (1.0 - b)) + v[2] * (s * b)
+}
+
+/// F_ij by Monte Carlo over both areas with visibility by ray casting:
+/// the mean of A_j cos cos / (pi r^2) V over `batches` batches of `n`
+/// pairs of points, each batch with its own shift of the sequences.
+/// Returns the estimate, its standard error and the visible fraction.
+fn monte_carlo_factor(
+    mesh: &Mesh,
+    blockers: &[[DVec3; 3]],
+    i: usize,
+    j: usize,
+    n: usize,
+    batches: usize,
+) -> (f64, f64, f64) {
+    let (pi, pj) = (&mesh.patches[i], &mesh.patches[j]);
+    let mut means = Vec::new();
+    let (mut seen, mut tried) = (0usize, 0usize);
+    let mut state = 0x9e37_79b9_7f4a_7c15u64 ^ ((i as u64) << 20) ^ j as u64;
+    let mut uniform = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    for _ in 0..batches {
+        let (sx, sy) = ([uniform(), uniform()], [uniform(), uniform()]);
+        let mut sum = 0.0;
+        for k in 0..n {
+            let x = on_triangle(&pi.vertices, r2(k, sx));
+            let y = on_triangle(&pj.vertices, r2(k * 7 + 3, sy));
+            let d = y - x;
+            let distance2 = d.length_squared();
+            let (ci, cj) = (pi.normal.dot(d), -pj.normal.dot(d));
+            if ci <= 0.0 || cj <= 0.0 {
+                continue;
+            }
+            tried += 1;
+            if blockers.iter().any(|t| segment_crosses(x, y, t)) {
+                continue;
+            }
+            seen += 1;
+            sum += ci * cj / (std::f64::consts::PI * distance2 * distance2);
+        }
+        means.push(pj.area * sum / n as f64);
+    }
+    let mean = means.iter().sum::<f64>() / batches as f64;
+    let variance = means.iter().map(|m| (m - mean).powi(2)).sum::<f64>() / (batches - 1) as f64;
+    (
+        mean,
+        (variance / batches as f64).sqrt(),
+        seen as f64 / tried.max(1) as f64,
+    )
+}
+
+#[test]
+fn occluded_factors_agree_with_an_independent_monte_carlo_integral() {
+    // The cube with a box inside: floor-to-ceiling pairs that the box
+    // partly hides, and some it leaves alone, against a Monte Carlo
+    // integral over both areas with its own ray casting against the 24
+    // source triangles. The engine's shadows are exact from each point of
+    // the receiver, so what is left is its quadrature over the receiver.
+    let scene = cube_with_box(0.3, 0.6);
+    let blockers: Vec<[DVec3; 3]> = scene
+        .entities
+        .iter()
+        .flat_map(|e| e.triangles.iter().map(|t| t.vertices))
+        .collect();
+    let (mesh, engine) = engine(&scene, 1.0001 / 32.0, CpuParams::default());
+    let floor = mesh.entity_patch_ranges[entity(&mesh, "z0").0 as usize].clone();
+    let ceiling = mesh.entity_patch_ranges[entity(&mesh, "z1").0 as usize].clone();
+    let mut partial = Vec::new();
+    let mut clear = Vec::new();
+    for i in floor.clone().step_by(5) {
+        for j in ceiling.clone().step_by(3) {
+            let (_, _, visible) =
+                monte_carlo_factor(&mesh, &blockers, i as usize, j as usize, 256, 2);
+            if visible > 0.1 && visible < 0.9 && partial.len() < 8 {
+                partial.push((i, j));
+            } else if visible == 1.0 && clear.len() < 3 {
+                clear.push((i, j));
+            }
+        }
+    }
+    assert!(
+        partial.len() == 8 && clear.len() == 3,
+        "the sample needs partly hidden and clear pairs: {} and {}",
+        partial.len(),
+        clear.len()
+    );
+    let mut worst_sigmas: f64 = 0.0;
+    for (i, j) in partial.iter().chain(&clear) {
+        let exact = engine.factors(PatchId(*i), &[*j])[0];
+        let (estimate, error, visible) =
+            monte_carlo_factor(&mesh, &blockers, *i as usize, *j as usize, 4096, 8);
+        let sigmas = (exact - estimate).abs() / error.max(1e-12);
+        println!(
+            "F[{i}][{j}]: engine {exact:.6e}, Monte Carlo {estimate:.6e} +- {error:.1e} ({sigmas:.1} sigma), {:.0}% visible",
+            100.0 * visible
+        );
+        worst_sigmas = worst_sigmas.max(sigmas);
+        // Within 4 standard errors, or 0.2% of the factor where the
+        // sampling error is smaller than the engine's tolerance (1e-3 of
+        // the unoccluded factor per piece). Measured: at most 1.9 standard
+        // errors; 6.8 (and 5.7% off at 20% visible) before pieces crossed
+        // by a shadow edge were refined against their children.
+        assert!(
+            (exact - estimate).abs() <= 4.0 * error + 2e-3 * estimate,
+            "F[{i}][{j}]: engine {exact} against Monte Carlo {estimate} +- {error}"
+        );
+    }
+    println!("worst: {worst_sigmas:.1} standard errors");
 }

@@ -7,6 +7,7 @@ use super::{bad_input, failure, Failure};
 use clap::{Args, ValueEnum};
 use rrv::formfactor::cpu::{CpuParams, CpuReferenceEngine};
 use rrv::formfactor::gpu::{GpuHemicubeEngine, HemicubeParams};
+use rrv::formfactor::near_field::{NearFieldEngine, NearFieldParams};
 use rrv::formfactor::FormFactorEngine;
 use rrv::gpu::GpuContext;
 use rrv::mesh::Mesh;
@@ -35,7 +36,14 @@ pub struct EngineArgs {
     /// Keep the raw delta form-factor table instead of normalizing it to sum 1.
     #[arg(long)]
     pub no_normalize: bool,
+    /// GPU engine: senders nearer than this many receiver radii get the
+    /// CPU engine's area-integrated factor instead of the hemicube's point
+    /// factor (0: hemicube rows as they are).
+    #[arg(long, value_name = "RADII", default_value_t = NEAR_FIELD_DEFAULT)]
+    pub near_field: f64,
 }
+
+const NEAR_FIELD_DEFAULT: f64 = rrv::formfactor::near_field::DEFAULT_REACH;
 
 /// Builds the engine the arguments ask for, printing which one it is
 /// unless `quiet`.
@@ -52,6 +60,9 @@ pub fn make_engine(
     if args.engine == EngineChoice::Cpu {
         if args.resolution.is_some() {
             say("--resolution applies to the GPU engine only; ignored".into());
+        }
+        if args.near_field != NEAR_FIELD_DEFAULT {
+            say("--near-field applies to the GPU engine only; ignored".into());
         }
         return Ok(Box::new(cpu_engine(mesh)?));
     }
@@ -84,7 +95,17 @@ pub fn make_engine(
             ""
         }
     ));
-    let engine = GpuHemicubeEngine::new(context, mesh, params).map_err(bad_input)?;
+    let near = NearFieldParams::with_reach(args.near_field);
+    near.validate().map_err(bad_input)?;
+    let engine = GpuHemicubeEngine::new(context, mesh.clone(), params).map_err(bad_input)?;
+    if near.reach == 0.0 {
+        return Ok(Box::new(engine));
+    }
+    say(format!(
+        "near field: senders within {} receiver radii from the CPU engine",
+        near.reach
+    ));
+    let engine = NearFieldEngine::new(Box::new(engine), mesh, near).map_err(bad_input)?;
     Ok(Box::new(engine))
 }
 

@@ -8,6 +8,7 @@ pub mod analytic;
 pub mod cpu;
 pub mod gpu;
 pub mod hemicube;
+pub mod near_field;
 
 use crate::mesh::{Mesh, PatchId};
 use std::ops::ControlFlow;

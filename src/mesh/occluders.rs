@@ -276,6 +276,25 @@ impl Occluders {
         self.for_each_between(space, stack, |_| ControlFlow::Break(()))
     }
 
+    /// Every triangle whose padded box overlaps the box `lo..hi`, into
+    /// `out` (cleared first, sorted).
+    pub(crate) fn overlapping(
+        &self,
+        lo: DVec3,
+        hi: DVec3,
+        stack: &mut Vec<usize>,
+        out: &mut Vec<u32>,
+    ) {
+        out.clear();
+        let overlaps =
+            |aabb: &Aabb<f64, 3>| (0..3).all(|k| aabb.min[k] <= hi[k] && aabb.max[k] >= lo[k]);
+        self.walk(stack, overlaps, |patch| {
+            out.push(patch);
+            ControlFlow::Continue(())
+        });
+        out.sort_unstable();
+    }
+
     /// Triangle `index` of the set.
     pub(crate) fn triangle(&self, index: u32) -> [DVec3; 3] {
         self.triangles[index as usize]

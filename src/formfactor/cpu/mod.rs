@@ -55,7 +55,8 @@ use crate::mesh::exposure::ExposureTest;
 use crate::mesh::occluders::{Occluders, PairSpace};
 use crate::mesh::{Mesh, PatchId};
 use glam::DVec3;
-use quadrature::{adaptive_mean, point_triangle_distance, Thresholds};
+use quadrature::{adaptive_mean, Thresholds};
+pub(crate) use quadrature::{centroid_and_radius, point_triangle_distance};
 use rayon::prelude::*;
 use std::collections::{BTreeMap, HashSet};
 use std::ops::ControlFlow;
@@ -100,8 +101,19 @@ pub struct CpuParams {
     /// refinement near a sender (each split quarters the piece); at most 12.
     pub max_refinement: u8,
     /// The most splits where a pair is partly hidden (each of its sample
-    /// points casts sixteen rays); at most `max_refinement`.
+    /// points clips the sender by the occluders' shadows); at most
+    /// `max_refinement`.
     pub max_refinement_occluded: u8,
+    /// A piece of the receiver is split again while its rule and the
+    /// seven-point rule over its four children differ by more than this
+    /// fraction of the pair's unoccluded factor (up to `max_refinement`
+    /// splits in all, `max_refinement_occluded` where the pair is partly
+    /// hidden): a shared edge's logarithmic kink and a shadow edge
+    /// crossing the receiver need more points than the distance alone
+    /// says. Checked on every piece of a partly hidden pair, and on the
+    /// pieces of a visible pair near enough for the seven-point rule.
+    /// Must be positive and finite.
+    pub tolerance: f64,
     /// When to cast visibility rays.
     pub visibility: Visibility,
     /// How far behind a patch's plane a corner may lie, as a fraction of the
@@ -118,7 +130,8 @@ impl Default for CpuParams {
         CpuParams {
             accuracy: 1.0,
             max_refinement: 5,
-            max_refinement_occluded: 2,
+            max_refinement_occluded: 4,
+            tolerance: 1e-3,
             visibility: Visibility::Auto,
             plane_tolerance: 1e-9,
             receiver: ReceiverSampling::Area,
@@ -145,6 +158,12 @@ impl CpuParams {
             return Err(FormFactorError::InvalidParameter(format!(
                 "cpu max_refinement_occluded ({}) must not exceed max_refinement ({})",
                 self.max_refinement_occluded, self.max_refinement
+            )));
+        }
+        if !(self.tolerance.is_finite() && self.tolerance > 0.0) {
+            return Err(FormFactorError::InvalidParameter(format!(
+                "cpu tolerance must be positive and finite, got {}",
+                self.tolerance
             )));
         }
         if !(self.plane_tolerance.is_finite() && self.plane_tolerance >= 0.0) {
@@ -265,7 +284,7 @@ impl CpuReferenceEngine {
             .iter()
             .enumerate()
             .map(|(i, p)| {
-                let (centroid, radius) = quadrature::centroid_and_radius(&p.vertices);
+                let (centroid, radius) = centroid_and_radius(&p.vertices);
                 let exposure = mesh.exposure(PatchId(i as u32));
                 PatchGeometry {
                     vertices: p.vertices,
@@ -314,165 +333,44 @@ impl CpuReferenceEngine {
         &self.params
     }
 
+    /// F_ij for `receiver` and each of `senders`, in that order, as the
+    /// rows compute them: the near-field correction of hemicube rows
+    /// ([`super::near_field`]) asks for the few senders near a receiver.
+    /// Senders that are out of range or the receiver itself give 0.
+    pub fn factors(&self, receiver: PatchId, senders: &[u32]) -> Vec<f64> {
+        let receiver = receiver.index();
+        if receiver >= self.geometry.len() || !self.geometry[receiver].usable {
+            return vec![0.0; senders.len()];
+        }
+        let mut scratch = PairScratch {
+            exposed_part: self.exposed_part(receiver),
+            ..PairScratch::default()
+        };
+        senders
+            .iter()
+            .map(|&j| {
+                let j = j as usize;
+                if j < self.geometry.len() {
+                    self.pair_factor(receiver, j, &mut scratch)
+                } else {
+                    0.0
+                }
+            })
+            .collect()
+    }
+
     /// The row of one receiving patch.
     fn row(&self, receiver: usize) -> FormFactorRow {
-        let r = &self.geometry[receiver];
-        if !r.usable {
+        if !self.geometry[receiver].usable {
             return FormFactorRow::default();
         }
-        let thresholds = self.params.thresholds();
+        let mut scratch = PairScratch {
+            exposed_part: self.exposed_part(receiver),
+            ..PairScratch::default()
+        };
         let mut pairs: Vec<(u32, f32)> = Vec::new();
-        let mut clipped: Vec<DVec3> = Vec::with_capacity(5);
-        let mut stack: Vec<usize> = Vec::with_capacity(64);
-        let mut candidates: Vec<u32> = Vec::new();
-        let exposed_part = self.exposed_part(receiver);
-        let mut shadow_scratch = shadows::ShadowScratch::default();
-        let tol = self.tolerance;
-        for (sender, s) in self.geometry.iter().enumerate() {
-            if sender == receiver || !s.usable {
-                continue;
-            }
-            // The receiver must be in front of the sender's plane (else it
-            // sees the sender's back or its edge) and vice versa.
-            let receiver_heights = r.vertices.map(|v| s.normal.dot(v - s.vertices[0]));
-            if receiver_heights.iter().all(|&d| d <= tol) {
-                continue;
-            }
-            let sender_heights = s.vertices.map(|v| r.normal.dot(v - r.vertices[0]));
-            if sender_heights.iter().all(|&d| d <= tol) {
-                continue;
-            }
-            let receiver_straddles = receiver_heights.iter().any(|&d| d <= tol);
-            let whole_sender = sender_heights.iter().all(|&d| d >= -tol);
-            if !whole_sender {
-                clip_into(r.vertices[0], r.normal, &s.vertices, &mut clipped);
-                if clipped.len() < 3 {
-                    continue;
-                }
-            }
-            if self.params.receiver == ReceiverSampling::Centroid {
-                let clipped = if whole_sender {
-                    None
-                } else {
-                    Some(&clipped[..])
-                };
-                let factor = self.centroid_factor(receiver, sender, clipped, &mut stack) as f32;
-                if factor > 0.0 && factor.is_finite() {
-                    pairs.push((sender as u32, factor));
-                }
-                continue;
-            }
-            let kernel = |x: DVec3| -> f64 {
-                if receiver_straddles && s.normal.dot(x - s.vertices[0]) <= 0.0 {
-                    return 0.0;
-                }
-                if whole_sender {
-                    point_to_triangle_in_front(x, r.normal, &s.vertices)
-                } else {
-                    point_to_polygon_in_front(x, r.normal, &clipped)
-                }
-            };
-            let far = thresholds.centroid * r.radius;
-            let mut distance = |x: DVec3| -> f64 {
-                let bound = (x - s.centroid).length() - s.radius;
-                if bound >= far {
-                    bound
-                } else {
-                    point_triangle_distance(x, &s.vertices)
-                }
-            };
-            // Every triangle that may come between the two; none, and the
-            // pair sees itself whole. A few, and each point's visible part
-            // of the sender is found exactly (see `shadows`): probing with a
-            // few rays first would call a pair whose rays all pass visible
-            // although an occluder covers part of it. Many, and probes
-            // decide first (see `EXACT_WITHOUT_PROBES`).
-            let visibility = match &self.occluders {
-                None => PairVisibility::Visible,
-                Some(occluders) => {
-                    occluders.collect_between(
-                        &self.pair_space(receiver, sender, &r.vertices),
-                        &mut stack,
-                        &mut candidates,
-                    );
-                    if candidates.is_empty() {
-                        PairVisibility::Visible
-                    } else if candidates.len() <= EXACT_WITHOUT_PROBES || exposed_part.is_some() {
-                        // (A partly hidden receiver is never probed: its
-                        // probe points may lie inside the body that hides
-                        // it, and would call the pair hidden.)
-                        PairVisibility::Partial
-                    } else {
-                        // Many triangles in the way (a teapot's): probe
-                        // first, and clip shadows only where the probes
-                        // disagree.
-                        self.probe(
-                            occluders,
-                            receiver,
-                            sender,
-                            &r.vertices,
-                            &four_points(&r.vertices),
-                            &mut stack,
-                        )
-                    }
-                }
-            };
-            let mean = match visibility {
-                PairVisibility::Hidden => 0.0,
-                PairVisibility::Visible => mean_over_exposed(
-                    &r.vertices,
-                    exposed_part.as_ref(),
-                    &thresholds,
-                    self.params.max_refinement,
-                    &mut distance,
-                    &mut |x| kernel(x),
-                ),
-                PairVisibility::Partial => {
-                    let occluders = self.occluders.as_ref().expect("partial needs rays");
-                    let sender_points = sixteen_points(&s.vertices);
-                    let blockers: Vec<[DVec3; 3]> =
-                        candidates.iter().map(|&t| occluders.triangle(t)).collect();
-                    let polygon: &[DVec3] = if whole_sender { &s.vertices } else { &clipped };
-                    mean_over_exposed(
-                        &r.vertices,
-                        exposed_part.as_ref(),
-                        &thresholds,
-                        self.params.max_refinement_occluded,
-                        &mut distance,
-                        &mut |x| {
-                            if receiver_straddles && s.normal.dot(x - s.vertices[0]) <= 0.0 {
-                                return 0.0;
-                            }
-                            let exact = shadows::visible_factor(
-                                x,
-                                r.normal,
-                                polygon,
-                                s.normal,
-                                s.vertices[0],
-                                &blockers,
-                                &mut shadow_scratch,
-                            );
-                            match exact {
-                                Some(f) => f,
-                                None => {
-                                    kernel(x)
-                                        * visible_fraction(
-                                            occluders,
-                                            x,
-                                            r.normal,
-                                            s.normal,
-                                            &sender_points,
-                                            receiver as u32,
-                                            sender as u32,
-                                            &mut stack,
-                                        )
-                                }
-                            }
-                        },
-                    )
-                }
-            };
-            let factor = mean as f32;
+        for sender in 0..self.geometry.len() {
+            let factor = self.pair_factor(receiver, sender, &mut scratch) as f32;
             if factor > 0.0 && factor.is_finite() {
                 pairs.push((sender as u32, factor));
             }
@@ -480,6 +378,188 @@ impl CpuReferenceEngine {
         // Senders were visited in increasing order and each once.
         let (senders, factors) = pairs.into_iter().unzip();
         FormFactorRow { senders, factors }
+    }
+
+    /// F_ij for one receiver and one sender, as [`CpuReferenceEngine::row`]
+    /// computes it (0 for the pair of a patch with itself or with an
+    /// unusable patch). `scratch` holds the receiver's exposed part and
+    /// buffers reused between calls for the same receiver.
+    fn pair_factor(&self, receiver: usize, sender: usize, scratch: &mut PairScratch) -> f64 {
+        let r = &self.geometry[receiver];
+        let s = &self.geometry[sender];
+        if sender == receiver || !s.usable || !r.usable {
+            return 0.0;
+        }
+        let thresholds = self.params.thresholds();
+        let PairScratch {
+            exposed_part,
+            clipped,
+            stack,
+            candidates,
+            shadows: shadow_scratch,
+        } = scratch;
+        let exposed_part = &*exposed_part;
+        let tol = self.tolerance;
+        // The receiver must be in front of the sender's plane (else it
+        // sees the sender's back or its edge) and vice versa.
+        let receiver_heights = r.vertices.map(|v| s.normal.dot(v - s.vertices[0]));
+        if receiver_heights.iter().all(|&d| d <= tol) {
+            return 0.0;
+        }
+        let sender_heights = s.vertices.map(|v| r.normal.dot(v - r.vertices[0]));
+        if sender_heights.iter().all(|&d| d <= tol) {
+            return 0.0;
+        }
+        let receiver_straddles = receiver_heights.iter().any(|&d| d <= tol);
+        let whole_sender = sender_heights.iter().all(|&d| d >= -tol);
+        if !whole_sender {
+            clip_into(r.vertices[0], r.normal, &s.vertices, clipped);
+            if clipped.len() < 3 {
+                return 0.0;
+            }
+        }
+        if self.params.receiver == ReceiverSampling::Centroid {
+            let clipped = if whole_sender {
+                None
+            } else {
+                Some(&clipped[..])
+            };
+            return self.centroid_factor(receiver, sender, clipped, stack);
+        }
+        let kernel = |x: DVec3| -> f64 {
+            if receiver_straddles && s.normal.dot(x - s.vertices[0]) <= 0.0 {
+                return 0.0;
+            }
+            if whole_sender {
+                point_to_triangle_in_front(x, r.normal, &s.vertices)
+            } else {
+                point_to_polygon_in_front(x, r.normal, &clipped)
+            }
+        };
+        let far = thresholds.centroid * r.radius;
+        let mut distance = |x: DVec3| -> f64 {
+            let bound = (x - s.centroid).length() - s.radius;
+            if bound >= far {
+                bound
+            } else {
+                point_triangle_distance(x, &s.vertices)
+            }
+        };
+        // Every triangle that may come between the two; none, and the
+        // pair sees itself whole. A few, and each point's visible part
+        // of the sender is found exactly (see `shadows`): probing with a
+        // few rays first would call a pair whose rays all pass visible
+        // although an occluder covers part of it. Many, and probes
+        // decide first (see `EXACT_WITHOUT_PROBES`).
+        let visibility = match &self.occluders {
+            None => PairVisibility::Visible,
+            Some(occluders) => {
+                occluders.collect_between(
+                    &self.pair_space(receiver, sender, &r.vertices),
+                    stack,
+                    candidates,
+                );
+                if candidates.is_empty() {
+                    PairVisibility::Visible
+                } else if candidates.len() <= EXACT_WITHOUT_PROBES || exposed_part.is_some() {
+                    // (A partly hidden receiver is never probed: its
+                    // probe points may lie inside the body that hides
+                    // it, and would call the pair hidden.)
+                    PairVisibility::Partial
+                } else {
+                    // Many triangles in the way (a teapot's): probe
+                    // first, and clip shadows only where the probes
+                    // disagree.
+                    self.probe(
+                        occluders,
+                        receiver,
+                        sender,
+                        &r.vertices,
+                        &four_points(&r.vertices),
+                        stack,
+                    )
+                }
+            }
+        };
+        let mean = match visibility {
+            PairVisibility::Hidden => 0.0,
+            PairVisibility::Visible => match exposed_part {
+                Some(part) => mean_over_points(part, &mut |x| kernel(x)),
+                None => {
+                    // Near pairs (those the seven-point rule or splits
+                    // serve) are checked against their children: the
+                    // shared edge's logarithmic kink needs more than the
+                    // distance says. Far pairs are smooth.
+                    let scale = kernel(r.centroid).max(f64::MIN_POSITIVE);
+                    quadrature::refined_mean(
+                        &r.vertices,
+                        &thresholds,
+                        self.params.max_refinement,
+                        self.params.tolerance * scale,
+                        quadrature::Check::NearPieces,
+                        &mut distance,
+                        &mut |x| kernel(x),
+                    )
+                    .0
+                }
+            },
+            PairVisibility::Partial => {
+                let occluders = self.occluders.as_ref().expect("partial needs rays");
+                let sender_points = sixteen_points(&s.vertices);
+                let blockers: Vec<[DVec3; 3]> =
+                    candidates.iter().map(|&t| occluders.triangle(t)).collect();
+                let polygon: &[DVec3] = if whole_sender { &s.vertices } else { &clipped };
+                let mut visible = |x: DVec3| {
+                    if receiver_straddles && s.normal.dot(x - s.vertices[0]) <= 0.0 {
+                        return 0.0;
+                    }
+                    let exact = shadows::visible_factor(
+                        x,
+                        r.normal,
+                        polygon,
+                        s.normal,
+                        s.vertices[0],
+                        &blockers,
+                        shadow_scratch,
+                    );
+                    match exact {
+                        Some(f) => f,
+                        None => {
+                            kernel(x)
+                                * visible_fraction(
+                                    occluders,
+                                    x,
+                                    r.normal,
+                                    s.normal,
+                                    &sender_points,
+                                    receiver as u32,
+                                    sender as u32,
+                                    stack,
+                                )
+                        }
+                    }
+                };
+                match exposed_part {
+                    Some(part) => mean_over_points(part, &mut visible),
+                    None => {
+                        // The tolerance is a fraction of the factor the
+                        // pair would have unoccluded, from the centroid.
+                        let scale = kernel(r.centroid).max(f64::MIN_POSITIVE);
+                        quadrature::refined_mean(
+                            &r.vertices,
+                            &thresholds,
+                            self.params.max_refinement_occluded,
+                            self.params.tolerance * scale,
+                            quadrature::Check::EveryPiece,
+                            &mut distance,
+                            &mut visible,
+                        )
+                        .0
+                    }
+                }
+            }
+        };
+        mean
     }
 
     /// The factor from the receiver's centroid to the sender, with
@@ -595,6 +675,17 @@ impl CpuReferenceEngine {
     }
 }
 
+/// What [`CpuReferenceEngine::pair_factor`] keeps between the pairs of one
+/// receiver: its exposed part and buffers.
+#[derive(Default)]
+struct PairScratch {
+    exposed_part: Option<ExposedPart>,
+    clipped: Vec<DVec3>,
+    stack: Vec<usize>,
+    candidates: Vec<u32>,
+    shadows: shadows::ShadowScratch,
+}
+
 /// The exposed points of a receiving patch partly inside another closed
 /// body (or pressed against a surface): the centroids of those of its 64
 /// equal pieces (three midpoint splits) that are exposed.
@@ -620,8 +711,16 @@ fn mean_over_exposed(
 ) -> f64 {
     match exposed {
         None => adaptive_mean(v, thresholds, max_depth, distance, f),
-        Some(part) if part.points.is_empty() => 0.0,
-        Some(part) => part.points.iter().map(|&x| f(x)).sum::<f64>() / part.points.len() as f64,
+        Some(part) => mean_over_points(part, f),
+    }
+}
+
+/// The mean of `f` over the exposed points of a partly hidden receiver.
+fn mean_over_points(part: &ExposedPart, f: &mut impl FnMut(DVec3) -> f64) -> f64 {
+    if part.points.is_empty() {
+        0.0
+    } else {
+        part.points.iter().map(|&x| f(x)).sum::<f64>() / part.points.len() as f64
     }
 }
 

@@ -114,6 +114,94 @@ pub(crate) fn adaptive_mean(
     apply(v, rule, f)
 }
 
+/// The mean of `f` over the triangle `v` for an integrand with kinks that
+/// distance does not predict (a shadow edge crossing the receiver): the
+/// rule is chosen as [`adaptive_mean`] chooses it, then each piece that
+/// used a rule is compared with the sum of the seven-point rule over its
+/// four children, and split again while the two differ by more than
+/// `tolerance` (absolute, on the mean), at most `max_depth` times in all;
+/// `check` says which pieces are checked.
+/// Returns the mean and the sum of the last differences, weighted like
+/// the mean: an estimate of its error.
+pub(crate) fn refined_mean(
+    v: &[DVec3; 3],
+    thresholds: &Thresholds,
+    max_depth: u8,
+    tolerance: f64,
+    check: Check,
+    distance: &mut impl FnMut(DVec3) -> f64,
+    f: &mut impl FnMut(DVec3) -> f64,
+) -> (f64, f64) {
+    let (c, radius) = centroid_and_radius(v);
+    let ratio = distance(c) / radius.max(1e-300);
+    let rule = if ratio >= thresholds.centroid {
+        &CENTROID
+    } else if ratio >= thresholds.three_point {
+        &THREE_POINT
+    } else if ratio >= thresholds.seven_point || max_depth == 0 {
+        &SEVEN_POINT
+    } else {
+        let (mut total, mut error) = (0.0, 0.0);
+        for child in crate::mesh::split_triangle(*v) {
+            let (m, e) = refined_mean(
+                &child,
+                thresholds,
+                max_depth - 1,
+                tolerance,
+                check,
+                distance,
+                f,
+            );
+            total += m;
+            error += e;
+        }
+        return (total * 0.25, error * 0.25);
+    };
+    let whole = apply(v, rule, f);
+    if check == Check::NearPieces && rule.points.len() < SEVEN_POINT.points.len() {
+        return (whole, 0.0);
+    }
+    refine_against_children(v, whole, max_depth, tolerance, f)
+}
+
+/// Which pieces [`refined_mean`] checks against their children.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Check {
+    /// Every piece: the integrand may have a kink anywhere (a shadow edge).
+    EveryPiece,
+    /// Only pieces near enough for the seven-point rule: the integrand is
+    /// smooth far from the sender.
+    NearPieces,
+}
+
+/// `whole`, an estimate of the mean of `f` over `v`, checked against the
+/// seven-point rule over `v`'s children (see [`refined_mean`]).
+fn refine_against_children(
+    v: &[DVec3; 3],
+    whole: f64,
+    depth: u8,
+    tolerance: f64,
+    f: &mut impl FnMut(DVec3) -> f64,
+) -> (f64, f64) {
+    if depth == 0 {
+        return (whole, 0.0);
+    }
+    let children = crate::mesh::split_triangle(*v);
+    let parts = children.map(|child| apply(&child, &SEVEN_POINT, f));
+    let mean = parts.iter().sum::<f64>() * 0.25;
+    let difference = (mean - whole).abs();
+    if difference <= tolerance {
+        return (mean, difference);
+    }
+    let (mut total, mut error) = (0.0, 0.0);
+    for (child, part) in children.iter().zip(parts) {
+        let (m, e) = refine_against_children(child, part, depth - 1, tolerance, f);
+        total += m;
+        error += e;
+    }
+    (total * 0.25, error * 0.25)
+}
+
 /// The rule applied to `f` on triangle `v`.
 #[inline]
 pub(crate) fn apply(v: &[DVec3; 3], rule: &TriangleRule, f: &mut impl FnMut(DVec3) -> f64) -> f64 {

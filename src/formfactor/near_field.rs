@@ -1,0 +1,624 @@
+//! The near-field correction of hemicube rows: a hemicube stands on one
+//! point of its receiver and measures the point factor there, while the
+//! radiosity equation wants the factor averaged over the receiver. The two
+//! part where a sender is near against the receiver's size (patches
+//! sharing an edge in a corner, a wall beside a lamp, a panel under the
+//! ceiling), and only there: the point factor's relative error falls as
+//! the square of size over distance.
+//!
+//! For each receiver i, the senders whose triangle comes nearer to i's
+//! centroid than `reach` times i's radius (centroid to farthest corner)
+//! are found in a BVH of all patches, and their hemicube factors are
+//! replaced by the CPU reference engine's area-integrated ones, with its
+//! visibility ([`CpuReferenceEngine::factors`]): exact where the hemicube
+//! is worst, at a cost of a few pairs per row. The rest of the row (the far
+//! senders, and the part of the hemisphere that sees nothing) is then
+//! rescaled so that it covers what the near senders leave:
+//! `far' = far * (1 - N_cpu) / (1 - N_hemicube)`, with N the near senders'
+//! sum. A row of a closed scene, whose hemicube sum is 1, stays closed;
+//! in an open one the sky's share is rescaled with the far senders.
+//!
+//! [`NearFieldEngine`] wraps any engine (the GPU hemicube engine in
+//! practice) and corrects its rows on worker threads while the wrapped
+//! engine streams the next ones. docs/accuracy-engines.md measures what it
+//! buys on room3 and the Cornell box, against time.
+
+use super::cpu::{centroid_and_radius, point_triangle_distance, CpuParams, CpuReferenceEngine};
+use super::{FormFactorEngine, FormFactorError, FormFactorRow};
+use crate::mesh::occluders::Occluders;
+use crate::mesh::{Mesh, PatchId};
+use glam::DVec3;
+use rayon::prelude::*;
+use std::collections::BTreeMap;
+use std::ops::ControlFlow;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{mpsc, Arc, Mutex};
+
+/// Settings of the near-field correction.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
+pub struct NearFieldParams {
+    /// A sender is near when its triangle comes nearer to the receiver's
+    /// centroid than `reach` times the receiver's radius. 0 turns the
+    /// correction off; must be finite and not negative.
+    pub reach: f64,
+    /// Also take every emitting patch's factor from the CPU engine,
+    /// however far: direct light dominates most patches' radiosity, and a
+    /// small emitter is where a hemicube's pixels alias and where an
+    /// occluder's shadow edge crossing a receiver decides what its one
+    /// point sees.
+    pub emitters: bool,
+    /// The CPU engine that computes the near factors.
+    pub cpu: CpuParams,
+}
+
+/// The reach `rrv` uses unless told otherwise; docs/accuracy-engines.md
+/// shows error and time for others.
+pub const DEFAULT_REACH: f64 = 3.0;
+
+impl Default for NearFieldParams {
+    fn default() -> NearFieldParams {
+        NearFieldParams {
+            reach: DEFAULT_REACH,
+            emitters: true,
+            cpu: CpuParams::default(),
+        }
+    }
+}
+
+impl NearFieldParams {
+    /// Parameters with the given reach and the default CPU engine.
+    pub fn with_reach(reach: f64) -> NearFieldParams {
+        NearFieldParams {
+            reach,
+            ..NearFieldParams::default()
+        }
+    }
+
+    /// Checks every field's range; the error names the field.
+    pub fn validate(&self) -> Result<(), FormFactorError> {
+        if !(self.reach.is_finite() && self.reach >= 0.0) {
+            return Err(FormFactorError::InvalidParameter(format!(
+                "near-field reach must be finite and not negative, got {}",
+                self.reach
+            )));
+        }
+        self.cpu.validate()
+    }
+}
+
+/// What the correction did, summed over the rows it corrected.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[non_exhaustive]
+pub struct NearFieldInfo {
+    /// Rows corrected.
+    pub rows: u64,
+    /// Near pairs whose factor the CPU engine computed.
+    pub pairs: u64,
+    /// Sum over rows of |N_cpu - N_hemicube|: how much of the hemisphere
+    /// the correction moved, in total.
+    pub moved: f64,
+}
+
+/// The near-field correction for one mesh: the CPU engine and a BVH of
+/// every patch.
+pub struct NearField {
+    mesh: Arc<Mesh>,
+    cpu: CpuReferenceEngine,
+    patches: Occluders,
+    reach: f64,
+    /// The emitting patches whose factors are always exact, sorted.
+    emitters: Vec<u32>,
+    rows: AtomicU64,
+    pairs: AtomicU64,
+    /// `moved` in units of 1e-9, summed without a lock.
+    moved_nanos: AtomicU64,
+}
+
+impl NearField {
+    /// The correction for `mesh`; fails when a parameter is out of range.
+    pub fn new(mesh: Arc<Mesh>, params: NearFieldParams) -> Result<NearField, FormFactorError> {
+        params.validate()?;
+        let (lo, hi) = mesh.bounding_box();
+        let extent = (hi - lo).max_element().max(f64::MIN_POSITIVE);
+        let patches = Occluders::new(mesh.patches.iter().map(|p| p.vertices).collect(), extent);
+        let cpu = CpuReferenceEngine::new(mesh.clone(), params.cpu);
+        let emitters = if params.emitters {
+            (0..mesh.patch_count() as u32)
+                .filter(|&i| {
+                    let emission = mesh.patches[i as usize].material.emission;
+                    emission.0.iter().any(|&e| e > 0.0) && !mesh.is_hidden(PatchId(i))
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Ok(NearField {
+            mesh,
+            cpu,
+            patches,
+            reach: params.reach,
+            emitters,
+            rows: AtomicU64::new(0),
+            pairs: AtomicU64::new(0),
+            moved_nanos: AtomicU64::new(0),
+        })
+    }
+
+    /// The reach it was built with.
+    pub fn reach(&self) -> f64 {
+        self.reach
+    }
+
+    /// The number of emitting patches whose factors are always exact.
+    pub fn exact_emitter_count(&self) -> usize {
+        self.emitters.len()
+    }
+
+    /// What it has done so far.
+    pub fn info(&self) -> NearFieldInfo {
+        NearFieldInfo {
+            rows: self.rows.load(Ordering::Relaxed),
+            pairs: self.pairs.load(Ordering::Relaxed),
+            moved: self.moved_nanos.load(Ordering::Relaxed) as f64 * 1e-9,
+        }
+    }
+
+    /// The senders near `receiver` (sorted, the receiver left out).
+    pub fn near_senders(&self, receiver: PatchId) -> Vec<u32> {
+        let mut out = Vec::new();
+        if self.reach <= 0.0 || receiver.index() >= self.mesh.patch_count() {
+            return out;
+        }
+        let vertices = self.mesh.patches[receiver.index()].vertices;
+        let (centroid, radius) = centroid_and_radius(&vertices);
+        let within = self.reach * radius;
+        let mut stack = Vec::new();
+        self.patches.overlapping(
+            centroid - DVec3::splat(within),
+            centroid + DVec3::splat(within),
+            &mut stack,
+            &mut out,
+        );
+        out.retain(|&j| {
+            j != receiver.0
+                && point_triangle_distance(centroid, &self.mesh.patches[j as usize].vertices)
+                    < within
+        });
+        out
+    }
+
+    /// `row`, the hemicube row of `receiver`, with its near senders'
+    /// factors replaced by the CPU engine's and the rest rescaled (see the
+    /// module's documentation).
+    pub fn correct(&self, receiver: PatchId, row: FormFactorRow) -> FormFactorRow {
+        let mut near = self.near_senders(receiver);
+        if !self.emitters.is_empty() {
+            near.extend(self.emitters.iter().filter(|&&e| e != receiver.0));
+            near.sort_unstable();
+            near.dedup();
+        }
+        if near.is_empty() || self.mesh.is_hidden(receiver) {
+            return row;
+        }
+        let exact = self.cpu.factors(receiver, &near);
+        let near_hemicube: f64 = row
+            .senders
+            .iter()
+            .zip(&row.factors)
+            .filter(|(s, _)| near.binary_search(s).is_ok())
+            .map(|(_, &f)| f as f64)
+            .sum();
+        let near_exact: f64 = exact.iter().sum();
+        // The far part covers what the near senders leave of the
+        // hemisphere; when the near senders fill it at the hemicube's
+        // point (a patch in a narrow slot), the far part is kept as it is.
+        let scale = if 1.0 - near_hemicube > 1e-6 {
+            ((1.0 - near_exact) / (1.0 - near_hemicube)).max(0.0)
+        } else {
+            1.0
+        };
+        let mut pairs: Vec<(u32, f32)> = row
+            .senders
+            .iter()
+            .zip(&row.factors)
+            .filter(|(s, _)| near.binary_search(s).is_err())
+            .map(|(&s, &f)| (s, (f as f64 * scale) as f32))
+            .collect();
+        pairs.extend(
+            near.iter()
+                .zip(&exact)
+                .filter(|(_, &f)| f > 0.0 && f.is_finite())
+                .map(|(&s, &f)| (s, f as f32)),
+        );
+        self.rows.fetch_add(1, Ordering::Relaxed);
+        self.pairs.fetch_add(near.len() as u64, Ordering::Relaxed);
+        self.moved_nanos.fetch_add(
+            ((near_exact - near_hemicube).abs() * 1e9) as u64,
+            Ordering::Relaxed,
+        );
+        FormFactorRow::from_pairs(pairs)
+    }
+}
+
+/// An engine whose rows are another engine's with the near field
+/// corrected ([`NearField::correct`]).
+pub struct NearFieldEngine {
+    inner: Box<dyn FormFactorEngine>,
+    near: Arc<NearField>,
+}
+
+/// Rows the wrapped engine may hand over before it waits for the workers
+/// that correct them.
+const ROWS_QUEUED: usize = 256;
+
+impl NearFieldEngine {
+    /// Wraps `inner`, an engine for `mesh`.
+    pub fn new(
+        inner: Box<dyn FormFactorEngine>,
+        mesh: Arc<Mesh>,
+        params: NearFieldParams,
+    ) -> Result<NearFieldEngine, FormFactorError> {
+        if inner.mesh().patch_count() != mesh.patch_count() {
+            return Err(FormFactorError::InvalidParameter(format!(
+                "the near-field correction is for a mesh of {} patches, the engine's has {}",
+                mesh.patch_count(),
+                inner.mesh().patch_count()
+            )));
+        }
+        let near = Arc::new(NearField::new(mesh, params)?);
+        Ok(NearFieldEngine { inner, near })
+    }
+
+    /// The correction, with what it has done so far.
+    pub fn near_field(&self) -> &NearField {
+        &self.near
+    }
+}
+
+impl FormFactorEngine for NearFieldEngine {
+    fn describe(&self) -> String {
+        format!(
+            "{}, near field within {} receiver radii from the CPU engine",
+            self.inner.describe(),
+            self.near.reach
+        )
+    }
+
+    fn mesh(&self) -> &Mesh {
+        self.inner.mesh()
+    }
+
+    fn compute_rows(
+        &mut self,
+        receivers: &[PatchId],
+    ) -> Result<Vec<FormFactorRow>, FormFactorError> {
+        let rows = self.inner.compute_rows(receivers)?;
+        if rows.len() != receivers.len() {
+            return Err(FormFactorError::RowCount {
+                asked: receivers.len(),
+                got: rows.len(),
+            });
+        }
+        let near = &*self.near;
+        Ok(rows
+            .into_par_iter()
+            .zip(receivers.par_iter())
+            .map(|(row, &id)| near.correct(id, row))
+            .collect())
+    }
+
+    /// The wrapped engine streams on the calling thread; one worker per
+    /// core corrects the rows it hands over, and corrected rows reach
+    /// `sink` in order, from the calling thread.
+    fn stream_rows(
+        &mut self,
+        receivers: &[PatchId],
+        sink: &mut dyn FnMut(usize, FormFactorRow) -> ControlFlow<()>,
+    ) -> Result<(), FormFactorError> {
+        let workers = rayon::current_num_threads().max(1);
+        let near = &*self.near;
+        let inner = &mut self.inner;
+        let stop = AtomicBool::new(false);
+        let (work, queued) = mpsc::sync_channel::<(usize, FormFactorRow)>(ROWS_QUEUED);
+        let queued = Mutex::new(queued);
+        let (finished, corrected) = mpsc::channel::<(usize, FormFactorRow)>();
+        std::thread::scope(|scope| {
+            for _ in 0..workers {
+                let finished = finished.clone();
+                let (queued, stop) = (&queued, &stop);
+                scope.spawn(move || loop {
+                    let next = queued.lock().map(|q| q.recv());
+                    let Ok(Ok((k, row))) = next else { return };
+                    if stop.load(Ordering::Relaxed) {
+                        return;
+                    }
+                    let Some(&id) = receivers.get(k) else { return };
+                    if finished.send((k, near.correct(id, row))).is_err() {
+                        return;
+                    }
+                });
+            }
+            drop(finished);
+            let mut waiting: BTreeMap<usize, FormFactorRow> = BTreeMap::new();
+            let mut turn = 0;
+            // Hands every corrected row that is next in order to the sink.
+            let mut emit = |waiting: &mut BTreeMap<usize, FormFactorRow>| -> ControlFlow<()> {
+                while let Some(row) = waiting.remove(&turn) {
+                    if sink(turn, row).is_break() {
+                        stop.store(true, Ordering::Relaxed);
+                        return ControlFlow::Break(());
+                    }
+                    turn += 1;
+                }
+                ControlFlow::Continue(())
+            };
+            let streamed = inner.stream_rows(receivers, &mut |k, row| {
+                if work.send((k, row)).is_err() {
+                    return ControlFlow::Break(());
+                }
+                while let Ok((k, row)) = corrected.try_recv() {
+                    waiting.insert(k, row);
+                }
+                emit(&mut waiting)
+            });
+            drop(work);
+            if streamed.is_err() || stop.load(Ordering::Relaxed) {
+                stop.store(true, Ordering::Relaxed);
+                return streamed;
+            }
+            for (k, row) in corrected {
+                waiting.insert(k, row);
+                if emit(&mut waiting).is_break() {
+                    return Ok(());
+                }
+            }
+            drop(emit);
+            if turn < receivers.len() {
+                return Err(FormFactorError::RowCount {
+                    asked: receivers.len(),
+                    got: turn,
+                });
+            }
+            Ok(())
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::formfactor::cpu::ReceiverSampling;
+    use crate::mesh::divide;
+    use crate::scene::shapes::unit_cube_inward;
+    use crate::scene::Material;
+
+    /// The CPU engine sampling receivers at their centroids: the quantity
+    /// a hemicube estimates, without a GPU.
+    fn centroid_engine(mesh: &Arc<Mesh>) -> Box<dyn FormFactorEngine> {
+        let params = CpuParams {
+            receiver: ReceiverSampling::Centroid,
+            ..CpuParams::default()
+        };
+        Box::new(CpuReferenceEngine::new(mesh.clone(), params))
+    }
+
+    fn all_patches(mesh: &Mesh) -> Vec<PatchId> {
+        (0..mesh.patch_count() as u32).map(PatchId).collect()
+    }
+
+    fn streamed(engine: &mut dyn FormFactorEngine, ids: &[PatchId]) -> Vec<FormFactorRow> {
+        let mut rows = Vec::new();
+        engine
+            .stream_rows(ids, &mut |k, row| {
+                assert_eq!(k, rows.len(), "rows arrive in order");
+                rows.push(row);
+                ControlFlow::Continue(())
+            })
+            .expect("rows");
+        rows
+    }
+
+    /// The largest difference over patches i and faces e of
+    /// F_{i,e} = sum over j in e of F_ij between two sets of rows.
+    fn worst_patch_to_face(
+        mesh: &Mesh,
+        rows: &[FormFactorRow],
+        reference: &[FormFactorRow],
+    ) -> f64 {
+        let to_faces = |row: &FormFactorRow| {
+            let mut faces = vec![0.0f64; mesh.entity_patch_ranges.len()];
+            for (&s, &f) in row.senders.iter().zip(&row.factors) {
+                faces[mesh.patches[s as usize].entity.0 as usize] += f as f64;
+            }
+            faces
+        };
+        rows.iter()
+            .zip(reference)
+            .flat_map(|(a, b)| {
+                let (a, b) = (to_faces(a), to_faces(b));
+                a.into_iter().zip(b).map(|(x, y)| (x - y).abs())
+            })
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn the_corrected_cube_moves_toward_the_area_integrated_rows_and_stays_closed() {
+        // A unit cube seen from inside, 32 patches a face. A patch beside
+        // an edge sees much of the next face near it: the point factor at
+        // its centroid is off the mean over it, the correction takes the
+        // area-integrated value (the CPU engine's own rows are checked
+        // against the closed forms in tests/cpu_form_factors.rs). Measured:
+        // worst patch-to-face difference 4.2e-3 raw, 1.6e-3 at reach 3,
+        // 1.1e-4 at reach 6 (and 8.8e-3 at reach 1.5, where a face is cut
+        // into a corrected and an uncorrected part close to the receiver).
+        let mesh = Arc::new(divide(&unit_cube_inward(Material::default()), 1.0 / 16.0).unwrap());
+        let ids = all_patches(&mesh);
+        let exact = CpuReferenceEngine::new(mesh.clone(), CpuParams::default())
+            .compute_rows(&ids)
+            .unwrap();
+        let raw = centroid_engine(&mesh).compute_rows(&ids).unwrap();
+        let raw_error = worst_patch_to_face(&mesh, &raw, &exact);
+        assert!(raw_error > 3e-3, "centroid sampling is off: {raw_error}");
+        for (reach, gain) in [(DEFAULT_REACH, 2.0), (6.0, 20.0)] {
+            let mut engine = NearFieldEngine::new(
+                centroid_engine(&mesh),
+                mesh.clone(),
+                NearFieldParams::with_reach(reach),
+            )
+            .unwrap();
+            let corrected = engine.compute_rows(&ids).unwrap();
+            let error = worst_patch_to_face(&mesh, &corrected, &exact);
+            assert!(
+                error < raw_error / gain,
+                "reach {reach}: corrected {error} against raw {raw_error}"
+            );
+            for (i, row) in corrected.iter().enumerate() {
+                assert!(
+                    (row.sum() - 1.0).abs() < 1e-5,
+                    "row {i} sums to {}",
+                    row.sum()
+                );
+            }
+            let info = engine.near_field().info();
+            assert_eq!(info.rows, mesh.patch_count() as u64);
+            assert!(info.pairs > 0 && info.moved > 0.0, "{info:?}");
+            assert!(engine.describe().contains("near field"));
+        }
+    }
+
+    #[test]
+    fn emitters_get_the_area_integrated_factor_however_far() {
+        // A small light 0.01 under the ceiling of the unit cube: from the
+        // floor it is far (no pair is near at reach 1), yet with exact
+        // emitters every floor patch's factors to it are the CPU engine's.
+        let mut scene = unit_cube_inward(Material::default());
+        let light = Material {
+            emission: crate::scene::Rgb([10.0; 3]),
+            ..Material::default()
+        };
+        let p = |x: f64, z: f64| DVec3::new(x, 0.99, z);
+        scene.entities.push(crate::scene::Entity {
+            name: "light".into(),
+            triangles: crate::scene::shapes::quad(
+                p(0.4, 0.4),
+                p(0.6, 0.4),
+                p(0.6, 0.6),
+                p(0.4, 0.6),
+                light,
+            )
+            .to_vec(),
+        });
+        let mesh = Arc::new(divide(&scene, 1.0 / 16.0).unwrap());
+        let light_patches: Vec<u32> = mesh.entity_patch_ranges[6].clone().collect();
+        let floor: Vec<PatchId> = mesh.entity_patch_ranges[2].clone().map(PatchId).collect();
+        assert_eq!(mesh.entity_names[2], "y0");
+        let exact = CpuReferenceEngine::new(mesh.clone(), CpuParams::default())
+            .compute_rows(&floor)
+            .unwrap();
+        let raw = centroid_engine(&mesh).compute_rows(&floor).unwrap();
+        let mut params = NearFieldParams::with_reach(1.0);
+        let mut with = NearFieldEngine::new(centroid_engine(&mesh), mesh.clone(), params).unwrap();
+        assert_eq!(with.near_field().exact_emitter_count(), light_patches.len());
+        params.emitters = false;
+        let mut without =
+            NearFieldEngine::new(centroid_engine(&mesh), mesh.clone(), params).unwrap();
+        let (with, without) = (
+            with.compute_rows(&floor).unwrap(),
+            without.compute_rows(&floor).unwrap(),
+        );
+        let to_light = |row: &FormFactorRow| -> Vec<(u32, f32)> {
+            row.senders
+                .iter()
+                .zip(&row.factors)
+                .filter(|(s, _)| light_patches.contains(s))
+                .map(|(&s, &f)| (s, f))
+                .collect()
+        };
+        let mut moved = 0.0f64;
+        for k in 0..floor.len() {
+            assert_eq!(to_light(&with[k]), to_light(&exact[k]), "floor patch {k}");
+            // Without, the light is a far sender, rescaled with the rest.
+            assert_ne!(
+                to_light(&without[k]),
+                to_light(&exact[k]),
+                "floor patch {k}"
+            );
+            let total = |row: &FormFactorRow| to_light(row).iter().map(|p| p.1 as f64).sum::<f64>();
+            moved = moved.max((total(&exact[k]) - total(&raw[k])).abs());
+        }
+        assert!(
+            moved > 1e-5,
+            "the centroid's light factor differs from the mean: {moved}"
+        );
+    }
+
+    #[test]
+    fn streamed_rows_are_the_computed_rows_and_reach_zero_changes_nothing() {
+        let mesh = Arc::new(divide(&unit_cube_inward(Material::default()), 1.0 / 8.0).unwrap());
+        let ids = all_patches(&mesh);
+        let mut engine = NearFieldEngine::new(
+            centroid_engine(&mesh),
+            mesh.clone(),
+            NearFieldParams::default(),
+        )
+        .unwrap();
+        let computed = engine.compute_rows(&ids).unwrap();
+        let mut reversed: Vec<PatchId> = ids.clone();
+        reversed.reverse();
+        assert_eq!(streamed(&mut engine, &ids), computed);
+        let mut backwards = streamed(&mut engine, &reversed);
+        backwards.reverse();
+        assert_eq!(backwards, computed, "a row does not depend on the order");
+        let raw = centroid_engine(&mesh).compute_rows(&ids).unwrap();
+        let mut off = NearFieldEngine::new(
+            centroid_engine(&mesh),
+            mesh.clone(),
+            NearFieldParams::with_reach(0.0),
+        )
+        .unwrap();
+        assert_eq!(streamed(&mut off, &ids), raw);
+        // A sink that stops early gets no more rows.
+        let mut seen = 0;
+        engine
+            .stream_rows(&ids, &mut |_, _| {
+                seen += 1;
+                if seen == 5 {
+                    ControlFlow::Break(())
+                } else {
+                    ControlFlow::Continue(())
+                }
+            })
+            .unwrap();
+        assert_eq!(seen, 5);
+    }
+
+    #[test]
+    fn near_senders_are_those_within_reach_and_bad_reaches_are_refused() {
+        let mesh = Arc::new(divide(&unit_cube_inward(Material::default()), 1.0 / 8.0).unwrap());
+        let near = NearField::new(mesh.clone(), NearFieldParams::default()).unwrap();
+        for id in all_patches(&mesh) {
+            let found = near.near_senders(id);
+            let v = mesh.patches[id.index()].vertices;
+            let (c, r) = centroid_and_radius(&v);
+            for j in 0..mesh.patch_count() as u32 {
+                let d = point_triangle_distance(c, &mesh.patches[j as usize].vertices);
+                let inside = j != id.0 && d < DEFAULT_REACH * r;
+                assert_eq!(found.binary_search(&j).is_ok(), inside, "{id:?} and {j}");
+            }
+        }
+        for bad in [-1.0, f64::NAN, f64::INFINITY] {
+            let error = NearField::new(mesh.clone(), NearFieldParams::with_reach(bad))
+                .err()
+                .expect("refused");
+            assert!(error.to_string().contains("reach"), "{error}");
+        }
+        let wrong_mesh = Arc::new(divide(&unit_cube_inward(Material::default()), 1.0).unwrap());
+        assert!(NearFieldEngine::new(
+            centroid_engine(&mesh),
+            wrong_mesh,
+            NearFieldParams::default()
+        )
+        .is_err());
+    }
+}
