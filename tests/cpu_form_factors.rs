@@ -356,12 +356,23 @@ fn cube_with_box(lo: f64, hi: f64) -> Scene {
     scene
 }
 
+/// The CPU engine refined against its tolerance on shadow edges and near
+/// pairs: the reference for closure and the Monte Carlo check.
+fn refined() -> CpuParams {
+    CpuParams {
+        max_refinement_occluded: 4,
+        refine_shadows: true,
+        refine_visible: true,
+        ..CpuParams::default()
+    }
+}
+
 #[test]
 fn cube_with_a_box_inside_rows_sum_to_one() {
     let scene = cube_with_box(0.3, 0.6);
     assert!(rrv::mesh::enclosure_report(&scene).is_closed());
     // 32 patches per wall, 8 per box face.
-    let (mesh, mut engine) = engine(&scene, 1.0001 / 32.0, CpuParams::default());
+    let (mesh, mut engine) = engine(&scene, 1.0001 / 32.0, refined());
     println!(
         "occluded cube: {} patches, {}",
         mesh.patch_count(),
@@ -376,10 +387,21 @@ fn cube_with_a_box_inside_rows_sum_to_one() {
     println!("occluded cube |row sum - 1|: worst {worst:.2e}, mean {mean:.2e}");
     // Exact shadows from every point and pieces refined until their rule
     // agrees with their children's (measured: mean 3.4e-6, worst 1.8e-5;
-    // refined by distance alone 6.6e-5 and 5.6e-4, and with sixteen rays
-    // per point 1e-3 and 5e-3).
+    // with the default engine, refined by distance alone, 6.6e-5 and
+    // 5.6e-4, and with sixteen rays per point 1e-3 and 5e-3).
     assert!(mean < 1e-5, "occluded cube mean row-sum error {mean}");
     assert!(worst < 5e-5, "occluded cube row sums off by {worst}");
+    // The default engine, as rrv compute --engine cpu runs it.
+    let mut default_engine = CpuReferenceEngine::new(mesh.clone(), CpuParams::default());
+    let default_rows = all_rows(&mut default_engine);
+    let default_worst = worst_row_sum_error(&default_rows);
+    let default_mean = default_rows
+        .iter()
+        .map(|r| (r.sum() - 1.0).abs())
+        .sum::<f64>()
+        / rows.len() as f64;
+    println!("default engine |row sum - 1|: worst {default_worst:.2e}, mean {default_mean:.2e}");
+    assert!(default_mean < 2e-4 && default_worst < 1e-3);
     // The box hides part of the opposite wall from every wall patch: the
     // wall-to-wall factor drops below the empty cube's.
     let (x0, x1) = (entity(&mesh, "x0"), entity(&mesh, "x1"));
@@ -524,6 +546,9 @@ fn monte_carlo_factor(
 
 #[test]
 fn occluded_factors_agree_with_an_independent_monte_carlo_integral() {
+    // (With the default, distance-driven rule the worst pair was 5.7% off
+    // at 20% visible, 6.8 standard errors: refine_shadows is what this
+    // checks.)
     // The cube with a box inside: floor-to-ceiling pairs that the box
     // partly hides, and some it leaves alone, against a Monte Carlo
     // integral over both areas with its own ray casting against the 24
@@ -535,7 +560,7 @@ fn occluded_factors_agree_with_an_independent_monte_carlo_integral() {
         .iter()
         .flat_map(|e| e.triangles.iter().map(|t| t.vertices))
         .collect();
-    let (mesh, engine) = engine(&scene, 1.0001 / 32.0, CpuParams::default());
+    let (mesh, engine) = engine(&scene, 1.0001 / 32.0, refined());
     let floor = mesh.entity_patch_ranges[entity(&mesh, "z0").0 as usize].clone();
     let ceiling = mesh.entity_patch_ranges[entity(&mesh, "z1").0 as usize].clone();
     let mut partial = Vec::new();

@@ -104,16 +104,25 @@ pub struct CpuParams {
     /// points clips the sender by the occluders' shadows); at most
     /// `max_refinement`.
     pub max_refinement_occluded: u8,
-    /// A piece of the receiver is split again while its rule and the
-    /// seven-point rule over its four children differ by more than this
-    /// fraction of the pair's unoccluded factor (up to `max_refinement`
-    /// splits in all, `max_refinement_occluded` where the pair is partly
-    /// hidden): a shared edge's logarithmic kink and a shadow edge
-    /// crossing the receiver need more points than the distance alone
-    /// says. Checked on every piece of a partly hidden pair, and on the
-    /// pieces of a visible pair near enough for the seven-point rule.
-    /// Must be positive and finite.
+    /// With `refine_shadows` or `refine_visible`, a piece of the receiver
+    /// is split again while its rule and the seven-point rule over its four
+    /// children differ by more than this fraction of the pair's unoccluded
+    /// factor (up to `max_refinement` splits in all, and
+    /// `max_refinement_occluded` where the pair is partly hidden): a shadow
+    /// edge crossing the receiver and a shared edge's logarithmic kink need
+    /// more points than the distance alone says. Must be positive and
+    /// finite.
     pub tolerance: f64,
+    /// Refine every piece of a partly hidden pair against `tolerance`.
+    /// Off by default: it brings such pairs within 0.2% of a Monte Carlo
+    /// integral (5.7% off before, `tests/cpu_form_factors.rs`) at several
+    /// times the cost where many pairs are partly hidden.
+    pub refine_shadows: bool,
+    /// Refine the pieces of visible pairs near enough for the seven-point
+    /// rule against `tolerance`: rows of closed scenes then sum to 1 within
+    /// about 2e-5 rather than 5e-4 (with `refine_shadows`), at many times
+    /// the cost. Off by default.
+    pub refine_visible: bool,
     /// When to cast visibility rays.
     pub visibility: Visibility,
     /// How far behind a patch's plane a corner may lie, as a fraction of the
@@ -130,8 +139,10 @@ impl Default for CpuParams {
         CpuParams {
             accuracy: 1.0,
             max_refinement: 5,
-            max_refinement_occluded: 4,
+            max_refinement_occluded: 2,
             tolerance: 1e-3,
+            refine_shadows: false,
+            refine_visible: false,
             visibility: Visibility::Auto,
             plane_tolerance: 1e-9,
             receiver: ReceiverSampling::Area,
@@ -485,6 +496,13 @@ impl CpuReferenceEngine {
             PairVisibility::Hidden => 0.0,
             PairVisibility::Visible => match exposed_part {
                 Some(part) => mean_over_points(part, &mut |x| kernel(x)),
+                None if !self.params.refine_visible => adaptive_mean(
+                    &r.vertices,
+                    &thresholds,
+                    self.params.max_refinement,
+                    &mut distance,
+                    &mut |x| kernel(x),
+                ),
                 None => {
                     // Near pairs (those the seven-point rule or splits
                     // serve) are checked against their children: the
@@ -541,6 +559,13 @@ impl CpuReferenceEngine {
                 };
                 match exposed_part {
                     Some(part) => mean_over_points(part, &mut visible),
+                    None if !self.params.refine_shadows => adaptive_mean(
+                        &r.vertices,
+                        &thresholds,
+                        self.params.max_refinement_occluded,
+                        &mut distance,
+                        &mut visible,
+                    ),
                     None => {
                         // The tolerance is a fraction of the factor the
                         // pair would have unoccluded, from the centroid.
@@ -693,29 +718,11 @@ struct ExposedPart {
     points: Vec<DVec3>,
 }
 
-/// The mean of `f` over the part of the receiving triangle `v` outside
-/// every other closed body: adaptive quadrature over the whole triangle,
-/// or, when `exposed` says part of it is hidden, the mean over its exposed
-/// points. A hidden part sees nothing and is seen by nothing, so a row is
-/// the exposed part's, as the hemicube standing on the exposed part
-/// estimates it. (Adaptive rules choose one to seven points by distance,
-/// and one point inside or outside a body would count for the whole
-/// patch.)
-fn mean_over_exposed(
-    v: &[DVec3; 3],
-    exposed: Option<&ExposedPart>,
-    thresholds: &Thresholds,
-    max_depth: u8,
-    distance: &mut impl FnMut(DVec3) -> f64,
-    f: &mut impl FnMut(DVec3) -> f64,
-) -> f64 {
-    match exposed {
-        None => adaptive_mean(v, thresholds, max_depth, distance, f),
-        Some(part) => mean_over_points(part, f),
-    }
-}
-
-/// The mean of `f` over the exposed points of a partly hidden receiver.
+/// The mean of `f` over the exposed points of a partly hidden receiver:
+/// a hidden part sees nothing and is seen by nothing, so a row is the
+/// exposed part's, as the hemicube standing on the exposed part estimates
+/// it. (Adaptive rules choose one to seven points by distance, and one
+/// point inside or outside a body would count for the whole patch.)
 fn mean_over_points(part: &ExposedPart, f: &mut impl FnMut(DVec3) -> f64) -> f64 {
     if part.points.is_empty() {
         0.0
