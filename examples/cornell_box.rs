@@ -1,20 +1,29 @@
 //! The Cornell box built in code and solved through the library API: the
-//! published quadrilaterals as object definitions, instanced once each, cut
-//! into patches, form factors by GPU hemicubes (or the CPU reference when no
-//! adapter exists), Gauss-Seidel to 1e-6, and the lit scene written as RRV
-//! XML.
+//! published quadrilaterals as object definitions, instanced once each, and
+//! then one call ([`rrv::pipeline::compute_scene`]) that cuts them into
+//! patches, computes form factors by GPU hemicubes (or the CPU reference
+//! when no adapter exists), makes them reciprocal and solves with
+//! Gauss-Seidel to 1e-6, as `rrv compute` does; the lit scene is written as
+//! RRV XML.
 //!
 //! Run: `cargo run --release --example cornell_box -- [OUT.xml]`
 
 use glam::DVec3;
-use rrv::formfactor::cpu::{CpuParams, CpuReferenceEngine};
-use rrv::formfactor::gpu::{GpuHemicubeEngine, HemicubeParams};
-use rrv::formfactor::FormFactorEngine;
-use rrv::matrix::{needed_rows, CacheConfig, PatchCache, RowUse};
-use rrv::mesh::divide;
-use rrv::scene::{write_computed, Material, Rgb, SceneBuilder};
-use rrv::solve::{GaussSeidel, RadiositySystem, SolveParams, Solver};
-use std::sync::Arc;
+use rrv::pipeline::{compute_scene, Observer, Options, Prepared};
+use rrv::scene::{Material, Rgb, SceneBuilder};
+use std::path::Path;
+
+/// Says which engine computes the rows, and how many patches there are.
+struct Say;
+
+impl Observer for Say {
+    fn notice(&mut self, line: &str) {
+        eprintln!("{line}");
+    }
+    fn prepared(&mut self, prepared: &Prepared) {
+        println!("{} patches", prepared.mesh.patch_count());
+    }
+}
 
 type Quad = [[f64; 3]; 4];
 
@@ -178,26 +187,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         builder.instance(name)?;
     }
     let scene = builder.build()?;
-    let mesh = Arc::new(divide(&scene, 5000.0)?);
-    println!("{} patches", mesh.patch_count());
-
-    let engine: Box<dyn FormFactorEngine> = match rrv::gpu::GpuContext::new() {
-        Ok(context) => Box::new(GpuHemicubeEngine::new(
-            Arc::new(context),
-            mesh.clone(),
-            HemicubeParams::default(),
-        )?),
-        Err(e) => {
-            eprintln!("no GPU adapter ({e}); using the CPU reference engine");
-            Box::new(CpuReferenceEngine::new(mesh.clone(), CpuParams::default()))
-        }
-    };
-    println!("engine: {}", engine.describe());
-    let system = RadiositySystem::from_mesh(&mesh);
-    let needed = needed_rows(&system.emission, &system.reflectivity, RowUse::Gathering);
-    let cache = PatchCache::new(engine, needed, CacheConfig::default())?;
-    let (mut matrix, _) = cache.into_csr().map_err(|e| format!("{e:?}"))?;
-    let solution = GaussSeidel.solve_silent(&system, &mut matrix, &SolveParams::default())?;
+    let mut options = Options::default();
+    options.divide = Some(5000.0);
+    let report = compute_scene(Path::new("cornell box"), scene, &options, &mut Say)?;
+    let (mesh, solution) = (&report.prepared.mesh, &report.solution);
     println!(
         "gauss-seidel: {} iterations, residual {:.2e}",
         solution.info.iterations, solution.info.residual
@@ -213,10 +206,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             mean[0], mean[1], mean[2]
         );
     }
-    write_computed(
-        std::path::Path::new(&out),
-        &mesh.to_scene(Some(&solution.radiosity)),
-    )?;
+    report.write(Path::new(&out))?;
     println!("written {out}");
     Ok(())
 }

@@ -33,32 +33,105 @@ pub fn rasterize_software_passes_inline() {
     }
 }
 
+/// The environment variable that turns Mesa's Vulkan device-selection
+/// layer off (its manifest's `disable_environment`).
+pub const NO_DEVICE_SELECT: &str = "NODEVICE_SELECT";
+
+/// Keeps Mesa's Vulkan device-selection layer from asking a Wayland
+/// compositor for the default GPU when there can be none. wgpu enables
+/// every surface extension the driver offers, Wayland's among them, and
+/// with it the layer calls `wl_display_connect`, which on a machine
+/// without a desktop session (no `XDG_RUNTIME_DIR` folder, no
+/// `WAYLAND_DISPLAY`) prints "error: XDG_RUNTIME_DIR is invalid or not set
+/// in the environment." for every instance: noise a new user reads as a
+/// failure. Without a compositor that question has no answer anyway, and
+/// wgpu chooses the adapter itself, so the layer is turned off there only;
+/// drivers still print their real errors. A user's own
+/// [`NO_DEVICE_SELECT`] is kept. Returns whether it turned the layer off.
+///
+/// Call it at the start of `main`, before any thread exists.
+pub fn quiet_headless_device_selection() -> bool {
+    let runtime_dir_ok =
+        std::env::var_os("XDG_RUNTIME_DIR").is_some_and(|dir| std::path::Path::new(&dir).is_dir());
+    let wayland = std::env::var_os("WAYLAND_DISPLAY").is_some()
+        || std::env::var_os("WAYLAND_SOCKET").is_some();
+    if runtime_dir_ok || wayland || std::env::var_os(NO_DEVICE_SELECT).is_some() {
+        return false;
+    }
+    std::env::set_var(NO_DEVICE_SELECT, "1");
+    true
+}
+
 /// Everything that can go wrong while setting up or talking to the GPU.
+/// Each variant keeps wgpu's own error as its [`source`](std::error::Error::source).
+/// All of them are the environment's doing (no adapter, a lost device, out of
+/// memory), never the input's: see [`crate::error::Kind`].
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum GpuError {
     /// No adapter (hardware or software) was found.
-    #[error("no GPU adapter found: {0}")]
-    NoAdapter(String),
+    #[error("no GPU adapter found")]
+    NoAdapter(#[source] wgpu::RequestAdapterError),
     /// The adapter refused to open a device.
-    #[error("could not open a device on adapter {adapter}: {reason}")]
+    #[error("could not open a device on adapter {adapter}")]
     RequestDevice {
         /// The adapter's name.
         adapter: String,
         /// What wgpu said.
-        reason: String,
+        #[source]
+        source: wgpu::RequestDeviceError,
     },
     /// Mapping a read-back buffer failed.
-    #[error("could not map a read-back buffer: {0}")]
-    Map(String),
+    #[error("could not map a read-back buffer")]
+    Map(#[source] wgpu::BufferAsyncError),
+    /// A mapped range could not be viewed.
+    #[error("could not view a mapped read-back buffer")]
+    MapRange(#[source] wgpu::MapRangeError),
+    /// A map callback was dropped without running (the device went away).
+    #[error("a read-back buffer's map request never completed (the device was lost)")]
+    MapNeverCompleted,
     /// Waiting for the device failed (lost device, timeout).
-    #[error("waiting for the GPU failed: {0}")]
-    Poll(String),
-    /// A window surface could not be created or configured.
-    #[error("could not use the window surface: {0}")]
-    Surface(String),
-    /// A validation or out-of-memory error reported by wgpu.
-    #[error("GPU reported an error: {0}")]
-    Device(String),
+    #[error("waiting for the GPU failed")]
+    Poll(#[source] wgpu::PollError),
+    /// A window surface could not be created.
+    #[error("could not create the window surface")]
+    CreateSurface(#[source] wgpu::CreateSurfaceError),
+    /// The adapter cannot present to the window.
+    #[error("adapter {0} cannot present to this window")]
+    CannotPresent(String),
+    /// The window surface gave no frame.
+    #[error("cannot get a frame from the window surface ({0})")]
+    Frame(String),
+    /// The device ran out of memory while doing what `doing` says.
+    #[error("out of GPU memory {doing}")]
+    OutOfMemory {
+        /// What was being done ("for a 1536x512 hemicube atlas").
+        doing: String,
+        /// What wgpu said.
+        #[source]
+        source: wgpu::Error,
+    },
+    /// A validation or internal error reported by wgpu while doing `doing`.
+    #[error("the GPU reported an error {doing}")]
+    Device {
+        /// What was being done.
+        doing: String,
+        /// What wgpu said.
+        #[source]
+        source: wgpu::Error,
+    },
+}
+
+impl GpuError {
+    /// The error wgpu reported from an error scope: out of memory or
+    /// another device error, with what was being done.
+    pub fn from_scope(doing: impl Into<String>, source: wgpu::Error) -> GpuError {
+        let doing = doing.into();
+        match source {
+            wgpu::Error::OutOfMemory { .. } => GpuError::OutOfMemory { doing, source },
+            source => GpuError::Device { doing, source },
+        }
+    }
 }
 
 /// What the chosen adapter is, in the terms a user wants to read.
@@ -140,7 +213,7 @@ impl GpuContext {
                     ..Default::default()
                 })
                 .await
-                .map_err(|e| GpuError::NoAdapter(e.to_string()))?,
+                .map_err(GpuError::NoAdapter)?,
         };
         Self::open(adapter).await
     }
@@ -159,7 +232,7 @@ impl GpuContext {
             let instance = wgpu::Instance::new(descriptor.with_env());
             let surface = instance
                 .create_surface(target)
-                .map_err(|e| GpuError::Surface(e.to_string()))?;
+                .map_err(GpuError::CreateSurface)?;
             let adapter =
                 match wgpu::util::initialize_adapter_from_env(&instance, Some(&surface)).await {
                     Ok(adapter) => adapter,
@@ -171,7 +244,7 @@ impl GpuContext {
                             ..Default::default()
                         })
                         .await
-                        .map_err(|e| GpuError::NoAdapter(e.to_string()))?,
+                        .map_err(GpuError::NoAdapter)?,
                 };
             let context = Self::open(adapter).await?;
             Ok((context, surface))
@@ -193,9 +266,9 @@ impl GpuContext {
                 trace: wgpu::Trace::Off,
             })
             .await
-            .map_err(|e| GpuError::RequestDevice {
+            .map_err(|source| GpuError::RequestDevice {
                 adapter: info.name.clone(),
-                reason: e.to_string(),
+                source,
             })?;
         Ok(GpuContext {
             adapter,
@@ -234,7 +307,7 @@ impl GpuContext {
                 timeout: None,
             })
             .map(|_| ())
-            .map_err(|e| GpuError::Poll(e.to_string()))
+            .map_err(GpuError::Poll)
     }
 
     /// Reads a whole 2D texture back (4-byte texels, e.g. `R32Uint`,
@@ -314,8 +387,8 @@ impl PendingMap {
     pub fn wait(self) -> Result<(), GpuError> {
         match self.receiver.recv() {
             Ok(Ok(())) => Ok(()),
-            Ok(Err(e)) => Err(GpuError::Map(e.to_string())),
-            Err(_) => Err(GpuError::Map("the map callback never ran".to_owned())),
+            Ok(Err(e)) => Err(GpuError::Map(e)),
+            Err(_) => Err(GpuError::MapNeverCompleted),
         }
     }
 }
@@ -429,7 +502,7 @@ impl ReadbackBuffer {
         self.buffer
             .slice(..)
             .get_mapped_range()
-            .map_err(|e| GpuError::Map(e.to_string()))
+            .map_err(GpuError::MapRange)
     }
 }
 

@@ -5,18 +5,23 @@
 //! form factors with GPU hemicubes or an exact CPU reference (`formfactor`,
 //! on the wgpu set-up of `gpu`), keeps the rows in a size-prioritized cache
 //! and assembles a sparse matrix (`matrix`), solves the radiosity system
-//! (`solve`), and shows and exports the result (`render`, `export`). Each
-//! module depends only on those before it in that order; `atomic_file` is
-//! the leaf every writer uses (see `docs/ARCHITECTURE.md`).
+//! (`solve`), and shows and exports the result (`render`, `export`).
+//! `pipeline` runs the whole computation as one call (what `rrv compute`
+//! does), and `error` says of every error whether the input or the
+//! environment is at fault. Each module depends only on those before it
+//! in that order; `atomic_file` is the leaf every writer uses (see
+//! `docs/ARCHITECTURE.md`).
 
 #![warn(missing_docs)]
 
 pub mod atomic_file;
+pub mod error;
 pub mod export;
 pub mod formfactor;
 pub mod gpu;
 pub mod matrix;
 pub mod mesh;
+pub mod pipeline;
 pub mod render;
 pub mod scene;
 pub mod solve;

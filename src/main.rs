@@ -8,6 +8,7 @@ mod cli;
 fn main() {
     keep_freed_memory_for_reuse();
     rrv::gpu::rasterize_software_passes_inline();
+    rrv::gpu::quiet_headless_device_selection();
     std::process::exit(cli::run());
 }
 

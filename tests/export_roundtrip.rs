@@ -9,8 +9,9 @@ use rrv::export::{
     display_mesh, export, DisplayMesh, ExportError, ExportFormat, ExportOptions, PlyColorType,
     PlyEncoding,
 };
-use rrv::mesh::vertex_colors::{ColorMode, ToneScale};
+use rrv::mesh::vertex_colors::ColorMode;
 use rrv::mesh::{divide, Mesh};
+use rrv::render::tone::ToneScale;
 use rrv::scene::{shapes, Entity, Material, Rgb, Scene};
 use std::path::Path;
 

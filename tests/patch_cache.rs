@@ -216,7 +216,13 @@ fn too_small_a_budget_hands_the_cache_back() {
         },
     );
     match cache.into_csr() {
-        Err(IntoCsrError::DoesNotFit(mut cache)) => {
+        Err(e @ IntoCsrError::DoesNotFit(_)) => {
+            // An error like any other: said, and with no cause beneath it.
+            assert!(e.to_string().contains("do not all fit"), "{e}");
+            assert!(std::error::Error::source(&e).is_none());
+            let IntoCsrError::DoesNotFit(mut cache) = e else {
+                unreachable!()
+            };
             assert!(cache.stats().resident_bytes <= total_bytes(&f) / 2);
             let row = cache.row(99).unwrap();
             assert_eq!(row.senders, f.row_view(99).senders);

@@ -5,22 +5,20 @@
 //! 1e-3 and 1e-6, a CSV with one row per solver and iteration, and a plot
 //! of error against time and against iterations, one line per solver.
 
-use super::engine::{make_engine, EngineArgs};
-use super::rows::compute_rows;
+use super::engine::EngineArgs;
+use super::form_factors::RowsWatch;
 use super::{
-    bad_input, check_output_path, divide_scene, failure, load, parse_divide, parse_tolerance,
-    print_stdout, refuse_inputs_as_outputs, written, Failure, OverwriteArgs,
+    check_output_path, parse_divide, parse_tolerance, print_stdout, refuse,
+    refuse_inputs_as_outputs, written, Failure, OverwriteArgs,
 };
 use clap::{Args, ValueEnum};
-use rrv::matrix::{load_matrix_market, needed_rows, CompactCsr, RowUse};
-use rrv::solve::compare::{
-    reciprocal_average, reference_solution, run_compared, ReferenceKind, SolverRun,
-};
-use rrv::solve::{solver_by_name, RadiositySystem, SolveParams, Solver};
+use rrv::matrix::RowUse;
+use rrv::pipeline::{patch_table_path, Options, Origin, Rows};
+use rrv::solve::compare::{reference_solution, run_compared, ReferenceKind, SolverRun};
+use rrv::solve::{solver_by_name, SolveParams, Solver};
 use rrv::study::{write_panels, Panel, PlotFormat, Series};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
 /// The reference the errors are measured against.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -57,7 +55,8 @@ pub struct CompareArgs {
     #[arg(long)]
     plot: Option<PathBuf>,
     /// Load the form factors from this Matrix Market file (as written by
-    /// `rrv form-factors -o`) instead of computing them.
+    /// `rrv form-factors -o` or `compute --save-matrix`, with its patch
+    /// table F.patches.xml beside it) instead of computing them.
     #[arg(long)]
     matrix: Option<PathBuf>,
     /// Stop each solver at this relative residual.
@@ -66,8 +65,9 @@ pub struct CompareArgs {
     /// Give up after this many iterations.
     #[arg(long, default_value_t = 10_000, value_parser = clap::value_parser!(u64).range(1..))]
     max_iterations: u64,
-    /// Keep the rows as computed instead of making them reciprocal first
-    /// (CG and progressive then converge to their own, reciprocal, system).
+    /// Keep the rows as computed instead of making them reciprocal (and,
+    /// in a closed scene, closed) as `rrv compute` does (CG and progressive
+    /// then converge to their own, reciprocal, system).
     #[arg(long)]
     raw_rows: bool,
     #[command(flatten)]
@@ -84,13 +84,13 @@ pub fn run(args: &CompareArgs) -> Result<(), Failure> {
     // Every argument is checked before any work.
     let mut solvers: Vec<Box<dyn Solver>> = Vec::new();
     for name in &args.solvers {
-        solvers.push(solver_by_name(name.trim()).map_err(bad_input)?);
+        solvers.push(solver_by_name(name.trim())?);
     }
     if solvers.is_empty() {
-        return Err(bad_input(anyhow::anyhow!("--solvers names no solver")));
+        refuse!("--solvers names no solver");
     }
     if let Some(plot) = &args.plot {
-        PlotFormat::from_path(plot).map_err(bad_input)?;
+        PlotFormat::from_path(plot)?;
     }
     let outputs: Vec<&Path> = [args.plot.as_deref(), args.csv.as_deref()]
         .into_iter()
@@ -105,49 +105,56 @@ pub fn run(args: &CompareArgs) -> Result<(), Failure> {
         .collect();
     refuse_inputs_as_outputs(&outputs, &inputs, args.overwrite)?;
 
-    let scene = load(&args.scene)?;
-    let mesh = Arc::new(divide_scene(
-        &args.scene,
-        &scene,
-        args.divide.unwrap_or(f64::INFINITY),
-    )?);
-    let n = mesh.patch_count();
-    let system = RadiositySystem::from_mesh(&mesh);
+    // The system `rrv compute` solves for the same options.
+    let mut options = Options::default();
+    options.divide = args.divide;
+    options.engine = args.engine.options();
+    options.matrix = args.matrix.clone();
+    options.rows = if args.raw_rows {
+        Rows::AsComputed
+    } else {
+        Rows::Reciprocal
+    };
+    // Every solver needs the whole matrix in memory.
+    options.cache_bytes = usize::MAX;
+    let mut watch = RowsWatch::new(args.quiet);
+    let prepared = rrv::pipeline::prepare(&args.scene, &options, &mut watch)?;
+    let n = prepared.mesh.patch_count();
+    let system = &prepared.system;
     // Shooting reads the rows of emitters too: compute the union, so every
     // method finds the rows it reads.
-    let needed = needed_rows(&system.emission, &system.reflectivity, RowUse::Shooting);
-    let (matrix, source) = match &args.matrix {
-        Some(path) => (
-            load_matrix_market(path, n).map_err(bad_input)?,
-            format!("loaded from {}", path.display()),
+    let ff = rrv::pipeline::form_factors(&prepared, &options, RowUse::Shooting, &mut watch)?;
+    let source = match &ff.origin {
+        Origin::Loaded(path) => format!(
+            "loaded from {} (patch table {} matches)",
+            path.display(),
+            patch_table_path(path).display()
         ),
-        None => {
-            let mut engine = make_engine(mesh.clone(), &args.engine, args.quiet)?;
-            let description = engine.describe();
-            let rows = compute_rows(engine.as_mut(), &needed, 0.0, args.quiet)?;
-            (
-                CompactCsr::from_rows(&rows.rows).map_err(failure)?,
-                format!(
-                    "{description}; {} rows in {:.3} s",
-                    rows.computed,
-                    rows.elapsed.as_secs_f64()
-                ),
-            )
-        }
+        Origin::Computed { engine, stats, .. } => format!(
+            "{engine}; {} rows in {:.3} s",
+            stats.distinct_rows,
+            ff.elapsed.as_secs_f64()
+        ),
     };
-    let mut matrix = if args.raw_rows {
-        matrix
-    } else {
-        reciprocal_average(&matrix, &system.area, &needed).map_err(failure)?
+    let rows_said = match (&ff.reciprocity, prepared.closed) {
+        (None, _) => "as computed".to_owned(),
+        (Some(_), true) => "made reciprocal and closed, as rrv compute does: A_i F_ij averaged \
+                            with A_j F_ji, rows balanced to sum 1"
+            .to_owned(),
+        (Some(_), false) => "made reciprocal, as rrv compute does: \
+                             F_ij = (A_i F_ij + A_j F_ji) / 2 A_i"
+            .to_owned(),
     };
+    let mut matrix = ff
+        .into_matrix()
+        .expect("an unlimited cache assembles the matrix");
 
     let kind = match args.reference {
         Some(ReferenceChoice::Direct) => ReferenceKind::Direct,
         Some(ReferenceChoice::Tight) => ReferenceKind::Tight,
         None => ReferenceKind::automatic(n),
     };
-    let (reference, reference_info) =
-        reference_solution(&system, &mut matrix, kind).map_err(bad_input)?;
+    let (reference, reference_info) = reference_solution(system, &mut matrix, kind)?;
     let params = SolveParams {
         tolerance: args.tolerance,
         max_iterations: args.max_iterations as usize,
@@ -155,23 +162,15 @@ pub fn run(args: &CompareArgs) -> Result<(), Failure> {
     };
     let mut runs: Vec<SolverRun> = Vec::new();
     for solver in &solvers {
-        let run = run_compared(solver.as_ref(), &system, &mut matrix, &params, &reference)
-            .map_err(|e| failure(anyhow::Error::new(e).context(solver.name())))?;
+        let run = run_compared(solver.as_ref(), system, &mut matrix, &params, &reference)
+            .map_err(|e| anyhow::Error::new(e).context(solver.name()))?;
         runs.push(run);
     }
 
     let mut out = String::new();
     let _ = writeln!(out, "scene       {} ({} patches)", args.scene.display(), n);
     let _ = writeln!(out, "matrix      {source}");
-    let _ = writeln!(
-        out,
-        "rows        {}",
-        if args.raw_rows {
-            "as computed"
-        } else {
-            "made reciprocal: F_ij = (A_i F_ij + A_j F_ji) / 2 A_i"
-        }
-    );
+    let _ = writeln!(out, "rows        {rows_said}");
     let _ = writeln!(
         out,
         "reference   {} (residual {:.1e}, {:.3} s)",
@@ -188,11 +187,11 @@ pub fn run(args: &CompareArgs) -> Result<(), Failure> {
         }
     }
     if let Some(path) = &args.csv {
-        write_csv(path, &runs).map_err(bad_input)?;
+        write_csv(path, &runs)?;
         let _ = writeln!(out, "csv         {}", written(path));
     }
     if let Some(path) = &args.plot {
-        write_panels(path, &panels(&runs, kind)).map_err(bad_input)?;
+        write_panels(path, &panels(&runs, kind))?;
         let _ = writeln!(out, "plot        {}", written(path));
     }
     print_stdout(&out)
@@ -231,6 +230,13 @@ fn table(runs: &[SolverRun]) -> String {
     let _ = writeln!(
         out,
         "(to 1e-3, to 1e-6: iterations / solver time until the residual first falls below; progressive counts N shots as one iteration)"
+    );
+    let _ = writeln!(
+        out,
+        "(err rms: sqrt(sum (B - B_ref)^2 / sum B_ref^2), over every patch and lit channel; \
+         err max: max |B - B_ref| / max B_ref, per channel. The rms divides by the reference's \
+         rms, the max by its largest value, so the rms is the larger where most patches are \
+         much dimmer than the brightest)"
     );
     out
 }

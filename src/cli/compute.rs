@@ -5,31 +5,22 @@
 //! continue; `--save-matrix` / `--matrix` keep the form factors on disk
 //! beside their patch table so a repeated run does not recompute them.
 
-use super::engine::{make_engine, EngineArgs};
+use super::engine::EngineArgs;
 use super::form_factors::parse_threshold;
-use super::info::human_bytes;
 use super::progress::Progress;
 use super::{
-    bad_input, check_output_path, divide_scene, failure, load, parse_divide, parse_tolerance,
-    print_stdout, refuse_inputs_as_outputs, written, Failure, OverwriteArgs,
+    check_output_path, parse_divide, parse_tolerance, print_stdout, refuse,
+    refuse_inputs_as_outputs, written, Failure, OverwriteArgs,
 };
-use anyhow::anyhow;
 use clap::{Args, ValueEnum};
-use rrv::matrix::reciprocity::{make_reciprocal, ReciprocityOptions, ReciprocityReport};
-use rrv::matrix::{
-    load_matrix_market, needed_rows, save_matrix_market, CacheConfig, CacheStats, CompactCsr,
-    IntoCsrError, MatrixError, PatchCache, RowSource,
+use rrv::pipeline::{
+    human_bytes, patch_table_path, Method, Observer, Options, Origin, Prepared, Report, Rows,
 };
-use rrv::mesh::{enclosure_report, Mesh};
-use rrv::scene::{load_scene, write_computed, Rgb};
-use rrv::solve::{
-    ConjugateGradient, Direct, GaussSeidel, Jacobi, Progressive, RadiositySystem, SolveParams,
-    Solver, Sor,
-};
+use rrv::scene::{write_computed, Rgb, SceneError};
+use rrv::solve::IterationRecord;
 use std::fmt::Write as _;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::Instant;
 
 /// The solution methods.
@@ -84,20 +75,23 @@ pub struct ComputeArgs {
     /// Memory budget of the patch cache in MiB; the largest rows are evicted first.
     #[arg(long, default_value_t = 1024)]
     cache: usize,
-    /// Drop form factors below this value (the lost mass is reported).
-    #[arg(long, default_value_t = 0.0, value_parser = parse_threshold)]
-    threshold: f32,
+    /// Drop form factors below this value (the lost mass is reported;
+    /// computed form factors only, not with --matrix).
+    #[arg(long, value_parser = parse_threshold)]
+    threshold: Option<f32>,
     /// Write an intermediate result every K iterations (OUT.snapshot-NNNNNN.xml), K >= 1.
     #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
     snapshot_every: Option<u64>,
     /// Start from the radiosity of a computed file (a snapshot or an earlier output).
     #[arg(long, value_name = "FILE")]
     resume: Option<PathBuf>,
-    /// Keep the form factors on disk (Matrix Market, with F.patches.xml beside it).
+    /// Keep the form factors on disk (Matrix Market, with F.patches.xml
+    /// beside it; the format `rrv form-factors -o` writes).
     #[arg(long, value_name = "F.mtx")]
     save_matrix: Option<PathBuf>,
-    /// Use form factors saved by --save-matrix instead of computing them.
-    #[arg(long, value_name = "F.mtx", conflicts_with = "save_matrix")]
+    /// Use form factors saved by --save-matrix or `rrv form-factors -o`
+    /// instead of computing them (F.patches.xml must be beside it).
+    #[arg(long, value_name = "F.mtx", conflicts_with_all = ["save_matrix", "threshold"])]
     matrix: Option<PathBuf>,
     /// No progress bars or engine messages (the summary is still printed).
     #[arg(short, long)]
@@ -107,40 +101,37 @@ pub struct ComputeArgs {
 }
 
 impl ComputeArgs {
-    fn solver(&self) -> Result<Box<dyn Solver>, Failure> {
+    /// The library's options for these arguments.
+    fn options(&self) -> Result<Options, Failure> {
         if self.steps.is_some() && self.solver != SolverChoice::Jacobi {
-            return Err(bad_input(anyhow!(
-                "--steps applies to --solver jacobi only"
-            )));
+            refuse!("--steps applies to --solver jacobi only");
         }
-        if !(self.omega > 0.0 && self.omega < 2.0) {
-            return Err(bad_input(anyhow!(
-                "--omega must be in (0, 2), got {}",
-                self.omega
-            )));
-        }
-        if !(self.overshoot >= 1.0 && self.overshoot < 2.0) {
-            return Err(bad_input(anyhow!(
-                "--overshoot must be in [1, 2), got {}",
-                self.overshoot
-            )));
-        }
-        Ok(match self.solver {
-            SolverChoice::Jacobi => Box::new(Jacobi { steps: self.steps }),
-            SolverChoice::GaussSeidel => Box::new(GaussSeidel),
-            SolverChoice::Sor => Box::new(Sor { omega: self.omega }),
-            SolverChoice::Cg => Box::new(ConjugateGradient),
-            SolverChoice::Progressive => Box::new(Progressive {
+        let method = match self.solver {
+            SolverChoice::Jacobi => Method::Jacobi { steps: self.steps },
+            SolverChoice::GaussSeidel => Method::GaussSeidel,
+            SolverChoice::Sor => Method::Sor { omega: self.omega },
+            SolverChoice::Cg => Method::Cg,
+            SolverChoice::Progressive => Method::Progressive {
                 overshoot: self.overshoot,
-            }),
-            SolverChoice::Direct => Box::new(Direct::default()),
-        })
+            },
+            SolverChoice::Direct => Method::Direct,
+        };
+        // Checked before any work.
+        method.solver()?;
+        let mut options = Options::default();
+        options.divide = self.divide;
+        options.engine = self.engine.options();
+        options.cache_bytes = self.cache.saturating_mul(1 << 20);
+        options.threshold = self.threshold.unwrap_or(0.0);
+        options.rows = Rows::Reciprocal;
+        options.matrix = self.matrix.clone();
+        options.save_matrix = self.save_matrix.clone();
+        options.resume = self.resume.clone();
+        options.method = method;
+        options.tolerance = self.tolerance;
+        options.max_iterations = self.max_iterations;
+        Ok(options)
     }
-}
-
-/// The path of the patch table saved beside a matrix file.
-pub fn patch_table_path(matrix: &Path) -> PathBuf {
-    matrix.with_extension("patches.xml")
 }
 
 /// The path of snapshot `iteration` of output `output`.
@@ -152,67 +143,94 @@ pub fn snapshot_path(output: &Path, iteration: usize) -> PathBuf {
     output.with_file_name(format!("{stem}.snapshot-{iteration:06}.xml"))
 }
 
-/// Checks that the patches of a computed file are the patches of `mesh`
-/// (same count, same corners) and returns their radiosity.
-fn patches_of_file(path: &Path, mesh: &Mesh, what: &str) -> Result<Vec<Rgb>, Failure> {
-    let scene = load_scene(path).map_err(bad_input)?;
-    let triangles: Vec<_> = scene.triangles().collect();
-    if triangles.len() != mesh.patch_count() {
-        return Err(bad_input(anyhow!(
-            "{}: {what} has {} patches but the scene cut at this divide has {}",
-            path.display(),
-            triangles.len(),
-            mesh.patch_count()
-        )));
-    }
-    let (lo, hi) = mesh.bounding_box();
-    let tolerance = 1e-6 * (hi - lo).max_element().max(f64::MIN_POSITIVE);
-    for (i, (t, p)) in triangles.iter().zip(&mesh.patches).enumerate() {
-        let off = t
-            .vertices
-            .iter()
-            .zip(&p.vertices)
-            .map(|(a, b)| (*a - *b).length())
-            .fold(0.0, f64::max);
-        if off > tolerance {
-            return Err(bad_input(anyhow!(
-                "{}: patch {i} of the {what} does not match the scene's patch {i} \
-                 (corners differ by {off:.3e}); was it made from another scene or divide?",
-                path.display()
-            )));
-        }
-    }
-    Ok(triangles.iter().map(|t| t.material.radiosity).collect())
-}
-
 /// Refuses `path` as an output when it is a device or FIFO and `what`
 /// ("--snapshot-every writes snapshots") needs files beside it.
 fn refuse_special_with_files_beside(path: &Path, what: &str) -> Result<(), Failure> {
-    let destination = rrv::atomic_file::Destination::of(path).map_err(failure)?;
-    match destination.special {
-        Some(kind) => Err(bad_input(anyhow!(
-            "{}: {what} beside it, and it is a {kind}; name a file instead",
-            path.display()
-        ))),
-        None => Ok(()),
+    match rrv::atomic_file::Destination::of(path) {
+        Ok(destination) => match destination.special {
+            Some(kind) => refuse!(
+                "{}: {what} beside it, and it is a {kind}; name a file instead",
+                path.display()
+            ),
+            None => Ok(()),
+        },
+        Err(e) => refuse!("{}: {e}", path.display()),
     }
 }
 
-/// Where the matrix came from, for the summary.
-enum MatrixOrigin {
-    Computed {
-        engine: String,
-        stats: CacheStats,
-        seconds: f64,
-        assembled: bool,
-    },
-    Loaded(PathBuf),
+/// The progress bars, notices and snapshots of a compute run.
+struct Watch<'a> {
+    args: &'a ComputeArgs,
+    mesh: Option<std::sync::Arc<rrv::mesh::Mesh>>,
+    rows: Option<Progress>,
+    solve: Option<Progress>,
+    started: Instant,
+    snapshots: usize,
+    snapshot_error: Option<SceneError>,
+}
+
+impl Observer for Watch<'_> {
+    fn notice(&mut self, line: &str) {
+        // Warnings are said even with --quiet.
+        if !self.args.quiet || line.starts_with("warning:") {
+            eprintln!("rrv: {line}");
+        }
+    }
+
+    fn prepared(&mut self, prepared: &Prepared) {
+        self.mesh = Some(prepared.mesh.clone());
+        self.started = Instant::now();
+    }
+
+    fn rows(&mut self, done: usize, total: usize) {
+        let quiet = self.args.quiet;
+        let bar = self.rows.get_or_insert_with(|| {
+            Progress::new(
+                "form factors",
+                total as u64,
+                quiet,
+                "{prefix} [{bar:30}] {pos}/{len} rows {msg} ({eta} left)",
+            )
+        });
+        let rate = done as f64 / self.started.elapsed().as_secs_f64().max(1e-9);
+        bar.update(done as u64, &format!("{rate:.0} hemicubes/s"));
+        if done == total {
+            bar.finish();
+        }
+    }
+
+    fn iteration(&mut self, record: &IterationRecord, radiosity: &[Rgb]) -> ControlFlow<()> {
+        let args = self.args;
+        let bar = self.solve.get_or_insert_with(|| {
+            Progress::new(
+                "solve",
+                args.steps.unwrap_or(args.max_iterations) as u64,
+                args.quiet,
+                "{prefix} iteration {pos} {msg} [{elapsed_precise}]",
+            )
+        });
+        bar.update(
+            record.iteration as u64,
+            &format!("residual {:.3e}", record.residual),
+        );
+        if let (Some(k), Some(mesh)) = (args.snapshot_every, &self.mesh) {
+            if (record.iteration as u64).is_multiple_of(k) {
+                let path = snapshot_path(&args.output, record.iteration);
+                if let Err(e) = write_computed(&path, &mesh.to_scene(Some(radiosity))) {
+                    self.snapshot_error = Some(e);
+                    return ControlFlow::Break(());
+                }
+                self.snapshots += 1;
+            }
+        }
+        ControlFlow::Continue(())
+    }
 }
 
 /// Runs `rrv compute`.
 pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
     let start = Instant::now();
-    let solver = args.solver()?;
+    let options = args.options()?;
     check_output_path(&args.output)?;
     if let Some(path) = &args.save_matrix {
         check_output_path(path)?;
@@ -242,171 +260,51 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
     if let Some(path) = &args.save_matrix {
         refuse_special_with_files_beside(path, "--save-matrix writes the patch table")?;
     }
-    let scene = load(&args.scene)?;
-    let closed = enclosure_report(&scene).is_closed();
-    let mesh = Arc::new(divide_scene(
-        &args.scene,
-        &scene,
-        args.divide.unwrap_or(f64::INFINITY),
-    )?);
-    let mut system = RadiositySystem::from_mesh(&mesh);
-    // Bad values are refused before any form factor is computed.
-    system.validate().map_err(bad_input)?;
-    if let Some(resume) = &args.resume {
-        system.initial = patches_of_file(resume, &mesh, "resumed file")?;
-        system
-            .validate()
-            .map_err(|e| bad_input(anyhow::Error::new(e).context(resume.display().to_string())))?;
-    }
-    let needed = needed_rows(&system.emission, &system.reflectivity, solver.row_use());
-    let close_tolerance = closed.then_some(1e-2);
-
-    // Form factors: loaded, or computed into the cache.
-    let phase = Instant::now();
-    let mut csr_storage: Option<CompactCsr> = None;
-    let mut cache_storage: Option<Box<PatchCache>> = None;
-    let mut reciprocity: Option<ReciprocityReport> = None;
-    let origin = if let Some(path) = &args.matrix {
-        // The matrix itself is named when it is missing, not the table beside it.
-        if let Err(source) = std::fs::metadata(path) {
-            return Err(bad_input(MatrixError::Io {
-                path: path.clone(),
-                source,
-            }));
-        }
-        patches_of_file(&patch_table_path(path), &mesh, "patch table of the matrix")?;
-        let mut csr = load_matrix_market(path, mesh.patch_count()).map_err(bad_input)?;
-        if let Some(t) = close_tolerance {
-            // Closed scene: reciprocal and closed, for every solver alike.
-            let out = make_reciprocal(&csr, &system.area, &ReciprocityOptions::closed(t))
-                .map_err(failure)?;
-            csr = out.matrix;
-            reciprocity = Some(out.report);
-        }
-        csr_storage = Some(csr);
-        MatrixOrigin::Loaded(path.clone())
-    } else {
-        let engine = make_engine(mesh.clone(), &args.engine, args.quiet)?;
-        let engine_name = engine.describe();
-        let config = CacheConfig {
-            budget_bytes: args.cache.saturating_mul(1 << 20),
-            threshold: args.threshold,
-            close_rows: close_tolerance,
-            ..CacheConfig::default()
-        };
-        let mut cache = PatchCache::new(engine, needed.clone(), config).map_err(bad_input)?;
-        let total = needed.iter().filter(|&&x| x).count() as u64;
-        let mut bar = Progress::new(
-            "form factors",
-            total,
-            args.quiet,
-            "{prefix} [{bar:30}] {pos}/{len} rows {msg} ({eta} left)",
-        );
-        let fits = cache
-            .fill_with_progress(&mut |done, _| {
-                let rate = done as f64 / phase.elapsed().as_secs_f64().max(1e-9);
-                bar.update(done as u64, &format!("{rate:.0} hemicubes/s"));
-            })
-            .map_err(failure)?;
+    let mut watch = Watch {
+        args,
+        mesh: None,
+        rows: None,
+        solve: None,
+        started: Instant::now(),
+        snapshots: 0,
+        snapshot_error: None,
+    };
+    let computed = rrv::pipeline::compute(&args.scene, &options, &mut watch);
+    if let Some(bar) = &mut watch.solve {
         bar.finish();
-        let seconds = phase.elapsed().as_secs_f64();
-        if fits {
-            match cache.into_csr() {
-                Ok((mut csr, stats)) => {
-                    if let Some(t) = close_tolerance {
-                        // Closed scene: reciprocal and closed, for every solver alike.
-                        let out =
-                            make_reciprocal(&csr, &system.area, &ReciprocityOptions::closed(t))
-                                .map_err(failure)?;
-                        csr = out.matrix;
-                        reciprocity = Some(out.report);
-                    }
-                    csr_storage = Some(csr);
-                    MatrixOrigin::Computed {
-                        engine: engine_name,
-                        stats,
-                        seconds,
-                        assembled: true,
-                    }
-                }
-                Err(IntoCsrError::Matrix(e)) => return Err(failure(e)),
-                Err(IntoCsrError::DoesNotFit(_)) => unreachable!("fill said every row fits"),
-            }
-        } else {
-            let stats = cache.stats();
-            cache_storage = Some(Box::new(cache));
-            MatrixOrigin::Computed {
-                engine: engine_name,
-                stats,
-                seconds,
-                assembled: false,
-            }
-        }
-    };
-    let form_factor_seconds = phase.elapsed().as_secs_f64();
-    if let Some(path) = &args.save_matrix {
-        let csr = csr_storage.as_ref().ok_or_else(|| {
-            failure(anyhow!(
-                "--save-matrix needs the whole matrix in memory, but it does not fit the \
-                 {} MiB cache budget (raise --cache)",
-                args.cache
-            ))
-        })?;
-        save_matrix_market(path, csr).map_err(failure)?;
-        write_computed(&patch_table_path(path), &mesh.to_scene(None)).map_err(failure)?;
     }
-    let rows: &mut dyn RowSource = match (&mut csr_storage, &mut cache_storage) {
-        (Some(csr), _) => csr,
-        (None, Some(cache)) => cache.as_mut(),
-        (None, None) => unreachable!("a matrix or a cache exists"),
-    };
-
-    // The solve.
-    let params = SolveParams {
-        tolerance: args.tolerance,
-        max_iterations: args.max_iterations,
-        reference: None,
-    };
-    let mut bar = Progress::new(
-        "solve",
-        args.steps.unwrap_or(args.max_iterations) as u64,
-        args.quiet,
-        "{prefix} iteration {pos} {msg} [{elapsed_precise}]",
-    );
-    let mut snapshot_error: Option<Failure> = None;
-    let mut snapshots = 0usize;
-    let solution = solver
-        .solve(&system, rows, &params, &mut |record, radiosity| {
-            bar.update(
-                record.iteration as u64,
-                &format!("residual {:.3e}", record.residual),
-            );
-            if let Some(k) = args.snapshot_every {
-                if (record.iteration as u64).is_multiple_of(k) {
-                    let path = snapshot_path(&args.output, record.iteration);
-                    if let Err(e) = write_computed(&path, &mesh.to_scene(Some(radiosity))) {
-                        snapshot_error = Some(failure(e));
-                        return ControlFlow::Break(());
-                    }
-                    snapshots += 1;
-                }
-            }
-            ControlFlow::Continue(())
-        })
-        .map_err(bad_input)?;
-    bar.finish();
-    if let Some(e) = snapshot_error {
-        return Err(e);
+    if let Some(e) = watch.snapshot_error.take() {
+        return Err(e.into());
     }
-    let info = &solution.info;
-    let balance = energy_balance(&system, rows, &solution.radiosity, &needed);
-    let mut lit = mesh.to_scene(Some(&solution.radiosity));
-    lit.camera = scene.camera;
+    let report = computed?;
     // The output was checked before any work: failing now is the
-    // environment's doing (a full disk, /dev/full), exit 1.
-    write_computed(&args.output, &lit).map_err(failure)?;
+    // environment's doing (a full disk, /dev/full).
+    report.write(&args.output)?;
+    print_stdout(&summary(args, &report, watch.snapshots, start))?;
+    let info = &report.solution.info;
+    if !info.converged && args.steps.is_none() {
+        return Err(NotConverged(format!(
+            "the {} solver did not reach tolerance {:.1e} in {} iterations (residual {:.3e}); \
+             the unconverged result was written",
+            info.method, args.tolerance, info.iterations, info.residual
+        ))
+        .into());
+    }
+    Ok(())
+}
 
-    // The summary.
+/// A solve that stopped before its tolerance: the result is written, and
+/// the exit status is 1 (the run did not do what was asked, though no
+/// input was wrong).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct NotConverged(String);
+
+/// The summary `rrv compute` prints.
+fn summary(args: &ComputeArgs, report: &Report, snapshots: usize, start: Instant) -> String {
+    let mesh = &report.prepared.mesh;
+    let ff = &report.form_factors;
+    let info = &report.solution.info;
     let mut out = String::new();
     let _ = writeln!(out, "scene        {}", args.scene.display());
     let _ = writeln!(
@@ -415,20 +313,24 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
         mesh.patch_count(),
         mesh.entity_names.len()
     );
-    match &origin {
-        MatrixOrigin::Loaded(path) => {
+    if mesh.hidden_and_partial_counts() != (0, 0) {
+        let _ = writeln!(out, "hidden       {}", super::hidden_summary(mesh));
+    }
+    match &ff.origin {
+        Origin::Loaded(path) => {
             let _ = writeln!(
                 out,
-                "form factors loaded from {} (engine not called)",
-                path.display()
+                "form factors loaded from {} (patch table {} matches; engine not called)",
+                path.display(),
+                patch_table_path(path).display()
             );
         }
-        MatrixOrigin::Computed {
+        Origin::Computed {
             engine,
             stats,
-            seconds,
             assembled,
         } => {
+            let seconds = ff.elapsed.as_secs_f64();
             let _ = writeln!(out, "engine       {engine}");
             let computed = stats.distinct_rows;
             let _ = writeln!(
@@ -439,9 +341,6 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
                 seconds,
                 computed as f64 / seconds.max(1e-9)
             );
-            if mesh.hidden_and_partial_counts() != (0, 0) {
-                let _ = writeln!(out, "hidden       {}", super::hidden_summary(&mesh));
-            }
             let _ = writeln!(
                 out,
                 "non-zeros    {} ({})",
@@ -454,8 +353,7 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
                     "cache        every row fits the {} MiB budget: one CSR matrix, engine not called again",
                     args.cache
                 );
-            } else if let Some(cache) = &cache_storage {
-                let s = cache.stats();
+            } else if let Some(s) = ff.cache_stats() {
                 let _ = writeln!(
                     out,
                     "cache        {} MiB budget: {} hits, {} misses, {} rows recomputed, peak {}",
@@ -466,44 +364,79 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
                     human_bytes(s.peak_resident_bytes as f64)
                 );
             }
-            if args.threshold > 0.0 {
+            if let Some(threshold) = args.threshold.filter(|&t| t > 0.0) {
                 let _ = writeln!(
                     out,
-                    "threshold    {}: lost mass {:.3e} of the power leaving computed rows (largest row {:.3e})",
-                    args.threshold, stats.lost_mass.area_weighted, stats.lost_mass.max_row
+                    "threshold    {threshold}: dropped {:.3e} of the power leaving computed rows (largest row {:.3e}){}",
+                    stats.lost_mass.area_weighted,
+                    stats.lost_mass.max_row,
+                    if report.prepared.closed {
+                        "; the closed scene's rows are then balanced to sum 1, which puts that \
+                         power back on the factors kept"
+                    } else {
+                        "; it is lost to the solve"
+                    }
                 );
             }
         }
     }
-    if let Some(r) = &reciprocity {
+    if let Some(path) = &ff.saved {
         let _ = writeln!(
             out,
-            "reciprocity  closed scene: A_i F_ij averaged with A_j F_ji and rows balanced to sum 1 \
-             ({} rows, {} Newton steps{}): error {:.3}% -> {:.1e}, {:.2}% of the exchanged power moved \
-             (factors changed {:.1}% rms, {:.0}% at most)",
-            r.closed_rows,
-            r.newton_steps,
-            if r.converged { "" } else { ", NOT converged" },
-            100.0 * r.reciprocity_error_before,
-            r.reciprocity_error_after,
-            100.0 * r.moved_mass,
-            100.0 * r.rms_relative_change,
-            100.0 * r.max_relative_change
+            "matrix       saved to {} with its patch table {} (rows as computed; read back by --matrix)",
+            written(path),
+            patch_table_path(path).display()
         );
     }
-    let solve_seconds = info.elapsed.as_secs_f64();
+    match &ff.reciprocity {
+        Some(r) if report.prepared.closed => {
+            let _ = writeln!(
+                out,
+                "reciprocity  closed scene: A_i F_ij averaged with A_j F_ji and rows balanced to sum 1 \
+                 ({} rows, {} Newton steps{}): error {:.3}% -> {:.1e}, {:.2}% of the exchanged power moved \
+                 (factors changed {:.1}% rms, {:.0}% at most)",
+                r.closed_rows,
+                r.newton_steps,
+                if r.converged { "" } else { ", NOT converged" },
+                100.0 * r.reciprocity_error_before,
+                r.reciprocity_error_after,
+                100.0 * r.moved_mass,
+                100.0 * r.rms_relative_change,
+                100.0 * r.max_relative_change
+            );
+        }
+        Some(r) => {
+            let _ = writeln!(
+                out,
+                "reciprocity  open scene: A_i F_ij averaged with A_j F_ji (every solver solves this \
+                 system): error {:.3}% -> {:.1e}, {:.2}% of the exchanged power moved",
+                100.0 * r.reciprocity_error_before,
+                r.reciprocity_error_after,
+                100.0 * r.moved_mass
+            );
+        }
+        None => {
+            let _ = writeln!(
+                out,
+                "reciprocity  rows as computed (they do not fit the cache budget as one matrix, \
+                 so they are not averaged)"
+            );
+        }
+    }
     let _ = writeln!(
         out,
-        "solve        {} : {} iterations, residual {:.3e} (final {:.3e}), {}",
+        "solve        {}: {} iterations, {}; residual {:.3e} by the stopping rule \
+         (max_i |E_i + rho_i sum_j F_ij B_j - B_i| / max_i |E_i|, at the last iteration), \
+         {:.3e} measured again on the radiosity written",
         info.method,
         info.iterations,
+        if info.converged {
+            "converged"
+        } else {
+            "NOT converged"
+        },
         info.residual,
         info.final_residual,
-        if info.converged {
-            "converged".to_owned()
-        } else {
-            "NOT converged".to_owned()
-        }
     );
     let skipped: Vec<&str> = ["red", "green", "blue"]
         .iter()
@@ -522,38 +455,38 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
         let _ = writeln!(
             out,
             "note         {} solves the reciprocity-averaged system (A_i F_ij and A_j F_ji averaged); \
-             on the rows as the engine computed them its residual is {:.3e}",
+             on the rows as given its residual is {:.3e}",
             info.method, info.final_residual
         );
     }
     if let Some(note) = &info.note {
         let _ = writeln!(out, "note         {note}");
     }
-    let emitted = system.emitted_power();
-    let channel = (0..3)
-        .max_by(|&a, &b| emitted[a].total_cmp(&emitted[b]))
-        .unwrap_or(0);
-    let accounted = balance.absorbed[channel] + balance.escaped[channel];
+    let balance = &report.balance;
+    let c = balance.brightest_channel();
+    let accounted = balance.absorbed[c] + balance.escaped[c];
     let _ = writeln!(
         out,
-        "energy       {} channel: emitted {:.6e} = absorbed {:.6e} + escaped {:.6e} {}",
-        ["red", "green", "blue"][channel],
-        emitted[channel],
-        balance.absorbed[channel],
-        balance.escaped[channel],
+        "energy       {} channel: emitted {:.6e}, absorbed {:.6e} + escaped {:.6e} = {:.6e}; {}",
+        ["red", "green", "blue"][c],
+        balance.emitted[c],
+        balance.absorbed[c],
+        balance.escaped[c],
+        accounted,
         if balance.unaccounted > 0 {
             format!(
-                "(not checked: {} lit patches have no row)",
+                "not checked: {} lit patches have no row, so where their light goes is unknown",
                 balance.unaccounted
             )
         } else {
             format!(
-                "(balance error {:.2e})",
-                balance_error(emitted[channel], accounted)
+                "difference {:.3e} ({:.2}% of emitted)",
+                balance.difference(c),
+                100.0 * balance.relative_error(c)
             )
         }
     );
-    let missed = balance_error(emitted[channel], accounted);
+    let missed = balance.relative_error(c);
     if balance.unaccounted == 0 && missed > BALANCE_NOTE_ABOVE && !info.converged {
         // Unconverged, the balance cannot close whatever the rows are; the
         // reason (reflectivity 1 in a closed scene, too few iterations) is
@@ -582,8 +515,8 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
     let _ = writeln!(
         out,
         "time         {:.3} s form factors, {:.3} s solve, {:.3} s in all",
-        form_factor_seconds,
-        solve_seconds,
+        report.timings.form_factors.as_secs_f64(),
+        info.elapsed.as_secs_f64(),
         start.elapsed().as_secs_f64()
     );
     if snapshots > 0 {
@@ -594,76 +527,8 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
         );
     }
     let _ = writeln!(out, "written      {}", written(&args.output));
-    print_stdout(&out)?;
-    if !info.converged && args.steps.is_none() {
-        return Err(failure(anyhow!(
-            "the {} solver did not reach tolerance {:.1e} in {} iterations (residual {:.3e}); \
-             the unconverged result was written",
-            info.method,
-            args.tolerance,
-            info.iterations,
-            info.residual
-        )));
-    }
-    Ok(())
-}
-
-/// The power balance of a solution, per channel.
-struct EnergyBalance {
-    /// sum_i A_i (1 - rho_i) H_i with H_i = sum_j F_ij B_j the light arriving at i.
-    absorbed: Rgb,
-    /// sum_i A_i B_i (1 - sum_j F_ij): the light leaving an open scene.
-    escaped: Rgb,
-    /// Patches with light whose row was never computed (no reflectivity):
-    /// where their light goes, and what they absorb, is not known.
-    unaccounted: usize,
-}
-
-/// Emitted power equals absorbed plus escaped power at convergence. Each
-/// patch's arriving light is gathered from its own row, so the balance holds
-/// for the system as solved; it is exact up to the solve's residual when
-/// the rows are reciprocal, and shows the engine's reciprocity error when
-/// they are not.
-fn energy_balance(
-    system: &RadiositySystem,
-    rows: &mut dyn RowSource,
-    b: &[Rgb],
-    needed: &[bool],
-) -> EnergyBalance {
-    let mut balance = EnergyBalance {
-        absorbed: Rgb::BLACK,
-        escaped: Rgb::BLACK,
-        unaccounted: 0,
-    };
-    for i in 0..system.patch_count() {
-        if !needed[i] {
-            if !b[i].is_black() || !system.emission[i].is_black() {
-                balance.unaccounted += 1;
-            }
-            continue;
-        }
-        let Ok(view) = rows.row(i) else {
-            balance.unaccounted += 1;
-            continue;
-        };
-        let (arriving, sum) = view.gather_sum(b);
-        let area = system.area[i];
-        let rho = system.reflectivity[i];
-        for c in 0..3 {
-            balance.absorbed[c] += area * (1.0 - rho[c]) * arriving[c];
-            balance.escaped[c] += area * b[i][c] * (1.0 - sum).max(0.0);
-        }
-    }
-    balance
+    out
 }
 
 /// A relative energy-balance error above which the summary explains it.
 const BALANCE_NOTE_ABOVE: f64 = 0.05;
-
-fn balance_error(emitted: f64, accounted: f64) -> f64 {
-    if emitted == 0.0 {
-        0.0
-    } else {
-        (emitted - accounted).abs() / emitted
-    }
-}

@@ -2,8 +2,7 @@
 //! format, numbered as every later command numbers them.
 
 use super::{
-    divide_scene, failure, load, parse_divide, refuse_inputs_as_outputs, written, Failure,
-    OverwriteArgs,
+    divide_scene, load, parse_divide, refuse_inputs_as_outputs, written, Failure, OverwriteArgs,
 };
 use clap::Args;
 use std::path::PathBuf;
@@ -31,7 +30,7 @@ pub fn run(args: &DivideArgs) -> Result<(), Failure> {
     let mesh = divide_scene(&args.scene, &scene, args.divide)?;
     let mut patches = mesh.to_scene(None);
     patches.camera = scene.camera;
-    rrv::scene::write_computed(&args.output, &patches).map_err(failure)?;
+    rrv::scene::write_computed(&args.output, &patches)?;
     eprintln!(
         "rrv: wrote {} patches of {} entities to {}",
         mesh.patch_count(),

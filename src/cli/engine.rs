@@ -1,16 +1,10 @@
-//! Choosing a form-factor engine from the command line: `--engine auto`
-//! uses the GPU hemicube engine when wgpu finds an adapter (and says which),
-//! otherwise the CPU reference engine, with a message; `gpu` and `cpu` force
-//! one. Shared by `form-factors`, `compute` and `compare`.
+//! The engine options shared by `form-factors`, `compute` and `compare`:
+//! `--engine auto|gpu|cpu`, `--resolution`, `--no-normalize`. Choosing
+//! and building the engine (and the GPU to CPU fallback) is the library's
+//! ([`rrv::pipeline::make_engine`]).
 
-use super::{bad_input, failure, Failure};
 use clap::{Args, ValueEnum};
-use rrv::formfactor::cpu::{CpuParams, CpuReferenceEngine};
-use rrv::formfactor::gpu::{GpuHemicubeEngine, HemicubeParams};
-use rrv::formfactor::FormFactorEngine;
-use rrv::gpu::GpuContext;
-use rrv::mesh::Mesh;
-use std::sync::Arc;
+use rrv::pipeline::{default_resolution, EngineChoice as Choice, EngineOptions};
 
 /// Which engine computes the form factors.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -23,73 +17,38 @@ pub enum EngineChoice {
     Cpu,
 }
 
+fn resolution_help() -> String {
+    format!(
+        "Hemicube resolution: pixels across the top face (GPU engine) [default: {}]",
+        default_resolution()
+    )
+}
+
 /// Engine options shared by the commands that compute form factors.
 #[derive(Debug, Clone, Args)]
 pub struct EngineArgs {
     /// Form-factor engine.
     #[arg(long, value_enum, default_value_t = EngineChoice::Auto)]
     pub engine: EngineChoice,
-    /// Hemicube resolution: pixels across the top face (GPU engine).
-    #[arg(long, value_parser = clap::value_parser!(u32).range(8..=4096))]
+    #[arg(long, help = resolution_help(), value_parser = clap::value_parser!(u32).range(8..=4096))]
     pub resolution: Option<u32>,
-    /// Keep the raw delta form-factor table instead of normalizing it to sum 1.
+    /// Keep the raw delta form-factor table instead of normalizing it to
+    /// sum 1 (GPU engine).
     #[arg(long)]
     pub no_normalize: bool,
 }
 
-/// Builds the engine the arguments ask for, printing which one it is
-/// unless `quiet`.
-pub fn make_engine(
-    mesh: Arc<Mesh>,
-    args: &EngineArgs,
-    quiet: bool,
-) -> Result<Box<dyn FormFactorEngine>, Failure> {
-    let say = |line: String| {
-        if !quiet {
-            eprintln!("rrv: {line}");
-        }
-    };
-    if args.engine == EngineChoice::Cpu {
-        if args.resolution.is_some() {
-            say("--resolution applies to the GPU engine only; ignored".into());
-        }
-        return Ok(Box::new(cpu_engine(mesh)?));
+impl EngineArgs {
+    /// The library's engine options.
+    pub fn options(&self) -> EngineOptions {
+        let mut options = EngineOptions::default();
+        options.choice = match self.engine {
+            EngineChoice::Auto => Choice::Auto,
+            EngineChoice::Gpu => Choice::Gpu,
+            EngineChoice::Cpu => Choice::Cpu,
+        };
+        options.resolution = self.resolution;
+        options.normalize = !self.no_normalize;
+        options
     }
-    let context = match GpuContext::new() {
-        Ok(context) => Arc::new(context),
-        Err(e) if args.engine == EngineChoice::Auto => {
-            say(format!(
-                "no GPU adapter ({e}); using the CPU reference engine"
-            ));
-            return Ok(Box::new(cpu_engine(mesh)?));
-        }
-        Err(e) => return Err(failure(anyhow::Error::new(e).context("--engine gpu"))),
-    };
-    let summary = context.adapter_summary();
-    let mut params = HemicubeParams {
-        normalize: !args.no_normalize,
-        ..HemicubeParams::default()
-    };
-    if let Some(r) = args.resolution {
-        params.resolution = r;
-    }
-    say(format!(
-        "GPU hemicubes at {} pixels on {} ({}{})",
-        params.resolution,
-        summary.name,
-        summary.backend,
-        if summary.is_software {
-            ", software adapter"
-        } else {
-            ""
-        }
-    ));
-    let engine = GpuHemicubeEngine::new(context, mesh, params).map_err(bad_input)?;
-    Ok(Box::new(engine))
-}
-
-fn cpu_engine(mesh: Arc<Mesh>) -> Result<CpuReferenceEngine, Failure> {
-    let params = CpuParams::default();
-    params.validate().map_err(bad_input)?;
-    Ok(CpuReferenceEngine::new(mesh, params))
 }

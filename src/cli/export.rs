@@ -2,12 +2,13 @@
 //! colours to PLY, OBJ or glTF (format from the output's extension).
 
 use super::{
-    bad_input, check_output_path, divide_scene, failure, load, parse_divide,
-    refuse_inputs_as_outputs, written, Failure, OverwriteArgs,
+    check_output_path, divide_scene, load, parse_divide, refuse_inputs_as_outputs, written,
+    Failure, OverwriteArgs,
 };
 use clap::{Args, ValueEnum};
-use rrv::export::{ExportError, ExportOptions, PlyColorType, PlyEncoding};
-use rrv::mesh::vertex_colors::{ColorMode, ToneScale, DEFAULT_CREASE_ANGLE_DEGREES};
+use rrv::export::{ExportOptions, PlyColorType, PlyEncoding};
+use rrv::mesh::vertex_colors::{ColorMode, DEFAULT_CREASE_ANGLE_DEGREES};
+use rrv::render::tone::ToneScale;
 use std::path::PathBuf;
 
 /// How colours are laid on the exported triangles.
@@ -71,7 +72,7 @@ pub struct ExportArgs {
 /// Runs `rrv export`.
 pub fn run(args: &ExportArgs) -> Result<(), Failure> {
     // Refuse a wrong extension before loading anything.
-    rrv::export::ExportFormat::from_path(&args.output).map_err(bad_input)?;
+    rrv::export::ExportFormat::from_path(&args.output)?;
     check_output_path(&args.output)?;
     refuse_inputs_as_outputs(&[&args.output], &[&args.scene], args.overwrite)?;
     let scene = load(&args.scene)?;
@@ -101,11 +102,7 @@ pub fn run(args: &ExportArgs) -> Result<(), Failure> {
             PlyColorType::UChar
         },
     };
-    let summary =
-        rrv::export::export(&mesh, &radiosity, &args.output, &options).map_err(|e| match e {
-            ExportError::Json(_) => failure(e),
-            other => bad_input(other),
-        })?;
+    let summary = rrv::export::export(&mesh, &radiosity, &args.output, &options)?;
     eprintln!(
         "rrv: wrote {} vertices and {} triangles ({} patches) to {}",
         summary.vertices,

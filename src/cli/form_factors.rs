@@ -1,22 +1,20 @@
 //! `rrv form-factors`: compute the form-factor matrix of a scene, report
-//! its row sums, sparsity, reciprocity and cost, and write it in Matrix
-//! Market format with rows and columns numbered as `rrv divide` numbers the
-//! patches.
+//! its row sums, sparsity, reciprocity and cost, and write it (rows as
+//! computed) in Matrix Market format with its patch table beside it, rows
+//! and columns numbered as `rrv divide` numbers the patches: the format
+//! `compute --matrix` and `compare --matrix` read.
 
-use super::engine::{make_engine, EngineArgs};
-use super::info::human_bytes;
-use super::rows::{compute_rows, row_sum_stats};
+use super::engine::EngineArgs;
 use super::{
-    divide_scene, failure, load, parse_divide, print_stdout, refuse_inputs_as_outputs, written,
-    Failure, OverwriteArgs,
+    check_output_path, parse_divide, print_stdout, refuse_inputs_as_outputs, written, Failure,
+    OverwriteArgs,
 };
 use clap::Args;
 use rrv::matrix::reciprocity::reciprocity_error;
-use rrv::matrix::{needed_rows, save_matrix_market, CompactCsr, RowUse};
-use rrv::mesh::enclosure_report;
+use rrv::matrix::{CompactCsr, RowUse};
+use rrv::pipeline::{human_bytes, patch_table_path, Observer, Options, Origin, Rows};
 use std::fmt::Write as _;
 use std::path::PathBuf;
-use std::sync::Arc;
 
 /// Arguments of `rrv form-factors`.
 #[derive(Debug, Args)]
@@ -31,7 +29,8 @@ pub struct FormFactorArgs {
     /// Drop factors below this value (the lost mass is reported).
     #[arg(long, default_value_t = 0.0, value_parser = parse_threshold)]
     threshold: f32,
-    /// Write the matrix here (Matrix Market coordinate format).
+    /// Write the matrix here (Matrix Market coordinate format) and its
+    /// patch table beside it (F.patches.xml).
     #[arg(short, long)]
     output: Option<PathBuf>,
     /// No progress bar or engine message.
@@ -49,50 +48,112 @@ pub fn parse_threshold(s: &str) -> Result<f32, String> {
     }
 }
 
+/// Notices and a progress bar for the form-factor phase.
+pub struct RowsWatch {
+    quiet: bool,
+    bar: Option<super::progress::Progress>,
+    started: std::time::Instant,
+}
+
+impl RowsWatch {
+    /// A watch that says nothing with `quiet` (warnings aside).
+    pub fn new(quiet: bool) -> RowsWatch {
+        RowsWatch {
+            quiet,
+            bar: None,
+            started: std::time::Instant::now(),
+        }
+    }
+}
+
+impl Observer for RowsWatch {
+    fn notice(&mut self, line: &str) {
+        if !self.quiet || line.starts_with("warning:") {
+            eprintln!("rrv: {line}");
+        }
+    }
+
+    fn rows(&mut self, done: usize, total: usize) {
+        let quiet = self.quiet;
+        let bar = self.bar.get_or_insert_with(|| {
+            super::progress::Progress::new(
+                "form factors",
+                total as u64,
+                quiet,
+                "{prefix} [{bar:30}] {pos}/{len} rows {msg} ({eta} left)",
+            )
+        });
+        let rate = done as f64 / self.started.elapsed().as_secs_f64().max(1e-9);
+        bar.update(done as u64, &format!("{rate:.0} rows/s"));
+        if done == total {
+            bar.finish();
+        }
+    }
+}
+
+/// Row-sum statistics of the rows marked in `needed`: min, mean, max, and
+/// how many miss 1 by more than 1e-3.
+fn row_sums(matrix: &CompactCsr, needed: &[bool]) -> (f64, f64, f64, usize) {
+    let sums: Vec<f64> = (0..matrix.patch_count())
+        .filter(|&i| needed[i])
+        .map(|i| matrix.row_view(i).sum())
+        .collect();
+    if sums.is_empty() {
+        return (0.0, 0.0, 0.0, 0);
+    }
+    (
+        sums.iter().cloned().fold(f64::INFINITY, f64::min),
+        sums.iter().sum::<f64>() / sums.len() as f64,
+        sums.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
+        sums.iter().filter(|s| (*s - 1.0).abs() > 1e-3).count(),
+    )
+}
+
 /// Runs `rrv form-factors`.
 pub fn run(args: &FormFactorArgs) -> Result<(), Failure> {
     if let Some(path) = &args.output {
-        super::check_output_path(path)?;
-        refuse_inputs_as_outputs(&[path], &[&args.scene], args.overwrite)?;
+        check_output_path(path)?;
+        let table = patch_table_path(path);
+        refuse_inputs_as_outputs(&[path, &table], &[&args.scene], args.overwrite)?;
     }
-    let scene = load(&args.scene)?;
-    let closed = enclosure_report(&scene).is_closed();
-    let mesh = Arc::new(divide_scene(
-        &args.scene,
-        &scene,
-        args.divide.unwrap_or(f64::INFINITY),
-    )?);
-    // The system's view of the patches: hidden ones neither emit nor reflect.
-    let system = rrv::solve::RadiositySystem::from_mesh(&mesh);
-    let needed = needed_rows(&system.emission, &system.reflectivity, RowUse::Gathering);
-    let mut engine = make_engine(mesh.clone(), &args.engine, args.quiet)?;
-    let description = engine.describe();
-    let rows = compute_rows(engine.as_mut(), &needed, args.threshold, args.quiet)?;
-    let stats = row_sum_stats(&rows.rows, &needed);
-    let matrix = CompactCsr::from_rows(&rows.rows).map_err(failure)?;
-    let reciprocity = reciprocity_error(&matrix, &system.area).map_err(failure)?;
+    let mut options = Options::default();
+    options.divide = args.divide;
+    options.engine = args.engine.options();
+    options.threshold = args.threshold;
+    options.rows = Rows::AsComputed;
+    // Every row is kept: the report and the file need the whole matrix.
+    options.cache_bytes = usize::MAX;
+    options.save_matrix = args.output.clone();
+    let mut watch = RowsWatch::new(args.quiet);
+    let prepared = rrv::pipeline::prepare(&args.scene, &options, &mut watch)?;
+    let ff = rrv::pipeline::form_factors(&prepared, &options, RowUse::Gathering, &mut watch)?;
+    let Origin::Computed { engine, stats, .. } = &ff.origin else {
+        unreachable!("form-factors computes its rows")
+    };
+    let matrix = ff
+        .matrix()
+        .expect("an unlimited cache assembles the matrix");
+    let mesh = &prepared.mesh;
+    let (min, mean, max, off) = row_sums(matrix, &ff.needed);
+    let reciprocity = reciprocity_error(matrix, &prepared.system.area)?;
+    let computed = stats.distinct_rows;
 
-    let seconds = rows.elapsed.as_secs_f64();
+    let seconds = ff.elapsed.as_secs_f64();
     let mut out = String::new();
-    let _ = writeln!(out, "engine      {description}");
+    let _ = writeln!(out, "engine      {engine}");
     let _ = writeln!(out, "patches     {}", mesh.patch_count());
     let _ = writeln!(
         out,
         "rows        {} computed, {} skipped (no reflectivity: B = E; or hidden)",
-        rows.computed, rows.skipped
+        computed, stats.skipped_rows
     );
-    let _ = writeln!(out, "hidden      {}", super::hidden_summary(&mesh));
+    let _ = writeln!(out, "hidden      {}", super::hidden_summary(mesh));
     let _ = writeln!(
         out,
-        "row sums    min {:.6}  mean {:.6}  max {:.6}",
-        stats.min, stats.mean, stats.max
+        "row sums    min {min:.6}  mean {mean:.6}  max {max:.6}"
     );
-    if closed {
-        let _ = writeln!(
-            out,
-            "closed      yes: {} rows miss 1 by more than 1e-3",
-            stats.off_by_more_than_1e3
-        );
+    if prepared.closed {
+        let _ = writeln!(out, "closed      yes: {off} rows miss 1 by more than 1e-3");
     } else {
         let _ = writeln!(out, "closed      no (open scene: rows sum to less than 1)");
     }
@@ -105,26 +166,30 @@ pub fn run(args: &FormFactorArgs) -> Result<(), Failure> {
         out,
         "non-zeros   {} ({:.1} per row), {}",
         matrix.nnz(),
-        matrix.nnz() as f64 / rows.computed.max(1) as f64,
+        matrix.nnz() as f64 / computed.max(1) as f64,
         human_bytes(matrix.byte_size() as f64)
     );
     if args.threshold > 0.0 {
         let _ = writeln!(
             out,
             "threshold   {}: lost mass total {:.3e}, largest row {:.3e}",
-            args.threshold, rows.lost_total, rows.lost_max_row
+            args.threshold, stats.lost_mass.total, stats.lost_mass.max_row
         );
     }
     let _ = writeln!(
         out,
         "time        {:.3} s, {:.0} rows per second ({:.3} ms per row)",
         seconds,
-        rows.computed as f64 / seconds.max(1e-9),
-        1e3 * seconds / rows.computed.max(1) as f64
+        computed as f64 / seconds.max(1e-9),
+        1e3 * seconds / computed.max(1) as f64
     );
-    if let Some(path) = &args.output {
-        save_matrix_market(path, &matrix).map_err(failure)?;
-        let _ = writeln!(out, "written     {}", written(path));
+    if let Some(path) = &ff.saved {
+        let _ = writeln!(
+            out,
+            "written     {} and its patch table {}",
+            written(path),
+            patch_table_path(path).display()
+        );
     }
     print_stdout(&out)
 }

@@ -3,6 +3,7 @@
 use super::{divide_scene, load, parse_divide, Failure};
 use clap::Args;
 use rrv::mesh::{enclosure_report, facing_pairs};
+use rrv::pipeline::human_bytes;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
@@ -21,22 +22,6 @@ pub struct InfoArgs {
     /// Largest patch area; without it every triangle is one patch.
     #[arg(long, value_parser = parse_divide)]
     divide: Option<f64>,
-}
-
-/// Formats a byte count with a binary unit.
-pub fn human_bytes(bytes: f64) -> String {
-    const UNITS: [&str; 5] = ["B", "KiB", "MiB", "GiB", "TiB"];
-    let mut value = bytes;
-    let mut unit = 0;
-    while value >= 1024.0 && unit + 1 < UNITS.len() {
-        value /= 1024.0;
-        unit += 1;
-    }
-    if unit == 0 {
-        format!("{value:.0} {}", UNITS[unit])
-    } else {
-        format!("{value:.1} {}", UNITS[unit])
-    }
 }
 
 /// Runs `rrv info`.

@@ -11,11 +11,10 @@ mod form_factors;
 mod info;
 mod progress;
 mod render;
-mod rows;
 mod view;
 
 use clap::{Parser, Subcommand};
-use std::fmt;
+use rrv::error::{kind_of, Kind};
 
 /// rrv: a diffuse radiosity renderer for RRV XML scenes.
 #[derive(Debug, Parser)]
@@ -51,61 +50,45 @@ enum Command {
     Compare(compare::CompareArgs),
 }
 
-/// How a command failed: bad input (exit 2) or anything else (exit 1).
-#[derive(Debug)]
-pub enum Failure {
-    /// The input or the arguments are wrong.
-    BadInput(anyhow::Error),
-    /// The work itself failed.
-    Other(anyhow::Error),
-}
+/// Why a command failed: any error, with its causes. Whether it is the
+/// input's fault (exit 2) or the environment's (exit 1) is decided once,
+/// by [`exit_status`], from the error's kind; no call site chooses.
+pub type Failure = anyhow::Error;
 
-impl Failure {
-    fn exit_code(&self) -> i32 {
-        match self {
-            Failure::BadInput(_) => 2,
-            Failure::Other(_) => 1,
-        }
+/// A refusal of the command line's own: options that do not go together,
+/// an output path that cannot be one. Always the input's fault.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct Refused(pub String);
+
+/// Returns a [`Refused`] error made from a format string.
+macro_rules! refuse {
+    ($($arg:tt)*) => {
+        return Err($crate::cli::Refused(format!($($arg)*)).into())
+    };
+}
+pub(crate) use refuse;
+
+/// The exit status of a failed command, from the kind of its error: 2
+/// when the input or the arguments are wrong, 1 when the environment
+/// failed (an output that cannot be written, no GPU, out of memory) or
+/// the error is of no known kind.
+pub fn exit_status(error: &Failure) -> i32 {
+    let input = error
+        .chain()
+        .find_map(|e| {
+            if e.downcast_ref::<Refused>().is_some() {
+                Some(Kind::Input)
+            } else {
+                kind_of(e)
+            }
+        })
+        .is_some_and(|kind| kind == Kind::Input);
+    if input {
+        2
+    } else {
+        1
     }
-
-    fn error(&self) -> &anyhow::Error {
-        match self {
-            Failure::BadInput(e) | Failure::Other(e) => e,
-        }
-    }
-}
-
-impl fmt::Display for Failure {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(&error_chain(self.error().as_ref()))
-    }
-}
-
-/// The error and its causes, joined by ": ", each said once: the library's
-/// messages often carry their cause's text already (`path: cause`), and
-/// a cause already in the message is not repeated.
-fn error_chain(error: &(dyn std::error::Error + 'static)) -> String {
-    let mut text = error.to_string();
-    let mut cause = error.source();
-    while let Some(e) = cause {
-        let said = e.to_string();
-        if !text.contains(&said) {
-            text.push_str(": ");
-            text.push_str(&said);
-        }
-        cause = e.source();
-    }
-    text
-}
-
-/// Marks an error as bad input (exit 2).
-pub fn bad_input<E: Into<anyhow::Error>>(e: E) -> Failure {
-    Failure::BadInput(e.into())
-}
-
-/// Marks an error as a failure of the work (exit 1).
-pub fn failure<E: Into<anyhow::Error>>(e: E) -> Failure {
-    Failure::Other(e.into())
 }
 
 /// A number from the command line, finite.
@@ -140,7 +123,13 @@ pub fn parse_tolerance(s: &str) -> Result<f64, String> {
 
 /// Loads a scene, printing the degenerate-triangle warning once.
 pub fn load(path: &std::path::Path) -> Result<rrv::scene::Scene, Failure> {
-    let scene = rrv::scene::load_scene(path).map_err(bad_input)?;
+    let scene = rrv::scene::load_scene(path)?;
+    warn_degenerate(path, &scene);
+    Ok(scene)
+}
+
+/// The warning for degenerate triangles a scene's reader dropped.
+pub fn warn_degenerate(path: &std::path::Path, scene: &rrv::scene::Scene) {
     if scene.degenerate_dropped > 0 {
         eprintln!(
             "rrv: warning: {}: dropped {} degenerate (zero-area) triangle{}",
@@ -153,32 +142,29 @@ pub fn load(path: &std::path::Path) -> Result<rrv::scene::Scene, Failure> {
             }
         );
     }
-    Ok(scene)
 }
 
 /// Refuses an output path that cannot be written before any work is done:
 /// its folder must exist and it must not name a folder itself.
 pub fn check_output_path(path: &std::path::Path) -> Result<(), Failure> {
     if path.is_dir() {
-        return Err(bad_input(anyhow::anyhow!(
-            "{}: is a folder, not a file",
-            path.display()
-        )));
+        refuse!("{}: is a folder, not a file", path.display());
     }
     // A link is written at its final target: that file's folder must exist.
-    let file = rrv::atomic_file::Destination::of(path)
-        .map_err(|e| bad_input(anyhow::Error::new(e).context(path.display().to_string())))?
-        .file;
+    let file = match rrv::atomic_file::Destination::of(path) {
+        Ok(destination) => destination.file,
+        Err(e) => refuse!("{}: {e}", path.display()),
+    };
     let parent = match file.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => std::path::Path::new("."),
     };
     if !parent.is_dir() {
-        return Err(bad_input(anyhow::anyhow!(
+        refuse!(
             "{}: the folder {} does not exist",
             path.display(),
             parent.display()
-        )));
+        );
     }
     Ok(())
 }
@@ -216,12 +202,12 @@ pub fn refuse_inputs_as_outputs(
             .iter()
             .find(|input| rrv::atomic_file::same_file(output, input))
         {
-            return Err(bad_input(anyhow::anyhow!(
+            refuse!(
                 "{}: the output is the input {} (the same file); name another output, \
                  or give --overwrite-input to replace it",
                 output.display(),
                 input.display()
-            )));
+            );
         }
     }
     Ok(())
@@ -237,55 +223,18 @@ pub fn written(path: &std::path::Path) -> String {
     format!("{}{how}", path.display())
 }
 
-/// The memory this machine has: (available, total) bytes, from
-/// /proc/meminfo where there is one.
-fn machine_memory() -> Option<(u64, u64)> {
-    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let field = |name: &str| -> Option<u64> {
-        let line = text.lines().find(|l| l.starts_with(name))?;
-        let kib: u64 = line[name.len()..]
-            .trim()
-            .trim_end_matches("kB")
-            .trim()
-            .parse()
-            .ok()?;
-        Some(kib * 1024)
-    };
-    Some((field("MemAvailable:")?, field("MemTotal:")?))
-}
-
 /// Cuts the scene of file `path` at `max_area` (infinity: one patch per
-/// triangle), first refusing (exit 2) a cut that needs more patches than
-/// ids can number or more memory than the machine has available, with the
-/// estimate and the machine's memory in the message.
+/// triangle), first refusing a cut that needs more patches than ids can
+/// number or more memory than the machine has available.
 pub fn divide_scene(
     path: &std::path::Path,
     scene: &rrv::scene::Scene,
     max_area: f64,
 ) -> Result<rrv::mesh::Mesh, Failure> {
-    let named = |e: rrv::mesh::DivideError| {
-        bad_input(anyhow::Error::new(e).context(path.display().to_string()))
-    };
-    let estimate = rrv::mesh::estimate_subdivision(scene, max_area).map_err(named)?;
-    if let Some((available, total)) = machine_memory() {
-        if estimate.bytes > available {
-            return Err(bad_input(anyhow::anyhow!(
-                "{}: divide {max_area} would make {} patches, and cutting them needs about {} \
-                 of memory, more than the {} available on this machine ({} in all); a larger \
-                 --divide makes fewer patches",
-                path.display(),
-                estimate.patches,
-                info::human_bytes(estimate.bytes as f64),
-                info::human_bytes(available as f64),
-                info::human_bytes(total as f64)
-            )));
-        }
-    }
-    rrv::mesh::divide(scene, max_area).map_err(named)
+    let divide = max_area.is_finite().then_some(max_area);
+    Ok(rrv::pipeline::divide_checked(path, scene, divide)?)
 }
 
-/// Writes a command's report to stdout. A closed pipe (`rrv info | head`)
-/// is not an error; any other write failure is.
 /// What the summaries of `info`, `form-factors` and `compute` say of the
 /// patches hidden inside another body (see `rrv::mesh::exposure`), after
 /// the label.
@@ -298,6 +247,8 @@ pub fn hidden_summary(mesh: &rrv::mesh::Mesh) -> String {
     )
 }
 
+/// Writes a command's report to stdout. A closed pipe (`rrv info | head`)
+/// is not an error; any other write failure is.
 pub fn print_stdout(text: &str) -> Result<(), Failure> {
     use std::io::Write;
     let mut stdout = std::io::stdout().lock();
@@ -307,9 +258,7 @@ pub fn print_stdout(text: &str) -> Result<(), Failure> {
     {
         Ok(()) => Ok(()),
         Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
-        Err(e) => Err(failure(
-            anyhow::Error::new(e).context("writing to standard output"),
-        )),
+        Err(e) => Err(anyhow::Error::new(e).context("writing to standard output")),
     }
 }
 
@@ -338,8 +287,8 @@ pub fn run() -> i32 {
     match result {
         Ok(()) => 0,
         Err(failure) => {
-            eprintln!("rrv: error: {failure}");
-            failure.exit_code()
+            eprintln!("rrv: error: {}", rrv::error::chain(failure.as_ref()));
+            exit_status(&failure)
         }
     }
 }
@@ -369,14 +318,14 @@ mod tests {
             path: "a.xml".into(),
             source: io(),
         });
-        assert_eq!(error_chain(says.as_ref()), "a.xml: no such file");
+        assert_eq!(rrv::error::chain(says.as_ref()), "a.xml: no such file");
         let hides = anyhow::Error::new(Outer::Hides {
             path: "a.xml".into(),
             source: io(),
         })
         .context("loading the scene");
         assert_eq!(
-            error_chain(hides.as_ref()),
+            rrv::error::chain(hides.as_ref()),
             "loading the scene: reading a.xml failed: no such file"
         );
     }

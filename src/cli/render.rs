@@ -3,15 +3,16 @@
 //! with `rrv view` ([`PictureArgs`]).
 
 use super::{
-    bad_input, check_output_path, divide_scene, failure, load, parse_divide,
-    refuse_inputs_as_outputs, written, Failure, OverwriteArgs,
+    check_output_path, divide_scene, load, parse_divide, refuse_inputs_as_outputs, written,
+    Failure, OverwriteArgs,
 };
 use clap::{Args, ValueEnum};
 use glam::DVec3;
 use rrv::gpu::GpuContext;
-use rrv::mesh::vertex_colors::{ToneScale, DEFAULT_CREASE_ANGLE_DEGREES};
+use rrv::mesh::vertex_colors::DEFAULT_CREASE_ANGLE_DEGREES;
 use rrv::mesh::Mesh;
-use rrv::render::{ColorSource, DrawMode, RenderError, RenderOptions, Renderer};
+use rrv::render::tone::ToneScale;
+use rrv::render::{ColorSource, DrawMode, RenderOptions, Renderer};
 use rrv::scene::{Camera, Rgb, Scene};
 use std::path::{Path, PathBuf};
 
@@ -57,8 +58,9 @@ pub enum ToneArg {
 /// The options `rrv render` and `rrv view` share: input, camera, drawing.
 #[derive(Debug, Args)]
 pub struct PictureArgs {
-    /// The scene or computed file (RRV XML; a computed file carries the
-    /// radiosity, a plain scene shows its lights' emission).
+    /// The scene or computed file (RRV XML). A computed file carries the
+    /// radiosity; a plain scene, never computed, is shown as its
+    /// reflectivity with simple shading (and said so).
     pub scene: PathBuf,
     /// Cut triangles larger than this area first (a computed file is
     /// already cut: one patch per triangle).
@@ -85,9 +87,12 @@ pub struct PictureArgs {
     /// What the colours show.
     #[arg(long = "color", value_enum, default_value = "interpolated")]
     pub color: ColorArg,
-    /// Radiosity and emission are multiplied by this before clamping.
-    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
-    pub exposure: f64,
+    /// Radiosity and emission are multiplied by this before clamping
+    /// [default: automatic: the 95th percentile, by area, of the
+    /// non-emitting patches' brightest channel shows at full brightness; 1
+    /// with --tone brightest or for a scene never computed].
+    #[arg(long, allow_hyphen_values = true)]
+    pub exposure: Option<f64>,
     /// Tone mapping: clamp, or scale to the brightest patch first.
     #[arg(long, value_enum, default_value = "clamp")]
     pub tone: ToneArg,
@@ -147,6 +152,9 @@ pub struct Loaded {
     pub mesh: Mesh,
     /// One value per patch.
     pub radiosity: Vec<Rgb>,
+    /// True when the file carries no radiosity and `radiosity` is the
+    /// simple shading of its reflectivity.
+    pub shaded: bool,
 }
 
 impl PictureArgs {
@@ -154,16 +162,41 @@ impl PictureArgs {
     pub fn load(&self) -> Result<Loaded, Failure> {
         let scene = load(&self.scene)?;
         let mesh = divide_scene(&self.scene, &scene, self.divide.unwrap_or(f64::INFINITY))?;
-        let radiosity = rrv::export::patch_radiosity(&mesh);
+        let shaded = rrv::render::tone::is_uncomputed(&mesh);
+        let radiosity = if shaded {
+            eprintln!(
+                "rrv: {} carries no computed radiosity: showing its reflectivity with simple \
+                 shading (half ambient, half a light from above) and its lights' emission, \
+                 not radiosity; `rrv compute` it to see the light",
+                self.scene.display()
+            );
+            rrv::render::tone::simple_shading(&mesh)
+        } else {
+            rrv::export::patch_radiosity(&mesh)
+        };
         Ok(Loaded {
             scene,
             mesh,
             radiosity,
+            shaded,
         })
     }
 
-    /// The drawing options for a `width x height` picture.
-    pub fn options(&self, width: u32, height: u32) -> RenderOptions {
+    /// The exposure: the one given, else automatic (see `--exposure`).
+    fn exposure(&self, loaded: &Loaded) -> f64 {
+        match (self.exposure, self.tone) {
+            (Some(x), _) => x,
+            (None, ToneArg::Brightest) => 1.0,
+            (None, ToneArg::Clamp) if loaded.shaded => 1.0,
+            (None, ToneArg::Clamp) => {
+                rrv::render::tone::automatic_exposure(&loaded.mesh, &loaded.radiosity)
+                    .unwrap_or(1.0)
+            }
+        }
+    }
+
+    /// The drawing options for a `width x height` picture of `loaded`.
+    pub fn options(&self, width: u32, height: u32, loaded: &Loaded) -> RenderOptions {
         RenderOptions {
             width,
             height,
@@ -181,7 +214,7 @@ impl PictureArgs {
                 ColorArg::InterpolatedPatches => ColorSource::InterpolatedWithPatches,
                 ColorArg::TwoLevel => ColorSource::TwoLevel,
             },
-            exposure: self.exposure,
+            exposure: self.exposure(loaded),
             tone: match self.tone {
                 ToneArg::Clamp => ToneScale::Clamp,
                 ToneArg::Brightest => ToneScale::Brightest,
@@ -199,8 +232,7 @@ impl PictureArgs {
     pub fn camera(&self, loaded: &Loaded, width: u32, height: u32) -> Result<Camera, Failure> {
         let base = match loaded.scene.camera {
             Some(c) => c,
-            None => rrv::render::choose_camera(None, None, &loaded.mesh, width, height)
-                .map_err(bad_input)?,
+            None => rrv::render::choose_camera(None, None, &loaded.mesh, width, height)?,
         };
         let camera = Camera {
             eye: self.eye.unwrap_or(base.eye),
@@ -208,16 +240,8 @@ impl PictureArgs {
             up: self.up.unwrap_or(base.up),
             fov_y_degrees: self.fov.unwrap_or(base.fov_y_degrees),
         };
-        rrv::render::camera::validate_camera(&camera).map_err(bad_input)?;
+        rrv::render::camera::validate_camera(&camera)?;
         Ok(camera)
-    }
-}
-
-/// Bad input unless the GPU itself failed.
-pub fn render_failure(e: RenderError) -> Failure {
-    match e {
-        RenderError::Gpu(_) | RenderError::Window(_) => failure(e),
-        other => bad_input(other),
     }
 }
 
@@ -229,10 +253,7 @@ pub fn check_png_output(path: &Path, picture: &PictureArgs) -> Result<(), Failur
         .and_then(|e| e.to_str())
         .is_some_and(|e| e.eq_ignore_ascii_case("png"));
     if !is_png {
-        return Err(bad_input(anyhow::anyhow!(
-            "output {} must be a .png file",
-            path.display()
-        )));
+        super::refuse!("output {} must be a .png file", path.display());
     }
     check_output_path(path)?;
     refuse_inputs_as_outputs(&[path], &[&picture.scene], picture.overwrite)
@@ -243,14 +264,12 @@ pub fn run(args: &RenderArgs) -> Result<(), Failure> {
     check_png_output(&args.output, &args.picture)?;
     let loaded = args.picture.load()?;
     let camera = args.picture.camera(&loaded, args.width, args.height)?;
-    let options = args.picture.options(args.width, args.height);
-    options.validate().map_err(bad_input)?;
-    let context = GpuContext::new().map_err(failure)?;
+    let options = args.picture.options(args.width, args.height, &loaded);
+    options.validate()?;
+    let context = GpuContext::new()?;
     let renderer = Renderer::new(&context);
-    let picture = renderer
-        .render(&loaded.mesh, &loaded.radiosity, &camera, &options)
-        .map_err(render_failure)?;
-    picture.save_png(&args.output).map_err(render_failure)?;
+    let picture = renderer.render(&loaded.mesh, &loaded.radiosity, &camera, &options)?;
+    picture.save_png(&args.output)?;
     eprintln!(
         "rrv: wrote {}x{} picture of {} patches to {}",
         args.width,

@@ -2,8 +2,8 @@
 //! 2007 viewer's keys; `--screenshot-after` draws a number of frames, saves
 //! a screenshot and exits (batch mode, used by the tests under Xvfb).
 
-use super::render::{check_png_output, render_failure, PictureArgs};
-use super::{bad_input, Failure};
+use super::render::{check_png_output, PictureArgs};
+use super::{Failure, Refused};
 use clap::Args;
 use rrv::render::viewer::{run_viewer, ViewerOptions, KEY_HELP};
 use std::path::PathBuf;
@@ -37,7 +37,7 @@ pub fn run(args: &ViewArgs) -> Result<(), Failure> {
                 .ok()
                 .filter(|&n| n > 0)
                 .ok_or_else(|| {
-                    bad_input(anyhow::anyhow!(
+                    Refused(format!(
                         "--screenshot-after: FRAMES must be a whole number of at least 1, got '{}'",
                         values[0]
                     ))
@@ -49,15 +49,15 @@ pub fn run(args: &ViewArgs) -> Result<(), Failure> {
     };
     let loaded = args.picture.load()?;
     let camera = args.picture.camera(&loaded, args.width, args.height)?;
-    let render = args.picture.options(args.width, args.height);
-    render.validate().map_err(bad_input)?;
+    let render = args.picture.options(args.width, args.height, &loaded);
+    render.validate()?;
     let options = ViewerOptions {
         title: args.picture.scene.display().to_string(),
         render,
         camera,
         screenshot_after,
     };
-    let outcome = run_viewer(&loaded.mesh, &loaded.radiosity, options).map_err(render_failure)?;
+    let outcome = run_viewer(&loaded.mesh, &loaded.radiosity, options)?;
     for path in &outcome.screenshots {
         eprintln!(
             "rrv: saved {} after {} frames ({}; {})",

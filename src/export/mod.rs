@@ -22,10 +22,10 @@ pub mod obj;
 pub mod ply;
 
 use crate::mesh::vertex_colors::{
-    colored_mesh, ColorMode, ToneMap, ToneScale, VertexColorError, VertexColorOptions,
-    DEFAULT_CREASE_ANGLE_DEGREES,
+    colored_mesh, ColorMode, VertexColorError, VertexColorOptions, DEFAULT_CREASE_ANGLE_DEGREES,
 };
 use crate::mesh::Mesh;
+use crate::render::tone::{ToneMap, ToneScale};
 use crate::scene::Rgb;
 use std::ops::Range;
 use std::path::{Path, PathBuf};

@@ -6,7 +6,7 @@
 //! shared.
 
 use super::DisplayMesh;
-use crate::mesh::vertex_colors::srgb_encode;
+use crate::render::tone::srgb_encode;
 use std::fmt::Write as _;
 
 /// The OBJ file for `display`.

@@ -5,7 +5,7 @@
 //! from.
 
 use super::{DisplayMesh, PlyColorType, PlyEncoding};
-use crate::mesh::vertex_colors::srgb8;
+use crate::render::tone::srgb8;
 use std::fmt::Write as _;
 
 /// The PLY file for `display`.

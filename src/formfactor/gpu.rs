@@ -1224,10 +1224,7 @@ struct MappedBatch {
 }
 
 fn gpu_error(e: GpuError) -> FormFactorError {
-    match e {
-        GpuError::NoAdapter(s) => FormFactorError::NoAdapter(s),
-        other => FormFactorError::Gpu(other.to_string()),
-    }
+    FormFactorError::Gpu(e)
 }
 
 impl GpuHemicubeEngine {
@@ -1314,14 +1311,20 @@ impl GpuHemicubeEngine {
             )
         });
         if let Some(e) = pollster::block_on(out_of_memory.pop()) {
-            return Err(FormFactorError::Gpu(format!(
-                "out of GPU memory for a {}x{} hemicube atlas: {e}",
-                layout.width(),
-                layout.height()
+            return Err(gpu_error(GpuError::from_scope(
+                format!(
+                    "for a {}x{} hemicube atlas",
+                    layout.width(),
+                    layout.height()
+                ),
+                e,
             )));
         }
         if let Some(e) = pollster::block_on(validation.pop()) {
-            return Err(FormFactorError::Gpu(e.to_string()));
+            return Err(gpu_error(GpuError::from_scope(
+                "setting up the hemicube engine",
+                e,
+            )));
         }
         Ok(GpuHemicubeEngine {
             geometry,
@@ -1498,7 +1501,7 @@ impl FormFactorEngine for GpuHemicubeEngine {
             }
         }
         if let Some(e) = pollster::block_on(validation.pop()) {
-            return Err(FormFactorError::Gpu(e.to_string()));
+            return Err(gpu_error(GpuError::from_scope("rendering hemicubes", e)));
         }
         match failure {
             Some(e) => Err(e),

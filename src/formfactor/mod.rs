@@ -82,13 +82,12 @@ impl FormFactorRow {
 
 /// Errors an engine can raise.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum FormFactorError {
-    /// No GPU adapter could be found or a device could not be created.
-    #[error("no GPU available: {0}")]
-    NoAdapter(String),
-    /// The GPU reported an error while rendering or reading back.
-    #[error("GPU error: {0}")]
-    Gpu(String),
+    /// The GPU is missing, lost, out of memory or reported an error while
+    /// rendering or reading back (wgpu's error is the source).
+    #[error("the GPU engine failed")]
+    Gpu(#[from] crate::gpu::GpuError),
     /// A parameter is out of range.
     #[error("invalid form-factor parameter: {0}")]
     InvalidParameter(String),

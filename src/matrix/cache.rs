@@ -24,7 +24,7 @@
 //! A threshold drops factors below it when a row arrives; the dropped mass
 //! is reported per row (largest) and in total (plain and area-weighted).
 
-use super::{CompactCsr, MatrixError, RowSource, RowView};
+use super::{CompactCsr, InvalidMatrix, MatrixError, RowSource, RowView};
 use crate::formfactor::{FormFactorEngine, FormFactorRow};
 use crate::mesh::PatchId;
 use std::collections::BTreeSet;
@@ -151,18 +151,30 @@ impl RowStore {
     fn insert(&mut self, i: usize, mut row: FormFactorRow) -> Result<bool, MatrixError> {
         let n = self.n();
         if row.senders.len() != row.factors.len() {
-            return Err(MatrixError::Invalid(format!(
-                "engine row {i}: {} senders, {} factors",
-                row.senders.len(),
-                row.factors.len()
-            )));
+            return Err(InvalidMatrix::Lengths {
+                row: Some(i),
+                columns: row.senders.len(),
+                values: row.factors.len(),
+            }
+            .into());
         }
         for k in 0..row.senders.len() {
             let (s, f) = (row.senders[k], row.factors[k]);
             if s as usize >= n || (k > 0 && s <= row.senders[k - 1]) || !f.is_finite() || f < 0.0 {
-                return Err(MatrixError::Invalid(format!(
-                    "engine row {i}: entry {k} (sender {s}, factor {f}) breaks the row invariants"
-                )));
+                return Err(match () {
+                    _ if s as usize >= n => InvalidMatrix::ColumnOutOfRange {
+                        row: i,
+                        column: s,
+                        patches: n,
+                    },
+                    _ if k > 0 && s <= row.senders[k - 1] => InvalidMatrix::ColumnOrder {
+                        row: i,
+                        column: s,
+                        previous: row.senders[k - 1],
+                    },
+                    _ => InvalidMatrix::Factor { row: i, value: f },
+                }
+                .into());
             }
         }
         let lost = if self.config.threshold > 0.0 {
@@ -323,16 +335,15 @@ impl PatchCache {
         let areas: Vec<f64> = engine.mesh().patches.iter().map(|p| p.area).collect();
         let n = areas.len();
         if needed.len() != n {
-            return Err(MatrixError::Invalid(format!(
-                "needed-row mask of {} entries for {n} patches",
-                needed.len()
-            )));
+            return Err(InvalidMatrix::PerPatch {
+                what: "needed-row flags",
+                got: needed.len(),
+                patches: n,
+            }
+            .into());
         }
         if !config.threshold.is_finite() || config.threshold < 0.0 {
-            return Err(MatrixError::Invalid(format!(
-                "threshold must be a finite value >= 0, got {}",
-                config.threshold
-            )));
+            return Err(InvalidMatrix::Threshold(config.threshold).into());
         }
         let skipped = needed.iter().filter(|&&x| !x).count();
         Ok(PatchCache {
@@ -564,6 +575,28 @@ impl std::fmt::Debug for IntoCsrError {
     }
 }
 
+impl std::fmt::Display for IntoCsrError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            IntoCsrError::DoesNotFit(c) => write!(
+                f,
+                "the rows do not all fit the cache budget of {} bytes",
+                c.store.config.budget_bytes
+            ),
+            IntoCsrError::Matrix(_) => f.write_str("assembling the matrix failed"),
+        }
+    }
+}
+
+impl std::error::Error for IntoCsrError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            IntoCsrError::DoesNotFit(_) => None,
+            IntoCsrError::Matrix(e) => Some(e),
+        }
+    }
+}
+
 impl RowSource for PatchCache {
     fn patch_count(&self) -> usize {
         self.store.n()
@@ -579,11 +612,9 @@ impl RowSource for PatchCache {
         } else {
             self.compute(&[PatchId(i as u32)], false, &mut |_| {})?;
         }
-        self.store.view(i).ok_or_else(|| {
-            MatrixError::Invalid(format!(
-                "row {i} was computed but is neither resident nor staged"
-            ))
-        })
+        self.store
+            .view(i)
+            .ok_or_else(|| MatrixError::Invalid(InvalidMatrix::RowLost(i)))
     }
 
     fn prefetch(&mut self, rows: &[u32]) -> Result<(), MatrixError> {

@@ -5,7 +5,7 @@
 //! increasing within a row) and, in addition, that every value is finite
 //! and non-negative, as form factors are.
 
-use super::{MatrixError, RowSource, RowView};
+use super::{InvalidMatrix, MatrixError, RowSource, RowView};
 use crate::formfactor::FormFactorRow;
 
 /// The form-factor matrix F, row i holding F_i*.
@@ -27,62 +27,65 @@ impl CompactCsr {
         values: Vec<f32>,
     ) -> Result<CompactCsr, MatrixError> {
         if patch_count > u32::MAX as usize {
-            return Err(MatrixError::Invalid(format!(
-                "{patch_count} patches do not fit u32 indices"
-            )));
+            return Err(InvalidMatrix::TooManyPatches {
+                patches: patch_count,
+            }
+            .into());
         }
         if offsets.len() != patch_count + 1 {
-            return Err(MatrixError::Invalid(format!(
-                "{} row offsets for {patch_count} rows (expected {})",
-                offsets.len(),
-                patch_count + 1
-            )));
+            return Err(InvalidMatrix::OffsetCount {
+                got: offsets.len(),
+                rows: patch_count,
+            }
+            .into());
         }
         if columns.len() != values.len() {
-            return Err(MatrixError::Invalid(format!(
-                "{} column indices but {} values",
-                columns.len(),
-                values.len()
-            )));
+            return Err(InvalidMatrix::Lengths {
+                row: None,
+                columns: columns.len(),
+                values: values.len(),
+            }
+            .into());
         }
         if offsets[0] != 0 || offsets[patch_count] != values.len() {
-            return Err(MatrixError::Invalid(format!(
-                "row offsets must run from 0 to {}, got {} to {}",
-                values.len(),
-                offsets[0],
-                offsets[patch_count]
-            )));
+            return Err(InvalidMatrix::OffsetEnds {
+                first: offsets[0],
+                last: offsets[patch_count],
+                nnz: values.len(),
+            }
+            .into());
+        }
+        // Every offset in order before any row is sliced: a decrease
+        // followed by a larger offset would otherwise slice past the end.
+        if let Some(row) = (0..patch_count).find(|&i| offsets[i + 1] < offsets[i]) {
+            return Err(InvalidMatrix::DecreasingOffsets { row }.into());
         }
         for i in 0..patch_count {
             let (start, end) = (offsets[i], offsets[i + 1]);
-            if end < start {
-                return Err(MatrixError::Invalid(format!(
-                    "row offsets decrease at row {i}"
-                )));
-            }
             let cols = &columns[start..end];
             for k in 0..cols.len() {
                 if cols[k] as usize >= patch_count {
-                    return Err(MatrixError::Invalid(format!(
-                        "row {i} has column {} outside {patch_count} patches",
-                        cols[k]
-                    )));
+                    return Err(InvalidMatrix::ColumnOutOfRange {
+                        row: i,
+                        column: cols[k],
+                        patches: patch_count,
+                    }
+                    .into());
                 }
                 if k > 0 && cols[k] <= cols[k - 1] {
-                    return Err(MatrixError::Invalid(format!(
-                        "row {i}: columns not strictly increasing ({} after {})",
-                        cols[k],
-                        cols[k - 1]
-                    )));
+                    return Err(InvalidMatrix::ColumnOrder {
+                        row: i,
+                        column: cols[k],
+                        previous: cols[k - 1],
+                    }
+                    .into());
                 }
             }
             if let Some(v) = values[start..end]
                 .iter()
                 .find(|v| !v.is_finite() || **v < 0.0)
             {
-                return Err(MatrixError::Invalid(format!(
-                    "row {i} has form factor {v} (must be finite and >= 0)"
-                )));
+                return Err(InvalidMatrix::Factor { row: i, value: *v }.into());
             }
         }
         Ok(CompactCsr {
@@ -103,11 +106,12 @@ impl CompactCsr {
         offsets.push(0);
         for (i, r) in rows.iter().enumerate() {
             if r.senders.len() != r.factors.len() {
-                return Err(MatrixError::Invalid(format!(
-                    "row {i} has {} senders but {} factors",
-                    r.senders.len(),
-                    r.factors.len()
-                )));
+                return Err(InvalidMatrix::Lengths {
+                    row: Some(i),
+                    columns: r.senders.len(),
+                    values: r.factors.len(),
+                }
+                .into());
             }
             columns.extend_from_slice(&r.senders);
             values.extend_from_slice(&r.factors);
@@ -166,14 +170,15 @@ impl CompactCsr {
     /// Sets the per-row scales (checked: one per row, finite, positive).
     pub fn set_row_scales(&mut self, scales: Vec<f64>) -> Result<(), MatrixError> {
         if scales.len() != self.patch_count {
-            return Err(MatrixError::Invalid(format!(
-                "{} row scales for {} rows",
-                scales.len(),
-                self.patch_count
-            )));
+            return Err(InvalidMatrix::PerPatch {
+                what: "row scales",
+                got: scales.len(),
+                patches: self.patch_count,
+            }
+            .into());
         }
         if let Some(s) = scales.iter().find(|s| !s.is_finite() || **s <= 0.0) {
-            return Err(MatrixError::Invalid(format!("row scale {s}")));
+            return Err(InvalidMatrix::Scale(*s).into());
         }
         self.row_scale = scales;
         Ok(())
@@ -221,11 +226,11 @@ impl CompactCsr {
     /// A matrix from nalgebra-sparse's CSR type; it must be square.
     pub fn from_nalgebra(m: &nalgebra_sparse::CsrMatrix<f32>) -> Result<CompactCsr, MatrixError> {
         if m.nrows() != m.ncols() {
-            return Err(MatrixError::Invalid(format!(
-                "form-factor matrix must be square, got {}x{}",
-                m.nrows(),
-                m.ncols()
-            )));
+            return Err(InvalidMatrix::NotSquare {
+                rows: m.nrows(),
+                cols: m.ncols(),
+            }
+            .into());
         }
         let (offsets, cols, values) = m.csr_data();
         CompactCsr::try_from_parts(

@@ -30,7 +30,7 @@ const HEADER: &str = "%%MatrixMarket matrix coordinate real general";
 /// Writes `matrix` (its stored f32 factors, in shortest round-trip form;
 /// row scales are not saved) to `path` atomically.
 pub fn save_matrix_market(path: &Path, matrix: &CompactCsr) -> Result<(), MatrixError> {
-    let io_err = |source| MatrixError::Io {
+    let io_err = |source| MatrixError::Write {
         path: path.to_path_buf(),
         source,
     };
@@ -194,7 +194,7 @@ impl<R: BufRead> MarketReader<'_, R> {
         if words[1..] != ["matrix", "coordinate", "real", "general"] {
             return Err(self.error(format!(
                 "only 'matrix coordinate real general' is read, the header says '{}'",
-                crate::scene::reader::cut_to(&words[1..].join(" "), 80)
+                crate::scene::error::cut_to(&words[1..].join(" "), 80)
             )));
         }
         // Comments, then the size line.

@@ -138,8 +138,111 @@ pub fn needed_rows(emission: &[Rgb], reflectivity: &[Rgb], row_use: RowUse) -> V
         .collect()
 }
 
+/// Which invariant of a form-factor matrix (or of what goes with it) is
+/// broken: the reason of [`MatrixError::Invalid`].
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum InvalidMatrix {
+    /// More patches than 32-bit indices number.
+    #[error("{patches} patches do not fit u32 indices")]
+    TooManyPatches {
+        /// The patch count.
+        patches: usize,
+    },
+    /// The row offsets are not one more than the rows.
+    #[error("{got} row offsets for {rows} rows (expected {})", rows + 1)]
+    OffsetCount {
+        /// Offsets given.
+        got: usize,
+        /// Rows.
+        rows: usize,
+    },
+    /// Column indices and values differ in number (in a row, or in all).
+    #[error("{}{columns} column indices but {values} factors", row.map(|r| format!("row {r}: ")).unwrap_or_default())]
+    Lengths {
+        /// The row, when one row is meant.
+        row: Option<usize>,
+        /// Column indices.
+        columns: usize,
+        /// Factors.
+        values: usize,
+    },
+    /// The offsets do not run from 0 to the number of factors.
+    #[error("row offsets must run from 0 to {nnz}, got {first} to {last}")]
+    OffsetEnds {
+        /// The first offset.
+        first: usize,
+        /// The last offset.
+        last: usize,
+        /// Stored factors.
+        nnz: usize,
+    },
+    /// An offset is smaller than the one before it.
+    #[error("row offsets decrease at row {row}")]
+    DecreasingOffsets {
+        /// The row whose end comes before its start.
+        row: usize,
+    },
+    /// A column index names no patch.
+    #[error("row {row} has column {column} outside {patches} patches")]
+    ColumnOutOfRange {
+        /// The row.
+        row: usize,
+        /// The column.
+        column: u32,
+        /// The patches.
+        patches: usize,
+    },
+    /// The columns of a row are not strictly increasing.
+    #[error("row {row}: columns not strictly increasing ({column} after {previous})")]
+    ColumnOrder {
+        /// The row.
+        row: usize,
+        /// The column out of order.
+        column: u32,
+        /// The column before it.
+        previous: u32,
+    },
+    /// A factor is negative or not finite.
+    #[error("row {row} has form factor {value} (must be finite and >= 0)")]
+    Factor {
+        /// The row.
+        row: usize,
+        /// The factor.
+        value: f32,
+    },
+    /// A row scale is not finite and positive.
+    #[error("row scale {0} (must be finite and > 0)")]
+    Scale(f64),
+    /// The matrix is not square.
+    #[error("form-factor matrix must be square, got {rows}x{cols}")]
+    NotSquare {
+        /// Rows.
+        rows: usize,
+        /// Columns.
+        cols: usize,
+    },
+    /// Something given per patch has the wrong length.
+    #[error("{got} {what} for {patches} patches")]
+    PerPatch {
+        /// What ("areas", "row scales", "needed-row flags").
+        what: &'static str,
+        /// Entries given.
+        got: usize,
+        /// Patches.
+        patches: usize,
+    },
+    /// The form-factor threshold is negative or not finite.
+    #[error("threshold must be a finite value >= 0, got {0}")]
+    Threshold(f32),
+    /// A row the cache computed is not there (a bug of the cache).
+    #[error("row {0} was computed but is neither resident nor staged")]
+    RowLost(usize),
+}
+
 /// What can go wrong in the matrix layer.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum MatrixError {
     /// The engine failed to compute rows.
     #[error("form-factor engine failed")]
@@ -154,7 +257,7 @@ pub enum MatrixError {
     },
     /// A row, a CSR part or a file entry breaks the matrix invariants.
     #[error("invalid form-factor matrix: {0}")]
-    Invalid(String),
+    Invalid(#[from] InvalidMatrix),
     /// A row index outside the matrix.
     #[error("row {row} requested from a matrix of {patches} patches")]
     RowOutOfRange {
@@ -183,7 +286,15 @@ pub enum MatrixError {
         /// What the parser said.
         message: String,
     },
-    /// Reading or writing a file failed.
+    /// Writing a matrix file failed (the environment's failure).
+    #[error("cannot write {}", path.display())]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// Reading a matrix file failed.
     #[error("{}", path.display())]
     Io {
         /// The file.

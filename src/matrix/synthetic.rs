@@ -245,11 +245,12 @@ impl MatrixEngine {
     /// An engine over `matrix` for patches of the given areas.
     pub fn new(areas: &[f64], matrix: Arc<CompactCsr>) -> Result<MatrixEngine, MatrixError> {
         if areas.len() != matrix.patch_count() {
-            return Err(MatrixError::Invalid(format!(
-                "{} areas for a {}-patch matrix",
-                areas.len(),
-                matrix.patch_count()
-            )));
+            return Err(super::InvalidMatrix::PerPatch {
+                what: "areas",
+                got: areas.len(),
+                patches: matrix.patch_count(),
+            }
+            .into());
         }
         Ok(MatrixEngine {
             mesh: mesh_with_areas(areas),

@@ -21,9 +21,9 @@
 //!
 //! The same module holds the two other colourings a viewer offers (flat,
 //! one colour per patch; two-level, a patch's own value at its centre and
-//! the interpolated values at its corners) and the one tone mapping every
-//! consumer shares: an exposure, then clamping or scaling to the brightest
-//! patch, then (for 8-bit outputs) sRGB encoding.
+//! the interpolated values at its corners). Tone mapping and sRGB encoding,
+//! which turn these values into display colours, are the rendering side's
+//! (`render::tone`).
 
 use super::{Mesh, PatchId};
 use crate::scene::Rgb;
@@ -628,89 +628,6 @@ impl EntityCorners {
     }
 }
 
-/// How radiosity is brought into [0, 1] for display.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
-pub enum ToneScale {
-    /// Multiply by the exposure and clamp each channel to [0, 1].
-    #[default]
-    Clamp,
-    /// Divide by the brightest channel of any patch, multiply by the
-    /// exposure, clamp: the brightest patch shows at the exposure's level.
-    Brightest,
-}
-
-/// A resolved tone mapping: `display = clamp(factor * radiosity, 0, 1)`,
-/// linear. Built once per picture so that every vertex and pixel of it
-/// uses the same factor.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ToneMap {
-    /// What linear radiosity is multiplied by before clamping.
-    pub factor: f64,
-}
-
-impl ToneMap {
-    /// The tone mapping for `exposure` and `scale` over the given per-patch
-    /// radiosity (only [`ToneScale::Brightest`] looks at it). An all-black
-    /// solution under `Brightest` keeps the exposure alone as the factor.
-    pub fn new(
-        exposure: f64,
-        scale: ToneScale,
-        radiosity: &[Rgb],
-    ) -> Result<ToneMap, VertexColorError> {
-        if !exposure.is_finite() || exposure <= 0.0 {
-            return Err(VertexColorError::Exposure(exposure));
-        }
-        let factor = match scale {
-            ToneScale::Clamp => exposure,
-            ToneScale::Brightest => {
-                let brightest = radiosity
-                    .iter()
-                    .map(|b| b.max_channel())
-                    .filter(|v| v.is_finite())
-                    .fold(0.0, f64::max);
-                if brightest > 0.0 {
-                    exposure / brightest
-                } else {
-                    exposure
-                }
-            }
-        };
-        Ok(ToneMap { factor })
-    }
-
-    /// Linear display colour in [0, 1] per channel (NaN maps to 0).
-    pub fn apply(&self, radiosity: Rgb) -> [f64; 3] {
-        radiosity.0.map(|c| {
-            let v = c * self.factor;
-            if v.is_nan() {
-                0.0
-            } else {
-                v.clamp(0.0, 1.0)
-            }
-        })
-    }
-}
-
-/// The sRGB transfer function: a linear value in [0, 1] to its encoded
-/// value in [0, 1] (IEC 61966-2-1).
-pub fn srgb_encode(linear: f64) -> f64 {
-    let l = if linear.is_nan() {
-        0.0
-    } else {
-        linear.clamp(0.0, 1.0)
-    };
-    if l <= 0.003_130_8 {
-        12.92 * l
-    } else {
-        1.055 * l.powf(1.0 / 2.4) - 0.055
-    }
-}
-
-/// A linear value in [0, 1] as an sRGB-encoded 8-bit channel.
-pub fn srgb8(linear: f64) -> u8 {
-    (srgb_encode(linear) * 255.0).round() as u8
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -807,43 +724,5 @@ mod tests {
             interpolated_mesh(&mesh, &[Rgb::BLACK, Rgb::splat(f64::NAN)], &options),
             Err(VertexColorError::BadRadiosity { patch: 1, .. })
         ));
-        assert!(matches!(
-            ToneMap::new(0.0, ToneScale::Clamp, &[]),
-            Err(VertexColorError::Exposure(_))
-        ));
-    }
-
-    #[test]
-    fn tone_map_clamps_or_scales_to_the_brightest_patch() {
-        let b = [Rgb::new(0.5, 2.0, 0.0), Rgb::new(4.0, 1.0, 0.25)];
-        let clamp = ToneMap::new(1.0, ToneScale::Clamp, &b).unwrap();
-        assert_eq!(clamp.apply(b[0]), [0.5, 1.0, 0.0]);
-        let brightest = ToneMap::new(1.0, ToneScale::Brightest, &b).unwrap();
-        assert_eq!(brightest.factor, 0.25);
-        assert_eq!(brightest.apply(b[1]), [1.0, 0.25, 0.0625]);
-        let doubled = ToneMap::new(2.0, ToneScale::Brightest, &b).unwrap();
-        assert_eq!(doubled.apply(b[0]), [0.25, 1.0, 0.0]);
-    }
-
-    #[test]
-    fn srgb_encoding_matches_the_standard() {
-        assert_eq!(srgb_encode(0.0), 0.0);
-        assert!((srgb_encode(1.0) - 1.0).abs() < 1e-12);
-        // Linear segment and the published mid-grey value.
-        assert!((srgb_encode(0.002) - 0.02584).abs() < 1e-12);
-        assert!((srgb_encode(0.5) - 0.735_356_983).abs() < 1e-8);
-        assert_eq!(srgb8(0.5), 188);
-        // Every 8-bit code decodes (by the standard's inverse) to a linear
-        // value that encodes back to the same code.
-        for code in 0..=255u8 {
-            let e = code as f64 / 255.0;
-            let linear = if e <= 0.04045 {
-                e / 12.92
-            } else {
-                ((e + 0.055) / 1.055).powf(2.4)
-            };
-            assert_eq!(srgb8(linear), code);
-        }
-        assert_eq!(srgb8(2.0), 255);
     }
 }

@@ -8,10 +8,9 @@
 //! interpolated, two-level), so the picture and the exports colour the
 //! same vertices the same way.
 
+use super::tone::{ToneMap, ToneScale};
 use super::{ColorSource, RenderError};
-use crate::mesh::vertex_colors::{
-    colored_mesh, ColorMode, ColoredMesh, ToneMap, ToneScale, VertexColorOptions,
-};
+use crate::mesh::vertex_colors::{colored_mesh, ColorMode, ColoredMesh, VertexColorOptions};
 use crate::mesh::Mesh;
 use crate::scene::Rgb;
 use glam::DVec3;

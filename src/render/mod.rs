@@ -17,16 +17,18 @@
 pub mod camera;
 pub mod geometry;
 pub mod pipeline;
+pub mod tone;
 pub mod viewer;
 
 use crate::gpu::{GpuContext, GpuError};
-use crate::mesh::vertex_colors::{ToneScale, VertexColorError, DEFAULT_CREASE_ANGLE_DEGREES};
+use crate::mesh::vertex_colors::{VertexColorError, DEFAULT_CREASE_ANGLE_DEGREES};
 use crate::mesh::Mesh;
 use crate::scene::{Camera, Rgb};
 use camera::view_projection;
 use geometry::{ColorSettings, DrawGeometry};
 use pipeline::{FrameParams, GpuGeometry, Pipelines, RenderTargets};
 use std::path::{Path, PathBuf};
+use tone::ToneScale;
 
 /// The colour format of offscreen pictures: 8-bit sRGB, so the linear
 /// colours of the shader are encoded on write.
@@ -323,10 +325,10 @@ impl<'a> Renderer<'a> {
         );
         self.context.queue.submit([encoder.finish()]);
         if let Some(e) = pollster::block_on(memory.pop()) {
-            return Err(GpuError::Device(format!("out of GPU memory: {e}")).into());
+            return Err(GpuError::from_scope("drawing the picture", e).into());
         }
         if let Some(e) = pollster::block_on(validation.pop()) {
-            return Err(GpuError::Device(e.to_string()).into());
+            return Err(GpuError::from_scope("drawing the picture", e).into());
         }
         let rgba = self.context.read_texture(&targets.resolve)?;
         let picture = Picture {

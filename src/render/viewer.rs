@@ -165,12 +165,7 @@ impl ViewerApp<'_> {
         let caps = surface.get_capabilities(&context.adapter);
         let mut config = surface
             .get_default_config(&context.adapter, width, height)
-            .ok_or_else(|| {
-                GpuError::Surface(format!(
-                    "adapter {} cannot present to this window",
-                    context.adapter_summary()
-                ))
-            })?;
+            .ok_or_else(|| GpuError::CannotPresent(context.adapter_summary().to_string()))?;
         config.format = caps
             .formats
             .iter()
@@ -195,7 +190,7 @@ impl ViewerApp<'_> {
         let targets = RenderTargets::new(&context.device, &pipelines, width, height);
         let gpu_geometry = GpuGeometry::new(&context.device, &self.geometry);
         if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(GpuError::Surface(e.to_string()).into());
+            return Err(GpuError::from_scope("configuring the window surface", e).into());
         }
         Ok(WindowState {
             window,
@@ -257,7 +252,7 @@ impl ViewerApp<'_> {
                 return Ok(false);
             }
             other => {
-                return Err(GpuError::Surface(format!("cannot get a frame: {other:?}")).into());
+                return Err(GpuError::Frame(format!("{other:?}")).into());
             }
         };
         let (width, height) = (frame.texture.width(), frame.texture.height());

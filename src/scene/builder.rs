@@ -29,7 +29,7 @@
 //! assert_eq!(scene.triangle_count(), 12);
 //! ```
 
-use super::reader::{shown, Location, SceneError};
+use super::error::{shown, Location, SceneError};
 use super::transform::Transform;
 use super::{primitives, teapot, Camera, Entity, Material, Scene, Triangle};
 use glam::{DMat4, DVec3};

@@ -7,6 +7,7 @@
 //! expanded, in the order the 2007 program expanded them.
 
 pub mod builder;
+pub mod error;
 pub mod primitives;
 pub mod reader;
 pub mod shapes;
@@ -19,7 +20,8 @@ use glam::DVec3;
 use std::ops::{Add, Index, IndexMut, Mul};
 
 pub use builder::SceneBuilder;
-pub use reader::{load_scene, parse_scene, SceneError};
+pub use error::SceneError;
+pub use reader::{load_scene, parse_scene};
 pub use writer::{write_computed, write_computed_to};
 
 /// A colour triple (red, green, blue) of emission, reflectivity or radiosity.

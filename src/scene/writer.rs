@@ -20,7 +20,7 @@ use std::path::Path;
 /// (see [`crate::atomic_file`]).
 pub fn write_computed(path: &Path, scene: &Scene) -> Result<(), SceneError> {
     crate::atomic_file::write_atomically(path, |out| write_computed_to(out, scene)).map_err(
-        |source| SceneError::Io {
+        |source| SceneError::Write {
             path: path.to_owned(),
             source,
         },

@@ -16,7 +16,7 @@
 //! Finding a line and column scans the text up to the offset, so it is
 //! done only for an error, never for every element.
 
-use super::reader::{cut_to, Location, SceneError, SHOWN_DETAIL_CHARS};
+use super::error::{cut_to, Location, SceneError, SHOWN_DETAIL_CHARS};
 use quick_xml::events::{BytesStart, Event};
 use quick_xml::Reader;
 use std::path::Path;

@@ -17,7 +17,7 @@
 use super::{
     Direct, GaussSeidel, Prepared, RadiositySystem, SolveError, SolveInfo, SolveParams, Solver,
 };
-use crate::matrix::{CompactCsr, MatrixError, RowSource};
+use crate::matrix::{CompactCsr, InvalidMatrix, MatrixError, RowSource};
 use crate::scene::Rgb;
 use std::ops::ControlFlow;
 use std::time::{Duration, Instant};
@@ -218,12 +218,15 @@ pub fn reciprocal_average(
     computed: &[bool],
 ) -> Result<CompactCsr, MatrixError> {
     let n = matrix.patch_count();
-    if areas.len() != n || computed.len() != n {
-        return Err(MatrixError::Invalid(format!(
-            "reciprocal average of a {n}-patch matrix with {} areas and {} row flags",
-            areas.len(),
-            computed.len()
-        )));
+    for (what, got) in [("areas", areas.len()), ("row flags", computed.len())] {
+        if got != n {
+            return Err(InvalidMatrix::PerPatch {
+                what,
+                got,
+                patches: n,
+            }
+            .into());
+        }
     }
     // Coupling A_i F_ij as (i, j, value) of computed rows, both ways.
     let mut entries: Vec<Vec<(u32, f64)>> = vec![Vec::new(); n];

@@ -1,0 +1,114 @@
+//! Choosing the form-factor engine: `Auto` takes the GPU hemicube engine
+//! when wgpu finds an adapter and falls back to the CPU reference engine
+//! (with a notice saying why) when it finds none; `Gpu` and `Cpu` force
+//! one. Options that the chosen engine does not use are named in a notice,
+//! never ignored silently.
+
+use super::{Observer, PipelineError};
+use crate::formfactor::cpu::{CpuParams, CpuReferenceEngine};
+use crate::formfactor::gpu::{GpuHemicubeEngine, HemicubeParams};
+use crate::formfactor::FormFactorEngine;
+use crate::gpu::GpuContext;
+use crate::mesh::Mesh;
+use std::sync::Arc;
+
+/// Which engine computes the form factors.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum EngineChoice {
+    /// The GPU hemicube engine when an adapter exists, else the CPU engine.
+    #[default]
+    Auto,
+    /// The GPU hemicube engine (an error without an adapter).
+    Gpu,
+    /// The exact CPU reference engine (analytic factors, ray-cast visibility).
+    Cpu,
+}
+
+/// How the engine is chosen and set up.
+#[derive(Clone, Debug, PartialEq)]
+#[non_exhaustive]
+pub struct EngineOptions {
+    /// Which engine.
+    pub choice: EngineChoice,
+    /// Hemicube resolution (GPU engine); `None` takes
+    /// [`HemicubeParams::default`]'s.
+    pub resolution: Option<u32>,
+    /// Normalize the delta form-factor table to sum 1 (GPU engine).
+    pub normalize: bool,
+}
+
+impl Default for EngineOptions {
+    fn default() -> Self {
+        EngineOptions {
+            choice: EngineChoice::Auto,
+            resolution: None,
+            normalize: true,
+        }
+    }
+}
+
+/// The default hemicube resolution, in pixels across the top face.
+pub fn default_resolution() -> u32 {
+    HemicubeParams::default().resolution
+}
+
+/// Builds the engine `options` ask for over `mesh`, telling `observer`
+/// which one it is and which options it does not use.
+pub fn make_engine(
+    mesh: Arc<Mesh>,
+    options: &EngineOptions,
+    observer: &mut dyn Observer,
+) -> Result<Box<dyn FormFactorEngine>, PipelineError> {
+    if options.choice == EngineChoice::Cpu {
+        return cpu_engine(mesh, options, observer);
+    }
+    let context = match GpuContext::new() {
+        Ok(context) => Arc::new(context),
+        Err(e) if options.choice == EngineChoice::Auto => {
+            observer.notice(&format!(
+                "no GPU adapter ({}); using the CPU reference engine",
+                crate::error::chain(&e)
+            ));
+            return cpu_engine(mesh, options, observer);
+        }
+        Err(e) => return Err(PipelineError::Engine(e.into())),
+    };
+    let summary = context.adapter_summary();
+    let mut params = HemicubeParams {
+        normalize: options.normalize,
+        ..HemicubeParams::default()
+    };
+    if let Some(r) = options.resolution {
+        params.resolution = r;
+    }
+    observer.notice(&format!(
+        "GPU hemicubes at {} pixels on {} ({}{})",
+        params.resolution,
+        summary.name,
+        summary.backend,
+        if summary.is_software {
+            ", software adapter"
+        } else {
+            ""
+        }
+    ));
+    let engine = GpuHemicubeEngine::new(context, mesh, params).map_err(PipelineError::Engine)?;
+    Ok(Box::new(engine))
+}
+
+fn cpu_engine(
+    mesh: Arc<Mesh>,
+    options: &EngineOptions,
+    observer: &mut dyn Observer,
+) -> Result<Box<dyn FormFactorEngine>, PipelineError> {
+    if options.resolution.is_some() {
+        observer.notice("--resolution applies to the GPU engine only; ignored");
+    }
+    if !options.normalize {
+        observer.notice("--no-normalize applies to the GPU engine only; ignored");
+    }
+    let params = CpuParams::default();
+    params.validate().map_err(PipelineError::Engine)?;
+    Ok(Box::new(CpuReferenceEngine::new(mesh, params)))
+}

@@ -1,0 +1,778 @@
+//! The whole computation as one library call: options in, a report out.
+//! [`compute`] loads a scene, cuts it into patches, obtains the form
+//! factors (computed by the chosen engine into the patch cache, or loaded
+//! from a saved matrix whose patch table must match), applies the one rule
+//! for which system is solved ([`Rows`]), solves it, and measures the
+//! energy balance. The stages are public too ([`prepare`],
+//! [`form_factors`], [`solve`]) so that `rrv compute`, `rrv form-factors`
+//! and `rrv compare` are argument parsing and printing over the same path,
+//! and a library user solves the system `rrv compute` solves.
+//!
+//! Long stages report to an [`Observer`]: notices (which engine, a GPU to
+//! CPU fallback, an option the engine ignores), rows done, and every solver
+//! iteration (where `rrv compute` writes its snapshots).
+
+mod balance;
+mod engine;
+
+pub use balance::{energy_balance, EnergyBalance};
+pub use engine::{default_resolution, make_engine, EngineChoice, EngineOptions};
+
+use crate::error::{HasKind, Kind};
+use crate::formfactor::FormFactorError;
+use crate::matrix::reciprocity::{make_reciprocal, ReciprocityOptions, ReciprocityReport};
+use crate::matrix::{
+    load_matrix_market, needed_rows, save_matrix_market, CacheConfig, CacheStats, CompactCsr,
+    IntoCsrError, MatrixError, PatchCache, RowSource, RowUse,
+};
+use crate::mesh::{enclosure_report, DivideError, Mesh};
+use crate::scene::{load_scene, write_computed, Rgb, Scene, SceneError};
+use crate::solve::{
+    ConjugateGradient, Direct, GaussSeidel, IterationRecord, Jacobi, Progressive, RadiositySystem,
+    Solution, SolveError, SolveParams, Solver, Sor,
+};
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// The row-sum tolerance within which a closed scene's rows are balanced
+/// to sum exactly 1.
+pub const CLOSE_TOLERANCE: f64 = 1e-2;
+
+/// Which system is solved from the rows the engine computed (or the file
+/// held).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Rows {
+    /// The one rule every command follows: the rows are made reciprocal
+    /// (A_i F_ij averaged with A_j F_ji) and, in a closed scene, balanced
+    /// so that every row sums to 1 ([`make_reciprocal`]). Every solver then
+    /// converges to the same answer. When the rows do not fit the cache
+    /// budget they stay as computed (the report says so).
+    #[default]
+    Reciprocal,
+    /// The rows as computed (`rrv form-factors`, `compare --raw-rows`).
+    AsComputed,
+}
+
+/// The solution method and its parameters.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
+pub enum Method {
+    /// Jacobi iteration; `steps`: exactly that many from B = E.
+    Jacobi {
+        /// Fixed step count (the 2007 program's way), or `None`.
+        steps: Option<usize>,
+    },
+    /// Gauss-Seidel iteration.
+    GaussSeidel,
+    /// Successive over-relaxation.
+    Sor {
+        /// Relaxation factor in (0, 2).
+        omega: f64,
+    },
+    /// Conjugate gradients on the area-symmetrized system.
+    Cg,
+    /// Progressive refinement (Southwell shooting).
+    Progressive {
+        /// Overshooting factor in [1, 2).
+        overshoot: f64,
+    },
+    /// Dense LU, for small systems.
+    Direct,
+}
+
+impl Method {
+    /// The solver, its parameters checked.
+    pub fn solver(self) -> Result<Box<dyn Solver>, PipelineError> {
+        Ok(match self {
+            Method::Jacobi { steps } => Box::new(Jacobi { steps }),
+            Method::GaussSeidel => Box::new(GaussSeidel),
+            Method::Sor { omega } if omega > 0.0 && omega < 2.0 => Box::new(Sor { omega }),
+            Method::Sor { omega } => {
+                return Err(PipelineError::Option(format!(
+                    "--omega must be in (0, 2), got {omega}"
+                )))
+            }
+            Method::Cg => Box::new(ConjugateGradient),
+            Method::Progressive { overshoot } if (1.0..2.0).contains(&overshoot) => {
+                Box::new(Progressive { overshoot })
+            }
+            Method::Progressive { overshoot } => {
+                return Err(PipelineError::Option(format!(
+                    "--overshoot must be in [1, 2), got {overshoot}"
+                )))
+            }
+            Method::Direct => Box::new(Direct::default()),
+        })
+    }
+}
+
+/// Everything [`compute`] is told. The defaults are `rrv compute`'s.
+#[derive(Clone, Debug, PartialEq)]
+#[non_exhaustive]
+pub struct Options {
+    /// Largest patch area; `None`: one patch per triangle.
+    pub divide: Option<f64>,
+    /// The form-factor engine.
+    pub engine: EngineOptions,
+    /// Memory budget of the patch cache, bytes.
+    pub cache_bytes: usize,
+    /// Form factors below this are dropped (computed rows only).
+    pub threshold: f32,
+    /// Which system is solved.
+    pub rows: Rows,
+    /// Load the form factors from this Matrix Market file (with its patch
+    /// table beside it, [`patch_table_path`]) instead of computing them.
+    pub matrix: Option<PathBuf>,
+    /// Save the form factors (as computed, before [`Rows`] applies) here,
+    /// with the patch table beside it.
+    pub save_matrix: Option<PathBuf>,
+    /// Start from the radiosity of this computed file.
+    pub resume: Option<PathBuf>,
+    /// The solution method.
+    pub method: Method,
+    /// Stop at this relative residual.
+    pub tolerance: f64,
+    /// Give up after this many iterations.
+    pub max_iterations: usize,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            divide: None,
+            engine: EngineOptions::default(),
+            cache_bytes: 1024 << 20,
+            threshold: 0.0,
+            rows: Rows::Reciprocal,
+            matrix: None,
+            save_matrix: None,
+            resume: None,
+            method: Method::GaussSeidel,
+            tolerance: 1e-6,
+            max_iterations: 100_000,
+        }
+    }
+}
+
+/// What the pipeline tells its caller while it works.
+pub trait Observer {
+    /// A line for the user (engine chosen, a fallback, an ignored option,
+    /// degenerate triangles dropped).
+    fn notice(&mut self, line: &str) {
+        let _ = line;
+    }
+    /// The scene is cut into patches and its system checked.
+    fn prepared(&mut self, prepared: &Prepared) {
+        let _ = prepared;
+    }
+    /// `done` of `total` form-factor rows computed.
+    fn rows(&mut self, done: usize, total: usize) {
+        let _ = (done, total);
+    }
+    /// An iteration finished; `Break` stops the solve.
+    fn iteration(&mut self, record: &IterationRecord, radiosity: &[Rgb]) -> ControlFlow<()> {
+        let _ = (record, radiosity);
+        ControlFlow::Continue(())
+    }
+}
+
+/// An observer that ignores everything.
+pub struct Silent;
+
+impl Observer for Silent {}
+
+/// What can go wrong in the pipeline. Each variant keeps its cause as its
+/// source and says its [`Kind`].
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PipelineError {
+    /// The scene (or a resumed file, or a patch table) cannot be read.
+    #[error(transparent)]
+    Scene(#[from] SceneError),
+    /// The cut into patches is refused.
+    #[error("{}", path.display())]
+    Divide {
+        /// The scene.
+        path: PathBuf,
+        /// Why.
+        source: DivideError,
+    },
+    /// The cut would need more memory than the machine has available.
+    #[error(
+        "{}: divide {divide} would make {patches} patches, and cutting them needs about {} of \
+         memory, more than the {} available on this machine; a larger --divide makes fewer \
+         patches",
+        path.display(),
+        human_bytes(*needed as f64),
+        human_bytes(*available as f64)
+    )]
+    TooLarge {
+        /// The scene.
+        path: PathBuf,
+        /// The divide asked for.
+        divide: f64,
+        /// Patches it would make.
+        patches: u64,
+        /// Bytes it would need.
+        needed: u64,
+        /// Bytes available.
+        available: u64,
+    },
+    /// A computed file (resumed file, patch table) has other patches than
+    /// the scene at this divide.
+    #[error("{}: {what} {detail}", path.display())]
+    PatchMismatch {
+        /// The file.
+        path: PathBuf,
+        /// "resumed file", "patch table of the matrix".
+        what: &'static str,
+        /// How they differ.
+        detail: String,
+    },
+    /// The patch table beside a matrix is missing.
+    #[error(
+        "{}: the patch table of the matrix {} is missing (`rrv form-factors -o` and \
+         `rrv compute --save-matrix` write it beside the matrix)",
+        table.display(),
+        matrix.display()
+    )]
+    NoPatchTable {
+        /// The matrix.
+        matrix: PathBuf,
+        /// The missing table.
+        table: PathBuf,
+        /// Why it cannot be read.
+        source: std::io::Error,
+    },
+    /// The scene's values, or a resumed file's, are refused by the solver.
+    #[error("{}", path.display())]
+    System {
+        /// The file whose values are wrong.
+        path: PathBuf,
+        /// What is wrong.
+        source: SolveError,
+    },
+    /// Options that do not go together or are out of range.
+    #[error("{0}")]
+    Option(String),
+    /// The engine could not be made or failed.
+    #[error("the form-factor engine failed")]
+    Engine(#[source] FormFactorError),
+    /// The matrix layer failed (a loaded file, the cache, a row).
+    #[error(transparent)]
+    Matrix(#[from] MatrixError),
+    /// The solve failed.
+    #[error(transparent)]
+    Solve(SolveError),
+    /// `save_matrix` needs every row in memory.
+    #[error(
+        "--save-matrix needs the whole matrix in memory, but it does not fit the {budget} MiB \
+         cache budget (raise --cache)",
+        budget = budget_bytes >> 20
+    )]
+    SaveNeedsMatrix {
+        /// The budget.
+        budget_bytes: usize,
+    },
+}
+
+impl HasKind for PipelineError {
+    fn kind(&self) -> Kind {
+        match self {
+            PipelineError::Scene(e) => e.kind(),
+            PipelineError::Engine(e) => e.kind(),
+            PipelineError::Matrix(e) => e.kind(),
+            PipelineError::Solve(e) => e.kind(),
+            // An input that does not fit the machine is the input's: a
+            // larger divide fixes it.
+            _ => Kind::Input,
+        }
+    }
+}
+
+/// A byte count with a binary unit ("512 B", "1.5 GiB").
+pub fn human_bytes(bytes: impl Into<f64>) -> String {
+    const UNITS: [&str; 5] = ["B", "KiB", "MiB", "GiB", "TiB"];
+    let mut value = bytes.into();
+    let mut unit = 0;
+    while value >= 1024.0 && unit + 1 < UNITS.len() {
+        value /= 1024.0;
+        unit += 1;
+    }
+    if unit == 0 {
+        format!("{value:.0} {}", UNITS[unit])
+    } else {
+        format!("{value:.1} {}", UNITS[unit])
+    }
+}
+
+/// The path of the patch table saved beside a matrix file.
+pub fn patch_table_path(matrix: &Path) -> PathBuf {
+    matrix.with_extension("patches.xml")
+}
+
+/// A scene cut into patches, and the system to solve on them.
+#[derive(Debug)]
+#[non_exhaustive]
+pub struct Prepared {
+    /// The scene as read.
+    pub scene: Scene,
+    /// Its patches.
+    pub mesh: Arc<Mesh>,
+    /// Areas, emission, reflectivity, start (resumed radiosity, if any).
+    pub system: RadiositySystem,
+    /// Whether the scene is a closed enclosure.
+    pub closed: bool,
+}
+
+/// Loads the scene at `path`, cuts it at `options.divide` (first refusing
+/// a cut that needs more memory than the machine has available), checks
+/// its values and, with `options.resume`, starts from that file's
+/// radiosity.
+pub fn prepare(
+    path: &Path,
+    options: &Options,
+    observer: &mut dyn Observer,
+) -> Result<Prepared, PipelineError> {
+    let scene = load_scene(path)?;
+    if scene.degenerate_dropped > 0 {
+        observer.notice(&format!(
+            "warning: {}: dropped {} degenerate (zero-area) triangle{}",
+            path.display(),
+            scene.degenerate_dropped,
+            if scene.degenerate_dropped == 1 {
+                ""
+            } else {
+                "s"
+            }
+        ));
+    }
+    let prepared = prepare_scene(path, scene, options)?;
+    observer.prepared(&prepared);
+    Ok(prepared)
+}
+
+/// [`prepare`] for a scene already read (`path` names it in messages).
+pub fn prepare_scene(
+    path: &Path,
+    scene: Scene,
+    options: &Options,
+) -> Result<Prepared, PipelineError> {
+    let closed = enclosure_report(&scene).is_closed();
+    let mesh = Arc::new(divide_checked(path, &scene, options.divide)?);
+    let mut system = RadiositySystem::from_mesh(&mesh);
+    let invalid = |path: &Path| {
+        let path = path.to_owned();
+        move |source| PipelineError::System { path, source }
+    };
+    system.validate().map_err(invalid(path))?;
+    if let Some(resume) = &options.resume {
+        system.initial = patches_of_file(resume, &mesh, "resumed file")?;
+        system.validate().map_err(invalid(resume))?;
+    }
+    Ok(Prepared {
+        scene,
+        mesh,
+        system,
+        closed,
+    })
+}
+
+/// Cuts `scene` (read from `path`) at `divide` (`None`: one patch per
+/// triangle), first refusing a cut that needs more patches than ids can
+/// number or more memory than the machine has available.
+pub fn divide_checked(
+    path: &Path,
+    scene: &Scene,
+    divide: Option<f64>,
+) -> Result<Mesh, PipelineError> {
+    let divide = divide.unwrap_or(f64::INFINITY);
+    let named = |source| PipelineError::Divide {
+        path: path.to_owned(),
+        source,
+    };
+    let estimate = crate::mesh::estimate_subdivision(scene, divide).map_err(named)?;
+    if let Some(available) = available_memory() {
+        if estimate.bytes > available {
+            return Err(PipelineError::TooLarge {
+                path: path.to_owned(),
+                divide,
+                patches: estimate.patches,
+                needed: estimate.bytes,
+                available,
+            });
+        }
+    }
+    crate::mesh::divide(scene, divide).map_err(named)
+}
+
+/// The memory available on this machine, from /proc/meminfo where there
+/// is one.
+fn available_memory() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line["MemAvailable:".len()..]
+        .trim()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .ok()?;
+    Some(kib * 1024)
+}
+
+/// Checks that the patches of the computed file at `path` are the patches
+/// of `mesh` (same count, same corners) and returns their radiosity.
+pub fn patches_of_file(
+    path: &Path,
+    mesh: &Mesh,
+    what: &'static str,
+) -> Result<Vec<Rgb>, PipelineError> {
+    let scene = load_scene(path)?;
+    let triangles: Vec<_> = scene.triangles().collect();
+    let mismatch = |detail: String| PipelineError::PatchMismatch {
+        path: path.to_owned(),
+        what,
+        detail,
+    };
+    if triangles.len() != mesh.patch_count() {
+        return Err(mismatch(format!(
+            "has {} patches but the scene cut at this divide has {}",
+            triangles.len(),
+            mesh.patch_count()
+        )));
+    }
+    let (lo, hi) = mesh.bounding_box();
+    let tolerance = 1e-6 * (hi - lo).max_element().max(f64::MIN_POSITIVE);
+    for (i, (t, p)) in triangles.iter().zip(&mesh.patches).enumerate() {
+        let off = t
+            .vertices
+            .iter()
+            .zip(&p.vertices)
+            .map(|(a, b)| (*a - *b).length())
+            .fold(0.0, f64::max);
+        if off > tolerance {
+            return Err(mismatch(format!(
+                "does not match the scene: its patch {i} differs from the scene's patch {i} \
+                 (corners differ by {off:.3e}); was it made from another scene or divide?"
+            )));
+        }
+    }
+    Ok(triangles.iter().map(|t| t.material.radiosity).collect())
+}
+
+/// Where the form factors came from (exhaustive: a caller says which).
+#[derive(Clone, Debug)]
+pub enum Origin {
+    /// Computed by an engine into the patch cache.
+    Computed {
+        /// The engine's description.
+        engine: String,
+        /// The cache's statistics after the fill.
+        stats: CacheStats,
+        /// Whether every row fitted the budget (one CSR matrix, the engine
+        /// not called again).
+        assembled: bool,
+    },
+    /// Loaded from a Matrix Market file.
+    Loaded(PathBuf),
+}
+
+/// The form factors of a prepared scene, ready to solve.
+#[non_exhaustive]
+pub struct FormFactors {
+    storage: Storage,
+    /// Where they came from.
+    pub origin: Origin,
+    /// Which rows exist (the others: no reflectivity, or hidden).
+    pub needed: Vec<bool>,
+    /// What making the rows reciprocal (and closed) changed; `None` when
+    /// the rows are as computed.
+    pub reciprocity: Option<ReciprocityReport>,
+    /// Where the rows as computed were saved.
+    pub saved: Option<PathBuf>,
+    /// Time to compute or load them.
+    pub elapsed: Duration,
+}
+
+enum Storage {
+    Matrix(CompactCsr),
+    Cache(Box<PatchCache>),
+}
+
+impl FormFactors {
+    /// The rows to solve with.
+    pub fn rows(&mut self) -> &mut dyn RowSource {
+        match &mut self.storage {
+            Storage::Matrix(m) => m,
+            Storage::Cache(c) => c.as_mut(),
+        }
+    }
+
+    /// The assembled matrix, when every row fitted the cache budget.
+    pub fn matrix(&self) -> Option<&CompactCsr> {
+        match &self.storage {
+            Storage::Matrix(m) => Some(m),
+            Storage::Cache(_) => None,
+        }
+    }
+
+    /// The assembled matrix, taken out.
+    pub fn into_matrix(self) -> Option<CompactCsr> {
+        match self.storage {
+            Storage::Matrix(m) => Some(m),
+            Storage::Cache(_) => None,
+        }
+    }
+
+    /// The cache's statistics now, when the rows are in a cache.
+    pub fn cache_stats(&self) -> Option<CacheStats> {
+        match &self.storage {
+            Storage::Cache(c) => Some(c.stats()),
+            Storage::Matrix(_) => None,
+        }
+    }
+}
+
+/// Computes (or loads) the form factors of `prepared` for a solve that
+/// reads rows as `row_use` says, saves them when asked, and applies
+/// [`Options::rows`].
+pub fn form_factors(
+    prepared: &Prepared,
+    options: &Options,
+    row_use: RowUse,
+    observer: &mut dyn Observer,
+) -> Result<FormFactors, PipelineError> {
+    let start = Instant::now();
+    let system = &prepared.system;
+    let needed = needed_rows(&system.emission, &system.reflectivity, row_use);
+    let reciprocal = options.rows == Rows::Reciprocal;
+    let (storage, origin) = if let Some(path) = &options.matrix {
+        if options.threshold > 0.0 {
+            return Err(PipelineError::Option(
+                "--threshold applies to form factors being computed, not to a loaded --matrix"
+                    .into(),
+            ));
+        }
+        // The matrix itself is named when it is missing, not the table beside it.
+        if let Err(source) = std::fs::metadata(path) {
+            return Err(MatrixError::Io {
+                path: path.clone(),
+                source,
+            }
+            .into());
+        }
+        let table = patch_table_path(path);
+        if let Err(source) = std::fs::metadata(&table) {
+            return Err(PipelineError::NoPatchTable {
+                matrix: path.clone(),
+                table,
+                source,
+            });
+        }
+        patches_of_file(&table, &prepared.mesh, "patch table of the matrix")?;
+        let csr = load_matrix_market(path, prepared.mesh.patch_count())?;
+        (Storage::Matrix(csr), Origin::Loaded(path.clone()))
+    } else {
+        let engine = make_engine(prepared.mesh.clone(), &options.engine, observer)?;
+        let engine_name = engine.describe();
+        let config = CacheConfig {
+            budget_bytes: options.cache_bytes,
+            threshold: options.threshold,
+            close_rows: (reciprocal && prepared.closed).then_some(CLOSE_TOLERANCE),
+            ..CacheConfig::default()
+        };
+        let mut cache = PatchCache::new(engine, needed.clone(), config)?;
+        let total = needed.iter().filter(|&&x| x).count();
+        let fits = cache.fill_with_progress(&mut |done, _| observer.rows(done, total))?;
+        if fits {
+            let (csr, stats) = cache.into_csr().map_err(|e| match e {
+                IntoCsrError::Matrix(e) => PipelineError::Matrix(e),
+                IntoCsrError::DoesNotFit(_) => unreachable!("fill said every row fits"),
+            })?;
+            let origin = Origin::Computed {
+                engine: engine_name,
+                stats,
+                assembled: true,
+            };
+            (Storage::Matrix(csr), origin)
+        } else {
+            let origin = Origin::Computed {
+                engine: engine_name,
+                stats: cache.stats(),
+                assembled: false,
+            };
+            (Storage::Cache(Box::new(cache)), origin)
+        }
+    };
+    let mut saved = None;
+    if let Some(path) = &options.save_matrix {
+        let Storage::Matrix(csr) = &storage else {
+            return Err(PipelineError::SaveNeedsMatrix {
+                budget_bytes: options.cache_bytes,
+            });
+        };
+        save_matrix(path, csr, &prepared.mesh)?;
+        saved = Some(path.clone());
+    }
+    let (storage, reciprocity) = match storage {
+        Storage::Matrix(csr) if reciprocal => {
+            let close = ReciprocityOptions {
+                close_tolerance: prepared.closed.then_some(CLOSE_TOLERANCE),
+                ..ReciprocityOptions::default()
+            };
+            let out = make_reciprocal(&csr, &system.area, &close).map_err(|e| match e {
+                crate::matrix::reciprocity::ReciprocityError::Matrix(e) => PipelineError::Matrix(e),
+                other => PipelineError::Option(other.to_string()),
+            })?;
+            (Storage::Matrix(out.matrix), Some(out.report))
+        }
+        other => (other, None),
+    };
+    Ok(FormFactors {
+        storage,
+        origin,
+        needed,
+        reciprocity,
+        saved,
+        elapsed: start.elapsed(),
+    })
+}
+
+/// Writes `matrix` in Matrix Market format to `path` and the patch table
+/// of `mesh` beside it ([`patch_table_path`]): the one matrix format that
+/// `rrv form-factors -o`, `compute --save-matrix`, `compute --matrix` and
+/// `compare --matrix` write and read alike.
+pub fn save_matrix(path: &Path, matrix: &CompactCsr, mesh: &Mesh) -> Result<(), PipelineError> {
+    save_matrix_market(path, matrix)?;
+    write_computed(&patch_table_path(path), &mesh.to_scene(None))?;
+    Ok(())
+}
+
+/// Solves the prepared system with `form_factors`, then measures its
+/// energy balance.
+pub fn solve(
+    prepared: &Prepared,
+    form_factors: &mut FormFactors,
+    options: &Options,
+    observer: &mut dyn Observer,
+) -> Result<(Solution, EnergyBalance), PipelineError> {
+    let solver = options.method.solver()?;
+    let params = SolveParams {
+        tolerance: options.tolerance,
+        max_iterations: options.max_iterations,
+        reference: None,
+    };
+    let solution = solver
+        .solve(
+            &prepared.system,
+            form_factors.rows(),
+            &params,
+            &mut |record, b| observer.iteration(record, b),
+        )
+        .map_err(PipelineError::Solve)?;
+    let needed = form_factors.needed.clone();
+    let balance = energy_balance(
+        &prepared.system,
+        form_factors.rows(),
+        &solution.radiosity,
+        &needed,
+    )?;
+    Ok((solution, balance))
+}
+
+/// Wall time of each stage.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[non_exhaustive]
+pub struct Timings {
+    /// Loading and cutting.
+    pub prepare: Duration,
+    /// Computing or loading the form factors (and making them reciprocal).
+    pub form_factors: Duration,
+    /// The solve and the energy balance.
+    pub solve: Duration,
+}
+
+/// Everything [`compute`] found.
+#[non_exhaustive]
+pub struct Report {
+    /// The scene, its patches and the system.
+    pub prepared: Prepared,
+    /// The form factors, their origin, cache statistics and reciprocity.
+    pub form_factors: FormFactors,
+    /// The radiosity and how the solve went.
+    pub solution: Solution,
+    /// Emitted, absorbed and escaped power.
+    pub balance: EnergyBalance,
+    /// Time per stage.
+    pub timings: Timings,
+}
+
+impl Report {
+    /// The lit scene in the computed format (the scene's camera kept).
+    pub fn lit_scene(&self) -> Scene {
+        let mut lit = self.prepared.mesh.to_scene(Some(&self.solution.radiosity));
+        lit.camera = self.prepared.scene.camera;
+        lit
+    }
+
+    /// Writes the lit scene to `path` (atomically).
+    pub fn write(&self, path: &Path) -> Result<(), PipelineError> {
+        Ok(write_computed(path, &self.lit_scene())?)
+    }
+}
+
+/// The whole computation for the scene at `path`: [`prepare`],
+/// [`form_factors`] for the rows the method reads, and [`solve`].
+pub fn compute(
+    path: &Path,
+    options: &Options,
+    observer: &mut dyn Observer,
+) -> Result<Report, PipelineError> {
+    // The method is checked before any work.
+    options.method.solver()?;
+    let start = Instant::now();
+    let prepared = prepare(path, options, observer)?;
+    finish(prepared, start, options, observer)
+}
+
+/// [`compute`] for a scene built in code (`name` stands for its path in
+/// messages).
+pub fn compute_scene(
+    name: &Path,
+    scene: Scene,
+    options: &Options,
+    observer: &mut dyn Observer,
+) -> Result<Report, PipelineError> {
+    options.method.solver()?;
+    let start = Instant::now();
+    let prepared = prepare_scene(name, scene, options)?;
+    observer.prepared(&prepared);
+    finish(prepared, start, options, observer)
+}
+
+fn finish(
+    prepared: Prepared,
+    start: Instant,
+    options: &Options,
+    observer: &mut dyn Observer,
+) -> Result<Report, PipelineError> {
+    let prepare_time = start.elapsed();
+    let row_use = options.method.solver()?.row_use();
+    let mut form_factors = form_factors(&prepared, options, row_use, observer)?;
+    let start = Instant::now();
+    let (solution, balance) = solve(&prepared, &mut form_factors, options, observer)?;
+    Ok(Report {
+        timings: Timings {
+            prepare: prepare_time,
+            form_factors: form_factors.elapsed,
+            solve: start.elapsed(),
+        },
+        prepared,
+        form_factors,
+        solution,
+        balance,
+    })
+}
