@@ -124,8 +124,10 @@ fn check(runs: &BTreeMap<String, Vec<Row>>, max_rho: f64) {
             "{name}: error {} above {bound}",
             last.error_max
         );
+        // The error falls, unless the first iteration already met the
+        // bound (CG on the closed, reciprocal furnace is exact in one).
         assert!(
-            first.error_max > 10.0 * last.error_max,
+            first.error_max > 10.0 * last.error_max || first.error_max <= bound,
             "{name}: the error falls ({} to {})",
             first.error_max,
             last.error_max

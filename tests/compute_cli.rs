@@ -95,22 +95,30 @@ fn the_readme_main_command_lights_the_cornell_box() {
 #[test]
 fn a_large_energy_imbalance_is_explained() {
     // The Cornell box undivided: 32 patches, each wall two triangles, so
-    // hemicubes at their centroids give rows far from reciprocal.
+    // hemicubes at their centroids give rows far from reciprocal (22%).
+    // With no room for the matrix (--cache 0) the rows are solved as
+    // computed, and the balance misses by far more than 5%.
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("coarse.xml");
     let scene = repo("scenes/cornell-box.xml");
-    let coarse = compute(&scene, &out, &[]);
+    let coarse = compute(&scene, &out, &["--cache", "0"]);
     assert!(coarse.status.success(), "{}", text(&coarse));
     let summary = text(&coarse);
+    assert!(
+        summary.contains("reciprocity  rows as computed"),
+        "{summary}"
+    );
     assert!(
         summary.contains("note         the balance misses by"),
         "{summary}"
     );
     assert!(summary.contains("smaller --divide"), "{summary}");
-    // Divided, the balance closes within a percent and nothing is noted.
-    let fine = compute(&scene, &out, &["--divide", "5000"]);
-    let summary = text(&fine);
-    assert!(summary.contains("balance error"), "{summary}");
+    // Made reciprocal (the default), the same rows balance within a few
+    // percent, and nothing is noted.
+    let averaged = compute(&scene, &out, &[]);
+    let summary = text(&averaged);
+    assert!(summary.contains("A_i F_ij averaged"), "{summary}");
+    assert!(summary.contains("difference"), "{summary}");
     assert!(!summary.contains("the balance misses"), "{summary}");
 }
 
@@ -478,7 +486,7 @@ fn jacobi_with_steps_stops_after_exactly_that_many() {
     ]);
     assert!(result.status.success(), "{}", text(&result));
     assert!(
-        text(&result).contains("jacobi : 3 iterations"),
+        text(&result).contains("jacobi: 3 iterations, NOT converged"),
         "{}",
         text(&result)
     );

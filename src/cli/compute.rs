@@ -507,9 +507,14 @@ fn summary(args: &ComputeArgs, report: &Report, snapshots: usize, start: Instant
             out,
             "note         the balance misses by {:.0}%: the rows are that far from reciprocal \
              (A_i F_ij against A_j F_ji), as hemicubes at patch centroids are where patches are \
-             large or surfaces closer together than a patch is wide; a smaller --divide \
+             large or surfaces closer together than a patch is wide{}; a smaller --divide \
              brings it down",
-            100.0 * missed
+            100.0 * missed,
+            if ff.reciprocity.is_none() {
+                ", and these rows could not be averaged (raise --cache to hold the matrix)"
+            } else {
+                ""
+            }
         );
     }
     let _ = writeln!(

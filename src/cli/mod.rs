@@ -295,8 +295,6 @@ pub fn run() -> i32 {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
-
     #[derive(Debug, thiserror::Error)]
     enum Outer {
         #[error("{path}: {source}")]
@@ -309,6 +307,31 @@ mod tests {
             path: String,
             source: std::io::Error,
         },
+    }
+
+    #[test]
+    fn the_exit_status_comes_from_the_kind_alone() {
+        use super::{exit_status, Refused};
+        use rrv::scene::SceneError;
+        let io = || std::io::Error::other("disk full");
+        let refused = anyhow::Error::new(Refused("--steps applies to jacobi only".into()));
+        assert_eq!(exit_status(&refused), 2);
+        let unreadable = anyhow::Error::new(SceneError::Io {
+            path: "a.xml".into(),
+            source: io(),
+        })
+        .context("loading");
+        assert_eq!(exit_status(&unreadable), 2);
+        let unwritable = anyhow::Error::new(SceneError::Write {
+            path: "out.xml".into(),
+            source: io(),
+        })
+        .context("writing");
+        assert_eq!(exit_status(&unwritable), 1);
+        let gpu = anyhow::Error::new(rrv::gpu::GpuError::MapNeverCompleted);
+        assert_eq!(exit_status(&gpu), 1);
+        // An error of no known kind (a bare I/O error) is the environment's.
+        assert_eq!(exit_status(&anyhow::Error::new(io())), 1);
     }
 
     #[test]
