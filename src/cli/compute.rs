@@ -6,7 +6,7 @@
 //! beside their patch table so a repeated run does not recompute them.
 
 use super::engine::EngineArgs;
-use super::form_factors::parse_threshold;
+use super::form_factors::{parse_threshold, RowsWatch};
 use super::progress::Progress;
 use super::{
     check_output_path, parse_divide, parse_tolerance, print_stdout, refuse,
@@ -162,41 +162,24 @@ fn refuse_special_with_files_beside(path: &Path, what: &str) -> Result<(), Failu
 struct Watch<'a> {
     args: &'a ComputeArgs,
     mesh: Option<std::sync::Arc<rrv::mesh::Mesh>>,
-    rows: Option<Progress>,
+    rows: RowsWatch,
     solve: Option<Progress>,
-    started: Instant,
     snapshots: usize,
     snapshot_error: Option<SceneError>,
 }
 
 impl Observer for Watch<'_> {
     fn notice(&mut self, line: &str) {
-        // Warnings are said even with --quiet.
-        if !self.args.quiet || line.starts_with("warning:") {
-            eprintln!("rrv: {line}");
-        }
+        self.rows.notice(line);
     }
 
     fn prepared(&mut self, prepared: &Prepared) {
         self.mesh = Some(prepared.mesh.clone());
-        self.started = Instant::now();
+        self.rows.restart();
     }
 
     fn rows(&mut self, done: usize, total: usize) {
-        let quiet = self.args.quiet;
-        let bar = self.rows.get_or_insert_with(|| {
-            Progress::new(
-                "form factors",
-                total as u64,
-                quiet,
-                "{prefix} [{bar:30}] {pos}/{len} rows {msg} ({eta} left)",
-            )
-        });
-        let rate = done as f64 / self.started.elapsed().as_secs_f64().max(1e-9);
-        bar.update(done as u64, &format!("{rate:.0} hemicubes/s"));
-        if done == total {
-            bar.finish();
-        }
+        self.rows.rows(done, total);
     }
 
     fn iteration(&mut self, record: &IterationRecord, radiosity: &[Rgb]) -> ControlFlow<()> {
@@ -263,9 +246,8 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
     let mut watch = Watch {
         args,
         mesh: None,
-        rows: None,
+        rows: RowsWatch::new(args.quiet),
         solve: None,
-        started: Instant::now(),
         snapshots: 0,
         snapshot_error: None,
     };

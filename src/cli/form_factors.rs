@@ -48,7 +48,8 @@ pub fn parse_threshold(s: &str) -> Result<f32, String> {
     }
 }
 
-/// Notices and a progress bar for the form-factor phase.
+/// Notices (warnings even when quiet) and a progress bar for the
+/// form-factor phase, shared by `form-factors`, `compute` and `compare`.
 pub struct RowsWatch {
     quiet: bool,
     bar: Option<super::progress::Progress>,
@@ -63,6 +64,11 @@ impl RowsWatch {
             bar: None,
             started: std::time::Instant::now(),
         }
+    }
+
+    /// Rates count from now (the form-factor phase starts).
+    pub fn restart(&mut self) {
+        self.started = std::time::Instant::now();
     }
 }
 
@@ -84,7 +90,7 @@ impl Observer for RowsWatch {
             )
         });
         let rate = done as f64 / self.started.elapsed().as_secs_f64().max(1e-9);
-        bar.update(done as u64, &format!("{rate:.0} rows/s"));
+        bar.update(done as u64, &format!("{rate:.0} hemicubes/s"));
         if done == total {
             bar.finish();
         }

@@ -130,17 +130,8 @@ pub fn load(path: &std::path::Path) -> Result<rrv::scene::Scene, Failure> {
 
 /// The warning for degenerate triangles a scene's reader dropped.
 pub fn warn_degenerate(path: &std::path::Path, scene: &rrv::scene::Scene) {
-    if scene.degenerate_dropped > 0 {
-        eprintln!(
-            "rrv: warning: {}: dropped {} degenerate (zero-area) triangle{}",
-            path.display(),
-            scene.degenerate_dropped,
-            if scene.degenerate_dropped == 1 {
-                ""
-            } else {
-                "s"
-            }
-        );
+    if let Some(warning) = rrv::pipeline::degenerate_warning(path, scene) {
+        eprintln!("rrv: {warning}");
     }
 }
 

@@ -338,17 +338,8 @@ pub fn prepare(
     observer: &mut dyn Observer,
 ) -> Result<Prepared, PipelineError> {
     let scene = load_scene(path)?;
-    if scene.degenerate_dropped > 0 {
-        observer.notice(&format!(
-            "warning: {}: dropped {} degenerate (zero-area) triangle{}",
-            path.display(),
-            scene.degenerate_dropped,
-            if scene.degenerate_dropped == 1 {
-                ""
-            } else {
-                "s"
-            }
-        ));
+    if let Some(warning) = degenerate_warning(path, &scene) {
+        observer.notice(&warning);
     }
     let prepared = prepare_scene(path, scene, options)?;
     observer.prepared(&prepared);
@@ -378,6 +369,19 @@ pub fn prepare_scene(
         mesh,
         system,
         closed,
+    })
+}
+
+/// "warning: PATH: dropped N degenerate (zero-area) triangles", when the
+/// reader dropped any.
+pub fn degenerate_warning(path: &Path, scene: &Scene) -> Option<String> {
+    let n = scene.degenerate_dropped;
+    (n > 0).then(|| {
+        format!(
+            "warning: {}: dropped {n} degenerate (zero-area) triangle{}",
+            path.display(),
+            if n == 1 { "" } else { "s" }
+        )
     })
 }
 
