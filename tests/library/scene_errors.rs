@@ -2,7 +2,7 @@
 //! (and column) and the problem, and never a panic. A property test mutates
 //! valid scenes at random and checks that loading never panics.
 
-mod common;
+use crate::common;
 
 use common::NASTY_VALUES;
 use proptest::prelude::*;

@@ -6,7 +6,7 @@
 //! Every solution must agree with `direct` within 1e-6 relative to the
 //! largest radiosity.
 
-mod common;
+use crate::common;
 
 use rrv::formfactor::gpu::{GpuHemicubeEngine, HemicubeParams};
 use rrv::formfactor::FormFactorEngine;

@@ -19,7 +19,7 @@
 //! only when the environment variable `CI` is unset; in CI a missing
 //! adapter fails.
 
-mod common;
+use crate::common;
 
 use glam::DVec3;
 use rayon::prelude::*;

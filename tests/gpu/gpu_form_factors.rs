@@ -6,7 +6,7 @@
 //! software Vulkan adapter. A test skips only when no adapter exists and
 //! the environment variable `CI` is unset; in CI a missing adapter fails.
 
-mod common;
+use crate::common;
 
 use glam::DVec3;
 use rrv::formfactor::gpu::{GpuHemicubeEngine, HemicubeParams, DEFAULT_RESOLUTION};

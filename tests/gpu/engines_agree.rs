@@ -27,7 +27,7 @@
 //! software Vulkan adapter. It skips only when no adapter exists and the
 //! environment variable `CI` is unset; in CI a missing adapter fails.
 
-mod common;
+use crate::common;
 
 use rrv::formfactor::cpu::{CpuParams, CpuReferenceEngine, ReceiverSampling};
 use rrv::formfactor::gpu::{GpuHemicubeEngine, HemicubeParams};

@@ -11,7 +11,7 @@
 //! `RRV_WRITE_REFERENCE=1 cargo test --test render` rewrites
 //! `tests/data/cornell-reference.png` from the current code (then look at it).
 
-mod common;
+use crate::common;
 
 use glam::{DVec3, Vec4Swizzles};
 use rrv::formfactor::gpu::{GpuHemicubeEngine, HemicubeParams};

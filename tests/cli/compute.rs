@@ -3,7 +3,7 @@
 //! and saved matrix, saved-matrix mismatches, a tiny cache budget, and bad
 //! input refused with exit status 2 before any output is written.
 
-mod common;
+use crate::common;
 
 use common::NASTY_VALUES;
 use rrv::scene::load_scene;
@@ -207,11 +207,16 @@ fn a_run_killed_mid_solve_resumes_to_the_same_result() {
         std::thread::sleep(Duration::from_millis(5));
     }
     child.kill().unwrap(); // SIGKILL on Unix
-    child.wait().unwrap();
-    assert!(
-        !killed_out.exists(),
-        "the killed run must not have written its output"
-    );
+    let status = child.wait().unwrap();
+    // The solve may end between the last look and the kill; then it was
+    // not killed, wrote its output, and the resume below still checks the
+    // snapshots it left. Killed, it must not have written the output.
+    if !status.success() {
+        assert!(
+            !killed_out.exists(),
+            "the killed run must not have written its output"
+        );
+    }
 
     // Every snapshot is a whole file; resume from the newest.
     let taken = snapshots(&killed_dir);

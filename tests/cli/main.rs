@@ -1,0 +1,11 @@
+//! The `rrv` binary end to end: `compute` (killed and resumed runs, saved
+//! matrices, bad input), `compare`, the pipeline shared with the library and
+//! the compute example, exit statuses. One binary, so the integration tests
+//! link wgpu, winit and plotters three times instead of seventeen.
+
+#[path = "../common/mod.rs"]
+mod common;
+
+mod compare;
+mod compute;
+mod pipeline;
