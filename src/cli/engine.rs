@@ -36,6 +36,11 @@ pub struct EngineArgs {
     /// sum 1 (GPU engine).
     #[arg(long)]
     pub no_normalize: bool,
+    /// GPU engine: senders nearer than this many receiver radii get the
+    /// CPU engine's area-integrated factor instead of the hemicube's point
+    /// factor (0: hemicube rows as they are).
+    #[arg(long, value_name = "RADII", default_value_t = rrv::formfactor::near_field::DEFAULT_REACH)]
+    pub near_field: f64,
 }
 
 impl EngineArgs {
@@ -49,6 +54,7 @@ impl EngineArgs {
         };
         options.resolution = self.resolution;
         options.normalize = !self.no_normalize;
+        options.near_field = self.near_field;
         options
     }
 }

@@ -7,6 +7,7 @@
 use super::{Observer, PipelineError};
 use crate::formfactor::cpu::{CpuParams, CpuReferenceEngine};
 use crate::formfactor::gpu::{GpuHemicubeEngine, HemicubeParams};
+use crate::formfactor::near_field::{NearFieldEngine, NearFieldParams, DEFAULT_REACH};
 use crate::formfactor::FormFactorEngine;
 use crate::gpu::GpuContext;
 use crate::mesh::Mesh;
@@ -36,6 +37,9 @@ pub struct EngineOptions {
     pub resolution: Option<u32>,
     /// Normalize the delta form-factor table to sum 1 (GPU engine).
     pub normalize: bool,
+    /// GPU engine: senders nearer than this many receiver radii get the
+    /// CPU engine's area-integrated factor (0: hemicube rows as they are).
+    pub near_field: f64,
 }
 
 impl Default for EngineOptions {
@@ -44,6 +48,7 @@ impl Default for EngineOptions {
             choice: EngineChoice::Auto,
             resolution: None,
             normalize: true,
+            near_field: DEFAULT_REACH,
         }
     }
 }
@@ -93,7 +98,19 @@ pub fn make_engine(
             ""
         }
     ));
-    let engine = GpuHemicubeEngine::new(context, mesh, params).map_err(PipelineError::Engine)?;
+    let near = NearFieldParams::with_reach(options.near_field);
+    near.validate().map_err(PipelineError::Engine)?;
+    let engine =
+        GpuHemicubeEngine::new(context, mesh.clone(), params).map_err(PipelineError::Engine)?;
+    if near.reach == 0.0 {
+        return Ok(Box::new(engine));
+    }
+    observer.notice(&format!(
+        "near field: senders within {} receiver radii from the CPU engine",
+        near.reach
+    ));
+    let engine =
+        NearFieldEngine::new(Box::new(engine), mesh, near).map_err(PipelineError::Engine)?;
     Ok(Box::new(engine))
 }
 
@@ -107,6 +124,9 @@ fn cpu_engine(
     }
     if !options.normalize {
         observer.notice("--no-normalize applies to the GPU engine only; ignored");
+    }
+    if options.near_field != DEFAULT_REACH {
+        observer.notice("--near-field applies to the GPU engine only; ignored");
     }
     let params = CpuParams::default();
     params.validate().map_err(PipelineError::Engine)?;
