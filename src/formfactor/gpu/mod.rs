@@ -34,7 +34,7 @@
 //!   [`FormFactorEngine::stream_rows`]. There is no per-patch round trip.
 //!   Because every hemicube meets the same arithmetic wherever it falls in
 //!   a batch, a row is a function of its receiver and the scene alone, bit
-//!   for bit (`tests/gpu_form_factors.rs`).
+//!   for bit (`tests/gpu/gpu_form_factors.rs`).
 //!   A batch holds at most [`HemicubeParams::max_triangles_per_batch`]
 //!   triangles, because llvmpipe bins a whole submission before it
 //!   rasterizes and its memory grows with what it binned.
@@ -84,7 +84,7 @@ use wgpu::util::DeviceExt;
 /// within 2e-7 at 64 since the back faces of convex bodies are culled
 /// (2.4e-4 before: they won silhouette pixels in depth ties). Per patch pair the factors are coarser than at 128 (area-weighted
 /// reciprocity error 14% on a 3072-patch cube against 7%); ask for 128 or
-/// 256 where single rows matter. See `tests/gpu_form_factors.rs`.
+/// 256 where single rows matter. See `tests/gpu/gpu_form_factors.rs`.
 pub const DEFAULT_RESOLUTION: u32 = 64;
 
 /// The default number of hemicubes rendered per submission.
