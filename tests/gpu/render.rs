@@ -11,16 +11,16 @@
 //! `RRV_WRITE_REFERENCE=1 cargo test --test render` rewrites
 //! `tests/data/cornell-reference.png` from the current code (then look at it).
 
-mod common;
+use crate::common;
 
 use glam::{DVec3, Vec4Swizzles};
 use rrv::formfactor::gpu::{GpuHemicubeEngine, HemicubeParams};
 use rrv::formfactor::FormFactorEngine;
 use rrv::gpu::GpuContext;
 use rrv::matrix::CompactCsr;
-use rrv::mesh::vertex_colors::ToneScale;
 use rrv::mesh::{divide, Mesh, PatchId};
 use rrv::render::camera::view_projection;
+use rrv::render::tone::ToneScale;
 use rrv::render::{choose_camera, ColorSource, DrawMode, Picture, RenderOptions, Renderer};
 use rrv::scene::{load_scene, Camera, Entity, Material, Rgb, Scene, Triangle};
 use rrv::solve::{GaussSeidel, RadiositySystem, SolveParams, Solver};
