@@ -373,7 +373,6 @@ impl FormFactorEngine for NearFieldEngine {
                     return Ok(());
                 }
             }
-            drop(emit);
             if turn < receivers.len() {
                 return Err(FormFactorError::RowCount {
                     asked: receivers.len(),

@@ -444,7 +444,7 @@ impl CpuReferenceEngine {
             if whole_sender {
                 point_to_triangle_in_front(x, r.normal, &s.vertices)
             } else {
-                point_to_polygon_in_front(x, r.normal, &clipped)
+                point_to_polygon_in_front(x, r.normal, clipped)
             }
         };
         let far = thresholds.centroid * r.radius;
@@ -526,7 +526,7 @@ impl CpuReferenceEngine {
                 let sender_points = sixteen_points(&s.vertices);
                 let blockers: Vec<[DVec3; 3]> =
                     candidates.iter().map(|&t| occluders.triangle(t)).collect();
-                let polygon: &[DVec3] = if whole_sender { &s.vertices } else { &clipped };
+                let polygon: &[DVec3] = if whole_sender { &s.vertices } else { clipped };
                 let mut visible = |x: DVec3| {
                     if receiver_straddles && s.normal.dot(x - s.vertices[0]) <= 0.0 {
                         return 0.0;
