@@ -11,7 +11,12 @@
 //! are found in a BVH of all patches, and their hemicube factors are
 //! replaced by the CPU reference engine's area-integrated ones, with its
 //! visibility ([`CpuReferenceEngine::factors`]): exact where the hemicube
-//! is worst, at a cost of a few pairs per row. The rest of the row (the far
+//! is worst, at a cost of a few pairs per row. Every emitting patch is
+//! treated as near too, however far, while the scene has at most
+//! [`DEFAULT_MAX_EXACT_EMITTERS`] of them: direct light dominates most
+//! patches' radiosity, a small light aliases across a hemicube's pixels,
+//! and a shadow edge crossing a receiver decides what its one point sees.
+//! The rest of the row (the far
 //! senders, and the part of the hemisphere that sees nothing) is then
 //! rescaled so that it covers what the near senders leave:
 //! `far' = far * (1 - N_cpu) / (1 - N_hemicube)`, with N the near senders'
@@ -48,9 +53,17 @@ pub struct NearFieldParams {
     /// occluder's shadow edge crossing a receiver decides what its one
     /// point sees.
     pub emitters: bool,
+    /// Exact emitters only while the scene has at most this many emitting
+    /// patches: each costs one CPU pair per row. The Cornell box's light
+    /// is 8 patches (rows 1.15x the hemicube's time, error halved); room3's
+    /// three globes are 1020 (20x the time for 5.79% -> 5.36%).
+    pub max_exact_emitters: usize,
     /// The CPU engine that computes the near factors.
     pub cpu: CpuParams,
 }
+
+/// The most emitting patches whose factors are all exact by default.
+pub const DEFAULT_MAX_EXACT_EMITTERS: usize = 64;
 
 /// The reach `rrv` uses unless told otherwise; docs/accuracy-engines.md
 /// shows error and time for others.
@@ -61,6 +74,7 @@ impl Default for NearFieldParams {
         NearFieldParams {
             reach: DEFAULT_REACH,
             emitters: true,
+            max_exact_emitters: DEFAULT_MAX_EXACT_EMITTERS,
             cpu: CpuParams::default(),
         }
     }
@@ -123,7 +137,7 @@ impl NearField {
         let extent = (hi - lo).max_element().max(f64::MIN_POSITIVE);
         let patches = Occluders::new(mesh.patches.iter().map(|p| p.vertices).collect(), extent);
         let cpu = CpuReferenceEngine::new(mesh.clone(), params.cpu);
-        let emitters = if params.emitters {
+        let mut emitters: Vec<u32> = if params.emitters {
             (0..mesh.patch_count() as u32)
                 .filter(|&i| {
                     let emission = mesh.patches[i as usize].material.emission;
@@ -133,6 +147,9 @@ impl NearField {
         } else {
             Vec::new()
         };
+        if emitters.len() > params.max_exact_emitters {
+            emitters.clear();
+        }
         Ok(NearField {
             mesh,
             cpu,
@@ -519,6 +536,16 @@ mod tests {
         let mut params = NearFieldParams::with_reach(1.0);
         let mut with = NearFieldEngine::new(centroid_engine(&mesh), mesh.clone(), params).unwrap();
         assert_eq!(with.near_field().exact_emitter_count(), light_patches.len());
+        let capped = NearFieldParams {
+            max_exact_emitters: 1,
+            ..params
+        };
+        let capped = NearFieldEngine::new(centroid_engine(&mesh), mesh.clone(), capped).unwrap();
+        assert_eq!(
+            capped.near_field().exact_emitter_count(),
+            0,
+            "two emitters, at most one"
+        );
         params.emitters = false;
         let mut without =
             NearFieldEngine::new(centroid_engine(&mesh), mesh.clone(), params).unwrap();
