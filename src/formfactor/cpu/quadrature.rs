@@ -85,6 +85,28 @@ pub(crate) fn centroid_and_radius(v: &[DVec3; 3]) -> (DVec3, f64) {
     (c, r2.sqrt())
 }
 
+/// The rule the thresholds choose for triangle `v` from
+/// `distance(centroid) / radius`, or `None` when it must be split (too
+/// close, and `max_depth` allows).
+fn rule_for(
+    v: &[DVec3; 3],
+    thresholds: &Thresholds,
+    max_depth: u8,
+    distance: &mut impl FnMut(DVec3) -> f64,
+) -> Option<&'static TriangleRule> {
+    let (c, radius) = centroid_and_radius(v);
+    let ratio = distance(c) / radius.max(1e-300);
+    if ratio >= thresholds.centroid {
+        Some(&CENTROID)
+    } else if ratio >= thresholds.three_point {
+        Some(&THREE_POINT)
+    } else if ratio >= thresholds.seven_point || max_depth == 0 {
+        Some(&SEVEN_POINT)
+    } else {
+        None
+    }
+}
+
 /// The mean of `f` over the triangle `v`: integrates with the rule the
 /// thresholds choose from `distance(centroid) / radius`, splitting pieces
 /// that are too close, at most `max_depth` times.
@@ -95,15 +117,7 @@ pub(crate) fn adaptive_mean(
     distance: &mut impl FnMut(DVec3) -> f64,
     f: &mut impl FnMut(DVec3) -> f64,
 ) -> f64 {
-    let (c, radius) = centroid_and_radius(v);
-    let ratio = distance(c) / radius.max(1e-300);
-    let rule = if ratio >= thresholds.centroid {
-        &CENTROID
-    } else if ratio >= thresholds.three_point {
-        &THREE_POINT
-    } else if ratio >= thresholds.seven_point || max_depth == 0 {
-        &SEVEN_POINT
-    } else {
+    let Some(rule) = rule_for(v, thresholds, max_depth, distance) else {
         let children = crate::mesh::split_triangle(*v);
         return children
             .iter()
@@ -132,15 +146,7 @@ pub(crate) fn refined_mean(
     distance: &mut impl FnMut(DVec3) -> f64,
     f: &mut impl FnMut(DVec3) -> f64,
 ) -> (f64, f64) {
-    let (c, radius) = centroid_and_radius(v);
-    let ratio = distance(c) / radius.max(1e-300);
-    let rule = if ratio >= thresholds.centroid {
-        &CENTROID
-    } else if ratio >= thresholds.three_point {
-        &THREE_POINT
-    } else if ratio >= thresholds.seven_point || max_depth == 0 {
-        &SEVEN_POINT
-    } else {
+    let Some(rule) = rule_for(v, thresholds, max_depth, distance) else {
         let (mut total, mut error) = (0.0, 0.0);
         for child in crate::mesh::split_triangle(*v) {
             let (m, e) = refined_mean(
