@@ -109,7 +109,10 @@ impl HasKind for MatrixError {
         match self {
             MatrixError::Engine(e) => e.kind(),
             MatrixError::Invalid(e) => e.kind(),
-            MatrixError::Write { .. } | MatrixError::EngineRowCount { .. } => Kind::Environment,
+            MatrixError::Write { .. }
+            | MatrixError::Spill(_)
+            | MatrixError::Scratch { .. }
+            | MatrixError::EngineRowCount { .. } => Kind::Environment,
             _ => Kind::Input,
         }
     }
@@ -137,6 +140,7 @@ impl HasKind for FormFactorError {
     fn kind(&self) -> Kind {
         match self {
             FormFactorError::Gpu(e) => e.kind(),
+            FormFactorError::Rows(e) => e.kind(),
             FormFactorError::InvalidParameter(_) => Kind::Input,
             _ => Kind::Environment,
         }

@@ -13,8 +13,10 @@ use super::{
     refuse_inputs_as_outputs, written, Failure, OverwriteArgs,
 };
 use clap::{Args, ValueEnum};
+use rrv::matrix::{CacheReporter, RowEncoding};
 use rrv::pipeline::{
     human_bytes, patch_table_path, Method, Observer, Options, Origin, Prepared, Report, Rows,
+    SpillOptions,
 };
 use rrv::scene::{write_computed, Rgb, SceneError};
 use rrv::solve::IterationRecord;
@@ -75,6 +77,20 @@ pub struct ComputeArgs {
     /// Memory budget of the patch cache in MiB; the largest rows are evicted first.
     #[arg(long, default_value_t = 1024)]
     cache: usize,
+    /// Keep rows that do not fit the budget as f32 (bit for bit the
+    /// engine's) instead of 16-bit factors; a matrix that fits is always f32.
+    #[arg(long)]
+    exact_rows: bool,
+    /// Where rows that do not fit the budget are spilled (a file without a
+    /// name, gone on every exit) [default: the temporary directory].
+    #[arg(long, value_name = "DIR")]
+    spill_dir: Option<PathBuf>,
+    /// Most MiB of the spill file; rows past it are recomputed.
+    #[arg(long, value_name = "MiB", default_value_t = 32768)]
+    spill_limit: u64,
+    /// No spill file: rows that do not fit the budget are recomputed.
+    #[arg(long, conflicts_with_all = ["spill_dir", "spill_limit"])]
+    no_spill: bool,
     /// Drop form factors below this value (the lost mass is reported;
     /// computed form factors only, not with --matrix).
     #[arg(long, value_parser = parse_threshold)]
@@ -122,6 +138,17 @@ impl ComputeArgs {
         options.divide = self.divide;
         options.engine = self.engine.options();
         options.cache_bytes = self.cache.saturating_mul(1 << 20);
+        options.row_encoding = if self.exact_rows {
+            RowEncoding::Exact
+        } else {
+            RowEncoding::Compact
+        };
+        options.spill = (!self.no_spill).then(|| {
+            SpillOptions::new(
+                self.spill_dir.clone().unwrap_or_else(std::env::temp_dir),
+                self.spill_limit.saturating_mul(1 << 20),
+            )
+        });
         options.threshold = self.threshold.unwrap_or(0.0);
         options.rows = Rows::Reciprocal;
         options.matrix = self.matrix.clone();
@@ -176,6 +203,10 @@ impl Observer for Watch<'_> {
     fn prepared(&mut self, prepared: &Prepared) {
         self.mesh = Some(prepared.mesh.clone());
         self.rows.restart();
+    }
+
+    fn cache_reporter(&mut self) -> Option<CacheReporter> {
+        (!self.args.quiet).then(super::progress::cache_reporter)
     }
 
     fn rows(&mut self, done: usize, total: usize) {
@@ -338,13 +369,28 @@ fn summary(args: &ComputeArgs, report: &Report, snapshots: usize, start: Instant
             } else if let Some(s) = ff.cache_stats() {
                 let _ = writeln!(
                     out,
-                    "cache        {} MiB budget: {} hits, {} misses, {} rows recomputed, peak {}",
+                    "cache        {} MiB budget, {} rows: {} hits, {} misses, {} rows recomputed, peak {} in memory",
                     args.cache,
+                    if args.exact_rows { "exact f32" } else { "16-bit" },
                     s.hits,
                     s.misses,
                     s.recomputed_rows,
                     human_bytes(s.peak_resident_bytes as f64)
                 );
+                if !args.no_spill {
+                    let _ = writeln!(
+                        out,
+                        "disk tier    {} rows, {} in the spill file (limit {} MiB), {} rows read back, {} damaged blocks recomputed{}",
+                        s.spilled_rows,
+                        human_bytes(s.disk_bytes as f64),
+                        args.spill_limit,
+                        s.disk_reads,
+                        s.disk_faults,
+                        ff.spill_failure()
+                            .map(|why| format!("; {why}, later rows recomputed"))
+                            .unwrap_or_default()
+                    );
+                }
             }
             if let Some(threshold) = args.threshold.filter(|&t| t > 0.0) {
                 let _ = writeln!(
@@ -397,13 +443,39 @@ fn summary(args: &ComputeArgs, report: &Report, snapshots: usize, start: Instant
                 100.0 * r.moved_mass
             );
         }
-        None => {
-            let _ = writeln!(
-                out,
-                "reciprocity  rows as computed (they do not fit the cache budget as one matrix, \
-                 so they are not averaged)"
-            );
-        }
+        None => match &ff.out_of_core {
+            Some(o) => {
+                let _ = writeln!(
+                    out,
+                    "reciprocity  rows past the cache budget: A_i F_ij averaged with A_j F_ji out of \
+                     core ({} passes over the rows as computed, {} buckets of columns read back, \
+                     {} column entries at most){}; the same system as in memory{}",
+                    o.averaging.passes,
+                    o.averaging.buckets_read,
+                    o.averaging.peak_column_entries,
+                    if o.assembled {
+                        ", then fitting the budget and balanced in memory"
+                    } else {
+                        ""
+                    },
+                    if report.prepared.closed && !o.assembled {
+                        " but for the closing of rows, by a row scale rather than a symmetric \
+                         balance"
+                    } else {
+                        ""
+                    }
+                );
+            }
+            None => {
+                let _ = writeln!(
+                    out,
+                    "reciprocity  rows as computed, NOT averaged with A_j F_ji (they do not fit the \
+                     cache budget, and without the disk tier they cannot be read back to be \
+                     averaged): the answer differs from an in-memory run by about the \
+                     reciprocity error"
+                );
+            }
+        },
     }
     let _ = writeln!(
         out,

@@ -104,5 +104,12 @@ pub fn run(args: &InfoArgs) -> Result<(), Failure> {
             None => String::new(),
         }
     );
+    // Past the cache budget rows are kept in the compact encoding.
+    let per_factor = rrv::matrix::RowEncoding::Compact.bytes_per_factor_bound();
+    outln!(
+        out,
+        "           compact (cache past its budget, 16-bit factors), about: {} ({per_factor} bytes a factor)",
+        human_bytes(facing.pairs * per_factor + (n + 1.0) * 8.0)
+    );
     super::print_stdout(&out)
 }

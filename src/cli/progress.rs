@@ -1,8 +1,11 @@
 //! Progress reporting for long phases: an indicatif bar on a terminal,
 //! plain lines (at most one every few seconds) otherwise, nothing with
-//! `--quiet`.
+//! `--quiet`; and the patch cache's own lines (rows, re-encoding, each
+//! pass of a solve over rows that do not fit) for runs without a terminal.
 
 use indicatif::{ProgressBar, ProgressStyle};
+use rrv::matrix::{CachePhase, CacheProgress};
+use rrv::pipeline::human_bytes;
 use std::io::IsTerminal;
 use std::time::{Duration, Instant};
 
@@ -26,6 +29,8 @@ impl Progress {
                 .progress_chars("=> ");
             bar.set_style(style);
             bar.set_prefix(label.to_owned());
+            // The elapsed time moves even while one step takes long.
+            bar.enable_steady_tick(Duration::from_millis(500));
             bar
         });
         Progress {
@@ -63,4 +68,72 @@ impl Drop for Progress {
     fn drop(&mut self) {
         self.finish();
     }
+}
+
+/// Seconds as "1h02m", "3m05s" or "12s".
+fn human_duration(seconds: f64) -> String {
+    if !seconds.is_finite() {
+        return "?".into();
+    }
+    let s = seconds.round() as u64;
+    match s {
+        0..60 => format!("{s}s"),
+        60..3600 => format!("{}m{:02}s", s / 60, s % 60),
+        _ => format!("{}h{:02}m", s / 3600, (s % 3600) / 60),
+    }
+}
+
+/// A patch-cache reporter that writes a line at least every 5 s while the
+/// cache works, when stderr is not a terminal (a terminal has the bars):
+/// the phase, rows computed and their rate, the position in the current
+/// pass over the rows, bytes in memory and on disk, and an ETA (of the
+/// rows still to compute, then of the pass).
+pub fn cache_reporter() -> Box<dyn FnMut(&CacheProgress) + Send> {
+    let plain = !std::io::stderr().is_terminal();
+    let mut last_line: Option<Duration> = None;
+    let mut last = (Duration::ZERO, 0u64, 0u64); // elapsed, misses, requests
+    Box::new(move |p: &CacheProgress| {
+        if !plain || last_line.is_some_and(|t| p.elapsed < t + Duration::from_secs(5)) {
+            return;
+        }
+        let s = &p.stats;
+        let dt = (p.elapsed - last.0).as_secs_f64().max(1e-9);
+        let row_rate = (s.misses - last.1) as f64 / dt;
+        let request_rate = (s.requests - last.2) as f64 / dt;
+        let memory = human_bytes(s.resident_bytes as f64);
+        let disk = human_bytes(s.disk_bytes as f64);
+        let line = match p.phase {
+            CachePhase::Encoding => format!(
+                "cache maintenance: {} rows re-encoded compact, {memory} in memory, {disk} on disk",
+                p.position
+            ),
+            CachePhase::Rows => {
+                let to_compute = p.needed_rows.saturating_sub(s.distinct_rows);
+                let eta = if to_compute > 0 {
+                    format!(
+                        "{} to compute the rest",
+                        human_duration(to_compute as f64 / row_rate)
+                    )
+                } else {
+                    let left = p.needed_rows.saturating_sub(p.position) as f64;
+                    format!(
+                        "{} to the end of the pass",
+                        human_duration(left / request_rate)
+                    )
+                };
+                format!(
+                    "rows: {}/{} computed ({row_rate:.0}/s, {} recomputed), pass {} at row {}, \
+                     {request_rate:.0} rows/s served, {memory} in memory, {disk} on disk, ETA {eta}",
+                    s.distinct_rows,
+                    p.needed_rows,
+                    s.recomputed_rows,
+                    s.passes,
+                    p.position
+                )
+            }
+        };
+        eprintln!("rrv: {line}");
+        last_line = Some(p.elapsed);
+        last = (p.elapsed, s.misses, s.requests);
+    })
 }

@@ -92,6 +92,15 @@ pub enum FormFactorError {
     /// A parameter is out of range.
     #[error("invalid form-factor parameter: {0}")]
     InvalidParameter(String),
+    /// The rows an engine derives its rows from could not be read (the
+    /// averaging of rows that do not fit in memory reads the rows as
+    /// computed from their cache).
+    #[error("the rows as computed could not be read")]
+    Rows(#[source] Box<crate::matrix::MatrixError>),
+    /// A row derived from the rows as computed was asked for after they
+    /// were released.
+    #[error("an averaged row was asked for again after the rows as computed were released")]
+    RowsReleased,
     /// An engine returned a different number of rows than it was asked for.
     #[error("the form-factor engine returned {got} rows for {asked} receivers")]
     RowCount {

@@ -1,34 +1,52 @@
 //! The patch cache: form-factor rows from an engine, kept under a byte
-//! budget. When a new row would push the resident bytes over the budget,
-//! the largest rows go first (a large row costs much memory and is, per
-//! byte, the cheapest to recompute); a later request for a dropped row asks
-//! the engine again. Misses can be batched through [`RowSource::prefetch`].
+//! budget in up to three tiers, so that a matrix of any size is solved
+//! with work proportional to its rows. A row is kept in memory while it
+//! fits; past the budget the largest rows go first (a large row costs much
+//! memory and is, per byte, the cheapest to recompute or read back) to the
+//! disk tier, a spill file, when one is enabled and has room; a row kept
+//! nowhere is recomputed by the engine when asked for again. Misses can be
+//! batched through [`RowSource::prefetch`].
 //!
-//! Storage: resident rows live in one arena, two growing arrays of `u32`
-//! senders and `f32` factors, each row a span of it. An evicted row leaves
-//! a hole that is squeezed out (live rows slid down in place) before the
-//! arena would outgrow the budget. When every row was computed in order
-//! and kept, the arena *is* the CSR matrix: [`PatchCache::into_csr`] hands
-//! its arrays over without copying, so the rows are never held twice.
+//! Memory, while every row fits as plain `u32` senders and `f32` factors
+//! (8 bytes a factor): one arena, two growing arrays, each row a span of
+//! it. When every row was computed in order and kept, the arena *is* the
+//! CSR matrix: [`PatchCache::into_csr`] hands its arrays over without
+//! copying, so the rows are never held twice and a matrix that fits is
+//! solved as fast as ever. The first row that does not fit ends that mode
+//! for good: the arena's rows are re-encoded, last first, into one compact
+//! block each ([`super::encoding`]: delta-coded senders, 16-bit factors by
+//! default, about 2 to 3 bytes a factor), the arena shrinking as it goes,
+//! and from then on each row is one block of its own. Inserting a block
+//! copies that block; evicting one frees it (and writes it once to the
+//! spill file): no operation ever moves the other rows, so the work is
+//! linear in the rows the engine produced ([`CacheStats::bytes_moved`]
+//! counts it).
 //!
-//! Accounting: the budget counts the compact factor bytes of the arena,
-//! resident rows and holes alike (`nnz * 8`, see
-//! [`FormFactorRow::byte_size`]); those bytes never exceed it. A row that cannot be kept (larger than the budget, or the
-//! largest of all when room must be made) is still served: the rows of the
+//! Accounting: the budget counts the bytes of the rows in memory (arena
+//! entries at 8 bytes, blocks at their length); those bytes never exceed
+//! it. While the arena is re-encoded its freed tail goes back to the
+//! allocator every 1/64 of it (at least 4096 entries), so the memory held
+//! then exceeds the count by at most that much. A row
+//! that cannot be kept (larger than the budget, or the largest of all when
+//! room must be made, with no disk tier) is still served: the rows of the
 //! latest engine batch that were not kept stay in a staging area until the
 //! next batch (at most `batch_size` rows, its peak reported apart as
 //! [`CacheStats::transient_bytes`]), so a prefetched batch is never
-//! computed twice. Fixed per-patch bookkeeping (a few words per patch) is
-//! not counted.
+//! computed twice. Fixed per-patch bookkeeping (a few words per patch) and
+//! one decoded row of scratch space are not counted.
 //!
 //! A threshold drops factors below it when a row arrives; the dropped mass
 //! is reported per row (largest) and in total (plain and area-weighted).
 
+use super::encoding::{decode_row, encode_row, RowEncoding};
+use super::spill::{SpillFile, SpillSlot};
 use super::{CompactCsr, InvalidMatrix, MatrixError, RowSource, RowView};
 use crate::formfactor::{FormFactorEngine, FormFactorRow};
 use crate::mesh::PatchId;
 use std::collections::BTreeSet;
 use std::ops::ControlFlow;
+use std::path::Path;
+use std::time::{Duration, Instant};
 
 /// How a [`PatchCache`] behaves.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -42,6 +60,8 @@ pub struct CacheConfig {
     /// When set, rows whose sum is within this of 1 are closed (scale
     /// 1/sum applied in f64; see [`CompactCsr::close_rows`]).
     pub close_rows: Option<f64>,
+    /// How rows are stored once the matrix no longer fits as `f32`.
+    pub encoding: RowEncoding,
 }
 
 impl Default for CacheConfig {
@@ -51,6 +71,7 @@ impl Default for CacheConfig {
             threshold: 0.0,
             batch_size: 64,
             close_rows: None,
+            encoding: RowEncoding::Compact,
         }
     }
 }
@@ -79,14 +100,18 @@ pub struct CacheStats {
     pub recomputed_rows: u64,
     /// Calls to the engine.
     pub engine_calls: u64,
-    /// Compact bytes of all rows the engine produced (after threshold).
+    /// Compact bytes of all rows the engine produced (after threshold,
+    /// 8 bytes a factor).
     pub bytes_computed: u64,
-    /// Rows evicted to make room.
+    /// Bytes the cache copied to store rows: rows appended to the arena,
+    /// blocks encoded, blocks written to the spill file. Linear in
+    /// `bytes_computed` whatever the budget.
+    pub bytes_moved: u64,
+    /// Rows evicted from memory to make room (to disk or dropped).
     pub evictions: u64,
     /// Bytes of those rows.
     pub bytes_evicted: u64,
-    /// Bytes of resident rows now (with the holes evictions left, never
-    /// above the budget).
+    /// Bytes of rows in memory now (never above the budget).
     pub resident_bytes: usize,
     /// The most resident bytes seen.
     pub peak_resident_bytes: usize,
@@ -102,13 +127,75 @@ pub struct CacheStats {
     pub distinct_nnz: u64,
     /// Factors dropped by the threshold.
     pub lost_mass: LostMass,
+    /// Whether the rows left the `f32` arena for the compact encoding.
+    pub encoded: bool,
+    /// Rows written to the spill file.
+    pub spilled_rows: u64,
+    /// Bytes of the spill file.
+    pub disk_bytes: u64,
+    /// Rows read back from the spill file.
+    pub disk_reads: u64,
+    /// Bytes read back from it.
+    pub disk_read_bytes: u64,
+    /// Blocks that came back short or corrupt (then recomputed).
+    pub disk_faults: u64,
+    /// Row requests since the cache was made (hits, disk reads, misses).
+    pub requests: u64,
+    /// Passes over the rows: a request for a lower row than the last one
+    /// starts a new pass (a new sweep of an iterative solver).
+    pub passes: u64,
 }
 
-/// Where a resident row lies in the arena.
+/// What a progress reporter is told.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CacheProgress {
+    /// What the cache is doing.
+    pub phase: CachePhase,
+    /// The counters so far.
+    pub stats: CacheStats,
+    /// Rows a solve needs (the needed-row mask's count).
+    pub needed_rows: usize,
+    /// Of the current pass: the row asked for last (patch index); of the
+    /// re-encoding: rows re-encoded so far.
+    pub position: usize,
+    /// Time since the cache was made.
+    pub elapsed: Duration,
+}
+
+/// The phases a [`CacheProgress`] names.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CachePhase {
+    /// Serving rows to a solver (or filling).
+    Rows,
+    /// Re-encoding the arena into compact blocks.
+    Encoding,
+}
+
+/// How often a reporter is called at most.
+const REPORT_EVERY: Duration = Duration::from_millis(250);
+
+/// Where a row in memory lies in the arena.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 struct Span {
     start: usize,
     len: usize,
+}
+
+/// Where row i can be read from now.
+enum Location {
+    Arena,
+    Block,
+    Disk(SpillSlot),
+    Staged,
+    Nowhere,
+}
+
+/// What became of a stored row.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Kept {
+    Memory,
+    Disk,
+    Dropped,
 }
 
 /// Everything of the cache but the engine, so that rows streaming out of
@@ -116,20 +203,38 @@ struct Span {
 struct RowStore {
     config: CacheConfig,
     needed: Vec<bool>,
+    needed_count: usize,
     areas: Vec<f64>,
+    /// Whether rows still go to the `f32` arena.
+    assembling: bool,
     /// The arena: senders and factors of resident rows, back to back.
     senders: Vec<u32>,
     factors: Vec<f32>,
-    /// Entries of the arena that belong to no resident row.
-    hole_entries: usize,
     spans: Vec<Option<Span>>,
+    /// Compact blocks of rows in memory, once not assembling.
+    blocks: Vec<Option<Box<[u8]>>>,
+    block_bytes: usize,
+    /// Blocks in the spill file.
+    on_disk: Vec<Option<SpillSlot>>,
+    spill: Option<SpillFile>,
     scales: Vec<f64>,
     computed_before: Vec<bool>,
+    /// Rows in memory by accounted size, for largest-first eviction.
     by_size: BTreeSet<(usize, u32)>,
-    staged: Vec<(usize, FormFactorRow)>,
+    /// Rows of the latest batch kept nowhere, decoded, with their ratio.
+    staged: Vec<(usize, FormFactorRow, f64)>,
+    /// The last decoded row (`decoded_row`), served from here.
+    decoded_row: Option<usize>,
+    decoded_senders: Vec<u32>,
+    decoded_factors: Vec<f32>,
+    decoded_scale: f64,
+    block_scratch: Vec<u8>,
+    last_request: Option<usize>,
     lost_area_sum: f64,
     computed_area_sum: f64,
     stats: CacheStats,
+    started: Instant,
+    last_report: Instant,
 }
 
 /// Bytes of `entries` arena entries.
@@ -137,18 +242,78 @@ fn entry_bytes(entries: usize) -> usize {
     entries * (std::mem::size_of::<u32>() + std::mem::size_of::<f32>())
 }
 
+/// The progress callback a cache may carry.
+/// A progress reporter of the cache (see [`PatchCache::set_reporter`]).
+pub type CacheReporter = Box<dyn FnMut(&CacheProgress) + Send>;
+type Reporter = CacheReporter;
+
 impl RowStore {
     fn n(&self) -> usize {
         self.areas.len()
     }
 
-    fn arena_bytes(&self) -> usize {
-        entry_bytes(self.senders.len())
+    /// Bytes the memory tier holds: the arena's entries and the blocks.
+    fn memory_bytes(&self) -> usize {
+        entry_bytes(self.senders.len()) + self.block_bytes
     }
 
-    /// Checks, thresholds and accounts one fresh row and stores it. Returns
-    /// whether it is resident without any eviction.
-    fn insert(&mut self, i: usize, mut row: FormFactorRow) -> Result<bool, MatrixError> {
+    fn note_resident(&mut self) {
+        self.stats.resident_bytes = self.memory_bytes();
+        self.stats.peak_resident_bytes = self
+            .stats
+            .peak_resident_bytes
+            .max(self.stats.resident_bytes);
+        if let Some(spill) = &self.spill {
+            self.stats.disk_bytes = spill.bytes();
+        }
+    }
+
+    fn in_memory(&self, i: usize) -> bool {
+        self.spans[i].is_some() || self.blocks[i].is_some()
+    }
+
+    /// Whether row i can be served without the engine.
+    fn is_kept(&self, i: usize) -> bool {
+        self.in_memory(i) || self.on_disk[i].is_some()
+    }
+
+    fn location(&self, i: usize) -> Location {
+        if self.spans[i].is_some() {
+            Location::Arena
+        } else if self.blocks[i].is_some() {
+            Location::Block
+        } else if let Some(slot) = self.on_disk[i] {
+            Location::Disk(slot)
+        } else if self.staged.iter().any(|(k, _, _)| *k == i) {
+            Location::Staged
+        } else {
+            Location::Nowhere
+        }
+    }
+
+    fn report(&mut self, reporter: &mut Option<Reporter>, phase: CachePhase, position: usize) {
+        if let Some(report) = reporter {
+            let now = Instant::now();
+            if now.duration_since(self.last_report) >= REPORT_EVERY {
+                self.last_report = now;
+                report(&CacheProgress {
+                    phase,
+                    stats: self.stats,
+                    needed_rows: self.needed_count,
+                    position,
+                    elapsed: now.duration_since(self.started),
+                });
+            }
+        }
+    }
+
+    /// Checks, thresholds and accounts one fresh row and stores it.
+    fn insert(
+        &mut self,
+        i: usize,
+        mut row: FormFactorRow,
+        reporter: &mut Option<Reporter>,
+    ) -> Result<Kept, MatrixError> {
         let n = self.n();
         if row.senders.len() != row.factors.len() {
             return Err(InvalidMatrix::Lengths {
@@ -208,39 +373,40 @@ impl RowStore {
                 }
             }
         }
-        if self.spans[i].is_some() {
+        if self.in_memory(i) {
             // Already resident (asked twice in one batch): keep the old copy.
-            return Ok(true);
+            return Ok(Kept::Memory);
         }
-        // Make room, largest rows first; the new row competes too.
-        let budget = self.config.budget_bytes;
-        let mut evicted_any = false;
-        while self.stats.resident_bytes - entry_bytes(self.hole_entries) + bytes > budget {
-            match self.by_size.last().copied() {
-                Some((size, j)) if size > bytes => {
-                    self.by_size.remove(&(size, j));
-                    let span = self.spans[j as usize]
-                        .take()
-                        .expect("a sized row is resident");
-                    self.hole_entries += span.len;
-                    self.stats.evictions += 1;
-                    self.stats.bytes_evicted += size as u64;
-                    evicted_any = true;
-                }
-                _ => {
-                    // The new row is the largest (or nothing is left): it is
-                    // the one to drop. Serve it from the staging area.
-                    self.staged.push((i, row));
-                    return Ok(false);
-                }
+        if self.on_disk[i].is_some() {
+            return Ok(Kept::Disk);
+        }
+        if self.assembling {
+            if self.memory_bytes() + bytes <= self.config.budget_bytes {
+                self.append(i, &row);
+                self.by_size.insert((bytes, i as u32));
+                self.note_resident();
+                return Ok(Kept::Memory);
             }
+            self.leave_assembly(reporter);
         }
-        if self.arena_bytes() + bytes > budget {
-            self.squeeze();
-        }
-        self.append(i, &row);
-        self.by_size.insert((bytes, i as u32));
-        Ok(!evicted_any)
+        let mut block = Vec::new();
+        encode_row(&row.senders, &row.factors, self.config.encoding, &mut block);
+        self.stats.bytes_moved += block.len() as u64;
+        let kept = match self.place_block(i, block.into_boxed_slice()) {
+            Ok(kept) => kept,
+            Err(block) => {
+                // Served from the staging area until the next batch, as it
+                // would be from memory or disk: decoded (a row is the same
+                // whichever tier serves it).
+                let mut staged = FormFactorRow::default();
+                let ratio = decode_row(&block, &mut staged.senders, &mut staged.factors)
+                    .expect("the encoder's own block");
+                self.staged.push((i, staged, ratio));
+                Kept::Dropped
+            }
+        };
+        self.note_resident();
+        Ok(kept)
     }
 
     /// Stores `row` at the end of the arena as row `i`, growing the arena
@@ -259,41 +425,167 @@ impl RowStore {
         let start = self.senders.len();
         self.senders.extend_from_slice(&row.senders);
         self.factors.extend_from_slice(&row.factors);
+        self.stats.bytes_moved += entry_bytes(len) as u64;
         self.spans[i] = Some(Span { start, len });
-        self.stats.resident_bytes = self.arena_bytes();
-        self.stats.peak_resident_bytes = self
-            .stats
-            .peak_resident_bytes
-            .max(self.stats.resident_bytes);
     }
 
-    /// Slides the resident rows down over the holes, in arena order.
-    fn squeeze(&mut self) {
-        if self.hole_entries == 0 {
-            return;
-        }
-        let mut order: Vec<(usize, usize)> = self
+    /// Ends the `f32` arena: every row in it becomes a compact block (or
+    /// goes to disk, or is dropped, as room allows), last row first, the
+    /// arena shrinking behind so that memory never holds a row twice for
+    /// long. Costs the arena once, the rows that were appended to it.
+    fn leave_assembly(&mut self, reporter: &mut Option<Reporter>) {
+        self.assembling = false;
+        self.stats.encoded = true;
+        self.by_size.clear();
+        // Last span first; at one start an empty row before none: the
+        // non-empty one (longer) goes first, before the truncation.
+        let mut order: Vec<(usize, usize, usize)> = self
             .spans
             .iter()
             .enumerate()
-            .filter_map(|(i, s)| s.map(|s| (s.start, i)))
+            .filter_map(|(i, s)| s.map(|s| (s.start, s.len, i)))
             .collect();
-        order.sort_unstable();
-        let mut cursor = 0;
-        for (start, i) in order {
-            let span = self.spans[i].as_mut().expect("listed as resident");
-            self.senders.copy_within(start..start + span.len, cursor);
-            self.factors.copy_within(start..start + span.len, cursor);
-            span.start = cursor;
-            cursor += span.len;
+        order.sort_unstable_by(|a, b| b.cmp(a));
+        let step = (self.senders.capacity() / 64).max(1 << 12);
+        let mut block = Vec::new();
+        for (done, (start, _, i)) in order.into_iter().enumerate() {
+            let span = self.spans[i].take().expect("listed as resident");
+            block.clear();
+            encode_row(
+                &self.senders[start..start + span.len],
+                &self.factors[start..start + span.len],
+                self.config.encoding,
+                &mut block,
+            );
+            self.stats.bytes_moved += block.len() as u64;
+            self.senders.truncate(start);
+            self.factors.truncate(start);
+            if self.senders.capacity() - self.senders.len() >= step {
+                // Frees the tail (mremap for a large arena: no copy).
+                self.senders.shrink_to_fit();
+                self.factors.shrink_to_fit();
+            }
+            // A row re-encoded here that is kept nowhere is recomputed
+            // when asked for.
+            let _ = self.place_block(i, block.as_slice().into());
+            self.note_resident();
+            self.report(reporter, CachePhase::Encoding, done + 1);
         }
-        self.senders.truncate(cursor);
-        self.factors.truncate(cursor);
-        self.hole_entries = 0;
-        self.stats.resident_bytes = self.arena_bytes();
+        self.senders = Vec::new();
+        self.factors = Vec::new();
+        self.note_resident();
     }
 
-    /// Row i as a solver sees it, from the arena or the staging area.
+    /// Keeps a block in memory when it fits, evicting larger rows first
+    /// (to disk when the tier has room); the largest row goes to disk
+    /// itself, or is dropped (and handed back).
+    fn place_block(&mut self, i: usize, block: Box<[u8]>) -> Result<Kept, Box<[u8]>> {
+        let size = block.len();
+        let budget = self.config.budget_bytes;
+        while self.memory_bytes() + size > budget {
+            match self.by_size.last().copied() {
+                Some((larger, j)) if larger > size => self.evict(j as usize),
+                _ => {
+                    return match self.spill_block(i, &block) {
+                        Kept::Dropped => Err(block),
+                        kept => Ok(kept),
+                    }
+                }
+            }
+        }
+        self.block_bytes += size;
+        self.blocks[i] = Some(block);
+        self.by_size.insert((size, i as u32));
+        Ok(Kept::Memory)
+    }
+
+    /// Takes row j's block out of memory, to disk if it can.
+    fn evict(&mut self, j: usize) {
+        let block = self.blocks[j].take().expect("a sized row is a block");
+        self.by_size.remove(&(block.len(), j as u32));
+        self.block_bytes -= block.len();
+        self.stats.evictions += 1;
+        self.stats.bytes_evicted += block.len() as u64;
+        if self.decoded_row == Some(j) {
+            self.decoded_row = None;
+        }
+        self.spill_block(j, &block);
+    }
+
+    fn spill_block(&mut self, i: usize, block: &[u8]) -> Kept {
+        let Some(spill) = self.spill.as_mut() else {
+            return Kept::Dropped;
+        };
+        match spill.append(i as u32, block) {
+            Some(slot) => {
+                self.on_disk[i] = Some(slot);
+                self.stats.spilled_rows += 1;
+                self.stats.bytes_moved += block.len() as u64;
+                self.stats.disk_bytes = spill.bytes();
+                Kept::Disk
+            }
+            None => Kept::Dropped,
+        }
+    }
+
+    /// Makes row i readable by [`RowStore::view`]: decodes a block, reads
+    /// one back from disk (a block that fails its check is forgotten).
+    /// Returns false when the row must be computed.
+    fn load(&mut self, i: usize) -> bool {
+        match self.location(i) {
+            Location::Arena | Location::Staged => true,
+            Location::Block => {
+                if self.decoded_row != Some(i) {
+                    let block = self.blocks[i].as_ref().expect("located");
+                    match decode_row(block, &mut self.decoded_senders, &mut self.decoded_factors) {
+                        Ok(ratio) => {
+                            self.decoded_scale = ratio;
+                            self.decoded_row = Some(i);
+                        }
+                        Err(_) => {
+                            unreachable!("blocks in memory are the encoder's own")
+                        }
+                    }
+                }
+                true
+            }
+            Location::Disk(slot) => {
+                if self.decoded_row == Some(i) {
+                    return true;
+                }
+                self.decoded_row = None;
+                let spill = self.spill.as_ref().expect("a disk slot has a file");
+                let read = spill
+                    .read(i as u32, slot, &mut self.block_scratch)
+                    .ok()
+                    .and_then(|_| {
+                        decode_row(
+                            &self.block_scratch,
+                            &mut self.decoded_senders,
+                            &mut self.decoded_factors,
+                        )
+                        .ok()
+                    });
+                match read {
+                    Some(ratio) => {
+                        self.stats.disk_reads += 1;
+                        self.stats.disk_read_bytes += slot.len() as u64;
+                        self.decoded_scale = ratio;
+                        self.decoded_row = Some(i);
+                        true
+                    }
+                    None => {
+                        self.stats.disk_faults += 1;
+                        self.on_disk[i] = None;
+                        false
+                    }
+                }
+            }
+            Location::Nowhere => false,
+        }
+    }
+
+    /// Row i as a solver sees it, once [`RowStore::load`] said it can be.
     fn view(&self, i: usize) -> Option<RowView<'_>> {
         let scale = self.scales[i];
         if let Some(span) = self.spans[i] {
@@ -304,13 +596,20 @@ impl RowStore {
                 scale,
             });
         }
+        if self.decoded_row == Some(i) {
+            return Some(RowView {
+                senders: &self.decoded_senders,
+                factors: &self.decoded_factors,
+                scale: scale * self.decoded_scale,
+            });
+        }
         self.staged
             .iter()
-            .find(|(k, _)| *k == i)
-            .map(|(_, r)| RowView {
+            .find(|(k, _, _)| *k == i)
+            .map(|(_, r, ratio)| RowView {
                 senders: &r.senders,
                 factors: &r.factors,
-                scale,
+                scale: scale * ratio,
             })
     }
 }
@@ -320,6 +619,7 @@ impl RowStore {
 pub struct PatchCache {
     engine: Box<dyn FormFactorEngine>,
     store: RowStore,
+    reporter: Option<Reporter>,
 }
 
 impl PatchCache {
@@ -346,31 +646,92 @@ impl PatchCache {
             return Err(InvalidMatrix::Threshold(config.threshold).into());
         }
         let skipped = needed.iter().filter(|&&x| !x).count();
+        let now = Instant::now();
         Ok(PatchCache {
             engine,
+            reporter: None,
             store: RowStore {
                 config: CacheConfig {
                     batch_size: config.batch_size.max(1),
                     ..config
                 },
+                needed_count: n - skipped,
                 needed,
                 areas,
+                assembling: true,
                 senders: Vec::new(),
                 factors: Vec::new(),
-                hole_entries: 0,
                 spans: vec![None; n],
+                blocks: (0..n).map(|_| None).collect(),
+                block_bytes: 0,
+                on_disk: vec![None; n],
+                spill: None,
                 scales: vec![1.0; n],
                 computed_before: vec![false; n],
                 by_size: BTreeSet::new(),
                 staged: Vec::new(),
+                decoded_row: None,
+                decoded_senders: Vec::new(),
+                decoded_factors: Vec::new(),
+                decoded_scale: 1.0,
+                block_scratch: Vec::new(),
+                last_request: None,
                 lost_area_sum: 0.0,
                 computed_area_sum: 0.0,
                 stats: CacheStats {
                     skipped_rows: skipped,
                     ..CacheStats::default()
                 },
+                started: now,
+                // The first report comes with the first row.
+                last_report: now.checked_sub(REPORT_EVERY).unwrap_or(now),
             },
         })
+    }
+
+    /// Adds the disk tier: a spill file in `dir` (unlinked as soon as it
+    /// is open) of at most `limit_bytes`, for the rows memory cannot keep.
+    /// Fails when no file can be made there.
+    pub fn enable_spill(&mut self, dir: &Path, limit_bytes: u64) -> Result<(), MatrixError> {
+        self.store.spill = Some(SpillFile::create(dir, limit_bytes)?);
+        Ok(())
+    }
+
+    /// Lowers (or raises) the memory budget; rows past a lower one go to
+    /// the disk tier, largest first (or are dropped, to be recomputed,
+    /// when it has no room).
+    pub fn set_budget(&mut self, budget_bytes: usize) {
+        let store = &mut self.store;
+        store.config.budget_bytes = budget_bytes;
+        if store.assembling && store.memory_bytes() > budget_bytes {
+            store.leave_assembly(&mut self.reporter);
+        }
+        while store.memory_bytes() > budget_bytes {
+            match store.by_size.last().copied() {
+                Some((_, j)) => store.evict(j as usize),
+                None => break,
+            }
+        }
+        store.note_resident();
+    }
+
+    /// Whether every needed row can be served without the engine (from
+    /// memory or from the disk tier).
+    pub fn keeps_every_needed_row(&self) -> bool {
+        let store = &self.store;
+        (0..store.n()).all(|k| !store.needed[k] || store.is_kept(k))
+    }
+
+    /// Why the disk tier stopped taking rows (its limit, a full disk, a
+    /// failed write), once it has; rows it could not take are recomputed.
+    pub fn spill_failure(&self) -> Option<&str> {
+        self.store.spill.as_ref().and_then(|s| s.failure())
+    }
+
+    /// Calls `reporter` with the cache's progress at most every 250 ms
+    /// while it computes, re-encodes and serves rows.
+    pub fn set_reporter(&mut self, reporter: CacheReporter) {
+        self.reporter = Some(reporter);
     }
 
     /// The counters so far.
@@ -390,7 +751,25 @@ impl PatchCache {
 
     /// Whether row i is held in memory now.
     pub fn is_resident(&self, i: usize) -> bool {
-        self.store.spans.get(i).is_some_and(|r| r.is_some())
+        i < self.store.n() && self.store.in_memory(i)
+    }
+
+    /// Whether row i is in the spill file.
+    pub fn is_on_disk(&self, i: usize) -> bool {
+        self.store.on_disk.get(i).is_some_and(|s| s.is_some())
+    }
+
+    /// Bytes row i takes in memory now (0 when it is not resident).
+    pub fn resident_bytes_of(&self, i: usize) -> usize {
+        if let Some(span) = self.store.spans.get(i).copied().flatten() {
+            entry_bytes(span.len)
+        } else {
+            self.store
+                .blocks
+                .get(i)
+                .and_then(|b| b.as_ref())
+                .map_or(0, |b| b.len())
+        }
     }
 
     /// The needed-row mask given at construction.
@@ -400,8 +779,8 @@ impl PatchCache {
 
     /// Streams the rows of `ids` out of the engine into the store, calling
     /// `progress(rows stored)` after each. With `stop_when_dropped` the
-    /// engine is stopped at the first row that cannot be kept without an
-    /// eviction. Returns whether every row was kept without one.
+    /// engine is stopped at the first row that can be kept neither in
+    /// memory nor on disk. Returns whether every row was kept.
     fn compute(
         &mut self,
         ids: &[PatchId],
@@ -412,6 +791,7 @@ impl PatchCache {
             return Ok(true);
         }
         let store = &mut self.store;
+        let reporter = &mut self.reporter;
         store.staged.clear();
         store.stats.engine_calls += 1;
         let mut all_kept = true;
@@ -425,11 +805,13 @@ impl PatchCache {
                 });
                 return ControlFlow::Break(());
             };
-            match store.insert(id.index(), row) {
+            match store.insert(id.index(), row, reporter) {
                 Ok(kept) => {
+                    let kept = kept != Kept::Dropped;
                     all_kept &= kept;
                     stored += 1;
                     progress(stored);
+                    store.report(reporter, CachePhase::Rows, id.index());
                     if !kept && stop_when_dropped {
                         return ControlFlow::Break(());
                     }
@@ -450,14 +832,16 @@ impl PatchCache {
                 got: stored,
             });
         }
-        let staged_bytes: usize = store.staged.iter().map(|(_, r)| r.byte_size()).sum();
+        let staged_bytes: usize = store.staged.iter().map(|(_, r, _)| r.byte_size()).sum();
         store.stats.transient_bytes = store.stats.transient_bytes.max(staged_bytes);
         Ok(all_kept)
     }
 
-    /// Computes every needed row not yet resident and returns whether they
-    /// all fit in the budget (then [`PatchCache::into_csr`] succeeds without
-    /// calling the engine). Stops at the first row that does not fit.
+    /// Computes every needed row not yet kept and returns whether they all
+    /// fit in the budget as `f32` rows (then [`PatchCache::into_csr`]
+    /// succeeds without calling the engine). Past the budget it goes on
+    /// while rows can be kept (compact in memory, or on disk) and stops at
+    /// the first row that would be dropped.
     pub fn fill(&mut self) -> Result<bool, MatrixError> {
         self.fill_with_progress(&mut |_, _| {})
     }
@@ -471,13 +855,15 @@ impl PatchCache {
         progress: &mut dyn FnMut(usize, usize),
     ) -> Result<bool, MatrixError> {
         let store = &self.store;
-        let total = store.needed.iter().filter(|&&x| x).count();
+        let total = store.needed_count;
         let missing: Vec<PatchId> = (0..store.n())
-            .filter(|&k| store.needed[k] && store.spans[k].is_none())
+            .filter(|&k| store.needed[k] && !store.is_kept(k))
             .map(|k| PatchId(k as u32))
             .collect();
         let done = total - missing.len();
-        self.compute(&missing, true, &mut |stored| progress(done + stored, total))
+        self.compute(&missing, true, &mut |stored| progress(done + stored, total))?;
+        Ok(self.store.assembling
+            && (0..self.store.n()).all(|k| !self.store.needed[k] || self.store.in_memory(k)))
     }
 
     /// Computes every needed row and, when they all fit in the budget,
@@ -607,11 +993,23 @@ impl RowSource for PatchCache {
         if i >= n {
             return Err(MatrixError::RowOutOfRange { row: i, patches: n });
         }
-        if self.store.view(i).is_some() {
-            self.store.stats.hits += 1;
+        let store = &mut self.store;
+        store.stats.requests += 1;
+        if store.last_request.is_none_or(|last| i < last) {
+            store.stats.passes += 1;
+        }
+        store.last_request = Some(i);
+        if store.load(i) {
+            if store.in_memory(i) {
+                store.stats.hits += 1;
+            }
         } else {
             self.compute(&[PatchId(i as u32)], false, &mut |_| {})?;
+            if !self.store.load(i) {
+                return Err(MatrixError::Invalid(InvalidMatrix::RowLost(i)));
+            }
         }
+        self.store.report(&mut self.reporter, CachePhase::Rows, i);
         self.store
             .view(i)
             .ok_or_else(|| MatrixError::Invalid(InvalidMatrix::RowLost(i)))
@@ -629,12 +1027,155 @@ impl RowSource for PatchCache {
                 if i >= n {
                     return Err(MatrixError::RowOutOfRange { row: i, patches: n });
                 }
-                if self.store.spans[i].is_none() && !batch.contains(&PatchId(i as u32)) {
+                if !self.store.is_kept(i) && !batch.contains(&PatchId(i as u32)) {
                     batch.push(PatchId(i as u32));
                 }
             }
             self.compute(&batch, false, &mut |_| {})?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::matrix::synthetic::MatrixEngine;
+    use std::sync::Arc;
+
+    /// 300 rows of 20 to 80 factors in runs.
+    fn matrix() -> CompactCsr {
+        let n = 300;
+        let rows: Vec<FormFactorRow> = (0..n)
+            .map(|i| {
+                let k = 20 + (i * 7) % 61;
+                let senders: Vec<u32> = (0..k as u32)
+                    .map(|j| (i as u32 + 3 * (j / 4) * 5 + j % 4) % n as u32)
+                    .collect::<BTreeSet<u32>>()
+                    .into_iter()
+                    .filter(|&s| s as usize != i)
+                    .collect();
+                let factors = senders
+                    .iter()
+                    .map(|&s| 0.5 / k as f32 * (1.0 + (s % 13) as f32 / 13.0))
+                    .collect();
+                FormFactorRow { senders, factors }
+            })
+            .collect();
+        CompactCsr::from_rows(&rows).unwrap()
+    }
+
+    fn spilling_cache(
+        f: &CompactCsr,
+        dir: &Path,
+    ) -> (PatchCache, super::super::synthetic::EngineCounters) {
+        let areas = vec![1.0; f.patch_count()];
+        let engine = MatrixEngine::new(&areas, Arc::new(f.clone())).unwrap();
+        let counters = engine.counters();
+        let mut cache = PatchCache::new(
+            Box::new(engine),
+            vec![true; areas.len()],
+            CacheConfig {
+                budget_bytes: f.nnz() * 8 / 8,
+                encoding: RowEncoding::Exact,
+                ..CacheConfig::default()
+            },
+        )
+        .unwrap();
+        cache.enable_spill(dir, 1 << 30).unwrap();
+        (cache, counters)
+    }
+
+    fn assert_rows_exact(cache: &mut PatchCache, f: &CompactCsr) {
+        for i in 0..f.patch_count() {
+            let row = cache.row(i).unwrap();
+            assert_eq!(row.senders, f.row_view(i).senders, "row {i}");
+            assert_eq!(row.factors, f.row_view(i).factors, "row {i}");
+        }
+    }
+
+    #[test]
+    fn rows_past_the_budget_go_to_disk_and_are_never_recomputed() {
+        let f = matrix();
+        let dir = tempfile::tempdir().unwrap();
+        let (mut cache, counters) = spilling_cache(&f, dir.path());
+        assert!(!cache.fill().unwrap(), "the matrix does not fit as f32");
+        let s = cache.stats();
+        assert_eq!(counters.rows(), f.patch_count() as u64);
+        assert!(s.spilled_rows > 100, "{s:?}");
+        assert!(s.resident_bytes <= cache.config().budget_bytes);
+        for _ in 0..3 {
+            assert_rows_exact(&mut cache, &f);
+        }
+        assert_eq!(
+            counters.rows(),
+            f.patch_count() as u64,
+            "nothing recomputed"
+        );
+        assert_eq!(cache.stats().recomputed_rows, 0);
+        assert!(cache.stats().disk_reads >= 3 * s.spilled_rows);
+        // The rows on disk are the larger ones.
+        let mean = |on_disk: bool| {
+            let sizes: Vec<usize> = (0..f.patch_count())
+                .filter(|&i| cache.is_on_disk(i) == on_disk && cache.is_resident(i) != on_disk)
+                .map(|i| f.row_view(i).senders.len())
+                .collect();
+            sizes.iter().sum::<usize>() as f64 / sizes.len() as f64
+        };
+        assert!(
+            mean(true) > 1.3 * mean(false),
+            "{} vs {}",
+            mean(true),
+            mean(false)
+        );
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+    }
+
+    #[test]
+    fn a_truncated_or_corrupted_spill_file_is_noticed_and_rows_recomputed() {
+        let f = matrix();
+        let dir = tempfile::tempdir().unwrap();
+        let (mut cache, counters) = spilling_cache(&f, dir.path());
+        cache.fill().unwrap();
+        let spill = cache.store.spill.as_ref().unwrap();
+        let len = spill.bytes();
+        spill.corrupt_for_test(len / 4);
+        spill.truncate_for_test(len / 2);
+        let computed = counters.rows();
+        assert_rows_exact(&mut cache, &f);
+        let s = cache.stats();
+        assert!(s.disk_faults >= 2, "{s:?}");
+        assert_eq!(counters.rows() - computed, s.disk_faults);
+        // A second pass reads the recomputed rows from their new places.
+        assert_rows_exact(&mut cache, &f);
+        assert_eq!(cache.stats().disk_faults, s.disk_faults);
+    }
+
+    #[test]
+    fn a_full_disk_tier_falls_back_to_recomputing() {
+        let f = matrix();
+        let dir = tempfile::tempdir().unwrap();
+        let areas = vec![1.0; f.patch_count()];
+        let engine = MatrixEngine::new(&areas, Arc::new(f.clone())).unwrap();
+        let counters = engine.counters();
+        let mut cache = PatchCache::new(
+            Box::new(engine),
+            vec![true; areas.len()],
+            CacheConfig {
+                budget_bytes: f.nnz() * 8 / 8,
+                encoding: RowEncoding::Exact,
+                ..CacheConfig::default()
+            },
+        )
+        .unwrap();
+        cache.enable_spill(dir.path(), 4096).unwrap();
+        cache.fill().unwrap();
+        assert!(cache.spill_failure().unwrap().contains("limit"));
+        assert!(cache.stats().disk_bytes <= 4096);
+        for _ in 0..2 {
+            assert_rows_exact(&mut cache, &f);
+        }
+        assert!(cache.stats().recomputed_rows > 0);
+        assert!(counters.rows() > f.patch_count() as u64);
     }
 }

@@ -1,8 +1,10 @@
 //! The form-factor matrix between the engines and the solvers: compact
 //! sparse rows (`u32` sender index, `f32` factor), a byte-budgeted
 //! [`PatchCache`] that keeps rows from a [`FormFactorEngine`](crate::formfactor::FormFactorEngine)
-//! and recomputes the ones it had to drop, a compact CSR matrix
-//! ([`CompactCsr`]) assembled once every row fits, and Matrix Market files.
+//! in memory, in a compact encoding past the budget ([`encoding`]) and in a
+//! spill file ([`spill`]), and recomputes the ones it had to drop, a
+//! compact CSR matrix ([`CompactCsr`]) assembled once every row fits, and
+//! Matrix Market files.
 //!
 //! Solvers read rows through the small [`RowSource`] trait, so the same
 //! Gauss-Seidel or shooting code runs on a fully assembled matrix and on a
@@ -22,12 +24,19 @@
 
 pub mod cache;
 pub mod csr;
+pub mod encoding;
 pub mod market;
+pub mod reciprocal_rows;
 pub mod reciprocity;
+pub mod spill;
 pub mod synthetic;
 
-pub use cache::{CacheConfig, CacheStats, IntoCsrError, LostMass, PatchCache};
+pub use cache::{
+    CacheConfig, CachePhase, CacheProgress, CacheReporter, CacheStats, IntoCsrError, LostMass,
+    PatchCache,
+};
 pub use csr::CompactCsr;
+pub use encoding::RowEncoding;
 pub use market::{load_matrix_market, save_matrix_market};
 
 use crate::formfactor::FormFactorError;
@@ -291,6 +300,20 @@ pub enum MatrixError {
     Write {
         /// The file.
         path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The disk tier of the cache could not be made (the environment's
+    /// failure).
+    #[error(transparent)]
+    Spill(#[from] spill::SpillCreateError),
+    /// A scratch file of the cache (the columns gathered to average rows
+    /// that do not fit in memory) could not be made, written or read
+    /// back: the environment's failure.
+    #[error("the cache's scratch file in {} failed", dir.display())]
+    Scratch {
+        /// The directory of the file.
+        dir: PathBuf,
         /// The I/O error.
         source: std::io::Error,
     },

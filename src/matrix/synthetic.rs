@@ -303,3 +303,87 @@ impl FormFactorEngine for MatrixEngine {
             .collect()
     }
 }
+
+/// A [`FormFactorEngine`] whose row i is made from i alone: between
+/// `max_factors / 12` and `max_factors` factors, senders in runs of up to
+/// 8 consecutive patches near i, as the rows of a real mesh come. It holds
+/// no matrix, so the cache can be tested and benched at any size.
+pub struct GeneratedEngine {
+    mesh: Mesh,
+    max_factors: usize,
+    rows_served: Arc<AtomicU64>,
+}
+
+impl GeneratedEngine {
+    /// An engine over `patches` unit-area patches.
+    pub fn new(patches: usize, max_factors: usize) -> GeneratedEngine {
+        GeneratedEngine {
+            mesh: mesh_with_areas(&vec![1.0; patches]),
+            max_factors: max_factors.max(12),
+            rows_served: Arc::default(),
+        }
+    }
+
+    /// Rows computed so far (shared: readable after the engine moved).
+    pub fn rows_served(&self) -> Arc<AtomicU64> {
+        self.rows_served.clone()
+    }
+
+    /// Row i, as the engine computes it.
+    pub fn row(&self, i: usize) -> FormFactorRow {
+        let n = self.mesh.patches.len();
+        let mut rng = SplitMix64(i as u64 * 0x9E37 + 1);
+        let k = self.max_factors / 12 + rng.below(self.max_factors - self.max_factors / 12 + 1);
+        let mut senders = Vec::with_capacity(k);
+        let mut s = i - rng.below(4 * k).min(i);
+        while senders.len() < k && s < n {
+            let run = 1 + rng.below(8);
+            for _ in 0..run {
+                if senders.len() < k && s < n && s != i {
+                    senders.push(s as u32);
+                }
+                s += 1;
+            }
+            s += rng.below(40);
+        }
+        let factors = senders
+            .iter()
+            .map(|_| rng.uniform(0.1, 1.0) as f32 / k as f32)
+            .collect();
+        FormFactorRow { senders, factors }
+    }
+}
+
+impl FormFactorEngine for GeneratedEngine {
+    fn describe(&self) -> String {
+        format!(
+            "generated rows ({} patches, up to {} factors a row)",
+            self.mesh.patches.len(),
+            self.max_factors
+        )
+    }
+
+    fn mesh(&self) -> &Mesh {
+        &self.mesh
+    }
+
+    fn compute_rows(
+        &mut self,
+        receivers: &[PatchId],
+    ) -> Result<Vec<FormFactorRow>, FormFactorError> {
+        let n = self.mesh.patches.len();
+        receivers
+            .iter()
+            .map(|r| {
+                if r.index() >= n {
+                    return Err(FormFactorError::InvalidParameter(format!(
+                        "patch {} of {n}",
+                        r.0
+                    )));
+                }
+                self.rows_served.fetch_add(1, Ordering::Relaxed);
+                Ok(self.row(r.index()))
+            })
+            .collect()
+    }
+}

@@ -20,10 +20,11 @@ pub use engine::{default_resolution, make_engine, EngineChoice, EngineOptions};
 
 use crate::error::{HasKind, Kind};
 use crate::formfactor::FormFactorError;
+use crate::matrix::reciprocal_rows::{AveragingStats, RawRows, ReciprocalRowsEngine};
 use crate::matrix::reciprocity::{make_reciprocal, ReciprocityOptions, ReciprocityReport};
 use crate::matrix::{
-    load_matrix_market, needed_rows, save_matrix_market, CacheConfig, CacheStats, CompactCsr,
-    IntoCsrError, MatrixError, PatchCache, RowSource, RowUse,
+    load_matrix_market, needed_rows, save_matrix_market, CacheConfig, CacheReporter, CacheStats,
+    CompactCsr, IntoCsrError, MatrixError, PatchCache, RowEncoding, RowSource, RowUse,
 };
 use crate::mesh::{enclosure_report, DivideError, Mesh};
 use crate::scene::{load_scene, write_computed, Rgb, Scene, SceneError};
@@ -119,6 +120,11 @@ pub struct Options {
     pub engine: EngineOptions,
     /// Memory budget of the patch cache, bytes.
     pub cache_bytes: usize,
+    /// How rows are kept once the matrix no longer fits the budget as f32.
+    pub row_encoding: RowEncoding,
+    /// The disk tier for rows the memory budget cannot keep; `None`:
+    /// such rows are recomputed when needed again.
+    pub spill: Option<SpillOptions>,
     /// Form factors below this are dropped (computed rows only).
     pub threshold: f32,
     /// Which system is solved.
@@ -145,6 +151,8 @@ impl Default for Options {
             divide: None,
             engine: EngineOptions::default(),
             cache_bytes: 1024 << 20,
+            row_encoding: RowEncoding::Compact,
+            spill: Some(SpillOptions::default()),
             threshold: 0.0,
             rows: Rows::Reciprocal,
             matrix: None,
@@ -154,6 +162,31 @@ impl Default for Options {
             tolerance: 1e-6,
             max_iterations: 100_000,
         }
+    }
+}
+
+/// Where and how large the cache's spill file is.
+#[derive(Clone, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub struct SpillOptions {
+    /// The directory of the spill file (a file without a name there, gone
+    /// on every exit).
+    pub dir: PathBuf,
+    /// Most bytes of the file; rows past it are recomputed.
+    pub limit_bytes: u64,
+}
+
+impl SpillOptions {
+    /// A spill file in `dir` of at most `limit_bytes`.
+    pub fn new(dir: PathBuf, limit_bytes: u64) -> Self {
+        SpillOptions { dir, limit_bytes }
+    }
+}
+
+impl Default for SpillOptions {
+    /// The temporary directory, at most 32 GiB.
+    fn default() -> Self {
+        SpillOptions::new(std::env::temp_dir(), 32 << 30)
     }
 }
 
@@ -171,6 +204,12 @@ pub trait Observer {
     /// `done` of `total` form-factor rows computed.
     fn rows(&mut self, done: usize, total: usize) {
         let _ = (done, total);
+    }
+    /// A reporter the patch cache calls (at most every 250 ms) while it
+    /// computes, evicts, spills and serves rows past its budget; `None`:
+    /// none.
+    fn cache_reporter(&mut self) -> Option<CacheReporter> {
+        None
     }
     /// An iteration finished; `Break` stops the solve.
     fn iteration(&mut self, record: &IterationRecord, radiosity: &[Rgb]) -> ControlFlow<()> {
@@ -475,7 +514,7 @@ pub enum Origin {
         /// The engine's description.
         engine: String,
         /// The cache's statistics after the fill.
-        stats: CacheStats,
+        stats: Box<CacheStats>,
         /// Whether every row fitted the budget (one CSR matrix, the engine
         /// not called again).
         assembled: bool,
@@ -495,6 +534,10 @@ pub struct FormFactors {
     /// What making the rows reciprocal (and closed) changed; `None` when
     /// the rows are as computed.
     pub reciprocity: Option<ReciprocityReport>,
+    /// How the rows were made reciprocal when they did not fit the cache
+    /// budget ([`crate::matrix::reciprocal_rows`]); `None` when they fit,
+    /// or stayed as computed.
+    pub out_of_core: Option<OutOfCoreAveraging>,
     /// Where the rows as computed were saved.
     pub saved: Option<PathBuf>,
     /// Time to compute or load them.
@@ -531,6 +574,14 @@ impl FormFactors {
         }
     }
 
+    /// Why the cache's disk tier stopped taking rows, once it has.
+    pub fn spill_failure(&self) -> Option<&str> {
+        match &self.storage {
+            Storage::Cache(c) => c.spill_failure(),
+            Storage::Matrix(_) => None,
+        }
+    }
+
     /// The cache's statistics now, when the rows are in a cache.
     pub fn cache_stats(&self) -> Option<CacheStats> {
         match &self.storage {
@@ -553,6 +604,7 @@ pub fn form_factors(
     let system = &prepared.system;
     let needed = needed_rows(&system.emission, &system.reflectivity, row_use);
     let reciprocal = options.rows == Rows::Reciprocal;
+    let mut out_of_core = None;
     let (storage, origin) = if let Some(path) = &options.matrix {
         if options.threshold > 0.0 {
             return Err(PipelineError::Option(
@@ -586,9 +638,16 @@ pub fn form_factors(
             budget_bytes: options.cache_bytes,
             threshold: options.threshold,
             close_rows: (reciprocal && prepared.closed).then_some(CLOSE_TOLERANCE),
+            encoding: options.row_encoding,
             ..CacheConfig::default()
         };
         let mut cache = PatchCache::new(engine, needed.clone(), config)?;
+        if let Some(spill) = &options.spill {
+            cache.enable_spill(&spill.dir, spill.limit_bytes)?;
+        }
+        if let Some(reporter) = observer.cache_reporter() {
+            cache.set_reporter(reporter);
+        }
         let total = needed.iter().filter(|&&x| x).count();
         let fits = cache.fill_with_progress(&mut |done, _| observer.rows(done, total))?;
         if fits {
@@ -598,14 +657,35 @@ pub fn form_factors(
             })?;
             let origin = Origin::Computed {
                 engine: engine_name,
-                stats,
+                stats: Box::new(stats),
                 assembled: true,
             };
             (Storage::Matrix(csr), origin)
+        } else if reciprocal
+            && options.spill.is_some()
+            && cache.spill_failure().is_none()
+            && cache.keeps_every_needed_row()
+        {
+            let raw_stats = cache.stats();
+            let (storage, averaging) = average_out_of_core(
+                cache,
+                prepared,
+                options,
+                &needed,
+                (reciprocal && prepared.closed).then_some(CLOSE_TOLERANCE),
+                observer,
+            )?;
+            out_of_core = Some(averaging);
+            let origin = Origin::Computed {
+                engine: engine_name,
+                stats: Box::new(raw_stats),
+                assembled: false,
+            };
+            (storage, origin)
         } else {
             let origin = Origin::Computed {
                 engine: engine_name,
-                stats: cache.stats(),
+                stats: Box::new(cache.stats()),
                 assembled: false,
             };
             (Storage::Cache(Box::new(cache)), origin)
@@ -613,7 +693,7 @@ pub fn form_factors(
     };
     let mut saved = None;
     if let Some(path) = &options.save_matrix {
-        let Storage::Matrix(csr) = &storage else {
+        let (Storage::Matrix(csr), None) = (&storage, out_of_core) else {
             return Err(PipelineError::SaveNeedsMatrix {
                 budget_bytes: options.cache_bytes,
             });
@@ -640,9 +720,94 @@ pub fn form_factors(
         origin,
         needed,
         reciprocity,
+        out_of_core,
         saved,
         elapsed: start.elapsed(),
     })
+}
+
+/// What making rows that do not fit in memory reciprocal did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub struct OutOfCoreAveraging {
+    /// Passes over the rows as computed (one per bucket of columns) and
+    /// the most column entries held at once.
+    pub averaging: AveragingStats,
+    /// Whether the averaged rows fit the budget after all (they were then
+    /// balanced in memory, exactly as a matrix that fits).
+    pub assembled: bool,
+    /// Whether the rows as computed were freed once every averaged row was
+    /// kept in memory or on disk.
+    pub released: bool,
+}
+
+/// Averages the rows in `raw` (filled, every needed row kept in memory or
+/// on disk) into a second cache. While it is filled the rows as computed
+/// get a quarter of the budget, the columns of one bucket half, the
+/// averaged rows a quarter; once every averaged row is kept the rows as
+/// computed are freed and the averaged rows get the whole budget.
+fn average_out_of_core(
+    mut raw: PatchCache,
+    prepared: &Prepared,
+    options: &Options,
+    needed: &[bool],
+    close_rows: Option<f64>,
+    observer: &mut dyn Observer,
+) -> Result<(Storage, OutOfCoreAveraging), PipelineError> {
+    let budget = options.cache_bytes;
+    let spill = options.spill.as_ref().expect("checked by the caller");
+    observer.notice(
+        "rows past the cache budget: averaging A_i F_ij with A_j F_ji out of core, as in memory",
+    );
+    raw.set_budget(budget / 4);
+    let raw = RawRows::new(Box::new(raw));
+    let engine = ReciprocalRowsEngine::new(
+        prepared.mesh.clone(),
+        raw.clone(),
+        prepared.system.area.clone(),
+        needed.to_vec(),
+        (budget / 2).max(1 << 16),
+        &spill.dir,
+    )
+    .map_err(PipelineError::Engine)?;
+    let stats = engine.stats_handle();
+    let config = CacheConfig {
+        budget_bytes: budget / 4,
+        threshold: 0.0,
+        close_rows,
+        encoding: options.row_encoding,
+        ..CacheConfig::default()
+    };
+    let mut averaged = PatchCache::new(Box::new(engine), needed.to_vec(), config)?;
+    averaged.enable_spill(&spill.dir, spill.limit_bytes)?;
+    if let Some(reporter) = observer.cache_reporter() {
+        averaged.set_reporter(reporter);
+    }
+    let fits = averaged.fill()?;
+    let released = averaged.keeps_every_needed_row();
+    if released {
+        raw.release();
+        averaged.set_budget(budget);
+    }
+    let storage = if fits {
+        let (csr, _) = averaged.into_csr().map_err(|e| match e {
+            IntoCsrError::Matrix(e) => PipelineError::Matrix(e),
+            IntoCsrError::DoesNotFit(_) => unreachable!("fill said every row fits"),
+        })?;
+        raw.release();
+        Storage::Matrix(csr)
+    } else {
+        Storage::Cache(Box::new(averaged))
+    };
+    let averaging = *stats.lock().unwrap_or_else(|e| e.into_inner());
+    Ok((
+        storage,
+        OutOfCoreAveraging {
+            averaging,
+            assembled: fits,
+            released: released || fits,
+        },
+    ))
 }
 
 /// Writes `matrix` in Matrix Market format to `path` and the patch table

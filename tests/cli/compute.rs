@@ -96,17 +96,21 @@ fn the_readme_main_command_lights_the_cornell_box() {
 fn a_large_energy_imbalance_is_explained() {
     // The Cornell box undivided: 32 patches, each wall two triangles, so
     // hemicubes at their centroids give rows far from reciprocal (22%)
-    // without the near-field correction. With no room for the matrix
-    // (--cache 0) the rows are solved as computed, and the balance misses
-    // by far more than 5%.
+    // without the near-field correction. With no room for the matrix and
+    // no disk tier (--cache 0 --no-spill) the rows cannot be averaged and
+    // are solved as computed, and the balance misses by far more than 5%.
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("coarse.xml");
     let scene = repo("scenes/cornell-box.xml");
-    let coarse = compute(&scene, &out, &["--cache", "0", "--near-field", "0"]);
+    let coarse = compute(
+        &scene,
+        &out,
+        &["--cache", "0", "--no-spill", "--near-field", "0"],
+    );
     assert!(coarse.status.success(), "{}", text(&coarse));
     let summary = text(&coarse);
     assert!(
-        summary.contains("reciprocity  rows as computed"),
+        summary.contains("reciprocity  rows as computed, NOT averaged"),
         "{summary}"
     );
     assert!(

@@ -6,6 +6,7 @@
 #[path = "../common/mod.rs"]
 mod common;
 
+mod cache;
 mod compare;
 mod compute;
 mod pipeline;

@@ -5,6 +5,7 @@
 #[path = "../common/mod.rs"]
 mod common;
 
+mod cache_tiers;
 mod cpu_form_factors;
 mod export_roundtrip;
 mod patch_cache;

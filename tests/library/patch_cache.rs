@@ -7,7 +7,7 @@ use rrv::formfactor::FormFactorRow;
 use rrv::matrix::synthetic::{random_reciprocal, MatrixEngine, RandomSystemShape, SplitMix64};
 use rrv::matrix::{
     load_matrix_market, save_matrix_market, CacheConfig, CompactCsr, IntoCsrError, MatrixError,
-    PatchCache, RowSource,
+    PatchCache, RowEncoding, RowSource,
 };
 use rrv::scene::Rgb;
 use rrv::solve::{GaussSeidel, RadiositySystem, SolveParams, Solver};
@@ -71,6 +71,8 @@ fn tiny_budget_recomputes_and_matches_unlimited() {
             &f,
             CacheConfig {
                 budget_bytes: budget,
+                // Exact rows: the answer must not move at all.
+                encoding: RowEncoding::Exact,
                 ..CacheConfig::default()
             },
         );
@@ -133,11 +135,17 @@ fn matrix_with_row_sizes(sizes: &[usize]) -> CompactCsr {
 
 #[test]
 fn largest_rows_are_evicted_first() {
-    // Rows of 1..=20 factors (8..=160 bytes); budget for the 10 smallest.
+    // Rows of 1..=20 factors; budget for the 10 smallest, encoded (they
+    // leave the f32 arena as soon as they do not fit as f32).
     let sizes: Vec<usize> = (1..=20).collect();
     let f = matrix_with_row_sizes(&sizes);
     let areas = vec![1.0; 20];
-    let budget: usize = (1..=10).map(|k| k * 8).sum();
+    let budget: usize = (0..10)
+        .map(|i| {
+            let r = f.row_view(i);
+            rrv::matrix::encoding::encoded_len(r.senders, r.factors, RowEncoding::Compact)
+        })
+        .sum();
     let (mut cache, counters) = cache_over(
         &areas,
         &f,
@@ -403,6 +411,7 @@ proptest! {
         let (mut cache, counters) = cache_over(&areas, &f, CacheConfig {
             budget_bytes: budget,
             batch_size: batch,
+            encoding: RowEncoding::Exact,
             ..CacheConfig::default()
         });
         for op in ops {
@@ -422,7 +431,7 @@ proptest! {
             prop_assert!(stats.resident_bytes <= budget);
             prop_assert!(stats.peak_resident_bytes <= budget);
             prop_assert_eq!(stats.misses, counters.rows());
-            let resident: usize = (0..n).filter(|&i| cache.is_resident(i)).map(|i| f.row_view(i).senders.len() * 8).sum();
+            let resident: usize = (0..n).map(|i| cache.resident_bytes_of(i)).sum();
             prop_assert_eq!(resident, stats.resident_bytes);
         }
     }
