@@ -509,7 +509,10 @@ impl RowStore {
         if self.decoded_row == Some(j) {
             self.decoded_row = None;
         }
-        self.spill_block(j, &block);
+        // A row read back from disk is still there.
+        if self.on_disk[j].is_none() {
+            self.spill_block(j, &block);
+        }
     }
 
     fn spill_block(&mut self, i: usize, block: &[u8]) -> Kept {
@@ -572,6 +575,17 @@ impl RowStore {
                         self.stats.disk_read_bytes += slot.len() as u64;
                         self.decoded_scale = ratio;
                         self.decoded_row = Some(i);
+                        // Room in memory (a budget raised, rows gone):
+                        // the row stays there too, its disk copy kept.
+                        let size = self.block_scratch.len();
+                        if !self.assembling
+                            && self.memory_bytes() + size <= self.config.budget_bytes
+                        {
+                            self.blocks[i] = Some(self.block_scratch.as_slice().into());
+                            self.block_bytes += size;
+                            self.by_size.insert((size, i as u32));
+                            self.note_resident();
+                        }
                         true
                     }
                     None => {
