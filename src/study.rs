@@ -24,6 +24,7 @@ use std::sync::OnceLock;
 
 /// What can go wrong while plotting.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum PlotError {
     /// The file name has no extension rrv can plot to.
     #[error("{}: unknown plot format (use .svg or .png)", .0.display())]
@@ -460,6 +461,7 @@ pub fn analytic_patch_to_entity(mesh: &Mesh, scene: &Scene) -> Vec<Vec<f64>> {
 
 /// Summary of relative errors of (patch, face) factors.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
 pub struct RelativeErrorStats {
     /// Root mean square of the relative errors.
     pub rms: f64,

@@ -118,6 +118,7 @@ impl Default for ExportOptions {
 
 /// What can go wrong when exporting.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum ExportError {
     /// The output's extension names no format rrv writes.
     #[error("{path}: unknown export format (use .ply, .obj, .gltf or .glb)")]

@@ -61,6 +61,7 @@ impl HemicubeFace {
 
 /// Why a weight table cannot be built.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
 pub enum HemicubeError {
     /// The resolution is zero or odd (side faces need `N/2` rows).
     #[error("hemicube resolution must be a positive even number of pixels, got {0}")]

@@ -91,6 +91,7 @@ pub struct LostMass {
 
 /// What a [`PatchCache`] has done.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[non_exhaustive]
 pub struct CacheStats {
     /// Row requests served from memory.
     pub hits: u64,
@@ -955,6 +956,7 @@ impl PatchCache {
 }
 
 /// Why [`PatchCache::into_csr`] gave no matrix.
+#[non_exhaustive]
 pub enum IntoCsrError {
     /// The rows do not all fit in the budget; the cache is handed back.
     DoesNotFit(Box<PatchCache>),

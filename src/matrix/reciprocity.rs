@@ -75,6 +75,7 @@ impl ReciprocityOptions {
 
 /// What [`make_reciprocal`] changed.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[non_exhaustive]
 pub struct ReciprocityReport {
     /// Rows with at least one factor.
     pub rows: usize,
@@ -129,6 +130,7 @@ pub struct ReciprocalMatrix {
 
 /// What can be wrong with the input of [`make_reciprocal`].
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum ReciprocityError {
     /// One area per patch is needed.
     #[error("{areas} patch areas for a {patches}-patch form-factor matrix")]

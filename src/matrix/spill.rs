@@ -52,6 +52,7 @@ pub struct SpillCreateError {
 
 /// Why a block could not be read back.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum SpillReadError {
     /// Reading failed, or came back short (the file was truncated).
     #[error("spill file read failed")]

@@ -148,6 +148,7 @@ pub struct Mesh {
 
 /// The ways subdivision can be asked for wrongly.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum DivideError {
     /// The area limit is zero, negative or not a number.
     #[error("divide must be a positive area, got {0}")]

@@ -14,6 +14,7 @@ use std::collections::HashMap;
 
 /// What the enclosure test found.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[non_exhaustive]
 pub struct EnclosureReport {
     /// Distinct edges after welding.
     pub edge_count: usize,

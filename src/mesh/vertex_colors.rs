@@ -44,6 +44,7 @@ const RELATIVE_WELD_TOLERANCE: f64 = 1e-9;
 
 /// What can be wrong with a request for vertex colours or tone mapping.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum VertexColorError {
     /// The radiosity array does not have one entry per patch.
     #[error("radiosity has {got} entries but the mesh has {patches} patches")]

@@ -39,6 +39,7 @@ pub const MAX_PICTURE_SIDE: u32 = 8192;
 
 /// Everything that can go wrong while making a picture.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum RenderError {
     /// Width or height is zero or too large.
     #[error("picture size {width}x{height} is not allowed: each side must be 1 to {max} pixels")]

@@ -236,6 +236,7 @@ pub struct IterationRecord {
 
 /// How a solve went.
 #[derive(Clone, Debug, PartialEq)]
+#[non_exhaustive]
 pub struct SolveInfo {
     /// The method's name as the CLI spells it.
     pub method: &'static str,
@@ -283,6 +284,7 @@ pub type Observer<'a> = dyn FnMut(&IterationRecord, &[Rgb]) -> ControlFlow<()> +
 
 /// What can go wrong before or during a solve.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum SolveError {
     /// Per-patch arrays of different lengths.
     #[error("{what} has {got} entries for {expected} patches")]

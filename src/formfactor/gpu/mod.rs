@@ -154,6 +154,7 @@ impl Default for HemicubeParams {
 
 /// Counters of the work done so far, for reports and benchmarks.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[non_exhaustive]
 pub struct HemicubeStats {
     /// Hemicubes rendered.
     pub hemicubes: u64,
