@@ -605,3 +605,40 @@ fn occluded_factors_agree_with_an_independent_monte_carlo_integral() {
     }
     println!("worst: {worst_sigmas:.1} standard errors");
 }
+
+#[test]
+fn no_row_of_room3_sums_to_more_light_than_leaves_it() {
+    // room3 at divide 1, floor patches 2639-2642 beside a cuboid: with the
+    // default (unrefined) shadows, patch 2640's few receiver points missed
+    // the shape of the cuboid's shadow on a wall and the row summed to
+    // 1.0101, which no loader takes. Such a row is now computed again with
+    // its partly hidden pairs refined.
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes/rrv/room3.xml");
+    if !path.is_file() {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "{} missing in CI",
+            path.display()
+        );
+        eprintln!("{} not found: test skipped", path.display());
+        return;
+    }
+    let scene = rrv::scene::load_scene(&path).unwrap();
+    let (mesh, mut cpu) = engine(&scene, 1.0, CpuParams::default());
+    assert_eq!(mesh.patch_count(), 9448);
+    let receivers: Vec<PatchId> = (2639..2643).map(PatchId).collect();
+    for (id, row) in receivers.iter().zip(cpu.compute_rows(&receivers).unwrap()) {
+        let sum = row.sum();
+        assert!(
+            sum <= 1.0 + rrv::formfactor::cpu::IMPOSSIBLE_ROW_SUM && sum > 0.99,
+            "row {}: {sum}",
+            id.0
+        );
+    }
+    // The refined row, not the unrefined one: 2640 comes out at 1.00038
+    // (shadows refined), within 1e-3 of its sum with every pair refined
+    // (0.99986) and nowhere near 1.0101.
+    let row = &cpu.compute_rows(&[PatchId(2640)]).unwrap()[0];
+    assert!((row.sum() - 0.99986).abs() < 1e-3, "{}", row.sum());
+}

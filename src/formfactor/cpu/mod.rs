@@ -379,9 +379,22 @@ impl CpuReferenceEngine {
             exposed_part: self.exposed_part(receiver),
             ..PairScratch::default()
         };
+        let mut row = self.row_with(receiver, &mut scratch);
+        if row.sum() > 1.0 + IMPOSSIBLE_ROW_SUM && !self.params.refine_shadows {
+            // More light than leaves a patch: the few receiver points of
+            // the partly hidden pairs missed a shadow's shape (room3's
+            // floor patch 2640 beside a cuboid summed to 1.0101, refined
+            // 0.99986). Such a row is computed again with them refined.
+            scratch.refine_shadows = true;
+            row = self.row_with(receiver, &mut scratch);
+        }
+        row
+    }
+
+    fn row_with(&self, receiver: usize, scratch: &mut PairScratch) -> FormFactorRow {
         let mut pairs: Vec<(u32, f32)> = Vec::new();
         for sender in 0..self.geometry.len() {
-            let factor = self.pair_factor(receiver, sender, &mut scratch) as f32;
+            let factor = self.pair_factor(receiver, sender, scratch) as f32;
             if factor > 0.0 && factor.is_finite() {
                 pairs.push((sender as u32, factor));
             }
@@ -402,8 +415,10 @@ impl CpuReferenceEngine {
             return 0.0;
         }
         let thresholds = self.params.thresholds();
+        let refine_shadows = self.params.refine_shadows || scratch.refine_shadows;
         let PairScratch {
             exposed_part,
+            refine_shadows: _,
             clipped,
             stack,
             candidates,
@@ -559,7 +574,7 @@ impl CpuReferenceEngine {
                 };
                 match exposed_part {
                     Some(part) => mean_over_points(part, &mut visible),
-                    None if !self.params.refine_shadows => adaptive_mean(
+                    None if !refine_shadows => adaptive_mean(
                         &r.vertices,
                         &thresholds,
                         self.params.max_refinement_occluded,
@@ -705,11 +720,20 @@ impl CpuReferenceEngine {
 #[derive(Default)]
 struct PairScratch {
     exposed_part: Option<ExposedPart>,
+    /// Refine partly hidden pairs whatever `CpuParams::refine_shadows`
+    /// says (set for a row whose sum came out impossible).
+    refine_shadows: bool,
     clipped: Vec<DVec3>,
     stack: Vec<usize>,
     candidates: Vec<u32>,
     shadows: shadows::ShadowScratch,
 }
+
+/// How far above 1 a row may sum before it is taken as impossible and
+/// computed again with its partly hidden pairs refined: well above the
+/// unoccluded quadrature's error (5e-4 at most in closed rooms) and far
+/// below the loaders' 1e-2.
+pub const IMPOSSIBLE_ROW_SUM: f64 = 2e-3;
 
 /// The exposed points of a receiving patch partly inside another closed
 /// body (or pressed against a surface): the centroids of those of its 64
