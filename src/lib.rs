@@ -19,6 +19,7 @@ pub mod error;
 pub mod export;
 pub mod formfactor;
 pub mod gpu;
+pub mod hierarchical;
 pub mod matrix;
 pub mod mesh;
 pub mod pipeline;

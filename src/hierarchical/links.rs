@@ -1,0 +1,538 @@
+//! Links between nodes of the hierarchy: how one is estimated, and the
+//! oracle that decides whether it is fine enough.
+//!
+//! A link joins two nodes p and q and carries one symmetric coupling
+//! G = A_p F_pq = A_q F_qp, so that the light each side gathers through it
+//! (G / A_p * B_q and G / A_q * B_p) is exactly reciprocal and the power
+//! balance holds by construction. Between two elements G is the mean of
+//! Lambert's point-to-polygon factor (`formfactor::analytic`, the CPU
+//! engine's kernel) at four points of each side, times the share of four
+//! rays between them that pass the source triangles (`mesh::occluders`).
+//! Its error bound is the disagreement of the two sides' estimates plus the
+//! spread of the point values over each side, plus the whole unoccluded
+//! coupling where the rays disagree (an eighth of it where they agree but a
+//! triangle may come between). A link with a cluster uses the far-field
+//! kernel between the bounding spheres' centres, a cluster counting a
+//! quarter of its area as projected area (the mean of max(0, cos) over
+//! directions); its bound is the kernel with every cosine 1 at the spheres'
+//! gap, which is infinite when the spheres meet.
+//!
+//! The oracle splits a link when its bound times the light it carries into
+//! reflecting surfaces, err * (rho_p B_q + rho_q B_p), exceeds a fraction of
+//! the emitted power; it splits the larger side that has children, and
+//! stops at the mesh's patches or when the link budget is spent.
+
+use super::tree::{Hierarchy, Node, Shape};
+use crate::formfactor::analytic::{
+    clip_into, point_to_polygon_in_front, point_to_triangle_in_front,
+};
+use crate::mesh::occluders::{Occluders, PairSpace};
+use crate::scene::Rgb;
+use glam::DVec3;
+use rayon::prelude::*;
+use std::f64::consts::PI;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+/// One link: nodes `p` and `q`, their coupling G = A_p F_pq = A_q F_qp,
+/// and the bound on its error. `p == q` is a self-link (only ever
+/// transient: it is expanded into its children's links).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Link {
+    pub(crate) p: u32,
+    pub(crate) q: u32,
+    pub(crate) coupling: f32,
+    pub(crate) error: f32,
+}
+
+/// Bytes one link costs while refining and solving: the link, its two
+/// directed entries, and the link list being rebuilt beside it.
+pub(crate) const BYTES_PER_LINK: usize = 2 * std::mem::size_of::<Link>() + 2 * 8;
+
+/// Refinement stops splitting when the link count would pass `limit`.
+pub(crate) struct Budget {
+    pub(crate) count: AtomicUsize,
+    pub(crate) limit: usize,
+    pub(crate) hit: AtomicBool,
+}
+
+impl Budget {
+    /// Reserves `more` links; false (and the budget marked hit) when that
+    /// would pass the limit.
+    fn reserve(&self, more: usize) -> bool {
+        let before = self.count.fetch_add(more, Ordering::Relaxed);
+        if before + more > self.limit {
+            self.count.fetch_sub(more, Ordering::Relaxed);
+            self.hit.store(true, Ordering::Relaxed);
+            false
+        } else {
+            true
+        }
+    }
+
+    fn release(&self, fewer: usize) {
+        self.count.fetch_sub(fewer, Ordering::Relaxed);
+    }
+}
+
+/// What the oracle reads: the largest radiosity below each node and the
+/// power threshold.
+pub(crate) struct Oracle<'a> {
+    pub(crate) b_max: &'a [Rgb],
+    /// Split when err * (rho_p B_q + rho_q B_p) exceeds this (a power).
+    pub(crate) threshold: f64,
+}
+
+/// Per-thread buffers.
+#[derive(Default)]
+struct Scratch {
+    clipped: Vec<DVec3>,
+    stack: Vec<usize>,
+}
+
+/// Estimates links and refines them.
+pub(crate) struct Linker<'a> {
+    pub(crate) hierarchy: &'a Hierarchy,
+    /// The source triangles, for rays; `None` when the scene is a convex
+    /// enclosure (nothing can come between two surfaces).
+    pub(crate) occluders: Option<Occluders>,
+    /// Plane tolerance as a distance.
+    pub(crate) tolerance: f64,
+    pub(crate) refinements: AtomicUsize,
+    pub(crate) evaluations: AtomicUsize,
+}
+
+/// Levels of refinement near the top handed to other threads.
+const PARALLEL_LEVELS: u32 = 12;
+
+impl Linker<'_> {
+    /// The link between `p` and `q`, estimated.
+    fn link(&self, p: u32, q: u32, scratch: &mut Scratch) -> Link {
+        self.evaluations.fetch_add(1, Ordering::Relaxed);
+        let (a, b) = (
+            &self.hierarchy.nodes[p as usize],
+            &self.hierarchy.nodes[q as usize],
+        );
+        let (coupling, error) = if a.is_element() && b.is_element() {
+            self.element_pair(a, b, scratch)
+        } else {
+            self.cluster_pair(a, b, scratch)
+        };
+        Link {
+            p,
+            q,
+            coupling: coupling as f32,
+            error: error.min(f32::MAX as f64) as f32,
+        }
+    }
+
+    /// Every pair of `roots` (no clustering), estimated.
+    pub(crate) fn all_pairs(&self, roots: &[u32]) -> Vec<Link> {
+        (0..roots.len())
+            .into_par_iter()
+            .flat_map_iter(|i| {
+                let mut scratch = Scratch::default();
+                roots[i + 1..]
+                    .iter()
+                    .map(|&q| self.link(roots[i], q, &mut scratch))
+                    .filter(|l| l.coupling > 0.0 || l.error > 0.0)
+                    .collect::<Vec<_>>()
+            })
+            .collect()
+    }
+
+    /// Refines every link of `links` as the oracle says.
+    pub(crate) fn refine_all(&self, links: &[Link], oracle: &Oracle, budget: &Budget) -> Vec<Link> {
+        let parts: Vec<Vec<Link>> = links
+            .par_chunks(256)
+            .map(|chunk| {
+                let mut scratch = Scratch::default();
+                let mut out = Vec::with_capacity(chunk.len());
+                for &link in chunk {
+                    self.refine(link, 0, oracle, budget, &mut out, &mut scratch);
+                }
+                out
+            })
+            .collect();
+        let total = parts.iter().map(Vec::len).sum();
+        let mut out = Vec::with_capacity(total);
+        for part in parts {
+            out.extend(part);
+        }
+        out
+    }
+
+    /// Refines one link into `out`.
+    fn refine(
+        &self,
+        link: Link,
+        level: u32,
+        oracle: &Oracle,
+        budget: &Budget,
+        out: &mut Vec<Link>,
+        scratch: &mut Scratch,
+    ) {
+        let h = self.hierarchy;
+        if link.p == link.q {
+            // A node with itself: a flat element sends nothing to itself; a
+            // cluster's children are linked with each other and themselves.
+            let children = h.children(link.p);
+            budget.release(1);
+            if children.is_empty() || h.nodes[link.p as usize].is_element() {
+                return;
+            }
+            let mut pairs = Vec::with_capacity(children.len() * (children.len() + 1) / 2);
+            for (i, &a) in children.iter().enumerate() {
+                for &b in &children[i..] {
+                    pairs.push((a, b));
+                }
+            }
+            budget.count.fetch_add(pairs.len(), Ordering::Relaxed);
+            self.refinements.fetch_add(1, Ordering::Relaxed);
+            self.refine_pairs(&pairs, level, oracle, budget, out, scratch);
+            return;
+        }
+        if link.coupling == 0.0 && link.error == 0.0 {
+            budget.release(1);
+            return;
+        }
+        let (a, b) = (&h.nodes[link.p as usize], &h.nodes[link.q as usize]);
+        if !self.wants_split(&link, a, b, oracle) {
+            out.push(link);
+            return;
+        }
+        let split_p = match (a.child_count > 0, b.child_count > 0) {
+            (false, false) => {
+                out.push(link);
+                return;
+            }
+            (true, false) => true,
+            (false, true) => false,
+            (true, true) => a.area >= b.area,
+        };
+        let (split, other) = if split_p {
+            (link.p, link.q)
+        } else {
+            (link.q, link.p)
+        };
+        let children = h.children(split);
+        if !budget.reserve(children.len() - 1) {
+            out.push(link);
+            return;
+        }
+        self.refinements.fetch_add(1, Ordering::Relaxed);
+        let pairs: Vec<(u32, u32)> = children.iter().map(|&c| (c, other)).collect();
+        self.refine_pairs(&pairs, level, oracle, budget, out, scratch);
+    }
+
+    /// Estimates and refines the links of `pairs` (a self-link where both
+    /// are one node), in parallel near the top of the refinement.
+    fn refine_pairs(
+        &self,
+        pairs: &[(u32, u32)],
+        level: u32,
+        oracle: &Oracle,
+        budget: &Budget,
+        out: &mut Vec<Link>,
+        scratch: &mut Scratch,
+    ) {
+        let make = |(a, b): (u32, u32), scratch: &mut Scratch| {
+            if a == b {
+                Link {
+                    p: a,
+                    q: a,
+                    coupling: 0.0,
+                    error: f32::MAX,
+                }
+            } else {
+                self.link(a, b, scratch)
+            }
+        };
+        if level < PARALLEL_LEVELS {
+            let parts: Vec<Vec<Link>> = pairs
+                .par_iter()
+                .map(|&pair| {
+                    let mut scratch = Scratch::default();
+                    let mut part = Vec::new();
+                    let link = make(pair, &mut scratch);
+                    self.refine(link, level + 1, oracle, budget, &mut part, &mut scratch);
+                    part
+                })
+                .collect();
+            for part in parts {
+                out.extend(part);
+            }
+        } else {
+            for &pair in pairs {
+                let link = make(pair, scratch);
+                self.refine(link, level + 1, oracle, budget, out, scratch);
+            }
+        }
+    }
+
+    /// The oracle: the link's error bound times the light it carries into
+    /// reflecting surfaces, against the threshold.
+    fn wants_split(&self, link: &Link, a: &Node, b: &Node, oracle: &Oracle) -> bool {
+        let (bp, bq) = (oracle.b_max[link.p as usize], oracle.b_max[link.q as usize]);
+        let carried = (0..3)
+            .map(|c| a.reflectivity[c] * bq[c] + b.reflectivity[c] * bp[c])
+            .fold(0.0, f64::max);
+        link.error as f64 * carried > oracle.threshold
+    }
+
+    /// Two elements: point-to-polygon factors at four points of each side,
+    /// rays for visibility.
+    fn element_pair(&self, a: &Node, b: &Node, scratch: &mut Scratch) -> (f64, f64) {
+        let (
+            Shape::Element {
+                vertices: av,
+                normal: an,
+            },
+            Shape::Element {
+                vertices: bv,
+                normal: bn,
+            },
+        ) = (a.shape, b.shape)
+        else {
+            unreachable!("element_pair takes two elements")
+        };
+        let tol = self.tolerance;
+        // Each must reach in front of the other's plane.
+        if bv.iter().all(|&v| an.dot(v - av[0]) <= tol)
+            || av.iter().all(|&v| bn.dot(v - bv[0]) <= tol)
+        {
+            return (0.0, 0.0);
+        }
+        let fa = point_factors(&a.samples, an, &bv, bn, &mut scratch.clipped);
+        let fb = point_factors(&b.samples, bn, &av, an, &mut scratch.clipped);
+        let (ga, gb) = (a.area * mean(&fa), b.area * mean(&fb));
+        let unoccluded = 0.5 * (ga + gb);
+        let mut error = (ga - gb).abs() + 0.5 * (a.area * spread(&fa) + b.area * spread(&fb));
+        let mut coupling = unoccluded;
+        if unoccluded > 0.0 {
+            if let Some(occluders) = &self.occluders {
+                let (lo, hi) = av
+                    .iter()
+                    .chain(&bv)
+                    .fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), &v| {
+                        (lo.min(v), hi.max(v))
+                    });
+                let space = PairSpace {
+                    lo,
+                    hi,
+                    planes: [(an, av[0]), (bn, bv[0])],
+                    pair: [a.sample_sources[0], b.sample_sources[0]],
+                    tol,
+                };
+                if occluders.may_block(&space, &mut scratch.stack) {
+                    let (mut passed, mut blocked) = (0u32, 0u32);
+                    for k in 0..4 {
+                        let (x, y) = (a.samples[k], b.samples[k]);
+                        if an.dot(y - x) <= 0.0 || bn.dot(x - y) <= 0.0 {
+                            continue;
+                        }
+                        if occluders.blocked(
+                            x,
+                            y,
+                            a.sample_sources[k],
+                            b.sample_sources[k],
+                            &mut scratch.stack,
+                        ) {
+                            blocked += 1;
+                        } else {
+                            passed += 1;
+                        }
+                    }
+                    let tested = passed + blocked;
+                    if tested > 0 {
+                        coupling = unoccluded * passed as f64 / tested as f64;
+                        error += if passed > 0 && blocked > 0 {
+                            unoccluded
+                        } else {
+                            unoccluded / 8.0
+                        };
+                    }
+                }
+            }
+        }
+        (coupling, error)
+    }
+
+    /// A link with a cluster on one side at least: the far-field kernel
+    /// between the centres, bounded at the spheres' gap.
+    fn cluster_pair(&self, a: &Node, b: &Node, scratch: &mut Scratch) -> (f64, f64) {
+        let d = b.centre - a.centre;
+        let r = d.length();
+        let gap = r - a.radius - b.radius;
+        if gap <= 0.0 || r <= 0.0 {
+            return (0.0, f64::MAX);
+        }
+        let u = d / r;
+        let reach = (a.radius + b.radius) / r;
+        // (estimate, bound) of the cosine on each side.
+        let cosines = |node: &Node, towards: DVec3| match node.shape {
+            Shape::Element { normal, .. } => {
+                let c = normal.dot(towards);
+                (c.max(0.0), (c + reach).clamp(0.0, 1.0))
+            }
+            Shape::Cluster => (0.25, 1.0),
+        };
+        let (ka, bound_a) = cosines(a, u);
+        let (kb, bound_b) = cosines(b, -u);
+        if bound_a == 0.0 || bound_b == 0.0 {
+            return (0.0, 0.0);
+        }
+        let estimate = a.area * b.area * ka * kb / (PI * r * r);
+        let bound = a.area * b.area * bound_a * bound_b / (PI * gap * gap);
+        let mut coupling = estimate;
+        if estimate > 0.0 {
+            if let Some(occluders) = &self.occluders {
+                let (mut passed, mut tested) = (0u32, 0u32);
+                for k in 0..4 {
+                    let (x, y) = (a.samples[k], b.samples[k]);
+                    let faces = |node: &Node, from: DVec3, to: DVec3| match node.shape {
+                        Shape::Element { normal, .. } => normal.dot(to - from) > 0.0,
+                        Shape::Cluster => true,
+                    };
+                    if !faces(a, x, y) || !faces(b, y, x) {
+                        continue;
+                    }
+                    tested += 1;
+                    if !occluders.blocked(
+                        x,
+                        y,
+                        a.sample_sources[k],
+                        b.sample_sources[k],
+                        &mut scratch.stack,
+                    ) {
+                        passed += 1;
+                    }
+                }
+                if tested > 0 {
+                    coupling = estimate * passed as f64 / tested as f64;
+                }
+            }
+        }
+        (coupling, (bound - coupling).max(coupling))
+    }
+}
+
+/// The factor from each point of `points` (on a surface with normal `n`)
+/// to the triangle `to` (normal `to_normal`): 0 from behind `to`'s plane;
+/// `to` clipped to the point's front half space where it reaches behind.
+fn point_factors(
+    points: &[DVec3; 4],
+    n: DVec3,
+    to: &[DVec3; 3],
+    to_normal: DVec3,
+    clipped: &mut Vec<DVec3>,
+) -> [f64; 4] {
+    points.map(|x| {
+        if to_normal.dot(x - to[0]) <= 0.0 {
+            0.0
+        } else if to.iter().all(|&v| n.dot(v - x) >= 0.0) {
+            point_to_triangle_in_front(x, n, to)
+        } else {
+            clip_into(x, n, to, clipped);
+            point_to_polygon_in_front(x, n, clipped)
+        }
+    })
+}
+
+fn mean(values: &[f64; 4]) -> f64 {
+    values.iter().sum::<f64>() / 4.0
+}
+
+fn spread(values: &[f64; 4]) -> f64 {
+    let (lo, hi) = values
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
+            (lo.min(v), hi.max(v))
+        });
+    hi - lo
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::formfactor::analytic::{parallel_rectangles, perpendicular_rectangles};
+    use crate::mesh::divide;
+    use crate::scene::{shapes, Material};
+
+    /// The total coupling between the two entities of `scene` after
+    /// refining every link against B = 1, rho = 1 everywhere, over the
+    /// first entity's area: F from the first to the second.
+    fn refined_factor(
+        scene: &crate::scene::Scene,
+        divide_area: f64,
+        threshold: f64,
+    ) -> (f64, usize) {
+        let mut mesh = divide(scene, divide_area).unwrap();
+        for p in &mut mesh.patches {
+            p.material.reflectivity = Rgb::splat(1.0);
+        }
+        for s in &mut mesh.sources {
+            s.material.reflectivity = Rgb::splat(1.0);
+        }
+        let h = Hierarchy::new(&mesh, false);
+        let linker = Linker {
+            hierarchy: &h,
+            occluders: None,
+            tolerance: 1e-12,
+            refinements: AtomicUsize::new(0),
+            evaluations: AtomicUsize::new(0),
+        };
+        let b_max = vec![Rgb::splat(1.0); h.nodes.len()];
+        let oracle = Oracle {
+            b_max: &b_max,
+            threshold,
+        };
+        let initial = linker.all_pairs(&h.roots);
+        let budget = Budget {
+            count: AtomicUsize::new(initial.len()),
+            limit: usize::MAX,
+            hit: AtomicBool::new(false),
+        };
+        let links = linker.refine_all(&initial, &oracle, &budget);
+        let first = mesh.entity_patch_ranges[0].clone();
+        let first_sources: Vec<u32> = (0..mesh.sources.len() as u32)
+            .filter(|&s| mesh.sources[s as usize].entity.0 == 0)
+            .collect();
+        let on_first = |n: u32| first_sources.contains(&h.nodes[n as usize].sample_sources[0]);
+        let area: f64 = first.map(|i| mesh.patches[i as usize].area).sum();
+        let coupling: f64 = links
+            .iter()
+            .filter(|l| on_first(l.p) != on_first(l.q))
+            .map(|l| l.coupling as f64)
+            .sum();
+        (coupling / area, links.len())
+    }
+
+    #[test]
+    fn refined_links_sum_to_the_catalogue_factors() {
+        let white = Material::default();
+        let cases = [
+            (
+                "parallel squares",
+                shapes::parallel_squares(1.0, 1.0, white),
+                parallel_rectangles(1.0, 1.0, 1.0),
+            ),
+            (
+                "perpendicular rectangles",
+                shapes::perpendicular_rectangles(1.0, 1.0, 1.0, white),
+                perpendicular_rectangles(1.0, 1.0, 1.0),
+            ),
+        ];
+        for (name, scene, exact) in cases {
+            let (coarse, coarse_links) = refined_factor(&scene, 1.0 / 1024.0, 1e-2);
+            let (fine, fine_links) = refined_factor(&scene, 1.0 / 1024.0, 1e-5);
+            let (ec, ef) = ((coarse - exact).abs() / exact, (fine - exact).abs() / exact);
+            eprintln!(
+                "{name}: exact {exact:.5}; {coarse_links} links {coarse:.5} ({ec:.2e}), \
+                 {fine_links} links {fine:.5} ({ef:.2e})"
+            );
+            assert!(fine_links > coarse_links);
+            assert!(ef < 5e-3, "{name}: {fine} against {exact}");
+            assert!(ef <= ec + 1e-4, "{name}: refining should not move away");
+        }
+    }
+}

@@ -1,0 +1,280 @@
+//! The hierarchy hierarchical radiosity links: below every source triangle
+//! the quadtree of its midpoint splits down to the mesh's patches (the same
+//! 4^k subdivision `mesh::divide` makes, so the leaves are the mesh's
+//! patches and the output needs no other writer), and above the source
+//! triangles a binary bounding-volume hierarchy of clusters (median splits
+//! on the longest axis), so that one self-link on the root refines into an
+//! O(n log n) initial linking instead of n^2 pairs of source triangles.
+//!
+//! Every node keeps what the link oracle and the transport need: area,
+//! a bounding sphere, four sample points (with the source triangle each lies
+//! on, for the rays), and the largest reflectivity below it.
+
+use crate::mesh::Mesh;
+use crate::scene::Rgb;
+use glam::DVec3;
+
+/// Index of a node (element or cluster) of the hierarchy.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct NodeId(pub u32);
+
+/// No patch: the node is not a leaf of the mesh.
+pub(crate) const NO_PATCH: u32 = u32::MAX;
+
+/// A piece of a source triangle (one quadtree node) or a cluster of them.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Shape {
+    /// A triangle: a source triangle or one of its midpoint pieces.
+    Element { vertices: [DVec3; 3], normal: DVec3 },
+    /// A group of source triangles (a BVH node).
+    Cluster,
+}
+
+/// One node of the hierarchy.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Node {
+    pub(crate) shape: Shape,
+    pub(crate) area: f64,
+    /// Centre of the bounding sphere (an element's centroid, a cluster's
+    /// box centre).
+    pub(crate) centre: DVec3,
+    /// Radius of the bounding sphere about `centre`.
+    pub(crate) radius: f64,
+    /// Children: `child_count` entries of [`Hierarchy::child_list`] from
+    /// `first_child`.
+    pub(crate) first_child: u32,
+    pub(crate) child_count: u8,
+    /// The mesh patch this node is (leaves only), else [`NO_PATCH`].
+    pub(crate) patch: u32,
+    /// Emission (elements; clusters: area mean, unused by transport).
+    pub(crate) emission: Rgb,
+    /// Reflectivity (elements); the largest per channel below (clusters).
+    pub(crate) reflectivity: Rgb,
+    /// Four points on the node's surface and the source triangle of each.
+    pub(crate) samples: [DVec3; 4],
+    pub(crate) sample_sources: [u32; 4],
+}
+
+impl Node {
+    pub(crate) fn is_element(&self) -> bool {
+        matches!(self.shape, Shape::Element { .. })
+    }
+}
+
+/// Elements and clusters, children listed per node, and the roots.
+#[derive(Debug, Default)]
+pub(crate) struct Hierarchy {
+    pub(crate) nodes: Vec<Node>,
+    pub(crate) child_list: Vec<u32>,
+    /// The top nodes: one root cluster with clustering, else every source
+    /// triangle's root element.
+    pub(crate) roots: Vec<u32>,
+    /// Number of element nodes and of cluster nodes.
+    pub(crate) element_count: usize,
+    pub(crate) cluster_count: usize,
+    /// For every node, its parent (`u32::MAX` for a root).
+    pub(crate) parent: Vec<u32>,
+    /// Every node, parents before children.
+    pub(crate) preorder: Vec<u32>,
+}
+
+/// The centroids of the four midpoint children of a triangle (equal areas,
+/// so their mean is the triangle's mean).
+pub(crate) fn child_centroids(v: &[DVec3; 3]) -> [DVec3; 4] {
+    let at = |a: f64, b: f64, c: f64| v[0] * a + v[1] * b + v[2] * c;
+    [
+        at(2.0 / 3.0, 1.0 / 6.0, 1.0 / 6.0),
+        at(1.0 / 6.0, 2.0 / 3.0, 1.0 / 6.0),
+        at(1.0 / 6.0, 1.0 / 6.0, 2.0 / 3.0),
+        at(1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0),
+    ]
+}
+
+impl Hierarchy {
+    /// The hierarchy of `mesh`: every source triangle's quadtree to its
+    /// mesh depth, and clusters above them when `clustering`.
+    pub(crate) fn new(mesh: &Mesh, clustering: bool) -> Hierarchy {
+        let mut h = Hierarchy::default();
+        let mut element_roots = Vec::with_capacity(mesh.sources.len());
+        for (s, source) in mesh.sources.iter().enumerate() {
+            let cross = (source.vertices[1] - source.vertices[0])
+                .cross(source.vertices[2] - source.vertices[0]);
+            if cross.length() <= 0.0 {
+                continue;
+            }
+            element_roots.push(h.build_element_tree(mesh, s as u32));
+        }
+        h.element_count = h.nodes.len();
+        if clustering && element_roots.len() > 1 {
+            let root = h.build_clusters(&mut element_roots);
+            h.roots = vec![root];
+        } else {
+            h.roots = element_roots;
+        }
+        h.cluster_count = h.nodes.len() - h.element_count;
+        h.parent = vec![u32::MAX; h.nodes.len()];
+        let mut stack: Vec<u32> = h.roots.iter().rev().copied().collect();
+        h.preorder = Vec::with_capacity(h.nodes.len());
+        while let Some(n) = stack.pop() {
+            h.preorder.push(n);
+            let node = h.nodes[n as usize];
+            let start = node.first_child as usize;
+            for &c in &h.child_list[start..start + node.child_count as usize] {
+                h.parent[c as usize] = n;
+                stack.push(c);
+            }
+        }
+        h
+    }
+
+    /// The children of node `n`.
+    pub(crate) fn children(&self, n: u32) -> &[u32] {
+        let node = &self.nodes[n as usize];
+        let start = node.first_child as usize;
+        &self.child_list[start..start + node.child_count as usize]
+    }
+
+    /// The quadtree of source `s` to its mesh depth, breadth first; returns
+    /// its root.
+    fn build_element_tree(&mut self, mesh: &Mesh, s: u32) -> u32 {
+        let source = &mesh.sources[s as usize];
+        let root = self.push_element(mesh, s, source.vertices, 0, 0);
+        let mut queue = std::collections::VecDeque::from([(root, source.vertices, 0u8, 0u32)]);
+        while let Some((node, vertices, level, local)) = queue.pop_front() {
+            if level >= source.depth {
+                continue;
+            }
+            let first = self.child_list.len() as u32;
+            for (k, child) in crate::mesh::split_triangle(vertices)
+                .into_iter()
+                .enumerate()
+            {
+                let local = local * 4 + k as u32;
+                let id = self.push_element(mesh, s, child, level + 1, local);
+                self.child_list.push(id);
+                queue.push_back((id, child, level + 1, local));
+            }
+            let n = &mut self.nodes[node as usize];
+            n.first_child = first;
+            n.child_count = 4;
+        }
+        root
+    }
+
+    fn push_element(
+        &mut self,
+        mesh: &Mesh,
+        s: u32,
+        vertices: [DVec3; 3],
+        level: u8,
+        local: u32,
+    ) -> u32 {
+        let source = &mesh.sources[s as usize];
+        let cross = (vertices[1] - vertices[0]).cross(vertices[2] - vertices[0]);
+        let length = cross.length();
+        let centre = (vertices[0] + vertices[1] + vertices[2]) / 3.0;
+        let radius = vertices
+            .iter()
+            .map(|v| (*v - centre).length())
+            .fold(0.0, f64::max);
+        let patch = if level == source.depth {
+            mesh.patch_of_local[(source.local_table_offset + local) as usize].0
+        } else {
+            NO_PATCH
+        };
+        let id = self.nodes.len() as u32;
+        self.nodes.push(Node {
+            shape: Shape::Element {
+                vertices,
+                normal: cross / length,
+            },
+            area: 0.5 * length,
+            centre,
+            radius,
+            first_child: 0,
+            child_count: 0,
+            patch,
+            emission: source.material.emission,
+            reflectivity: source.material.reflectivity,
+            samples: child_centroids(&vertices),
+            sample_sources: [s; 4],
+        });
+        id
+    }
+
+    /// A binary BVH over `items` (node ids), split at the median of the
+    /// centres along the longest axis; returns its root.
+    fn build_clusters(&mut self, items: &mut [u32]) -> u32 {
+        if items.len() == 1 {
+            return items[0];
+        }
+        let (lo, hi) = self.box_of(items);
+        let size = hi - lo;
+        let axis = if size.x >= size.y && size.x >= size.z {
+            0
+        } else if size.y >= size.z {
+            1
+        } else {
+            2
+        };
+        let mid = items.len() / 2;
+        {
+            let nodes = &self.nodes;
+            items.select_nth_unstable_by(mid, |a, b| {
+                nodes[*a as usize].centre[axis].total_cmp(&nodes[*b as usize].centre[axis])
+            });
+        }
+        let (left_items, right_items) = items.split_at_mut(mid);
+        let left = self.build_clusters(left_items);
+        let right = self.build_clusters(right_items);
+        let (l, r) = (self.nodes[left as usize], self.nodes[right as usize]);
+        let area = l.area + r.area;
+        let centre = (lo + hi) * 0.5;
+        let mut reflectivity = Rgb::BLACK;
+        let mut emission = Rgb::BLACK;
+        for c in 0..3 {
+            reflectivity[c] = l.reflectivity[c].max(r.reflectivity[c]);
+            emission[c] = (l.emission[c] * l.area + r.emission[c] * r.area) / area;
+        }
+        let first = self.child_list.len() as u32;
+        self.child_list.push(left);
+        self.child_list.push(right);
+        let id = self.nodes.len() as u32;
+        self.nodes.push(Node {
+            shape: Shape::Cluster,
+            area,
+            centre,
+            radius: 0.5 * (hi - lo).length(),
+            first_child: first,
+            child_count: 2,
+            patch: NO_PATCH,
+            emission,
+            reflectivity,
+            samples: [l.samples[0], l.samples[2], r.samples[0], r.samples[2]],
+            sample_sources: [
+                l.sample_sources[0],
+                l.sample_sources[2],
+                r.sample_sources[0],
+                r.sample_sources[2],
+            ],
+        });
+        id
+    }
+
+    /// The box of the bounding spheres of `items`.
+    fn box_of(&self, items: &[u32]) -> (DVec3, DVec3) {
+        items
+            .iter()
+            .fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), &i| {
+                let n = &self.nodes[i as usize];
+                let r = DVec3::splat(n.radius);
+                (lo.min(n.centre - r), hi.max(n.centre + r))
+            })
+    }
+
+    /// Bytes the hierarchy holds.
+    pub(crate) fn bytes(&self) -> usize {
+        self.nodes.capacity() * std::mem::size_of::<Node>()
+            + (self.child_list.capacity() + self.parent.capacity() + self.preorder.capacity()) * 4
+    }
+}
