@@ -40,6 +40,16 @@ pub enum SolverChoice {
     Direct,
 }
 
+/// How the equation is discretized (`--method`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum MethodChoice {
+    /// A form factor per pair of patches, a sparse matrix, `--solver`.
+    Matrix,
+    /// Links between elements and clusters, refined by an error oracle
+    /// (Jacobi over the links with push-pull; `--solver` does not apply).
+    Hierarchical,
+}
+
 /// Arguments of `rrv compute`.
 #[derive(Debug, Args)]
 pub struct ComputeArgs {
@@ -54,6 +64,24 @@ pub struct ComputeArgs {
     /// Solution method.
     #[arg(long, value_enum, default_value_t = SolverChoice::GaussSeidel)]
     solver: SolverChoice,
+    /// Discretization: the form-factor matrix, or hierarchical radiosity.
+    #[arg(long, value_enum, default_value_t = MethodChoice::Matrix)]
+    method: MethodChoice,
+    /// Hierarchical: split a link while its error bound times the light
+    /// it carries exceeds this fraction of the emitted power.
+    #[arg(long, default_value_t = 1e-4)]
+    epsilon: f64,
+    /// Hierarchical: stop refining at this many links (a coarser answer, said so).
+    #[arg(long, value_name = "LINKS")]
+    link_budget: Option<usize>,
+    /// Hierarchical: the most MiB the hierarchy and its links may take
+    /// (default: half the memory available).
+    #[arg(long, value_name = "MiB")]
+    memory_budget: Option<usize>,
+    /// Hierarchical: no clusters above the source triangles (every pair
+    /// of source triangles is linked first).
+    #[arg(long)]
+    no_clustering: bool,
     /// Stop when max_i |E_i + rho_i sum_j F_ij B_j - B_i| / max_i |E_i| is at most this.
     #[arg(long, default_value_t = 1e-6, value_parser = parse_tolerance, allow_negative_numbers = true)]
     tolerance: f64,
@@ -213,6 +241,9 @@ impl Observer for Watch<'_> {
 /// Runs `rrv compute`.
 pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
     let start = Instant::now();
+    if args.method == MethodChoice::Hierarchical {
+        return run_hierarchical(args, start);
+    }
     let options = args.options()?;
     check_output_path(&args.output)?;
     if let Some(path) = &args.save_matrix {
@@ -519,3 +550,144 @@ fn summary(args: &ComputeArgs, report: &Report, snapshots: usize, start: Instant
 
 /// A relative energy-balance error above which the summary explains it.
 const BALANCE_NOTE_ABOVE: f64 = 0.05;
+
+/// `rrv compute --method hierarchical`: the same preparation, output,
+/// progress and snapshots as the matrix method, the hierarchical solver
+/// instead of form factors and `--solver`.
+fn run_hierarchical(args: &ComputeArgs, start: Instant) -> Result<(), Failure> {
+    if args.matrix.is_some() || args.save_matrix.is_some() || args.threshold.is_some() {
+        refuse!("--matrix, --save-matrix and --threshold apply to --method matrix only");
+    }
+    let options = args.options()?;
+    let mut params = rrv::hierarchical::HierarchicalParams::default();
+    params.refine_epsilon = args.epsilon;
+    params.link_budget = args.link_budget;
+    params.memory_budget_bytes = args.memory_budget.map(|m| m.saturating_mul(1 << 20));
+    params.clustering = !args.no_clustering;
+    params
+        .validate()
+        .map_err(rrv::pipeline::PipelineError::Hierarchical)?;
+    check_output_path(&args.output)?;
+    let inputs: Vec<&Path> = [Some(args.scene.as_path()), args.resume.as_deref()]
+        .into_iter()
+        .flatten()
+        .collect();
+    refuse_inputs_as_outputs(&[args.output.as_path()], &inputs, args.overwrite)?;
+    if args.snapshot_every.is_some() {
+        refuse_special_with_files_beside(&args.output, "--snapshot-every writes snapshots")?;
+    }
+    let mut watch = Watch {
+        args,
+        mesh: None,
+        rows: RowsWatch::new(args.quiet),
+        solve: None,
+        snapshots: 0,
+        snapshot_error: None,
+    };
+    let computed = rrv::pipeline::compute_hierarchical(&args.scene, &options, &params, &mut watch);
+    if let Some(bar) = &mut watch.solve {
+        bar.finish();
+    }
+    if let Some(e) = watch.snapshot_error.take() {
+        return Err(e.into());
+    }
+    let report = computed?;
+    report.write(&args.output)?;
+    print_stdout(&hierarchical_summary(args, &report, watch.snapshots, start))?;
+    let info = &report.solution.info;
+    if !info.converged {
+        return Err(NotConverged(format!(
+            "the hierarchical solve did not reach tolerance {:.1e} in {} sweeps (residual {:.3e}); \
+             the unconverged result was written",
+            args.tolerance, info.iterations, info.residual
+        ))
+        .into());
+    }
+    Ok(())
+}
+
+/// The summary `rrv compute --method hierarchical` prints.
+fn hierarchical_summary(
+    args: &ComputeArgs,
+    report: &rrv::pipeline::HierarchicalReport,
+    snapshots: usize,
+    start: Instant,
+) -> String {
+    let mesh = &report.prepared.mesh;
+    let info = &report.solution.info;
+    let mut out = String::new();
+    let _ = writeln!(out, "scene        {}", args.scene.display());
+    let _ = writeln!(
+        out,
+        "patches      {} ({} entities, {} source triangles)",
+        mesh.patch_count(),
+        mesh.entity_names.len(),
+        mesh.sources.len()
+    );
+    let _ = writeln!(
+        out,
+        "method       hierarchical: {} elements, {} clusters, epsilon {:.1e}",
+        info.elements, info.clusters, args.epsilon
+    );
+    let _ = writeln!(
+        out,
+        "links        {} ({} nodes linked), {} refinements in {} rounds{}, {} links estimated, {:.3} s",
+        info.links,
+        info.linked_nodes,
+        info.refinements,
+        info.rounds,
+        if info.settled { "" } else { " (refinement NOT settled)" },
+        info.evaluations,
+        info.refine_time.as_secs_f64()
+    );
+    let _ = writeln!(
+        out,
+        "memory       {}",
+        human_bytes(info.memory_bytes as f64)
+    );
+    if let Some(hit) = &info.budget_hit {
+        let _ = writeln!(out, "budget       {hit}");
+    }
+    if report.prepared.closed {
+        let _ = writeln!(
+            out,
+            "closure      closed scene: {} of the leaves' factor totals closed to 1 (largest |1 - total| {:.2e})",
+            info.closed_leaves, info.closure_error
+        );
+    }
+    let _ = writeln!(
+        out,
+        "solve        jacobi over links with push-pull: {} sweeps, {}; residual {:.3e} (max |B_new - B_old| / max E)",
+        info.iterations,
+        if info.converged { "converged" } else { "NOT converged" },
+        info.residual
+    );
+    let balance = &report.balance;
+    let c = balance.brightest_channel();
+    let _ = writeln!(
+        out,
+        "energy       {} channel: emitted {:.6e}, absorbed {:.6e} + escaped {:.6e}; difference {:.3e} ({:.2}% of emitted)",
+        ["red", "green", "blue"][c],
+        balance.emitted[c],
+        balance.absorbed[c],
+        balance.escaped[c],
+        balance.difference(c),
+        100.0 * balance.relative_error(c)
+    );
+    let _ = writeln!(
+        out,
+        "time         {:.3} s refine, {:.3} s solve, {:.3} s in all",
+        info.refine_time.as_secs_f64(),
+        info.solve_time.as_secs_f64(),
+        start.elapsed().as_secs_f64()
+    );
+    if snapshots > 0 {
+        let _ = writeln!(
+            out,
+            "snapshots    {snapshots} written beside {}",
+            args.output.display()
+        );
+    }
+    let _ = writeln!(out, "written      {}", written(&args.output));
+    out
+}

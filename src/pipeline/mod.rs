@@ -14,9 +14,13 @@
 
 mod balance;
 mod engine;
+mod hierarchical;
 
 pub use balance::{energy_balance, EnergyBalance};
 pub use engine::{default_resolution, make_engine, EngineChoice, EngineOptions};
+pub use hierarchical::{
+    compute_hierarchical, compute_hierarchical_scene, Algorithm, HierarchicalReport,
+};
 
 use crate::error::{HasKind, Kind};
 use crate::formfactor::FormFactorError;
@@ -267,6 +271,9 @@ pub enum PipelineError {
     /// The solve failed.
     #[error(transparent)]
     Solve(SolveError),
+    /// The hierarchical method refused its parameters or failed.
+    #[error(transparent)]
+    Hierarchical(crate::hierarchical::HierarchicalError),
     /// `save_matrix` needs every row in memory.
     #[error(
         "--save-matrix needs the whole matrix in memory, but it does not fit the {budget} MiB \
@@ -286,6 +293,7 @@ impl HasKind for PipelineError {
             PipelineError::Engine(e) => e.kind(),
             PipelineError::Matrix(e) => e.kind(),
             PipelineError::Solve(e) => e.kind(),
+            PipelineError::Hierarchical(e) => e.kind(),
             // An input that does not fit the machine is the input's: a
             // larger divide fixes it.
             _ => Kind::Input,
