@@ -1,0 +1,333 @@
+//! Hierarchical radiosity against what is known exactly: furnaces (closed,
+//! uniform E and rho: B = E / (1 - rho)), the inside of a sphere with
+//! uneven emission (F_ij = A_j / A_total, so B_i = E_i + rho/(1-rho) *
+//! mean_area(E)), the energy balance of a closed room with occluders, and
+//! the link budget stopping refinement with a coarser, finite answer.
+
+use glam::DVec3;
+use rrv::hierarchical::HierarchicalParams;
+use rrv::pipeline::{
+    compute_hierarchical, compute_hierarchical_scene, compute_scene, EngineChoice, Options, Silent,
+};
+use rrv::scene::{load_scene, shapes, Entity, Material, Rgb, Scene};
+use std::path::{Path, PathBuf};
+
+fn scene_path(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scenes")
+        .join(name)
+}
+
+fn options(divide: Option<f64>, tolerance: f64) -> Options {
+    let mut options = Options::default();
+    options.divide = divide;
+    options.tolerance = tolerance;
+    options
+}
+
+fn max_relative_error(radiosity: &[Rgb], exact: impl Fn(usize) -> f64) -> f64 {
+    radiosity
+        .iter()
+        .enumerate()
+        .flat_map(|(i, b)| b.0.map(|v| (v - exact(i)).abs() / exact(i)))
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn furnace_cube_gives_e_over_one_minus_rho() {
+    for clustering in [true, false] {
+        let mut params = HierarchicalParams::default();
+        params.clustering = clustering;
+        let report = compute_hierarchical(
+            &scene_path("furnace-cube.xml"),
+            &options(Some(1.0 / 64.0), 1e-9),
+            &params,
+            &mut Silent,
+        )
+        .unwrap();
+        let solution = &report.solution;
+        let info = &solution.info;
+        assert!(report.prepared.closed);
+        assert!(info.converged, "{info:?}");
+        // 6 faces, 2 triangles each, cut to area 1/64: 4^2 pieces each.
+        assert_eq!(solution.radiosity.len(), 12 * 16);
+        let error = max_relative_error(&solution.radiosity, |_| 2.0);
+        eprintln!(
+            "cube clustering={clustering}: {} links, {} refinements, closure {:.2e}, error {error:.2e}",
+            info.links, info.refinements, info.closure_error
+        );
+        assert!(error < 1e-4, "max relative error {error}");
+        assert_eq!(info.closed_leaves, solution.radiosity.len());
+        assert!(info.closure_error < 0.05, "{}", info.closure_error);
+        assert!(info.links > 0 && info.links < 192 * 192);
+        assert!(report.balance.relative_error(0) < 1e-6);
+        assert_eq!(info.clusters > 0, clustering);
+    }
+}
+
+#[test]
+fn furnace_sphere_gives_e_over_one_minus_rho() {
+    let report = compute_hierarchical(
+        &scene_path("furnace-sphere.xml"),
+        &options(None, 1e-9),
+        &HierarchicalParams::default(),
+        &mut Silent,
+    )
+    .unwrap();
+    let solution = &report.solution;
+    assert_eq!(solution.radiosity.len(), 360);
+    let error = max_relative_error(&solution.radiosity, |_| 2.0);
+    eprintln!(
+        "sphere: {} links, {} clusters, closure {:.2e}, error {error:.2e}",
+        solution.info.links, solution.info.clusters, solution.info.closure_error
+    );
+    assert!(error < 1e-4, "max relative error {error}");
+    assert!(solution.info.clusters > 0);
+    assert!(report.balance.relative_error(0) < 1e-6);
+}
+
+/// The inward sphere of `furnace-sphere.xml` with emission 1 on the
+/// triangles above the equator's plane y > 0.3 and none elsewhere.
+fn uneven_sphere(rho: f64) -> Scene {
+    let mut scene = load_scene(&scene_path("furnace-sphere.xml")).unwrap();
+    for entity in &mut scene.entities {
+        for t in &mut entity.triangles {
+            let y = (t.vertices[0].y + t.vertices[1].y + t.vertices[2].y) / 3.0;
+            t.material.emission = Rgb::splat(if y > 0.3 { 1.0 } else { 0.0 });
+            t.material.reflectivity = Rgb::splat(rho);
+        }
+    }
+    scene
+}
+
+#[test]
+fn inside_a_sphere_with_uneven_emission_it_matches_the_exact_matrix() {
+    // Inside a true sphere B_i = E_i + rho/(1-rho) mean_area(E); the
+    // 360-facet globe misses that by up to 12% (docs/accuracy.md), so the
+    // oracle here is the matrix method on the same facets with the exact
+    // CPU engine, and the analytic value bounds both as the matrix
+    // method's own furnace test bounds it (a third of the facet size).
+    let rho = 0.6;
+    let mut options = options(None, 1e-9);
+    let mut params = HierarchicalParams::default();
+    params.refine_epsilon = 1e-5;
+    let report = compute_hierarchical_scene(
+        Path::new("uneven sphere"),
+        uneven_sphere(rho),
+        &options,
+        &params,
+        &mut Silent,
+    )
+    .unwrap();
+    options.engine.choice = EngineChoice::Cpu;
+    let matrix = compute_scene(
+        Path::new("uneven sphere"),
+        uneven_sphere(rho),
+        &options,
+        &mut Silent,
+    )
+    .unwrap();
+    let mesh = &report.prepared.mesh;
+    let (b, m) = (&report.solution.radiosity, &matrix.solution.radiosity);
+    let total: f64 = mesh.patches.iter().map(|p| p.area).sum();
+    let mean_e: f64 = mesh
+        .patches
+        .iter()
+        .map(|p| p.area * p.material.emission[0])
+        .sum::<f64>()
+        / total;
+    let ambient = rho / (1.0 - rho) * mean_e;
+    let (mut diff, mut norm, mut worst) = (0.0, 0.0, 0.0f64);
+    for (i, p) in mesh.patches.iter().enumerate() {
+        diff += p.area * (b[i][0] - m[i][0]).powi(2);
+        norm += p.area * m[i][0].powi(2);
+        worst = worst.max((b[i][0] - p.material.emission[0] - ambient).abs() / ambient);
+    }
+    let rms = (diff / norm).sqrt();
+    let faceting = mesh
+        .patches
+        .iter()
+        .flat_map(|p| (0..3).map(move |k| (p.vertices[(k + 1) % 3] - p.vertices[k]).length()))
+        .fold(0.0f64, f64::max);
+    eprintln!(
+        "uneven sphere: {} links, rms {:.3e} against the exact matrix, worst {:.3e} of the \
+         ambient {ambient:.4} (facets {faceting:.3})",
+        report.solution.info.links, rms, worst
+    );
+    assert!(rms < 0.01, "rms difference {rms} against the exact matrix");
+    assert!(
+        worst <= faceting / 3.0,
+        "worst error {worst} of the ambient term"
+    );
+    assert!(report.balance.relative_error(0) < 0.01);
+}
+
+/// A closed room with a light on the ceiling and two boxes standing in it
+/// (occluders, and surfaces that face each other at short range).
+fn room_with_boxes() -> Scene {
+    let wall = Material {
+        reflectivity: Rgb::new(0.7, 0.5, 0.3),
+        ..Material::default()
+    };
+    let light = Material {
+        emission: Rgb::splat(10.0),
+        reflectivity: Rgb::splat(0.2),
+        ..Material::default()
+    };
+    let block = Material {
+        reflectivity: Rgb::splat(0.8),
+        ..Material::default()
+    };
+    let mut room = shapes::axis_box("room", DVec3::ZERO, DVec3::new(4.0, 3.0, 4.0), true, wall);
+    // The ceiling's two triangles become the light.
+    for t in &mut room.triangles {
+        if t.vertices.iter().all(|v| v.y == 3.0) {
+            t.material = light;
+        }
+    }
+    Scene {
+        entities: vec![
+            room,
+            shapes::axis_box(
+                "box1",
+                DVec3::new(0.5, 0.0, 0.5),
+                DVec3::new(1.5, 1.0, 1.5),
+                false,
+                block,
+            ),
+            shapes::axis_box(
+                "box2",
+                DVec3::new(2.2, 0.0, 2.0),
+                DVec3::new(3.4, 2.0, 3.2),
+                false,
+                block,
+            ),
+        ],
+        ..Scene::default()
+    }
+}
+
+fn entity(scene: &Scene, name: &str) -> Entity {
+    scene
+        .entities
+        .iter()
+        .find(|e| e.name == name)
+        .unwrap()
+        .clone()
+}
+
+#[test]
+fn a_closed_room_with_occluders_balances_its_energy() {
+    let scene = room_with_boxes();
+    assert_eq!(entity(&scene, "box1").triangles.len(), 12);
+    let report = compute_hierarchical_scene(
+        Path::new("room"),
+        scene,
+        &options(Some(0.05), 1e-8),
+        &HierarchicalParams::default(),
+        &mut Silent,
+    )
+    .unwrap();
+    let info = &report.solution.info;
+    assert!(report.prepared.closed);
+    assert!(info.converged && info.settled, "{info:?}");
+    for c in 0..3 {
+        let e = report.balance.relative_error(c);
+        eprintln!(
+            "room channel {c}: balance error {e:.3e}, {} links, closure {:.2e}",
+            info.links, info.closure_error
+        );
+        assert!(e < 0.01, "channel {c}: balance misses by {e}");
+    }
+    // The boxes' bottoms stand on the floor: they see nothing but the
+    // floor pressed against them, and the floor beneath gets nothing.
+    assert!(report
+        .solution
+        .radiosity
+        .iter()
+        .all(|b| b.0.iter().all(|v| v.is_finite())));
+}
+
+#[test]
+fn a_link_budget_stops_refinement_with_a_coarser_answer() {
+    let scene = room_with_boxes();
+    let full = compute_hierarchical_scene(
+        Path::new("room"),
+        scene.clone(),
+        &options(Some(0.05), 1e-7),
+        &HierarchicalParams::default(),
+        &mut Silent,
+    )
+    .unwrap();
+    let budget = full.solution.info.links / 10;
+    let mut params = HierarchicalParams::default();
+    params.link_budget = Some(budget);
+    let coarse = compute_hierarchical_scene(
+        Path::new("room"),
+        scene,
+        &options(Some(0.05), 1e-7),
+        &params,
+        &mut Silent,
+    )
+    .unwrap();
+    let info = &coarse.solution.info;
+    assert!(full.solution.info.budget_hit.is_none());
+    let hit = info
+        .budget_hit
+        .as_deref()
+        .expect("the budget stops refinement");
+    assert!(hit.contains("link budget"), "{hit}");
+    assert!(
+        info.links <= budget,
+        "{} links, budget {budget}",
+        info.links
+    );
+    assert!(info.converged);
+    // Coarser, but the same light: the mean radiosity is close.
+    let mean = |r: &[Rgb]| r.iter().map(|b| b[0]).sum::<f64>() / r.len() as f64;
+    let (a, b) = (
+        mean(&full.solution.radiosity),
+        mean(&coarse.solution.radiosity),
+    );
+    eprintln!("budget {budget}: mean B {b:.4} against {a:.4}");
+    assert!((a - b).abs() < 0.1 * a, "{b} against {a}");
+}
+
+#[test]
+fn a_memory_budget_turns_into_a_link_limit() {
+    let mut params = HierarchicalParams::default();
+    // Enough for the hierarchy, not for many links.
+    params.memory_budget_bytes = Some(200_000);
+    let report = compute_hierarchical_scene(
+        Path::new("room"),
+        room_with_boxes(),
+        &options(Some(0.05), 1e-7),
+        &params,
+        &mut Silent,
+    )
+    .unwrap();
+    let info = &report.solution.info;
+    let hit = info
+        .budget_hit
+        .as_deref()
+        .expect("the memory budget stops refinement");
+    assert!(hit.contains("memory budget"), "{hit}");
+    assert!(report
+        .solution
+        .radiosity
+        .iter()
+        .all(|b| b.0.iter().all(|v| v.is_finite())));
+}
+
+#[test]
+fn bad_parameters_are_refused() {
+    let mut params = HierarchicalParams::default();
+    params.refine_epsilon = 0.0;
+    assert!(params.validate().is_err());
+    params.refine_epsilon = f64::NAN;
+    assert!(params.validate().is_err());
+    let mut params = HierarchicalParams::default();
+    params.max_rounds = 0;
+    assert!(params.validate().is_err());
+    assert!(HierarchicalParams::default().validate().is_ok());
+}
