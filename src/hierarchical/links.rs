@@ -304,7 +304,15 @@ impl Linker<'_> {
         }
         let fa = point_factors(&a.samples, an, &bv, bn, &mut scratch.clipped);
         let fb = point_factors(&b.samples, bn, &av, an, &mut scratch.clipped);
-        let (ga, gb) = (a.area * mean(&fa), b.area * mean(&fb));
+        let (mut ga, mut gb) = (a.area * mean(&fa), b.area * mean(&fb));
+        // Near pairs (a shared edge's logarithmic kink): the four points
+        // disagree strongly, so the means take sixteen points a side (the
+        // bound keeps the four points' spread).
+        let near = |f: &[f64; 4]| spread(f) > 0.25 * mean(f);
+        if near(&fa) || near(&fb) {
+            ga = a.area * sixteen_point_mean(&av, an, &bv, bn, &mut scratch.clipped);
+            gb = b.area * sixteen_point_mean(&bv, bn, &av, an, &mut scratch.clipped);
+        }
         let unoccluded = 0.5 * (ga + gb);
         let mut error = (ga - gb).abs() + 0.5 * (a.area * spread(&fa) + b.area * spread(&fb));
         let mut coupling = unoccluded;
@@ -436,6 +444,25 @@ fn point_factors(
             point_to_polygon_in_front(x, n, clipped)
         }
     })
+}
+
+/// The mean factor from the sixteen grandchild centroids of `from` (equal
+/// areas) to `to`.
+fn sixteen_point_mean(
+    from: &[DVec3; 3],
+    n: DVec3,
+    to: &[DVec3; 3],
+    to_normal: DVec3,
+    clipped: &mut Vec<DVec3>,
+) -> f64 {
+    let mut sum = 0.0;
+    for child in crate::mesh::split_triangle(*from) {
+        let points = super::tree::child_centroids(&child);
+        sum += point_factors(&points, n, to, to_normal, clipped)
+            .iter()
+            .sum::<f64>();
+    }
+    sum / 16.0
 }
 
 fn mean(values: &[f64; 4]) -> f64 {
