@@ -227,6 +227,10 @@ pub enum SceneError {
         /// Where.
         at: Location,
     },
+    /// An OBJ, MTL or glTF file the importer refuses (the error says the
+    /// file, the line or JSON path, and the problem).
+    #[error(transparent)]
+    Import(#[from] super::import::ImportError),
     /// A scene with no (non-degenerate) triangle.
     #[error("{}: the scene has no triangles{}", path.display(), dropped_note(*degenerate_dropped))]
     EmptyScene {

@@ -1,6 +1,8 @@
 //! The scene model: named entities made of world-space triangles, each with
 //! its own material (emission, reflectivity, initial radiosity per colour
-//! channel), and everything that turns RRV XML into that model and back.
+//! channel), and everything that turns RRV XML into that model and back,
+//! and OBJ and glTF files into it ([`import`], whose [`load`] reads a
+//! scene in any of these formats).
 //!
 //! The model knows nothing of patches or GPUs: a [`Scene`] is what the file
 //! says once every `object` reference, transform and primitive has been
@@ -8,6 +10,7 @@
 
 pub mod builder;
 pub mod error;
+pub mod import;
 pub mod primitives;
 pub mod reader;
 pub mod shapes;
@@ -21,6 +24,7 @@ use std::ops::{Add, Index, IndexMut, Mul};
 
 pub use builder::SceneBuilder;
 pub use error::SceneError;
+pub use import::{load, Imported, SceneFormat};
 pub use reader::{load_scene, parse_scene};
 pub use writer::{write_computed, write_computed_to};
 
