@@ -24,6 +24,7 @@
 pub mod estimate;
 pub mod exposure;
 pub(crate) mod occluders;
+pub mod patch_size;
 pub mod topology;
 pub mod vertex_colors;
 
@@ -34,6 +35,7 @@ use std::ops::Range;
 
 pub use estimate::{estimate_subdivision, facing_pairs, FacingPairs, SubdivisionEstimate};
 pub use exposure::PatchExposure;
+pub use patch_size::{divide_for_patches, ChosenDivide, DEFAULT_TARGET_PATCHES};
 pub use topology::{enclosure_report, EnclosureReport};
 
 /// Index of a patch in a [`Mesh`]; patches are numbered from 0 in the order
