@@ -66,6 +66,7 @@ pub fn parse_gltf(bytes: &[u8], origin: &Path) -> Result<Imported, SceneError> {
             at: file.clone(),
             detail: format!("not glTF JSON: {e}"),
         })?;
+    check_position_indices(&root, origin)?;
     let document = gltf::Document::from_json(root).map_err(|e| validation_error(e, origin))?;
     let buffers = load_buffers(&document, blob, origin)?;
     Reader {
@@ -74,6 +75,34 @@ pub fn parse_gltf(bytes: &[u8], origin: &Path) -> Result<Imported, SceneError> {
         notices: Vec::new(),
     }
     .scene(&document)
+}
+
+/// Refuses a POSITION attribute naming an accessor that does not exist:
+/// the `gltf` crate's validation indexes the accessors with it unchecked
+/// (the mutation tests found the panic).
+fn check_position_indices(root: &gltf::json::Root, origin: &Path) -> Result<(), SceneError> {
+    let positions = gltf::json::validation::Checked::Valid(gltf::json::mesh::Semantic::Positions);
+    for (m, mesh) in root.meshes.iter().enumerate() {
+        for (p, primitive) in mesh.primitives.iter().enumerate() {
+            if let Some(index) = primitive.attributes.get(&positions) {
+                if index.value() >= root.accessors.len() {
+                    return Err(ImportError::Malformed {
+                        at: at_json(
+                            origin,
+                            format!("meshes[{m}].primitives[{p}].attributes[\"POSITION\"]"),
+                        ),
+                        detail: format!(
+                            "accessor {} does not exist (the file has {})",
+                            index.value(),
+                            root.accessors.len()
+                        ),
+                    }
+                    .into());
+                }
+            }
+        }
+    }
+    Ok(())
 }
 
 fn at_json(origin: &Path, pointer: String) -> Place {
@@ -804,6 +833,15 @@ mod tests {
         assert!(
             cycle.contains("nodes[") && cycle.contains("loops back on itself"),
             "{cycle}"
+        );
+        let no_accessor = error(
+            &document(&TRIANGLE, &[0, 1, 2], one, "").replace("\"POSITION\":0", "\"POSITION\":9"),
+        );
+        assert!(
+            no_accessor.starts_with(
+                "t.gltf: meshes[0].primitives[0].attributes[\"POSITION\"]: accessor 9 does not exist"
+            ),
+            "{no_accessor}"
         );
         let not_json = error("{\"asset\": ");
         assert!(not_json.starts_with("t.gltf: not glTF JSON"), "{not_json}");
