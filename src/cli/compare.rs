@@ -34,7 +34,8 @@ pub enum ReferenceChoice {
 pub struct CompareArgs {
     /// The scene file (RRV XML).
     scene: PathBuf,
-    /// Largest patch area; without it every triangle is one patch.
+    /// Largest patch area; without it, the cut `rrv compute` chooses by
+    /// default (the finest with at most 3000 patches).
     #[arg(long, value_parser = parse_divide)]
     divide: Option<f64>,
     /// Solvers to compare, comma-separated (jacobi, gauss-seidel, sor, cg,
@@ -108,6 +109,7 @@ pub fn run(args: &CompareArgs) -> Result<(), Failure> {
     // The system `rrv compute` solves for the same options.
     let mut options = Options::default();
     options.divide = args.divide;
+    options.scene_format = super::scene_format();
     options.engine = args.engine.options();
     options.matrix = args.matrix.clone();
     options.rows = if args.raw_rows {

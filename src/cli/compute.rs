@@ -48,9 +48,14 @@ pub struct ComputeArgs {
     /// Where to write the lit scene (RRV XML, the computed format).
     #[arg(short, long)]
     output: PathBuf,
-    /// Largest patch area; without it every triangle is one patch.
+    /// Largest patch area (the 2007 meaning: triangles are split in four
+    /// until no piece is larger); without it, --patches chooses.
     #[arg(long, value_parser = parse_divide)]
     divide: Option<f64>,
+    /// Without --divide: the finest cut with at most N patches (the
+    /// default), or `triangles` for one patch per triangle.
+    #[arg(long, value_name = "N|triangles", value_parser = super::parse_patches, conflicts_with = "divide")]
+    patches: Option<rrv::pipeline::PatchTarget>,
     /// Solution method.
     #[arg(long, value_enum, default_value_t = SolverChoice::GaussSeidel)]
     solver: SolverChoice,
@@ -120,6 +125,10 @@ impl ComputeArgs {
         method.solver()?;
         let mut options = Options::default();
         options.divide = self.divide;
+        if let Some(patches) = self.patches {
+            options.patches = patches;
+        }
+        options.scene_format = super::scene_format();
         options.engine = self.engine.options();
         options.cache_bytes = self.cache.saturating_mul(1 << 20);
         options.threshold = self.threshold.unwrap_or(0.0);
@@ -291,9 +300,10 @@ fn summary(args: &ComputeArgs, report: &Report, snapshots: usize, start: Instant
     let _ = writeln!(out, "scene        {}", args.scene.display());
     let _ = writeln!(
         out,
-        "patches      {} ({} entities)",
+        "patches      {} ({} entities); {}",
         mesh.patch_count(),
-        mesh.entity_names.len()
+        mesh.entity_names.len(),
+        report.prepared.cut.describe()
     );
     if mesh.hidden_and_partial_counts() != (0, 0) {
         let _ = writeln!(out, "hidden       {}", super::hidden_summary(mesh));

@@ -65,6 +65,12 @@ pub struct ExportArgs {
     /// PLY only: linear float colours instead of sRGB 8-bit.
     #[arg(long)]
     ply_float_colors: bool,
+    /// Write the scene's materials (reflectivity, emission) instead of
+    /// radiosity colours: .obj with an .mtl beside it (Kd, Ke), or .gltf
+    /// (baseColorFactor, emissiveFactor); rrv reads either back as the
+    /// same scene.
+    #[arg(long)]
+    materials: bool,
     #[command(flatten)]
     overwrite: OverwriteArgs,
 }
@@ -77,6 +83,9 @@ pub fn run(args: &ExportArgs) -> Result<(), Failure> {
     refuse_inputs_as_outputs(&[&args.output], &[&args.scene], args.overwrite)?;
     let scene = load(&args.scene)?;
     let mesh = divide_scene(&args.scene, &scene, args.divide.unwrap_or(f64::INFINITY))?;
+    if args.materials {
+        return export_materials(args, &mesh);
+    }
     let radiosity = rrv::export::patch_radiosity(&mesh);
     let options = ExportOptions {
         colors: match args.colors {
@@ -110,5 +119,43 @@ pub fn run(args: &ExportArgs) -> Result<(), Failure> {
         mesh.patch_count(),
         written(&args.output)
     );
+    Ok(())
+}
+
+/// `rrv export --materials`: the patches with their materials.
+fn export_materials(args: &ExportArgs, mesh: &rrv::mesh::Mesh) -> Result<(), Failure> {
+    use rrv::export::{materials, write_atomically, ExportFormat};
+    let scene = mesh.to_scene(None);
+    match ExportFormat::from_path(&args.output)? {
+        ExportFormat::Obj => {
+            let mtl_path = args.output.with_extension("mtl");
+            let mtl_name = mtl_path
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            refuse_inputs_as_outputs(&[&mtl_path], &[&args.scene], args.overwrite)?;
+            let (obj, mtl) = materials::obj_with_materials(&scene, &mtl_name);
+            write_atomically(&mtl_path, mtl.as_bytes())?;
+            write_atomically(&args.output, obj.as_bytes())?;
+            eprintln!(
+                "rrv: wrote {} triangles with their materials to {} and {}",
+                mesh.patch_count(),
+                written(&args.output),
+                written(&mtl_path)
+            );
+        }
+        ExportFormat::Gltf => {
+            write_atomically(&args.output, &materials::gltf_with_materials(&scene)?)?;
+            eprintln!(
+                "rrv: wrote {} triangles with their materials to {}",
+                mesh.patch_count(),
+                written(&args.output)
+            );
+        }
+        _ => super::refuse!(
+            "{}: --materials writes .obj (with .mtl) or .gltf",
+            args.output.display()
+        ),
+    }
     Ok(())
 }

@@ -21,7 +21,8 @@ use std::path::PathBuf;
 pub struct FormFactorArgs {
     /// The scene file (RRV XML).
     scene: PathBuf,
-    /// Largest patch area; without it every triangle is one patch.
+    /// Largest patch area; without it, the cut `rrv compute` chooses by
+    /// default (the finest with at most 3000 patches).
     #[arg(long, value_parser = parse_divide)]
     divide: Option<f64>,
     #[command(flatten)]
@@ -124,6 +125,7 @@ pub fn run(args: &FormFactorArgs) -> Result<(), Failure> {
     }
     let mut options = Options::default();
     options.divide = args.divide;
+    options.scene_format = super::scene_format();
     options.engine = args.engine.options();
     options.threshold = args.threshold;
     options.rows = Rows::AsComputed;

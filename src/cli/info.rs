@@ -19,15 +19,26 @@ macro_rules! outln {
 pub struct InfoArgs {
     /// The scene file (RRV XML).
     scene: PathBuf,
-    /// Largest patch area; without it every triangle is one patch.
+    /// Largest patch area; without it, the cut `rrv compute` chooses
+    /// (--patches).
     #[arg(long, value_parser = parse_divide)]
     divide: Option<f64>,
+    /// Without --divide: the finest cut with at most N patches (the
+    /// default of `rrv compute`), or `triangles` for one patch per triangle.
+    #[arg(long, value_name = "N|triangles", value_parser = super::parse_patches, conflicts_with = "divide")]
+    patches: Option<rrv::pipeline::PatchTarget>,
 }
 
 /// Runs `rrv info`.
 pub fn run(args: &InfoArgs) -> Result<(), Failure> {
     let scene = load(&args.scene)?;
-    let max_area = args.divide.unwrap_or(f64::INFINITY);
+    let mut options = rrv::pipeline::Options::default();
+    options.divide = args.divide;
+    if let Some(patches) = args.patches {
+        options.patches = patches;
+    }
+    let cut = rrv::pipeline::Cut::for_scene(&scene, &options, &args.scene)?;
+    let max_area = cut.divide().unwrap_or(f64::INFINITY);
     let mesh = divide_scene(&args.scene, &scene, max_area)?;
     let closure = enclosure_report(&scene);
     let (lo, hi) = mesh.bounding_box();
@@ -45,9 +56,9 @@ pub fn run(args: &InfoArgs) -> Result<(), Failure> {
 
     let mut out = String::new();
     outln!(out, "scene      {}", args.scene.display());
-    match args.divide {
-        Some(a) => outln!(out, "divide     {a}"),
-        None => outln!(out, "divide     none (one patch per triangle)"),
+    match cut {
+        rrv::pipeline::Cut::Given(a) => outln!(out, "divide     {a}"),
+        other => outln!(out, "cut        {}", other.describe()),
     }
     outln!(out, "entities   {}", scene.entities.len());
     for (name, range) in mesh.entity_names.iter().zip(&mesh.entity_patch_ranges) {

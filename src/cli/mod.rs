@@ -22,6 +22,20 @@ use rrv::error::{kind_of, Kind};
 pub struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// The format of the scene file: xml, obj, gltf (also .glb) or ply;
+    /// without it, from the file's extension (.obj, .gltf, .glb, .ply;
+    /// anything else is RRV XML).
+    #[arg(long, global = true, value_name = "FORMAT")]
+    format: Option<rrv::scene::SceneFormat>,
+}
+
+/// The `--format` of this run, set once by [`run`].
+static SCENE_FORMAT: std::sync::OnceLock<Option<rrv::scene::SceneFormat>> =
+    std::sync::OnceLock::new();
+
+/// The scene format `--format` forces, if any.
+pub fn scene_format() -> Option<rrv::scene::SceneFormat> {
+    SCENE_FORMAT.get().copied().flatten()
 }
 
 #[derive(Debug, Subcommand)]
@@ -112,6 +126,19 @@ pub fn parse_divide(s: &str) -> Result<f64, String> {
     }
 }
 
+/// A parsed `--patches`: a patch count of at least 1, or `triangles`.
+pub fn parse_patches(s: &str) -> Result<rrv::pipeline::PatchTarget, String> {
+    if s.trim().eq_ignore_ascii_case("triangles") {
+        return Ok(rrv::pipeline::PatchTarget::Triangles);
+    }
+    match s.trim().parse::<u64>() {
+        Ok(n) if n >= 1 => Ok(rrv::pipeline::PatchTarget::Count(n)),
+        _ => Err(format!(
+            "--patches takes a patch count of at least 1 or `triangles`, got {s}"
+        )),
+    }
+}
+
 /// A parsed `--tolerance`: a relative residual in (0, 1) (at 1 or more
 /// the start is already converged).
 pub fn parse_tolerance(s: &str) -> Result<f64, String> {
@@ -121,11 +148,16 @@ pub fn parse_tolerance(s: &str) -> Result<f64, String> {
     }
 }
 
-/// Loads a scene, printing the degenerate-triangle warning once.
+/// Loads a scene in any format rrv reads (`--format`, else the
+/// extension), printing the reader's notices and the degenerate-triangle
+/// warning once.
 pub fn load(path: &std::path::Path) -> Result<rrv::scene::Scene, Failure> {
-    let scene = rrv::scene::load_scene(path)?;
-    warn_degenerate(path, &scene);
-    Ok(scene)
+    let imported = rrv::scene::load(path, scene_format())?;
+    for notice in &imported.notices {
+        eprintln!("rrv: warning: {notice}");
+    }
+    warn_degenerate(path, &imported.scene);
+    Ok(imported.scene)
 }
 
 /// The warning for degenerate triangles a scene's reader dropped.
@@ -265,6 +297,7 @@ pub fn run() -> i32 {
             return if e.use_stderr() { 2 } else { 0 };
         }
     };
+    let _ = SCENE_FORMAT.set(cli.format);
     let result = match cli.command {
         Command::Info(args) => info::run(&args),
         Command::Compute(args) => compute::run(&args),

@@ -16,8 +16,12 @@
 //! expects). The bytes then go to a temporary file in the destination's
 //! folder that is renamed over the destination, so a failure never leaves
 //! half a file behind.
+//!
+//! [`materials`] writes a scene's materials instead of its radiosity (OBJ
+//! with MTL, glTF): the scene as input for rrv or another tool.
 
 pub mod gltf;
+pub mod materials;
 pub mod obj;
 pub mod ply;
 

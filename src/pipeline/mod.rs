@@ -25,8 +25,10 @@ use crate::matrix::{
     load_matrix_market, needed_rows, save_matrix_market, CacheConfig, CacheStats, CompactCsr,
     IntoCsrError, MatrixError, PatchCache, RowSource, RowUse,
 };
-use crate::mesh::{enclosure_report, DivideError, Mesh};
-use crate::scene::{load_scene, write_computed, Rgb, Scene, SceneError};
+use crate::mesh::{
+    divide_for_patches, enclosure_report, ChosenDivide, DivideError, Mesh, DEFAULT_TARGET_PATCHES,
+};
+use crate::scene::{load_scene, write_computed, Rgb, Scene, SceneError, SceneFormat};
 use crate::solve::{
     ConjugateGradient, Direct, GaussSeidel, IterationRecord, Jacobi, Progressive, RadiositySystem,
     Solution, SolveError, SolveParams, Solver, Sor,
@@ -109,12 +111,83 @@ impl Method {
     }
 }
 
+/// How a scene is cut into patches when no `divide` is given.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PatchTarget {
+    /// The finest cut with at most this many patches
+    /// ([`divide_for_patches`]).
+    Count(u64),
+    /// One patch per triangle, as read.
+    Triangles,
+}
+
+/// The cut a scene was given: the `divide` asked for, one chosen for a
+/// patch target, or none.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Cut {
+    /// `divide` as given.
+    Given(f64),
+    /// Chosen for a target patch count.
+    Chosen(ChosenDivide),
+    /// One patch per triangle.
+    Triangles,
+}
+
+impl Cut {
+    /// The cut for `scene` under `options`.
+    pub fn for_scene(scene: &Scene, options: &Options, path: &Path) -> Result<Cut, PipelineError> {
+        Ok(match (options.divide, options.patches) {
+            (Some(divide), _) => Cut::Given(divide),
+            (None, PatchTarget::Triangles) => Cut::Triangles,
+            (None, PatchTarget::Count(target)) => {
+                Cut::Chosen(divide_for_patches(scene, target).map_err(|source| {
+                    PipelineError::Divide {
+                        path: path.to_owned(),
+                        source,
+                    }
+                })?)
+            }
+        })
+    }
+
+    /// The area limit (`None`: one patch per triangle).
+    pub fn divide(&self) -> Option<f64> {
+        match self {
+            Cut::Given(divide) => Some(*divide),
+            Cut::Chosen(chosen) => chosen.divide,
+            Cut::Triangles => None,
+        }
+    }
+
+    /// What the cut is, for a summary and the computed file: "divide 2000
+    /// (chosen: the finest cut with at most 3000 patches)".
+    pub fn describe(&self) -> String {
+        match self {
+            Cut::Given(divide) => format!("divide {divide} (given)"),
+            Cut::Chosen(ChosenDivide {
+                divide: Some(divide),
+                target,
+                ..
+            }) => format!("divide {divide} (chosen: the finest cut with at most {target} patches)"),
+            Cut::Chosen(ChosenDivide { target, .. }) => format!(
+                "none (chosen: the scene's triangles alone reach the target of {target} patches)"
+            ),
+            Cut::Triangles => "none (one patch per triangle, as asked)".to_owned(),
+        }
+    }
+}
+
 /// Everything [`compute`] is told. The defaults are `rrv compute`'s.
 #[derive(Clone, Debug, PartialEq)]
 #[non_exhaustive]
 pub struct Options {
-    /// Largest patch area; `None`: one patch per triangle.
+    /// Largest patch area; `None`: the cut `patches` says.
     pub divide: Option<f64>,
+    /// The cut when `divide` is `None`: a target patch count (by default
+    /// [`DEFAULT_TARGET_PATCHES`]) or one patch per triangle.
+    pub patches: PatchTarget,
+    /// The scene file's format; `None`: from its extension.
+    pub scene_format: Option<SceneFormat>,
     /// The form-factor engine.
     pub engine: EngineOptions,
     /// Memory budget of the patch cache, bytes.
@@ -143,6 +216,8 @@ impl Default for Options {
     fn default() -> Self {
         Options {
             divide: None,
+            patches: PatchTarget::Count(DEFAULT_TARGET_PATCHES),
+            scene_format: None,
             engine: EngineOptions::default(),
             cache_bytes: 1024 << 20,
             threshold: 0.0,
@@ -326,6 +401,8 @@ pub struct Prepared {
     pub system: RadiositySystem,
     /// Whether the scene is a closed enclosure.
     pub closed: bool,
+    /// How it was cut.
+    pub cut: Cut,
 }
 
 /// Loads the scene at `path`, cuts it at `options.divide` (first refusing
@@ -337,7 +414,11 @@ pub fn prepare(
     options: &Options,
     observer: &mut dyn Observer,
 ) -> Result<Prepared, PipelineError> {
-    let scene = load_scene(path)?;
+    let imported = crate::scene::load(path, options.scene_format)?;
+    for notice in &imported.notices {
+        observer.notice(&format!("warning: {notice}"));
+    }
+    let scene = imported.scene;
     if let Some(warning) = degenerate_warning(path, &scene) {
         observer.notice(&warning);
     }
@@ -353,7 +434,8 @@ pub fn prepare_scene(
     options: &Options,
 ) -> Result<Prepared, PipelineError> {
     let closed = enclosure_report(&scene).is_closed();
-    let mesh = Arc::new(divide_checked(path, &scene, options.divide)?);
+    let cut = Cut::for_scene(&scene, options, path)?;
+    let mesh = Arc::new(divide_checked(path, &scene, cut.divide())?);
     let mut system = RadiositySystem::from_mesh(&mesh);
     let invalid = |path: &Path| {
         let path = path.to_owned();
@@ -369,6 +451,7 @@ pub fn prepare_scene(
         mesh,
         system,
         closed,
+        cut,
     })
 }
 
@@ -722,9 +805,15 @@ impl Report {
         lit
     }
 
-    /// Writes the lit scene to `path` (atomically).
+    /// Writes the lit scene to `path` (atomically), with the cut it was
+    /// computed at in a comment.
     pub fn write(&self, path: &Path) -> Result<(), PipelineError> {
-        Ok(write_computed(path, &self.lit_scene())?)
+        let note = format!("rrv compute: {}", self.prepared.cut.describe());
+        Ok(crate::scene::writer::write_computed_noted(
+            path,
+            &self.lit_scene(),
+            Some(&note),
+        )?)
     }
 }
 

@@ -19,12 +19,22 @@ use std::path::Path;
 /// Writes `scene` in the 2007 computed format to `path`, atomically
 /// (see [`crate::atomic_file`]).
 pub fn write_computed(path: &Path, scene: &Scene) -> Result<(), SceneError> {
-    crate::atomic_file::write_atomically(path, |out| write_computed_to(out, scene)).map_err(
-        |source| SceneError::Write {
+    write_computed_noted(path, scene, None)
+}
+
+/// [`write_computed`] with `note` in an XML comment after the declaration
+/// (how the scene was computed, such as the cut chosen); the reader skips
+/// comments, so the file loads as without it.
+pub fn write_computed_noted(
+    path: &Path,
+    scene: &Scene,
+    note: Option<&str>,
+) -> Result<(), SceneError> {
+    crate::atomic_file::write_atomically(path, |out| write_computed_noted_to(out, scene, note))
+        .map_err(|source| SceneError::Write {
             path: path.to_owned(),
             source,
-        },
-    )
+        })
 }
 
 /// A number in the shortest form that reads back to the same bits.
@@ -66,7 +76,25 @@ fn escape_attribute(text: &str) -> String {
 
 /// Writes `scene` in the 2007 computed format to `out`.
 pub fn write_computed_to(out: &mut dyn Write, scene: &Scene) -> io::Result<()> {
-    out.write_all(b"<?xml version=\"1.0\" encoding=\"utf-8\"?>\n<scene>\n\t<head>\n")?;
+    write_computed_noted_to(out, scene, None)
+}
+
+/// [`write_computed_to`] with `note` in a comment after the declaration.
+pub fn write_computed_noted_to(
+    out: &mut dyn Write,
+    scene: &Scene,
+    note: Option<&str>,
+) -> io::Result<()> {
+    out.write_all(b"<?xml version=\"1.0\" encoding=\"utf-8\"?>\n")?;
+    if let Some(note) = note {
+        // "--" may not appear inside a comment.
+        let mut text = note.replace('\n', " ");
+        while text.contains("--") {
+            text = text.replace("--", "- -");
+        }
+        writeln!(out, "<!-- {} -->", text.trim_end_matches('-'))?;
+    }
+    out.write_all(b"<scene>\n\t<head>\n")?;
     if let Some(camera) = &scene.camera {
         let v = |p: glam::DVec3| {
             format!(
