@@ -102,7 +102,18 @@ fn a_large_energy_imbalance_is_explained() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("coarse.xml");
     let scene = repo("scenes/cornell-box.xml");
-    let coarse = compute(&scene, &out, &["--cache", "0", "--near-field", "0"]);
+    let coarse = compute(
+        &scene,
+        &out,
+        &[
+            "--patches",
+            "triangles",
+            "--cache",
+            "0",
+            "--near-field",
+            "0",
+        ],
+    );
     assert!(coarse.status.success(), "{}", text(&coarse));
     let summary = text(&coarse);
     assert!(
@@ -116,7 +127,7 @@ fn a_large_energy_imbalance_is_explained() {
     assert!(summary.contains("smaller --divide"), "{summary}");
     // Made reciprocal (the default), the same rows balance within a few
     // percent, and nothing is noted.
-    let averaged = compute(&scene, &out, &[]);
+    let averaged = compute(&scene, &out, &["--patches", "triangles"]);
     let summary = text(&averaged);
     assert!(summary.contains("A_i F_ij averaged"), "{summary}");
     assert!(summary.contains("difference"), "{summary}");

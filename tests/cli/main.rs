@@ -8,4 +8,5 @@ mod common;
 
 mod compare;
 mod compute;
+mod import;
 mod pipeline;

@@ -1,0 +1,169 @@
+//! Scenes from other tools through the binary, and the patch size chosen
+//! without `--divide`: `rrv info` and `rrv compute` on the shipped OBJ
+//! example, the choice printed and recorded in the computed file, `--patches
+//! triangles`, `--format`, `rrv export --materials` read back, and broken
+//! files refused with exit status 2 and an error naming file and line.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn rrv(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_rrv"))
+        .args(args)
+        .output()
+        .expect("rrv runs")
+}
+
+fn repo(path: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(path)
+}
+
+fn text(output: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr)
+    )
+}
+
+fn s(path: &Path) -> &str {
+    path.to_str().unwrap()
+}
+
+#[test]
+fn compute_without_divide_chooses_and_records_the_cut() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("lit.xml");
+    let scene = repo("scenes/blender-room.obj");
+    let output = rrv(&[
+        "compute",
+        s(&scene),
+        "-o",
+        s(&out),
+        "--quiet",
+        "--engine",
+        "cpu",
+        "--patches",
+        "400",
+    ]);
+    let said = text(&output);
+    assert!(output.status.success(), "{said}");
+    let line = said.lines().find(|l| l.starts_with("patches")).unwrap();
+    assert!(
+        line.contains("(chosen: the finest cut with at most 400 patches)"),
+        "{line}"
+    );
+    let patches: usize = line.split_whitespace().nth(1).unwrap().parse().unwrap();
+    assert!(patches <= 400 && patches > 100, "{line}");
+    let written = std::fs::read_to_string(&out).unwrap();
+    let divide = line
+        .split("divide ")
+        .nth(1)
+        .unwrap()
+        .split(' ')
+        .next()
+        .unwrap();
+    assert!(
+        written.contains(&format!("<!-- rrv compute: divide {divide} (chosen: the finest cut with at most 400 patches) -->")),
+        "{}",
+        &written[..200]
+    );
+    let lit = rrv::scene::load_scene(&out).unwrap();
+    assert_eq!(lit.triangle_count(), patches);
+    // `rrv info` predicts the same cut.
+    let info = rrv(&["info", s(&scene), "--patches", "400"]);
+    let info_text = text(&info);
+    assert!(
+        info_text.contains(&format!("patches    {patches}\n")),
+        "{info_text}"
+    );
+    assert!(
+        info_text.contains(&format!("divide {divide} (chosen")),
+        "{info_text}"
+    );
+    // The exact 2007 meaning and one patch per triangle stay available.
+    let explicit = rrv(&["info", s(&scene), "--divide", divide]);
+    assert!(text(&explicit).contains(&format!("patches    {patches}\n")));
+    let triangles = rrv(&["info", s(&scene), "--patches", "triangles"]);
+    assert!(
+        text(&triangles).contains("patches    24\n"),
+        "{}",
+        text(&triangles)
+    );
+    let both = rrv(&["info", s(&scene), "--patches", "9", "--divide", "1"]);
+    assert_eq!(both.status.code(), Some(2));
+}
+
+#[test]
+fn export_materials_reads_back_as_the_same_scene() {
+    let dir = tempfile::tempdir().unwrap();
+    let source = repo("scenes/cornell-box.xml");
+    let original = rrv::scene::load_scene(&source).unwrap();
+    for name in ["box.obj", "box.gltf"] {
+        let path = dir.path().join(name);
+        let output = rrv(&["export", s(&source), "-o", s(&path), "--materials"]);
+        assert!(output.status.success(), "{}", text(&output));
+        let back = rrv::scene::load(&path, None).unwrap().scene;
+        assert_eq!(back.triangle_count(), original.triangle_count(), "{name}");
+        for (a, b) in back.triangles().zip(original.triangles()) {
+            for (x, y) in a.vertices.iter().zip(&b.vertices) {
+                assert!(
+                    (*x - *y).length() <= 1e-4 * y.length().max(1.0),
+                    "{name}: {x} {y}"
+                );
+            }
+            for c in 0..3 {
+                assert!((a.material.reflectivity[c] - b.material.reflectivity[c]).abs() < 1e-6);
+                let e = b.material.emission[c];
+                assert!(
+                    (a.material.emission[c] - e).abs() <= 1e-6 * e.max(1.0),
+                    "{name}"
+                );
+            }
+        }
+    }
+    assert!(dir.path().join("box.mtl").is_file());
+}
+
+#[test]
+fn broken_files_exit_2_naming_the_file_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let obj = dir.path().join("broken.obj");
+    std::fs::write(&obj, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n").unwrap();
+    let out = dir.path().join("out.xml");
+    let output = rrv(&["compute", s(&obj), "-o", s(&out), "--quiet"]);
+    assert_eq!(output.status.code(), Some(2), "{}", text(&output));
+    assert!(
+        text(&output).contains(&format!(
+            "{}:4: vertex index 4 is out of range",
+            obj.display()
+        )),
+        "{}",
+        text(&output)
+    );
+    assert!(!out.exists());
+    let no_library = dir.path().join("lib.obj");
+    std::fs::write(&no_library, "mtllib gone.mtl\n").unwrap();
+    let output = rrv(&["info", s(&no_library)]);
+    assert_eq!(output.status.code(), Some(2));
+    assert!(
+        text(&output).contains("lib.obj:1: material library"),
+        "{}",
+        text(&output)
+    );
+    let glb = dir.path().join("bad.glb");
+    std::fs::write(&glb, b"glTF\x02\0\0\0\x08\0\0\0").unwrap();
+    let output = rrv(&["info", s(&glb)]);
+    assert_eq!(output.status.code(), Some(2));
+    assert!(
+        text(&output).contains("bad.glb: not a valid binary glTF"),
+        "{}",
+        text(&output)
+    );
+    // --format forces a reader whatever the extension.
+    let disguised = dir.path().join("scene.dat");
+    std::fs::write(&disguised, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+    let forced = rrv(&["info", s(&disguised), "--format", "obj"]);
+    assert!(forced.status.success(), "{}", text(&forced));
+    assert!(text(&forced).contains("no material"), "{}", text(&forced));
+}
