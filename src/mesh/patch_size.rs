@@ -61,7 +61,7 @@ pub fn divide_for_patches(scene: &Scene, target: u64) -> Result<ChosenDivide, Di
         let mut piece = t.vertices;
         for depth in 0..MAX_DEPTH {
             let area = area_2007(&piece);
-            if !(area >= floor) {
+            if area.is_nan() || area < floor {
                 break;
             }
             // Below `area`, this triangle goes from 4^depth to 4^(depth+1) patches.

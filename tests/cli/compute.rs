@@ -618,7 +618,7 @@ fn outputs_that_are_devices_fifos_or_links_are_written_through_or_followed() {
     std::fs::write(&target, "old").unwrap();
     let link = dir.path().join("link.xml");
     std::os::unix::fs::symlink(&target, &link).unwrap();
-    let result = compute(&scene, &link, &[]);
+    let result = compute(&scene, &link, &["--patches", "triangles"]);
     assert!(result.status.success(), "{}", text(&result));
     assert_says(&result, "its target");
     assert!(std::fs::symlink_metadata(&link)

@@ -224,6 +224,8 @@ fn wrong_input_exits_2() {
     let garbage = rrv(&[
         "compute",
         path_str(&plates),
+        "--divide",
+        "1e9",
         "--matrix",
         path_str(&matrix),
         "-o",

@@ -56,8 +56,7 @@ pub fn parse_gltf(bytes: &[u8], origin: &Path) -> Result<Imported, SceneError> {
         path: origin.to_owned(),
     };
     let (json, blob) = if bytes.starts_with(b"glTF") {
-        let (json, blob) = split_glb(bytes, &file)?;
-        (json, blob)
+        split_glb(bytes, &file)?
     } else {
         (bytes, None)
     };

@@ -481,7 +481,7 @@ pub fn parse_ply(bytes: &[u8], origin: &Path) -> Result<Imported, SceneError> {
                 }
                 let mut corners = Vec::with_capacity(list.len());
                 for &v in &list {
-                    if v < 0.0 || v >= positions.len() as f64 {
+                    if !(0.0..positions.len() as f64).contains(&v) {
                         return Err(ImportError::IndexOutOfRange {
                             at: data.place(),
                             index: v as i64,
