@@ -199,8 +199,8 @@ fn the_shipped_obj_reads_as_tobj_reads_it() {
         for (x, y) in a.vertices.iter().zip(vertices) {
             assert!((*x - *y).length() < 1e-6, "{x} vs {y}");
         }
-        for c in 0..3 {
-            assert!((a.material.reflectivity[c] - f64::from(kd[c])).abs() < 1e-6);
+        for (ours, theirs) in a.material.reflectivity.0.iter().zip(kd) {
+            assert!((ours - f64::from(*theirs)).abs() < 1e-6);
         }
     }
     let lamp = &scene.entities[1].triangles[0].material;

@@ -668,7 +668,7 @@ mod tests {
             .flat_map(|v| v.to_le_bytes())
             .collect();
         out.extend(indices.iter().flat_map(|i| i.to_le_bytes()));
-        while out.len() % 4 != 0 {
+        while !out.len().is_multiple_of(4) {
             out.push(0);
         }
         out
@@ -864,7 +864,7 @@ mod tests {
     /// The `.glb` container of `json` and `bin`, lengths as given.
     fn glb(json: &[u8], bin: &[u8]) -> Vec<u8> {
         let mut json = json.to_vec();
-        while json.len() % 4 != 0 {
+        while !json.len().is_multiple_of(4) {
             json.push(b' ');
         }
         let mut out = b"glTF".to_vec();
