@@ -21,7 +21,14 @@ fn compute(out: &Path, extra: &[&str]) -> Output {
             "-o",
             out.to_str().unwrap(),
         ])
-        .args(["--engine", "cpu", "--tolerance", "1e-9"])
+        .args([
+            "--engine",
+            "cpu",
+            "--tolerance",
+            "1e-9",
+            "--patches",
+            "triangles",
+        ])
         .args(extra)
         .output()
         .expect("rrv runs")

@@ -105,7 +105,15 @@ fn a_large_energy_imbalance_is_explained() {
     let coarse = compute(
         &scene,
         &out,
-        &["--cache", "0", "--no-spill", "--near-field", "0"],
+        &[
+            "--patches",
+            "triangles",
+            "--cache",
+            "0",
+            "--no-spill",
+            "--near-field",
+            "0",
+        ],
     );
     assert!(coarse.status.success(), "{}", text(&coarse));
     let summary = text(&coarse);
@@ -120,7 +128,7 @@ fn a_large_energy_imbalance_is_explained() {
     assert!(summary.contains("smaller --divide"), "{summary}");
     // Made reciprocal (the default), the same rows balance within a few
     // percent, and nothing is noted.
-    let averaged = compute(&scene, &out, &[]);
+    let averaged = compute(&scene, &out, &["--patches", "triangles"]);
     let summary = text(&averaged);
     assert!(summary.contains("A_i F_ij averaged"), "{summary}");
     assert!(summary.contains("difference"), "{summary}");
@@ -163,7 +171,15 @@ fn a_run_killed_mid_solve_resumes_to_the_same_result() {
     let scene = bright_sphere(dir.path());
     let matrix = dir.path().join("sphere.mtx");
     let reference = dir.path().join("reference.xml");
-    let common = ["--solver", "jacobi", "--tolerance", "1e-10", "--quiet"];
+    let common = [
+        "--solver",
+        "jacobi",
+        "--tolerance",
+        "1e-10",
+        "--quiet",
+        "--patches",
+        "triangles",
+    ];
 
     // The uninterrupted run, which also saves the form factors.
     let mut args = vec![
@@ -611,7 +627,7 @@ fn outputs_that_are_devices_fifos_or_links_are_written_through_or_followed() {
     std::fs::write(&target, "old").unwrap();
     let link = dir.path().join("link.xml");
     std::os::unix::fs::symlink(&target, &link).unwrap();
-    let result = compute(&scene, &link, &[]);
+    let result = compute(&scene, &link, &["--patches", "triangles"]);
     assert!(result.status.success(), "{}", text(&result));
     assert_says(&result, "its target");
     assert!(std::fs::symlink_metadata(&link)

@@ -9,4 +9,5 @@ mod common;
 mod cache;
 mod compare;
 mod compute;
+mod import;
 mod pipeline;

@@ -1,6 +1,6 @@
 //! The library without a GPU: the scene reader and its errors, the CPU
 //! reference engine, the patch cache, the solvers, hierarchical radiosity,
-//! vertex colours and the exporters' round trips.
+//! vertex colours, the exporters' round trips and the OBJ and glTF importers.
 
 #[path = "../common/mod.rs"]
 mod common;
@@ -9,6 +9,7 @@ mod cache_tiers;
 mod cpu_form_factors;
 mod export_roundtrip;
 mod hierarchical;
+mod import;
 mod patch_cache;
 mod scene_errors;
 mod scene_reader;
