@@ -18,9 +18,11 @@ fn scene_path(name: &str) -> PathBuf {
         .join(name)
 }
 
+/// Without a divide, one patch per triangle (not the default patch count).
 fn options(divide: Option<f64>, tolerance: f64) -> Options {
     let mut options = Options::default();
     options.divide = divide;
+    options.patches = rrv::pipeline::PatchTarget::Triangles;
     options.tolerance = tolerance;
     options
 }
