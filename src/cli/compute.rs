@@ -558,29 +558,7 @@ fn summary(args: &ComputeArgs, report: &Report, snapshots: usize, start: Instant
         let _ = writeln!(out, "note         {note}");
     }
     let balance = &report.balance;
-    let c = balance.brightest_channel();
-    let accounted = balance.absorbed[c] + balance.escaped[c];
-    let _ = writeln!(
-        out,
-        "energy       {} channel: emitted {:.6e}, absorbed {:.6e} + escaped {:.6e} = {:.6e}; {}",
-        ["red", "green", "blue"][c],
-        balance.emitted[c],
-        balance.absorbed[c],
-        balance.escaped[c],
-        accounted,
-        if balance.unaccounted > 0 {
-            format!(
-                "not checked: {} lit patches have no row, so where their light goes is unknown",
-                balance.unaccounted
-            )
-        } else {
-            format!(
-                "difference {:.3e} ({:.2}% of emitted)",
-                balance.difference(c),
-                100.0 * balance.relative_error(c)
-            )
-        }
-    );
+    let c = energy_line(&mut out, balance);
     let missed = balance.relative_error(c);
     if balance.unaccounted == 0 && missed > BALANCE_NOTE_ABOVE && !info.converged {
         // Unconverged, the balance cannot close whatever the rows are; the
@@ -619,14 +597,7 @@ fn summary(args: &ComputeArgs, report: &Report, snapshots: usize, start: Instant
         info.elapsed.as_secs_f64(),
         start.elapsed().as_secs_f64()
     );
-    if snapshots > 0 {
-        let _ = writeln!(
-            out,
-            "snapshots    {snapshots} written beside {}",
-            args.output.display()
-        );
-    }
-    let _ = writeln!(out, "written      {}", written(&args.output));
+    written_lines(&mut out, args, snapshots);
     out
 }
 
@@ -744,18 +715,7 @@ fn hierarchical_summary(
         if info.converged { "converged" } else { "NOT converged" },
         info.residual
     );
-    let balance = &report.balance;
-    let c = balance.brightest_channel();
-    let _ = writeln!(
-        out,
-        "energy       {} channel: emitted {:.6e}, absorbed {:.6e} + escaped {:.6e}; difference {:.3e} ({:.2}% of emitted)",
-        ["red", "green", "blue"][c],
-        balance.emitted[c],
-        balance.absorbed[c],
-        balance.escaped[c],
-        balance.difference(c),
-        100.0 * balance.relative_error(c)
-    );
+    energy_line(&mut out, &report.balance);
     let _ = writeln!(
         out,
         "time         {:.3} s refine, {:.3} s solve, {:.3} s in all",
@@ -763,6 +723,42 @@ fn hierarchical_summary(
         info.solve_time.as_secs_f64(),
         start.elapsed().as_secs_f64()
     );
+    written_lines(&mut out, args, snapshots);
+    out
+}
+
+/// The summary's energy line for the brightest channel (both methods):
+/// what was measured and the difference, or why it cannot be checked.
+/// Returns the channel.
+fn energy_line(out: &mut String, balance: &rrv::pipeline::EnergyBalance) -> usize {
+    let c = balance.brightest_channel();
+    let accounted = balance.absorbed[c] + balance.escaped[c];
+    let _ = writeln!(
+        out,
+        "energy       {} channel: emitted {:.6e}, absorbed {:.6e} + escaped {:.6e} = {:.6e}; {}",
+        ["red", "green", "blue"][c],
+        balance.emitted[c],
+        balance.absorbed[c],
+        balance.escaped[c],
+        accounted,
+        if balance.unaccounted > 0 {
+            format!(
+                "not checked: {} lit patches have no row, so where their light goes is unknown",
+                balance.unaccounted
+            )
+        } else {
+            format!(
+                "difference {:.3e} ({:.2}% of emitted)",
+                balance.difference(c),
+                100.0 * balance.relative_error(c)
+            )
+        }
+    );
+    c
+}
+
+/// The summary's last lines (both methods): snapshots and the output.
+fn written_lines(out: &mut String, args: &ComputeArgs, snapshots: usize) {
     if snapshots > 0 {
         let _ = writeln!(
             out,
@@ -771,5 +767,4 @@ fn hierarchical_summary(
         );
     }
     let _ = writeln!(out, "written      {}", written(&args.output));
-    out
 }
