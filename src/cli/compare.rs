@@ -8,8 +8,8 @@
 use super::engine::EngineArgs;
 use super::form_factors::RowsWatch;
 use super::{
-    check_output_path, parse_divide, parse_tolerance, print_stdout, refuse,
-    refuse_inputs_as_outputs, written, Failure, OverwriteArgs,
+    check_output_path, parse_tolerance, print_stdout, refuse, refuse_inputs_as_outputs, written,
+    Failure, OverwriteArgs,
 };
 use clap::{Args, ValueEnum};
 use rrv::matrix::RowUse;
@@ -34,10 +34,8 @@ pub enum ReferenceChoice {
 pub struct CompareArgs {
     /// The scene file (RRV XML).
     scene: PathBuf,
-    /// Largest patch area; without it, the cut `rrv compute` chooses by
-    /// default (the finest with at most 3000 patches).
-    #[arg(long, value_parser = parse_divide)]
-    divide: Option<f64>,
+    #[command(flatten)]
+    cut: super::CutArgs,
     /// Solvers to compare, comma-separated (jacobi, gauss-seidel, sor, cg,
     /// progressive, direct).
     #[arg(
@@ -108,7 +106,7 @@ pub fn run(args: &CompareArgs) -> Result<(), Failure> {
 
     // The system `rrv compute` solves for the same options.
     let mut options = Options::default();
-    options.divide = args.divide;
+    args.cut.apply(&mut options);
     options.scene_format = super::scene_format();
     options.engine = args.engine.options();
     options.matrix = args.matrix.clone();

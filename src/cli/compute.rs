@@ -9,8 +9,8 @@ use super::engine::EngineArgs;
 use super::form_factors::{parse_threshold, RowsWatch};
 use super::progress::Progress;
 use super::{
-    check_output_path, parse_divide, parse_tolerance, print_stdout, refuse,
-    refuse_inputs_as_outputs, written, Failure, OverwriteArgs,
+    check_output_path, parse_tolerance, print_stdout, refuse, refuse_inputs_as_outputs, written,
+    Failure, OverwriteArgs,
 };
 use clap::{Args, ValueEnum};
 use rrv::matrix::{CacheReporter, RowEncoding};
@@ -18,7 +18,7 @@ use rrv::pipeline::{
     human_bytes, patch_table_path, Method, Observer, Options, Origin, Prepared, Report, Rows,
     SpillOptions,
 };
-use rrv::scene::{write_computed, Rgb, SceneError};
+use rrv::scene::{Rgb, SceneError};
 use rrv::solve::IterationRecord;
 use std::fmt::Write as _;
 use std::ops::ControlFlow;
@@ -60,14 +60,8 @@ pub struct ComputeArgs {
     /// Where to write the lit scene (RRV XML, the computed format).
     #[arg(short, long)]
     output: PathBuf,
-    /// Largest patch area (the 2007 meaning: triangles are split in four
-    /// until no piece is larger); without it, --patches chooses.
-    #[arg(long, value_parser = parse_divide)]
-    divide: Option<f64>,
-    /// Without --divide: the finest cut with at most N patches (the
-    /// default), or `triangles` for one patch per triangle.
-    #[arg(long, value_name = "N|triangles", value_parser = super::parse_patches, conflicts_with = "divide")]
-    patches: Option<rrv::pipeline::PatchTarget>,
+    #[command(flatten)]
+    cut: super::CutArgs,
     /// Solution method.
     #[arg(long, value_enum, default_value_t = SolverChoice::GaussSeidel)]
     solver: SolverChoice,
@@ -168,10 +162,7 @@ impl ComputeArgs {
         // Checked before any work.
         method.solver()?;
         let mut options = Options::default();
-        options.divide = self.divide;
-        if let Some(patches) = self.patches {
-            options.patches = patches;
-        }
+        self.cut.apply(&mut options);
         options.scene_format = super::scene_format();
         options.engine = self.engine.options();
         options.cache_bytes = self.cache.saturating_mul(1 << 20);
@@ -225,7 +216,9 @@ fn refuse_special_with_files_beside(path: &Path, what: &str) -> Result<(), Failu
 /// The progress bars, notices and snapshots of a compute run.
 struct Watch<'a> {
     args: &'a ComputeArgs,
-    mesh: Option<std::sync::Arc<rrv::mesh::Mesh>>,
+    /// What a snapshot needs of the prepared scene: its patches, camera
+    /// and note (the cut).
+    lit: Option<SnapshotSource>,
     rows: RowsWatch,
     solve: Option<Progress>,
     snapshots: usize,
@@ -238,7 +231,11 @@ impl Observer for Watch<'_> {
     }
 
     fn prepared(&mut self, prepared: &Prepared) {
-        self.mesh = Some(prepared.mesh.clone());
+        self.lit = Some(SnapshotSource {
+            mesh: prepared.mesh.clone(),
+            camera: prepared.scene.camera,
+            note: prepared.note(),
+        });
         self.rows.restart();
     }
 
@@ -264,10 +261,10 @@ impl Observer for Watch<'_> {
             record.iteration as u64,
             &format!("residual {:.3e}", record.residual),
         );
-        if let (Some(k), Some(mesh)) = (args.snapshot_every, &self.mesh) {
+        if let (Some(k), Some(lit)) = (args.snapshot_every, &self.lit) {
             if (record.iteration as u64).is_multiple_of(k) {
                 let path = snapshot_path(&args.output, record.iteration);
-                if let Err(e) = write_computed(&path, &mesh.to_scene(Some(radiosity))) {
+                if let Err(e) = lit.write(&path, record.iteration, radiosity) {
                     self.snapshot_error = Some(e);
                     return ControlFlow::Break(());
                 }
@@ -275,6 +272,24 @@ impl Observer for Watch<'_> {
             }
         }
         ControlFlow::Continue(())
+    }
+}
+
+/// The prepared scene as a snapshot writes it.
+struct SnapshotSource {
+    mesh: std::sync::Arc<rrv::mesh::Mesh>,
+    camera: Option<rrv::scene::Camera>,
+    note: String,
+}
+
+impl SnapshotSource {
+    /// Writes the patches with `radiosity` after `iteration` to `path`
+    /// (atomically), the cut and the iteration in a comment.
+    fn write(&self, path: &Path, iteration: usize, radiosity: &[Rgb]) -> Result<(), SceneError> {
+        let mut lit = self.mesh.to_scene(Some(radiosity));
+        lit.camera = self.camera;
+        let note = format!("{}; snapshot after iteration {iteration}", self.note);
+        rrv::scene::writer::write_computed_noted(path, &lit, Some(&note))
     }
 }
 
@@ -316,7 +331,7 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
     }
     let mut watch = Watch {
         args,
-        mesh: None,
+        lit: None,
         rows: RowsWatch::new(args.quiet),
         solve: None,
         snapshots: 0,
@@ -631,7 +646,7 @@ fn run_hierarchical(args: &ComputeArgs, start: Instant) -> Result<(), Failure> {
     }
     let mut watch = Watch {
         args,
-        mesh: None,
+        lit: None,
         rows: RowsWatch::new(args.quiet),
         solve: None,
         snapshots: 0,

@@ -1,9 +1,7 @@
 //! `rrv divide`: cut a scene into patches and write them in the computed
 //! format, numbered as every later command numbers them.
 
-use super::{
-    divide_scene, load, parse_divide, refuse_inputs_as_outputs, written, Failure, OverwriteArgs,
-};
+use super::{divide_scene, load, refuse_inputs_as_outputs, written, Failure, OverwriteArgs};
 use clap::Args;
 use std::path::PathBuf;
 
@@ -12,9 +10,8 @@ use std::path::PathBuf;
 pub struct DivideArgs {
     /// The scene file (RRV XML).
     scene: PathBuf,
-    /// Largest patch area: larger triangles are split at their midpoints.
-    #[arg(long, value_parser = parse_divide)]
-    divide: f64,
+    #[command(flatten)]
+    cut: super::CutArgs,
     /// Where to write the patches (RRV XML, the computed format).
     #[arg(short, long)]
     output: PathBuf,
@@ -27,15 +24,18 @@ pub fn run(args: &DivideArgs) -> Result<(), Failure> {
     super::check_output_path(&args.output)?;
     refuse_inputs_as_outputs(&[&args.output], &[&args.scene], args.overwrite)?;
     let scene = load(&args.scene)?;
-    let mesh = divide_scene(&args.scene, &scene, args.divide)?;
+    let cut = args.cut.cut(&scene, &args.scene)?;
+    let mesh = divide_scene(&args.scene, &scene, cut.divide().unwrap_or(f64::INFINITY))?;
     let mut patches = mesh.to_scene(None);
     patches.camera = scene.camera;
-    rrv::scene::write_computed(&args.output, &patches)?;
+    let note = format!("rrv divide: {}", cut.describe());
+    rrv::scene::writer::write_computed_noted(&args.output, &patches, Some(&note))?;
     eprintln!(
-        "rrv: wrote {} patches of {} entities to {}",
+        "rrv: wrote {} patches of {} entities to {} (cut: {})",
         mesh.patch_count(),
         mesh.entity_names.len(),
-        written(&args.output)
+        written(&args.output),
+        cut.describe()
     );
     Ok(())
 }

@@ -6,8 +6,7 @@
 
 use super::engine::EngineArgs;
 use super::{
-    check_output_path, parse_divide, print_stdout, refuse_inputs_as_outputs, written, Failure,
-    OverwriteArgs,
+    check_output_path, print_stdout, refuse_inputs_as_outputs, written, Failure, OverwriteArgs,
 };
 use clap::Args;
 use rrv::matrix::reciprocity::reciprocity_error;
@@ -21,10 +20,8 @@ use std::path::PathBuf;
 pub struct FormFactorArgs {
     /// The scene file (RRV XML).
     scene: PathBuf,
-    /// Largest patch area; without it, the cut `rrv compute` chooses by
-    /// default (the finest with at most 3000 patches).
-    #[arg(long, value_parser = parse_divide)]
-    divide: Option<f64>,
+    #[command(flatten)]
+    cut: super::CutArgs,
     #[command(flatten)]
     engine: EngineArgs,
     /// Drop factors below this value (the lost mass is reported).
@@ -124,7 +121,7 @@ pub fn run(args: &FormFactorArgs) -> Result<(), Failure> {
         refuse_inputs_as_outputs(&[path, &table], &[&args.scene], args.overwrite)?;
     }
     let mut options = Options::default();
-    options.divide = args.divide;
+    args.cut.apply(&mut options);
     options.scene_format = super::scene_format();
     options.engine = args.engine.options();
     options.threshold = args.threshold;

@@ -1,6 +1,6 @@
 //! `rrv info`: what a scene holds and what computing it would cost.
 
-use super::{divide_scene, load, parse_divide, Failure};
+use super::{divide_scene, load, Failure};
 use clap::Args;
 use rrv::mesh::{enclosure_report, facing_pairs};
 use rrv::pipeline::human_bytes;
@@ -19,25 +19,14 @@ macro_rules! outln {
 pub struct InfoArgs {
     /// The scene file (RRV XML).
     scene: PathBuf,
-    /// Largest patch area; without it, the cut `rrv compute` chooses
-    /// (--patches).
-    #[arg(long, value_parser = parse_divide)]
-    divide: Option<f64>,
-    /// Without --divide: the finest cut with at most N patches (the
-    /// default of `rrv compute`), or `triangles` for one patch per triangle.
-    #[arg(long, value_name = "N|triangles", value_parser = super::parse_patches, conflicts_with = "divide")]
-    patches: Option<rrv::pipeline::PatchTarget>,
+    #[command(flatten)]
+    cut: super::CutArgs,
 }
 
 /// Runs `rrv info`.
 pub fn run(args: &InfoArgs) -> Result<(), Failure> {
     let scene = load(&args.scene)?;
-    let mut options = rrv::pipeline::Options::default();
-    options.divide = args.divide;
-    if let Some(patches) = args.patches {
-        options.patches = patches;
-    }
-    let cut = rrv::pipeline::Cut::for_scene(&scene, &options, &args.scene)?;
+    let cut = args.cut.cut(&scene, &args.scene)?;
     let max_area = cut.divide().unwrap_or(f64::INFINITY);
     let mesh = divide_scene(&args.scene, &scene, max_area)?;
     let closure = enclosure_report(&scene);

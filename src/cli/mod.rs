@@ -126,6 +126,43 @@ pub fn parse_divide(s: &str) -> Result<f64, String> {
     }
 }
 
+/// How a command cuts the scene into patches, the same for every command
+/// that cuts (`compute`, `form-factors`, `compare`, `info`, `divide`), so
+/// that the same arguments give the same patches everywhere.
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct CutArgs {
+    /// Largest patch area (the 2007 meaning: triangles are split in four
+    /// until no piece is larger); without it, --patches chooses.
+    #[arg(long, value_parser = parse_divide)]
+    divide: Option<f64>,
+    /// Without --divide: the finest cut with at most N patches (default
+    /// 3000), or `triangles` for one patch per triangle.
+    #[arg(long, value_name = "N|triangles", value_parser = parse_patches, conflicts_with = "divide")]
+    patches: Option<rrv::pipeline::PatchTarget>,
+}
+
+impl CutArgs {
+    /// Sets the cut of `options` (`divide` and `patches`) from these
+    /// arguments; the default target stays where neither is given.
+    pub fn apply(&self, options: &mut rrv::pipeline::Options) {
+        options.divide = self.divide;
+        if let Some(patches) = self.patches {
+            options.patches = patches;
+        }
+    }
+
+    /// The cut these arguments give `scene` (read from `path`).
+    pub fn cut(
+        &self,
+        scene: &rrv::scene::Scene,
+        path: &std::path::Path,
+    ) -> Result<rrv::pipeline::Cut, Failure> {
+        let mut options = rrv::pipeline::Options::default();
+        self.apply(&mut options);
+        Ok(rrv::pipeline::Cut::for_scene(scene, &options, path)?)
+    }
+}
+
 /// A parsed `--patches`: a patch count of at least 1, or `triangles`.
 pub fn parse_patches(s: &str) -> Result<rrv::pipeline::PatchTarget, String> {
     if s.trim().eq_ignore_ascii_case("triangles") {

@@ -10,7 +10,7 @@ use super::{
     Prepared,
 };
 use crate::hierarchical::{HierarchicalParams, HierarchicalSolution};
-use crate::scene::{write_computed, Scene};
+use crate::scene::Scene;
 use crate::solve::IterationRecord;
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -43,14 +43,13 @@ pub struct HierarchicalReport {
 impl HierarchicalReport {
     /// The lit scene in the computed format (the scene's camera kept).
     pub fn lit_scene(&self) -> Scene {
-        let mut lit = self.prepared.mesh.to_scene(Some(&self.solution.radiosity));
-        lit.camera = self.prepared.scene.camera;
-        lit
+        self.prepared.lit_scene(&self.solution.radiosity)
     }
 
-    /// Writes the lit scene to `path` (atomically).
+    /// Writes the lit scene to `path` (atomically), with the cut it was
+    /// computed at in a comment.
     pub fn write(&self, path: &Path) -> Result<(), PipelineError> {
-        Ok(write_computed(path, &self.lit_scene())?)
+        Ok(self.prepared.write_lit(path, &self.solution.radiosity)?)
     }
 }
 

@@ -452,6 +452,32 @@ pub struct Prepared {
     pub cut: Cut,
 }
 
+impl Prepared {
+    /// The patches with `radiosity` in the computed format (the scene's
+    /// camera kept): the lit scene of a report, or a snapshot of one.
+    pub fn lit_scene(&self, radiosity: &[Rgb]) -> Scene {
+        let mut lit = self.mesh.to_scene(Some(radiosity));
+        lit.camera = self.scene.camera;
+        lit
+    }
+
+    /// The comment a computed file carries: how the scene was cut
+    /// ("rrv compute: divide 2000 (chosen: ...)").
+    pub fn note(&self) -> String {
+        format!("rrv compute: {}", self.cut.describe())
+    }
+
+    /// Writes the patches with `radiosity` to `path` (atomically), with
+    /// [`Prepared::note`] in a comment.
+    pub fn write_lit(&self, path: &Path, radiosity: &[Rgb]) -> Result<(), SceneError> {
+        crate::scene::writer::write_computed_noted(
+            path,
+            &self.lit_scene(radiosity),
+            Some(&self.note()),
+        )
+    }
+}
+
 /// Loads the scene at `path`, cuts it at `options.divide` (first refusing
 /// a cut that needs more memory than the machine has available), checks
 /// its values and, with `options.resume`, starts from that file's
@@ -973,20 +999,13 @@ pub struct Report {
 impl Report {
     /// The lit scene in the computed format (the scene's camera kept).
     pub fn lit_scene(&self) -> Scene {
-        let mut lit = self.prepared.mesh.to_scene(Some(&self.solution.radiosity));
-        lit.camera = self.prepared.scene.camera;
-        lit
+        self.prepared.lit_scene(&self.solution.radiosity)
     }
 
     /// Writes the lit scene to `path` (atomically), with the cut it was
     /// computed at in a comment.
     pub fn write(&self, path: &Path) -> Result<(), PipelineError> {
-        let note = format!("rrv compute: {}", self.prepared.cut.describe());
-        Ok(crate::scene::writer::write_computed_noted(
-            path,
-            &self.lit_scene(),
-            Some(&note),
-        )?)
+        Ok(self.prepared.write_lit(path, &self.solution.radiosity)?)
     }
 }
 

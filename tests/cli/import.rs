@@ -45,6 +45,8 @@ fn compute_without_divide_chooses_and_records_the_cut() {
         "cpu",
         "--patches",
         "400",
+        "--snapshot-every",
+        "1",
     ]);
     let said = text(&output);
     assert!(output.status.success(), "{said}");
@@ -70,6 +72,52 @@ fn compute_without_divide_chooses_and_records_the_cut() {
     );
     let lit = rrv::scene::load_scene(&out).unwrap();
     assert_eq!(lit.triangle_count(), patches);
+    // A snapshot records the same cut, and the iteration it was taken at.
+    let snapshot = std::fs::read_to_string(dir.path().join("lit.snapshot-000001.xml")).unwrap();
+    assert!(
+        snapshot.contains(&format!(
+            "<!-- rrv compute: divide {divide} (chosen: the finest cut with at most 400 \
+             patches); snapshot after iteration 1 -->"
+        )),
+        "{}",
+        &snapshot[..200]
+    );
+    // `rrv divide` and `rrv form-factors` take the same arguments and make
+    // the same patches.
+    let divided = dir.path().join("divided.xml");
+    let output = rrv(&["divide", s(&scene), "--patches", "400", "-o", s(&divided)]);
+    assert!(output.status.success(), "{}", text(&output));
+    assert!(
+        text(&output).contains(&format!("wrote {patches} patches")),
+        "{}",
+        text(&output)
+    );
+    let written_divided = std::fs::read_to_string(&divided).unwrap();
+    assert!(
+        written_divided.contains(&format!("<!-- rrv divide: divide {divide} (chosen")),
+        "{}",
+        &written_divided[..200]
+    );
+    let matrix = dir.path().join("f.mtx");
+    let output = rrv(&[
+        "form-factors",
+        s(&scene),
+        "--patches",
+        "400",
+        "--engine",
+        "cpu",
+        "--quiet",
+        "-o",
+        s(&matrix),
+    ]);
+    assert!(output.status.success(), "{}", text(&output));
+    let table = rrv::scene::load_scene(&dir.path().join("f.patches.xml")).unwrap();
+    assert_eq!(table.triangle_count(), patches);
+    assert_eq!(
+        table,
+        rrv::scene::load_scene(&divided).unwrap(),
+        "the patch table of form-factors is the patches of divide"
+    );
     // `rrv info` predicts the same cut.
     let info = rrv(&["info", s(&scene), "--patches", "400"]);
     let info_text = text(&info);
