@@ -89,6 +89,21 @@ pub fn srgb_encode(linear: f64) -> f64 {
     }
 }
 
+/// The inverse of [`srgb_encode`]: an sRGB-encoded value in [0, 1] to
+/// linear light (how texture colours are read).
+pub fn srgb_decode(encoded: f64) -> f64 {
+    let e = if encoded.is_nan() {
+        0.0
+    } else {
+        encoded.clamp(0.0, 1.0)
+    };
+    if e <= 0.040_45 {
+        e / 12.92
+    } else {
+        ((e + 0.055) / 1.055).powf(2.4)
+    }
+}
+
 /// A linear value in [0, 1] as an sRGB-encoded 8-bit channel.
 pub fn srgb8(linear: f64) -> u8 {
     (srgb_encode(linear) * 255.0).round() as u8

@@ -17,8 +17,11 @@
 //! - Primitives of mode triangles, triangle strip and triangle fan are
 //!   read; points and lines are an error naming the primitive.
 //! - Material: `baseColorFactor` (rgb) is the reflectivity, `emissiveFactor`
-//!   times `KHR_materials_emissive_strength` the emission; textures are not
-//!   decoded (a notice says so). A primitive without a material gets
+//!   times `KHR_materials_emissive_strength` the emission, each times the
+//!   mean colour of its texture when it has one (PNG or JPEG, decoded from
+//!   sRGB to linear light, averaged over the image's texels: a patch has
+//!   one colour, and the UV mapping is not followed; a notice says so).
+//!   A primitive without a material gets
 //!   [`DEFAULT_MATERIAL`](super::DEFAULT_MATERIAL) with a notice (glTF's
 //!   own default, white with reflectivity 1, would make a closed scene
 //!   reflect all its light forever).
@@ -72,6 +75,7 @@ pub fn parse_gltf(bytes: &[u8], origin: &Path) -> Result<Imported, SceneError> {
         origin,
         buffers: &buffers,
         notices: Vec::new(),
+        image_averages: std::collections::HashMap::new(),
     }
     .scene(&document)
 }
@@ -253,24 +257,13 @@ fn load_buffers<'b>(
                 Cow::Borrowed(&blob[..declared])
             }
             gltf::buffer::Source::Uri(uri) if uri.starts_with("data:") => {
-                let Some((_, payload)) = uri.split_once(";base64,") else {
-                    return Err(ImportError::Unsupported {
-                        at: at.clone(),
-                        detail: "a data URI that is not base64".to_owned(),
-                    }
-                    .into());
-                };
                 // Refused before decoding when it cannot hold the length.
+                let payload = uri.split_once(";base64,").map_or("", |(_, p)| p);
                 let at_most = payload.len() / 4 * 3 + 3;
                 if at_most < declared {
                     return Err(too_short(at_most, "data URI".to_owned()));
                 }
-                let decoded = base64::engine::general_purpose::STANDARD
-                    .decode(payload.trim_end())
-                    .map_err(|e| ImportError::Malformed {
-                        at: at.clone(),
-                        detail: format!("its data URI is not valid base64: {e}"),
-                    })?;
+                let decoded = decode_data_uri(uri, &at)?;
                 if decoded.len() < declared {
                     return Err(too_short(decoded.len(), "data URI".to_owned()));
                 }
@@ -309,6 +302,24 @@ fn load_buffers<'b>(
     Ok(buffers)
 }
 
+/// The bytes of a base64 `data:` URI (a buffer's or an image's), or an
+/// error at `at` saying why there are none.
+fn decode_data_uri(uri: &str, at: &Place) -> Result<Vec<u8>, SceneError> {
+    let Some((_, payload)) = uri.split_once(";base64,") else {
+        return Err(ImportError::Unsupported {
+            at: at.clone(),
+            detail: "a data URI that is not base64".to_owned(),
+        }
+        .into());
+    };
+    Ok(base64::engine::general_purpose::STANDARD
+        .decode(payload.trim_end())
+        .map_err(|e| ImportError::Malformed {
+            at: at.clone(),
+            detail: format!("its data URI is not valid base64: {e}"),
+        })?)
+}
+
 /// The triangles of one mesh in its own space, with their materials.
 type LocalTriangles = Vec<([DVec3; 3], Material)>;
 
@@ -316,6 +327,8 @@ struct Reader<'r, 'b> {
     origin: &'r Path,
     buffers: &'r [Cow<'b, [u8]>],
     notices: Vec<String>,
+    /// The average colour of each image read so far, by image index.
+    image_averages: std::collections::HashMap<usize, Option<Rgb>>,
 }
 
 impl Reader<'_, '_> {
@@ -440,21 +453,45 @@ impl Reader<'_, '_> {
         let base = pbr.base_color_factor();
         let strength = f64::from(material.emissive_strength().unwrap_or(1.0));
         let emissive = material.emissive_factor();
+        let mut reflectivity = Rgb::new(base[0].into(), base[1].into(), base[2].into());
+        let mut emission =
+            Rgb::new(emissive[0].into(), emissive[1].into(), emissive[2].into()) * strength;
+        let textures = [
+            pbr.base_color_texture().map(|info| info.texture()),
+            material.emissive_texture().map(|info| info.texture()),
+        ];
+        let mut averaged = false;
+        if let Some(texture) = &textures[0] {
+            if let Some(mean) = self.texture_average(texture)? {
+                reflectivity = reflectivity.scale_by(mean);
+                averaged = true;
+            }
+        }
+        if let Some(texture) = &textures[1] {
+            if let Some(mean) = self.texture_average(texture)? {
+                emission = emission.scale_by(mean);
+                averaged = true;
+            }
+        }
         let result = Material {
-            reflectivity: Rgb::new(base[0].into(), base[1].into(), base[2].into()),
-            emission: Rgb::new(emissive[0].into(), emissive[1].into(), emissive[2].into())
-                * strength,
+            reflectivity,
+            emission,
             radiosity: Rgb::BLACK,
         };
         check_material(&result, &name, &self.at(format!("materials[{index}]")))?;
-        if !noticed[index]
-            && (pbr.base_color_texture().is_some() || material.emissive_texture().is_some())
-        {
+        if !noticed[index] && averaged {
             noticed[index] = true;
             self.notices.push(format!(
-                "{}: the textures of material \"{name}\" are not read; its factors alone are \
-                 the reflectivity and emission",
-                self.at(format!("materials[{index}]"))
+                "{}: material \"{name}\" is textured; each factor is multiplied by the mean \
+                 colour of its texture (over the image, not over the surface's UV mapping): \
+                 reflectivity {:.4},{:.4},{:.4}, emission {:.4},{:.4},{:.4}",
+                self.at(format!("materials[{index}]")),
+                reflectivity[0],
+                reflectivity[1],
+                reflectivity[2],
+                emission[0],
+                emission[1],
+                emission[2]
             ));
         }
         Ok(result)
@@ -541,6 +578,70 @@ impl Reader<'_, '_> {
         Ok(out)
     }
 
+    /// The bytes of buffer view `view`, checked to lie inside its buffer.
+    fn view_bytes(&self, view: &gltf::buffer::View) -> Result<&[u8], SceneError> {
+        let data: &[u8] = &self.buffers[view.buffer().index()];
+        let view_end = view.offset().checked_add(view.length());
+        view_end
+            .and_then(|end| data.get(view.offset()..end))
+            .ok_or_else(|| {
+                ImportError::Malformed {
+                    at: self.at(format!("bufferViews[{}]", view.index())),
+                    detail: format!(
+                        "bytes {}..+{} lie outside buffers[{}] ({} bytes)",
+                        view.offset(),
+                        view.length(),
+                        view.buffer().index(),
+                        data.len()
+                    ),
+                }
+                .into()
+            })
+    }
+
+    /// The mean colour of the image of `texture` ([`super::texture`]),
+    /// computed once per image; `None`, with a notice, when the image
+    /// cannot be read or decoded (the factor alone then counts).
+    fn texture_average(&mut self, texture: &gltf::Texture) -> Result<Option<Rgb>, SceneError> {
+        let image = texture.source();
+        if let Some(average) = self.image_averages.get(&image.index()) {
+            return Ok(*average);
+        }
+        let at = self.at(format!("images[{}]", image.index()));
+        let read: Result<(Cow<[u8]>, Option<&str>), String> = match image.source() {
+            gltf::image::Source::View { view, mime_type } => {
+                Ok((Cow::Borrowed(self.view_bytes(&view)?), Some(mime_type)))
+            }
+            gltf::image::Source::Uri { uri, mime_type } if uri.starts_with("data:") => {
+                Ok((Cow::Owned(decode_data_uri(uri, &at)?), mime_type))
+            }
+            gltf::image::Source::Uri { uri, mime_type } => {
+                let file = self
+                    .origin
+                    .parent()
+                    .unwrap_or(Path::new(""))
+                    .join(uri.replace("%20", " "));
+                std::fs::read(&file)
+                    .map(|bytes| (Cow::Owned(bytes), mime_type))
+                    .map_err(|e| format!("image file {} cannot be read: {e}", file.display()))
+            }
+        };
+        let average = read.and_then(|(bytes, mime_type)| {
+            super::texture::mean_colour(&bytes, mime_type).map_err(|e| e.to_string())
+        });
+        let average = match average {
+            Ok(average) => Some(average),
+            Err(why) => {
+                self.notices.push(format!(
+                    "{at}: {why}; the materials using it get their factors alone"
+                ));
+                None
+            }
+        };
+        self.image_averages.insert(image.index(), average);
+        Ok(average)
+    }
+
     /// The bytes of each element of `accessor` (a slice per element),
     /// every offset checked against its view and buffer.
     fn elements(&self, accessor: &gltf::Accessor) -> Result<Vec<&[u8]>, SceneError> {
@@ -559,21 +660,7 @@ impl Reader<'_, '_> {
             }
             .into());
         };
-        let data: &[u8] = &self.buffers[view.buffer().index()];
-        let view_end = view.offset().checked_add(view.length());
-        let Some(view_bytes) = view_end.and_then(|end| data.get(view.offset()..end)) else {
-            return Err(ImportError::Malformed {
-                at: self.at(format!("bufferViews[{}]", view.index())),
-                detail: format!(
-                    "bytes {}..+{} lie outside buffers[{}] ({} bytes)",
-                    view.offset(),
-                    view.length(),
-                    view.buffer().index(),
-                    data.len()
-                ),
-            }
-            .into());
-        };
+        let view_bytes = self.view_bytes(&view)?;
         let size = accessor.size();
         let stride = view.stride().unwrap_or(size);
         let count = accessor.count();
@@ -844,6 +931,82 @@ mod tests {
         );
         let not_json = error("{\"asset\": ");
         assert!(not_json.starts_with("t.gltf: not glTF JSON"), "{not_json}");
+    }
+
+    /// `document` with a base colour texture whose image has `uri`.
+    fn textured(uri: &str) -> String {
+        document(&TRIANGLE, &[0, 1, 2], r#"[{"mesh":0}]"#, "")
+            .replace(
+                r#""baseColorFactor":[0.5,0.25,0.75,1]"#,
+                r#""baseColorFactor":[0.5,0.25,0.75,1],"baseColorTexture":{"index":0}"#,
+            )
+            .replace(
+                r#""accessors":"#,
+                &format!(
+                    r#""textures":[{{"source":0}}],"images":[{{"uri":"{uri}"}}],"accessors":"#
+                ),
+            )
+    }
+
+    /// A PNG of 2 x 2 sRGB texels: red, green, blue and mid grey.
+    fn four_texel_png() -> Vec<u8> {
+        let texels = vec![255, 0, 0, 0, 255, 0, 0, 0, 255, 128, 128, 128];
+        crate::scene::import::texture::tests::encoded(2, 2, texels, image::ImageFormat::Png)
+    }
+
+    #[test]
+    fn a_base_colour_texture_multiplies_the_factor_by_its_mean_in_linear_light() {
+        let png = base64::engine::general_purpose::STANDARD.encode(four_texel_png());
+        let imported = parse(&textured(&format!("data:image/png;base64,{png}"))).unwrap();
+        // sRGB 128 is 0.2158605 in linear light; each channel has one
+        // full texel, one grey and two black.
+        let grey = ((128.0 / 255.0 + 0.055) / 1.055f64).powf(2.4);
+        let mean = (1.0 + grey) / 4.0;
+        let material = imported.scene.entities[0].triangles[0].material;
+        for (channel, factor) in [0.5, 0.25, 0.75].into_iter().enumerate() {
+            approx::assert_relative_eq!(
+                material.reflectivity[channel],
+                factor * mean,
+                max_relative = 1e-5
+            );
+        }
+        // The emission has no texture: its factor alone.
+        assert_eq!(material.emission, Rgb::new(4.0, 2.0, 0.0));
+        assert_eq!(imported.notices.len(), 1, "{:?}", imported.notices);
+        assert!(
+            imported.notices[0].starts_with("t.gltf: materials[0]: material \"white\" is textured"),
+            "{:?}",
+            imported.notices
+        );
+    }
+
+    #[test]
+    fn texture_images_that_cannot_be_read_leave_the_factor_with_a_notice_naming_the_image() {
+        let garbage = base64::engine::general_purpose::STANDARD.encode(b"not an image at all");
+        for (uri, why) in [
+            (
+                "missing.png".to_owned(),
+                "image file missing.png cannot be read",
+            ),
+            (
+                format!("data:image/png;base64,{garbage}"),
+                "not a PNG or JPEG image",
+            ),
+        ] {
+            let imported = parse(&textured(&uri)).unwrap();
+            let material = imported.scene.entities[0].triangles[0].material;
+            assert_eq!(material.reflectivity, Rgb::new(0.5, 0.25, 0.75));
+            assert_eq!(imported.notices.len(), 1, "{:?}", imported.notices);
+            let notice = &imported.notices[0];
+            assert!(
+                notice.starts_with(&format!("t.gltf: images[0]: {why}")),
+                "{notice}"
+            );
+            assert!(
+                notice.ends_with("the materials using it get their factors alone"),
+                "{notice}"
+            );
+        }
     }
 
     #[test]

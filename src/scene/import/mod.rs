@@ -14,8 +14,10 @@
 //!   emission the emissive colour (OBJ `Ke`, glTF `emissiveFactor` times
 //!   `KHR_materials_emissive_strength`), in the scene's own units; a
 //!   reflectivity above 1 or a negative colour is an error naming the
-//!   material. Textures are not decoded: the factor alone is the
-//!   reflectivity, and a notice says so.
+//!   material. A textured material's factor is multiplied by the mean
+//!   colour of its texture ([`texture`]: over the image, in linear light),
+//!   and a notice says so; a texture that cannot be read leaves the factor
+//!   alone, with a notice.
 //! - A face or primitive whose material is missing gets
 //!   [`DEFAULT_MATERIAL`] (grey, reflectivity 0.5, no emission), and a
 //!   notice names the missing material.
@@ -33,6 +35,7 @@ pub mod error;
 pub mod gltf;
 pub mod obj;
 pub mod ply;
+pub mod texture;
 
 pub use error::{ImportError, Place};
 

@@ -17,8 +17,9 @@
 //! - `mtllib a.mtl ...` reads material libraries beside the OBJ (a missing
 //!   one is an error naming the line); `usemtl name` gives the following
 //!   faces that material. MTL `Kd` is the reflectivity, `Ke` the emission
-//!   (one number stands for all three channels); `map_Kd` textures are not
-//!   decoded (a notice says so); every other statement is ignored.
+//!   (one number stands for all three channels), times the mean colour
+//!   of a `map_Kd` texture ([`super::texture`]; one that cannot be read
+//!   leaves Kd alone, with a notice); every other statement is ignored.
 //! - `vt`, `vn`, `s`, `l`, `p` and the free-form statements are ignored.
 
 use super::error::{ImportError, Place};
@@ -321,11 +322,23 @@ fn parse_mtl(
         path: origin.to_owned(),
         line,
     };
+    let folder = origin.parent().unwrap_or(Path::new(""));
     let mut current: Option<(String, Material)> = None;
-    fn finish(current: &mut Option<(String, Material)>, materials: &mut HashMap<String, Defined>) {
-        if let Some((name, material)) = current.take() {
+    // The mean colour of the current material's `map_Kd`, applied when
+    // the material ends (its Kd may come after the map).
+    let mut texture_mean: Option<Rgb> = None;
+    fn finish(
+        current: &mut Option<(String, Material)>,
+        texture_mean: &mut Option<Rgb>,
+        materials: &mut HashMap<String, Defined>,
+    ) {
+        if let Some((name, mut material)) = current.take() {
+            if let Some(mean) = texture_mean.take() {
+                material.reflectivity = material.reflectivity.scale_by(mean);
+            }
             materials.insert(name, Defined { material });
         }
+        *texture_mean = None;
     }
     for (index, raw) in text.lines().enumerate() {
         let line = index + 1;
@@ -337,7 +350,7 @@ fn parse_mtl(
         let rest = content[keyword.len()..].trim();
         match keyword {
             "newmtl" => {
-                finish(&mut current, materials);
+                finish(&mut current, &mut texture_mean, materials);
                 current = Some((rest.to_owned(), DEFAULT_MATERIAL));
             }
             "Kd" | "Ke" => {
@@ -383,18 +396,48 @@ fn parse_mtl(
                 check_material(&single, name, &at(line))?;
             }
             "map_Kd" => {
-                if let Some((name, _)) = &current {
-                    notices.push(format!(
-                        "{}: the texture of material \"{name}\" is not read; its Kd alone \
-                         is the reflectivity",
-                        at(line)
-                    ));
+                let Some((name, _)) = &current else {
+                    continue;
+                };
+                // Options (-s 1 1 1, -bm 0.5, ...) come before the file
+                // name; a name with spaces is taken whole when it exists.
+                let whole = folder.join(rest);
+                let file = if whole.is_file() {
+                    whole
+                } else {
+                    folder.join(rest.split_whitespace().last().unwrap_or(rest))
+                };
+                let mean = std::fs::read(&file)
+                    .map_err(|e| format!("cannot be read: {e}"))
+                    .and_then(|bytes| {
+                        super::texture::mean_colour(&bytes, None).map_err(|e| e.to_string())
+                    });
+                match mean {
+                    Ok(mean) => {
+                        texture_mean = Some(mean);
+                        notices.push(format!(
+                            "{}: material \"{name}\" is textured; its Kd is multiplied by the \
+                             mean colour of {} (over the image, not over the surface's UV \
+                             mapping): {:.4},{:.4},{:.4}",
+                            at(line),
+                            file.display(),
+                            mean[0],
+                            mean[1],
+                            mean[2]
+                        ));
+                    }
+                    Err(why) => notices.push(format!(
+                        "{}: texture {} of material \"{name}\" {why}; its Kd alone is the \
+                         reflectivity",
+                        at(line),
+                        file.display()
+                    )),
                 }
             }
             _ => {}
         }
     }
-    finish(&mut current, materials);
+    finish(&mut current, &mut texture_mean, materials);
     Ok(())
 }
 
@@ -518,8 +561,40 @@ mod tests {
         assert_eq!(t[1].material.emission, Rgb::new(10.0, 9.0, 8.0));
         assert_eq!(t[2].material, DEFAULT_MATERIAL);
         assert_eq!(imported.notices.len(), 2, "{:?}", imported.notices);
-        assert!(imported.notices[0].contains("s.mtl:8: the texture of material \"lamp\""));
+        assert!(
+            imported.notices[0].contains("s.mtl:8: texture ")
+                && imported.notices[0].contains("lamp.png of material \"lamp\" cannot be read"),
+            "{:?}",
+            imported.notices
+        );
         assert!(imported.notices[1].contains("s.obj:9: material \"ghost\" is not defined"));
+
+        // A texture that is there multiplies Kd by its mean, whatever
+        // the order of the statements and the options before its name.
+        let png = crate::scene::import::texture::tests::encoded(
+            1,
+            2,
+            vec![255, 255, 255, 0, 0, 0],
+            image::ImageFormat::Png,
+        );
+        std::fs::write(dir.path().join("lamp.png"), png).unwrap();
+        std::fs::write(
+            dir.path().join("s.mtl"),
+            "newmtl lamp\nmap_Kd -s 1 1 1 lamp.png\nKd 0.8 0.4 0.2\n",
+        )
+        .unwrap();
+        let imported = load_obj(&path).unwrap();
+        assert_eq!(
+            imported.scene.entities[0].triangles[1]
+                .material
+                .reflectivity,
+            Rgb::new(0.4, 0.2, 0.1)
+        );
+        assert!(
+            imported.notices[0].contains("s.mtl:2: material \"lamp\" is textured"),
+            "{:?}",
+            imported.notices
+        );
 
         std::fs::write(dir.path().join("s.mtl"), "newmtl hot\nKd 0.5 1.5 0.5\n").unwrap();
         let e = load_obj(&path).unwrap_err().to_string();
