@@ -32,7 +32,7 @@ pub enum ReferenceChoice {
 /// Arguments of `rrv compare`.
 #[derive(Debug, Args)]
 pub struct CompareArgs {
-    /// The scene file (RRV XML).
+    /// The scene file: RRV XML, OBJ, glTF or PLY (by extension, or --format).
     scene: PathBuf,
     #[command(flatten)]
     cut: super::CutArgs,

@@ -14,6 +14,7 @@ use super::{
 };
 use clap::{Args, ValueEnum};
 use rrv::matrix::{CacheReporter, RowEncoding};
+use rrv::pipeline::error_estimate::ErrorEstimate;
 use rrv::pipeline::{
     human_bytes, patch_table_path, Method, Observer, Options, Origin, Prepared, Report, Rows,
     SpillOptions,
@@ -55,7 +56,7 @@ pub enum MethodChoice {
 /// Arguments of `rrv compute`.
 #[derive(Debug, Args)]
 pub struct ComputeArgs {
-    /// The scene file (RRV XML).
+    /// The scene file: RRV XML, OBJ, glTF or PLY (by extension, or --format).
     scene: PathBuf,
     /// Where to write the lit scene (RRV XML, the computed format).
     #[arg(short, long)]
@@ -136,6 +137,12 @@ pub struct ComputeArgs {
     /// instead of computing them (F.patches.xml must be beside it).
     #[arg(long, value_name = "F.mtx", conflicts_with_all = ["save_matrix", "threshold"])]
     matrix: Option<PathBuf>,
+    /// After the solve, estimate the answer's error from N patches whose
+    /// rows the CPU reference engine computes again (first order: the
+    /// error each sampled row puts into its own patch; see
+    /// docs/accuracy-engines.md). Costs N CPU rows.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    estimate_error: Option<u64>,
     /// No progress bars or engine messages (the summary is still printed).
     #[arg(short, long)]
     quiet: bool,
@@ -344,11 +351,27 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
     if let Some(e) = watch.snapshot_error.take() {
         return Err(e.into());
     }
-    let report = computed?;
+    let mut report = computed?;
     // The output was checked before any work: failing now is the
     // environment's doing (a full disk, /dev/full).
     report.write(&args.output)?;
-    print_stdout(&summary(args, &report, watch.snapshots, start))?;
+    let estimate = args.estimate_error.map(|count| {
+        if !args.quiet {
+            eprintln!("rrv: estimating the error from {count} CPU reference rows");
+        }
+        rrv::pipeline::error_estimate::estimate_error(
+            &mut report,
+            count as usize,
+            rrv::formfactor::cpu::CpuParams::default(),
+        )
+    });
+    print_stdout(&summary(
+        args,
+        &report,
+        estimate.as_ref(),
+        watch.snapshots,
+        start,
+    ))?;
     let info = &report.solution.info;
     if !info.converged && args.steps.is_none() {
         return Err(NotConverged(format!(
@@ -369,7 +392,13 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
 struct NotConverged(String);
 
 /// The summary `rrv compute` prints.
-fn summary(args: &ComputeArgs, report: &Report, snapshots: usize, start: Instant) -> String {
+fn summary(
+    args: &ComputeArgs,
+    report: &Report,
+    estimate: Option<&Result<ErrorEstimate, rrv::pipeline::PipelineError>>,
+    snapshots: usize,
+    start: Instant,
+) -> String {
     let mesh = &report.prepared.mesh;
     let ff = &report.form_factors;
     let info = &report.solution.info;
@@ -605,6 +634,16 @@ fn summary(args: &ComputeArgs, report: &Report, snapshots: usize, start: Instant
             }
         );
     }
+    match estimate {
+        Some(Ok(estimate)) => {
+            let _ = writeln!(out, "error est.   {}", estimate.describe());
+        }
+        // The answer is written and right; only its estimate is missing.
+        Some(Err(e)) => {
+            let _ = writeln!(out, "error est.   failed: {}", rrv::error::chain(e));
+        }
+        None => {}
+    }
     let _ = writeln!(
         out,
         "time         {:.3} s form factors, {:.3} s solve, {:.3} s in all",
@@ -623,8 +662,15 @@ const BALANCE_NOTE_ABOVE: f64 = 0.05;
 /// progress and snapshots as the matrix method, the hierarchical solver
 /// instead of form factors and `--solver`.
 fn run_hierarchical(args: &ComputeArgs, start: Instant) -> Result<(), Failure> {
-    if args.matrix.is_some() || args.save_matrix.is_some() || args.threshold.is_some() {
-        refuse!("--matrix, --save-matrix and --threshold apply to --method matrix only");
+    if args.matrix.is_some()
+        || args.save_matrix.is_some()
+        || args.threshold.is_some()
+        || args.estimate_error.is_some()
+    {
+        refuse!(
+            "--matrix, --save-matrix, --threshold and --estimate-error apply to --method matrix \
+             only"
+        );
     }
     let options = args.options()?;
     let mut params = rrv::hierarchical::HierarchicalParams::default();

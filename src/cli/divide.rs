@@ -8,7 +8,7 @@ use std::path::PathBuf;
 /// Arguments of `rrv divide`.
 #[derive(Debug, Args)]
 pub struct DivideArgs {
-    /// The scene file (RRV XML).
+    /// The scene file: RRV XML, OBJ, glTF or PLY (by extension, or --format).
     scene: PathBuf,
     #[command(flatten)]
     cut: super::CutArgs,

@@ -18,7 +18,7 @@ use std::path::PathBuf;
 /// Arguments of `rrv form-factors`.
 #[derive(Debug, Args)]
 pub struct FormFactorArgs {
-    /// The scene file (RRV XML).
+    /// The scene file: RRV XML, OBJ, glTF or PLY (by extension, or --format).
     scene: PathBuf,
     #[command(flatten)]
     cut: super::CutArgs,

@@ -17,7 +17,7 @@ macro_rules! outln {
 /// Arguments of `rrv info`.
 #[derive(Debug, Args)]
 pub struct InfoArgs {
-    /// The scene file (RRV XML).
+    /// The scene file: RRV XML, OBJ, glTF or PLY (by extension, or --format).
     scene: PathBuf,
     #[command(flatten)]
     cut: super::CutArgs,

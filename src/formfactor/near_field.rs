@@ -210,7 +210,17 @@ impl NearField {
     /// module's documentation).
     pub fn correct(&self, receiver: PatchId, row: FormFactorRow) -> FormFactorRow {
         let mut near = self.near_senders(receiver);
-        if !self.emitters.is_empty() {
+        if self.emitters.binary_search(&receiver.0).is_ok() {
+            // An exact emitter's own row is exact too: the rows are later
+            // made reciprocal (A_i F_ij averaged with A_j F_ji), and an
+            // exact F_ij averaged with the emitter's hemicube factor for
+            // patch i would bring back half the aliasing the exact
+            // factor removed (measured on the Cornell box in
+            // docs/accuracy-engines.md).
+            near = (0..self.mesh.patch_count() as u32)
+                .filter(|&j| j != receiver.0 && !self.mesh.is_hidden(PatchId(j)))
+                .collect();
+        } else if !self.emitters.is_empty() {
             near.extend(self.emitters.iter().filter(|&&e| e != receiver.0));
             near.sort_unstable();
             near.dedup();

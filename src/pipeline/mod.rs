@@ -14,6 +14,7 @@
 
 mod balance;
 mod engine;
+pub mod error_estimate;
 mod hierarchical;
 
 pub use balance::{energy_balance, EnergyBalance};
