@@ -93,14 +93,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let raw = reference_rows(&mesh, &patches, CpuParams::default())?;
     let rows_time = start.elapsed().as_secs_f64();
     let system = &answer.prepared.system;
-    let against_raw = estimate_from_rows(
-        &mesh,
-        system,
-        answer.form_factors.rows(),
-        b,
-        &patches,
-        &raw,
-    )?;
+    let against_raw =
+        estimate_from_rows(&mesh, system, answer.form_factors.rows(), b, &patches, &raw)?;
     // The reference run's rows as it solved them, for the same patches.
     let solved: Vec<rrv::formfactor::FormFactorRow> = patches
         .iter()

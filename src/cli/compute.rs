@@ -359,11 +359,13 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
         if !args.quiet {
             eprintln!("rrv: estimating the error from {count} CPU reference rows");
         }
+        // Kept as its message: the answer is written either way.
         rrv::pipeline::error_estimate::estimate_error(
             &mut report,
             count as usize,
             rrv::formfactor::cpu::CpuParams::default(),
         )
+        .map_err(|e| rrv::error::chain(&e))
     });
     print_stdout(&summary(
         args,
@@ -395,7 +397,7 @@ struct NotConverged(String);
 fn summary(
     args: &ComputeArgs,
     report: &Report,
-    estimate: Option<&Result<ErrorEstimate, rrv::pipeline::PipelineError>>,
+    estimate: Option<&Result<ErrorEstimate, String>>,
     snapshots: usize,
     start: Instant,
 ) -> String {
@@ -640,7 +642,7 @@ fn summary(
         }
         // The answer is written and right; only its estimate is missing.
         Some(Err(e)) => {
-            let _ = writeln!(out, "error est.   failed: {}", rrv::error::chain(e));
+            let _ = writeln!(out, "error est.   failed: {e}");
         }
         None => {}
     }

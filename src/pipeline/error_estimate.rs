@@ -103,8 +103,7 @@ pub fn reciprocal_reference_rows(
                         return (j, f);
                     }
                     let back = engine.factors(PatchId(j), &[patch.0])[0];
-                    let averaged = 0.5
-                        * (system.area[i] * f64::from(f) + system.area[ju] * back)
+                    let averaged = 0.5 * (system.area[i] * f64::from(f) + system.area[ju] * back)
                         / system.area[i];
                     (j, averaged as f32)
                 })

@@ -1141,3 +1141,48 @@ fn every_reader_survives_seeded_mutations_with_exit_2_naming_the_file() {
         "only {refused} of 240 mutated files were refused"
     );
 }
+
+/// `--estimate-error` on rows of the CPU engine estimates against the CPU
+/// engine itself: its rows and the reference rows made reciprocal agree,
+/// so what it prints must be close to nothing, with the sample size said;
+/// the hierarchical method, which has no rows, refuses it.
+#[test]
+fn estimate_error_of_the_reference_engine_against_itself_is_near_zero() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("lit.xml");
+    let scene = repo("scenes/cornell-box.xml");
+    let output = compute(
+        &scene,
+        &out,
+        &[
+            "--engine",
+            "cpu",
+            "--patches",
+            "200",
+            "--estimate-error",
+            "40",
+        ],
+    );
+    let said = text(&output);
+    assert!(output.status.success(), "{said}");
+    let line = said
+        .lines()
+        .find(|l| l.starts_with("error est."))
+        .unwrap_or_else(|| panic!("no estimate in {said}"));
+    assert!(line.contains("from 40 CPU reference rows"), "{line}");
+    let rms: f64 = line
+        .split_whitespace()
+        .nth(2)
+        .and_then(|v| v.trim_end_matches('%').parse().ok())
+        .unwrap_or_else(|| panic!("no rms in {line}"));
+    assert!(rms < 0.05, "{line}");
+    assert!(load_scene(&out).is_ok());
+
+    let refused = compute(
+        &scene,
+        &out,
+        &["--method", "hierarchical", "--estimate-error", "40"],
+    );
+    assert_eq!(refused.status.code(), Some(2), "{}", text(&refused));
+    assert!(text(&refused).contains("--estimate-error"));
+}

@@ -9,6 +9,7 @@ mod common;
 mod compat_2007;
 mod cornell_solvers;
 mod engines_agree;
+mod error_estimate;
 mod furnace;
 mod gpu_form_factors;
 mod render;
