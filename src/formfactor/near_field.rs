@@ -120,6 +120,10 @@ pub struct NearField {
     mesh: Arc<Mesh>,
     cpu: CpuReferenceEngine,
     patches: Occluders,
+    /// For every patch j, the box around its centroid of half-width
+    /// `reach` times its radius: the patches whose reach can take in a
+    /// receiver (see [`NearField::near_senders`]).
+    reaches: Occluders,
     reach: f64,
     /// The emitting patches whose factors are always exact, sorted.
     emitters: Vec<u32>,
@@ -136,6 +140,18 @@ impl NearField {
         let (lo, hi) = mesh.bounding_box();
         let extent = (hi - lo).max_element().max(f64::MIN_POSITIVE);
         let patches = Occluders::new(mesh.patches.iter().map(|p| p.vertices).collect(), extent);
+        let reaches = Occluders::new(
+            mesh.patches
+                .iter()
+                .map(|p| {
+                    let (centroid, radius) = centroid_and_radius(&p.vertices);
+                    let half = DVec3::splat(params.reach * radius);
+                    // A degenerate "triangle" whose box is the reach box.
+                    [centroid - half, centroid + half, centroid - half]
+                })
+                .collect(),
+            extent,
+        );
         let cpu = CpuReferenceEngine::new(mesh.clone(), params.cpu);
         let mut emitters: Vec<u32> = if params.emitters {
             (0..mesh.patch_count() as u32)
@@ -154,6 +170,7 @@ impl NearField {
             mesh,
             cpu,
             patches,
+            reaches,
             reach: params.reach,
             emitters,
             rows: AtomicU64::new(0),
@@ -181,8 +198,40 @@ impl NearField {
         }
     }
 
-    /// The senders near `receiver` (sorted, the receiver left out).
+    /// The senders near `receiver` (sorted, the receiver left out): those
+    /// whose triangle comes nearer to the receiver's centroid than `reach`
+    /// times the receiver's radius, and those to whose centroid the
+    /// receiver's triangle comes nearer than `reach` times the sender's
+    /// radius. The relation is symmetric, so a pair is exact in both rows
+    /// or in neither: the rows are later made reciprocal (A_i F_ij
+    /// averaged with A_j F_ji), and an exact factor averaged with a
+    /// hemicube one would keep half the hemicube's error.
     pub fn near_senders(&self, receiver: PatchId) -> Vec<u32> {
+        let mut out = self.near_senders_by_own_reach(receiver);
+        if self.reach <= 0.0 || receiver.index() >= self.mesh.patch_count() {
+            return out;
+        }
+        let vertices = self.mesh.patches[receiver.index()].vertices;
+        let lo = vertices[0].min(vertices[1]).min(vertices[2]);
+        let hi = vertices[0].max(vertices[1]).max(vertices[2]);
+        let mut stack = Vec::new();
+        let mut reverse = Vec::new();
+        self.reaches.overlapping(lo, hi, &mut stack, &mut reverse);
+        reverse.retain(|&j| {
+            if j == receiver.0 {
+                return false;
+            }
+            let (centroid, radius) = centroid_and_radius(&self.mesh.patches[j as usize].vertices);
+            point_triangle_distance(centroid, &vertices) < self.reach * radius
+        });
+        out.extend(reverse);
+        out.sort_unstable();
+        out.dedup();
+        out
+    }
+
+    /// The senders near `receiver` by the receiver's own reach alone.
+    fn near_senders_by_own_reach(&self, receiver: PatchId) -> Vec<u32> {
         let mut out = Vec::new();
         if self.reach <= 0.0 || receiver.index() >= self.mesh.patch_count() {
             return out;
@@ -630,19 +679,37 @@ mod tests {
     }
 
     #[test]
-    fn near_senders_are_those_within_reach_and_bad_reaches_are_refused() {
-        let mesh = Arc::new(divide(&unit_cube_inward(Material::default()), 1.0 / 8.0).unwrap());
+    fn near_senders_are_those_within_either_reach_and_bad_reaches_are_refused() {
+        // Patches of two sizes (a coarse cube around a finer box), so that
+        // one's reach takes in the other where the other's does not.
+        let mut scene = unit_cube_inward(Material::default());
+        scene.entities.push(crate::scene::shapes::axis_box(
+            "box",
+            DVec3::splat(0.3),
+            DVec3::splat(0.5),
+            false,
+            Material::default(),
+        ));
+        let mesh = Arc::new(divide(&scene, 1.0 / 50.0).unwrap());
         let near = NearField::new(mesh.clone(), NearFieldParams::default()).unwrap();
+        let lists: Vec<Vec<u32>> = all_patches(&mesh)
+            .into_iter()
+            .map(|id| near.near_senders(id))
+            .collect();
+        let within = |i: u32, j: u32| {
+            let (c, r) = centroid_and_radius(&mesh.patches[i as usize].vertices);
+            point_triangle_distance(c, &mesh.patches[j as usize].vertices) < DEFAULT_REACH * r
+        };
+        let mut one_sided = 0;
         for id in all_patches(&mesh) {
-            let found = near.near_senders(id);
-            let v = mesh.patches[id.index()].vertices;
-            let (c, r) = centroid_and_radius(&v);
+            let found = &lists[id.index()];
             for j in 0..mesh.patch_count() as u32 {
-                let d = point_triangle_distance(c, &mesh.patches[j as usize].vertices);
-                let inside = j != id.0 && d < DEFAULT_REACH * r;
+                let inside = j != id.0 && (within(id.0, j) || within(j, id.0));
+                one_sided += usize::from(j != id.0 && within(id.0, j) != within(j, id.0));
                 assert_eq!(found.binary_search(&j).is_ok(), inside, "{id:?} and {j}");
             }
         }
+        assert!(one_sided > 0, "the test needs pairs near by one reach only");
         for bad in [-1.0, f64::NAN, f64::INFINITY] {
             let error = NearField::new(mesh.clone(), NearFieldParams::with_reach(bad))
                 .err()
