@@ -46,10 +46,7 @@ fn bench(c: &mut Criterion) {
         Ok(ctx) => {
             let ctx = Arc::new(ctx);
             for resolution in [64u32, 256] {
-                let params = HemicubeParams {
-                    resolution,
-                    ..HemicubeParams::default()
-                };
+                let params = HemicubeParams::default().with_resolution(resolution);
                 let mut engine = GpuHemicubeEngine::new(ctx.clone(), mesh.clone(), params).unwrap();
                 group.bench_function(format!("gpu_cube_192_rows_{resolution}px"), |b| {
                     b.iter(|| engine.compute_rows(&ids).unwrap())

@@ -22,11 +22,9 @@ fn run(fraction: f64, encoding: RowEncoding, spill: bool) -> CacheStats {
     let mut cache = PatchCache::new(
         Box::new(engine),
         vec![true; PATCHES],
-        CacheConfig {
-            budget_bytes: (matrix_bytes as f64 * fraction) as usize,
-            encoding,
-            ..CacheConfig::default()
-        },
+        CacheConfig::default()
+            .with_budget_bytes((matrix_bytes as f64 * fraction) as usize)
+            .with_encoding(encoding),
     )
     .unwrap();
     let dir = tempfile::tempdir().unwrap();

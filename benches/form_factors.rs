@@ -103,10 +103,7 @@ fn hemicubes(c: &mut Criterion) {
             .map(|i| PatchId(((i * step) % count) as u32))
             .collect();
         for resolution in [64, 128, 256] {
-            let params = HemicubeParams {
-                resolution,
-                ..HemicubeParams::default()
-            };
+            let params = HemicubeParams::default().with_resolution(resolution);
             let mut engine = GpuHemicubeEngine::new(context.clone(), mesh.clone(), params)
                 .expect("engine builds");
             let label = format!("{name}, {count} patches, {} sources", mesh.sources.len());

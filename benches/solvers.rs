@@ -55,11 +55,9 @@ fn bench(c: &mut Criterion) {
         for solver in solvers() {
             for tol in [1e-3, 1e-6] {
                 let mut m = f.clone();
-                let p = SolveParams {
-                    tolerance: tol,
-                    max_iterations: 10_000,
-                    reference: None,
-                };
+                let p = SolveParams::default()
+                    .with_tolerance(tol)
+                    .with_max_iterations(10_000);
                 let sol = solver.solve_silent(&sys, &mut m, &p).unwrap();
                 let per_iter = sol
                     .info
@@ -88,11 +86,9 @@ fn bench(c: &mut Criterion) {
                 let mut m = f.clone();
                 group.bench_function(format!("{}_to_{tol:.0e}", solver.name()), |b| {
                     b.iter(|| {
-                        let p = SolveParams {
-                            tolerance: tol,
-                            max_iterations: 10_000,
-                            reference: None,
-                        };
+                        let p = SolveParams::default()
+                            .with_tolerance(tol)
+                            .with_max_iterations(10_000);
                         solver.solve_silent(&sys, &mut m, &p).unwrap()
                     })
                 });

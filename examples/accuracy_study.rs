@@ -49,10 +49,7 @@ fn furnace_material() -> Material {
 
 /// Rows of every patch from the GPU engine at `resolution`, and the time.
 fn gpu_rows(ctx: &Arc<GpuContext>, mesh: &Arc<Mesh>, resolution: u32) -> (Vec<FormFactorRow>, f64) {
-    let params = HemicubeParams {
-        resolution,
-        ..HemicubeParams::default()
-    };
+    let params = HemicubeParams::default().with_resolution(resolution);
     let mut engine = GpuHemicubeEngine::new(ctx.clone(), mesh.clone(), params).expect("engine");
     let ids: Vec<PatchId> = (0..mesh.patch_count() as u32).map(PatchId).collect();
     let start = Instant::now();
@@ -416,11 +413,9 @@ fn main() {
         .solve_silent(&csystem, &mut m, &SolveParams::default())
         .unwrap()
         .radiosity;
-    let params = SolveParams {
-        tolerance: 1e-10,
-        max_iterations: 10_000,
-        reference: None,
-    };
+    let params = SolveParams::default()
+        .with_tolerance(1e-10)
+        .with_max_iterations(10_000);
     let mut tol_md = String::new();
     let mut tol_series = Vec::new();
     let solvers: [&dyn Solver; 2] = [&Jacobi::default(), &GaussSeidel];
@@ -457,11 +452,9 @@ fn main() {
         &Jacobi::default(),
         &csystem,
         &mut m,
-        &SolveParams {
-            tolerance: 1e-14,
-            max_iterations: 32,
-            reference: None,
-        },
+        &SolveParams::default()
+            .with_tolerance(1e-14)
+            .with_max_iterations(32),
         &exact_b,
     )
     .unwrap();

@@ -33,11 +33,9 @@ use std::time::Instant;
 fn solve(mesh: &Mesh, rows: &[FormFactorRow]) -> Vec<Rgb> {
     let system = RadiositySystem::from_mesh(mesh);
     let mut matrix = CompactCsr::from_rows(rows).expect("rows form a matrix");
-    let params = SolveParams {
-        tolerance: 1e-8,
-        max_iterations: 100_000,
-        reference: None,
-    };
+    let params = SolveParams::default()
+        .with_tolerance(1e-8)
+        .with_max_iterations(100_000);
     GaussSeidel
         .solve_silent(&system, &mut matrix, &params)
         .expect("the solve converges")
@@ -156,10 +154,7 @@ fn main() {
     let b_cpu = solve(&mesh, &cpu_rows);
     let drawn: Vec<u32> = ids.iter().map(|p| p.0).collect();
     let context = Arc::new(rrv::gpu::GpuContext::new().expect("a GPU adapter"));
-    let params = HemicubeParams {
-        resolution,
-        ..HemicubeParams::default()
-    };
+    let params = HemicubeParams::default().with_resolution(resolution);
     for setting in reaches {
         let emitters = setting.ends_with('e');
         let reach: f64 = setting
@@ -169,7 +164,7 @@ fn main() {
         let start = Instant::now();
         let gpu =
             GpuHemicubeEngine::new(context.clone(), mesh.clone(), params).expect("the GPU engine");
-        let mut near = NearFieldParams::with_reach(reach);
+        let mut near = NearFieldParams::default().with_reach(reach);
         near.emitters = emitters;
         let mut engine =
             NearFieldEngine::new(Box::new(gpu), mesh.clone(), near).expect("the near-field engine");

@@ -30,10 +30,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let engine = CpuReferenceEngine::new(mesh.clone(), CpuParams::default());
     let system = RadiositySystem::from_mesh(&mesh);
     let needed = needed_rows(&system.emission, &system.reflectivity, RowUse::Gathering);
-    let config = CacheConfig {
-        close_rows: Some(1e-2),
-        ..CacheConfig::default()
-    };
+    let config = CacheConfig::default().with_close_rows(Some(1e-2));
     let cache = PatchCache::new(Box::new(engine), needed, config)?;
     let (matrix, _) = cache.into_csr().map_err(|e| format!("{e:?}"))?;
     let exact = 1.0 / (1.0 - rho);

@@ -71,11 +71,9 @@ fn scaled_f16(factors: &[f32], with_ratio: bool) -> (Vec<f32>, f64) {
 }
 
 fn solve(system: &RadiositySystem, f: &CompactCsr) -> Vec<Rgb> {
-    let params = SolveParams {
-        tolerance: 1e-10,
-        max_iterations: 100_000,
-        reference: None,
-    };
+    let params = SolveParams::default()
+        .with_tolerance(1e-10)
+        .with_max_iterations(100_000);
     GaussSeidel
         .solve_silent(system, &mut f.clone(), &params)
         .expect("the solve converges")
@@ -100,11 +98,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let needed = needed_rows(&system.emission, &system.reflectivity, RowUse::Gathering);
     let context = Arc::new(rrv::gpu::GpuContext::new()?);
     let engine = GpuHemicubeEngine::new(context, mesh.clone(), HemicubeParams::default())?;
-    let config = CacheConfig {
-        budget_bytes: usize::MAX / 2,
-        close_rows: closed.then_some(1e-2),
-        ..CacheConfig::default()
-    };
+    let config = CacheConfig::default()
+        .with_budget_bytes(usize::MAX / 2)
+        .with_close_rows(closed.then_some(1e-2));
     let cache = PatchCache::new(Box::new(engine), needed, config)?;
     let (f, _) = cache.into_csr().map_err(|e| format!("{e:?}"))?;
     let n = f.patch_count();

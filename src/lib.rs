@@ -14,6 +14,9 @@
 
 #![warn(missing_docs)]
 
+#[macro_use]
+mod builder;
+
 pub mod atomic_file;
 pub mod error;
 pub mod export;

@@ -157,11 +157,9 @@ pub fn run(args: &CompareArgs) -> Result<(), Failure> {
         None => ReferenceKind::automatic(n),
     };
     let (reference, reference_info) = reference_solution(system, &mut matrix, kind)?;
-    let params = SolveParams {
-        tolerance: args.tolerance,
-        max_iterations: args.max_iterations as usize,
-        reference: None,
-    };
+    let params = SolveParams::default()
+        .with_tolerance(args.tolerance)
+        .with_max_iterations(args.max_iterations as usize);
     let mut runs: Vec<SolverRun> = Vec::new();
     for solver in &solvers {
         let run = run_compared(solver.as_ref(), system, &mut matrix, &params, &reference)

@@ -87,30 +87,29 @@ pub fn run(args: &ExportArgs) -> Result<(), Failure> {
         return export_materials(args, &mesh);
     }
     let radiosity = rrv::export::patch_radiosity(&mesh);
-    let options = ExportOptions {
-        colors: match args.colors {
+    let options = ExportOptions::default()
+        .with_colors(match args.colors {
             ExportColors::Interpolated => ColorMode::Interpolated,
             ExportColors::Flat => ColorMode::Flat,
             ExportColors::TwoLevel => ColorMode::TwoLevel,
-        },
-        crease_angle_degrees: args.crease_angle,
-        exposure: args.exposure,
-        tone_scale: match args.tone {
+        })
+        .with_crease_angle_degrees(args.crease_angle)
+        .with_exposure(args.exposure)
+        .with_tone_scale(match args.tone {
             ExportTone::Clamp => ToneScale::Clamp,
             ExportTone::Brightest => ToneScale::Brightest,
-        },
-        scale: args.scale,
-        ply_encoding: if args.ply_ascii {
+        })
+        .with_scale(args.scale)
+        .with_ply_encoding(if args.ply_ascii {
             PlyEncoding::Ascii
         } else {
             PlyEncoding::BinaryLittleEndian
-        },
-        ply_color_type: if args.ply_float_colors {
+        })
+        .with_ply_color_type(if args.ply_float_colors {
             PlyColorType::Float
         } else {
             PlyColorType::UChar
-        },
-    };
+        });
     let summary = rrv::export::export(&mesh, &radiosity, &args.output, &options)?;
     eprintln!(
         "rrv: wrote {} vertices and {} triangles ({} patches) to {}",

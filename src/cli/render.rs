@@ -197,15 +197,15 @@ impl PictureArgs {
 
     /// The drawing options for a `width x height` picture of `loaded`.
     pub fn options(&self, width: u32, height: u32, loaded: &Loaded) -> RenderOptions {
-        RenderOptions {
-            width,
-            height,
-            mode: match self.mode {
+        RenderOptions::default()
+            .with_width(width)
+            .with_height(height)
+            .with_mode(match self.mode {
                 ModeArg::Points => DrawMode::Points,
                 ModeArg::Edges => DrawMode::Edges,
                 ModeArg::Filled => DrawMode::Filled,
-            },
-            colors: match self.color {
+            })
+            .with_colors(match self.color {
                 ColorArg::Reflectivity => ColorSource::Reflectivity,
                 ColorArg::Emission => ColorSource::Emission,
                 ColorArg::Both => ColorSource::Both,
@@ -213,18 +213,16 @@ impl PictureArgs {
                 ColorArg::Interpolated => ColorSource::Interpolated,
                 ColorArg::InterpolatedPatches => ColorSource::InterpolatedWithPatches,
                 ColorArg::TwoLevel => ColorSource::TwoLevel,
-            },
-            exposure: self.exposure(loaded),
-            tone: match self.tone {
+            })
+            .with_exposure(self.exposure(loaded))
+            .with_tone(match self.tone {
                 ToneArg::Clamp => ToneScale::Clamp,
                 ToneArg::Brightest => ToneScale::Brightest,
-            },
-            cull_back_faces: !self.no_cull,
-            point_size: self.point_size,
-            line_width: self.line_width,
-            crease_angle_degrees: self.crease_angle,
-            ..RenderOptions::default()
-        }
+            })
+            .with_cull_back_faces(!self.no_cull)
+            .with_point_size(self.point_size)
+            .with_line_width(self.line_width)
+            .with_crease_angle_degrees(self.crease_angle)
     }
 
     /// The camera: the scene's (or one framing the bounding box), with

@@ -51,12 +51,8 @@ pub fn run(args: &ViewArgs) -> Result<(), Failure> {
     let camera = args.picture.camera(&loaded, args.width, args.height)?;
     let render = args.picture.options(args.width, args.height, &loaded);
     render.validate()?;
-    let options = ViewerOptions {
-        title: args.picture.scene.display().to_string(),
-        render,
-        camera,
-        screenshot_after,
-    };
+    let options = ViewerOptions::new(args.picture.scene.display().to_string(), render, camera)
+        .with_screenshot_after(screenshot_after);
     let outcome = run_viewer(&loaded.mesh, &loaded.radiosity, options)?;
     for path in &outcome.screenshots {
         eprintln!(

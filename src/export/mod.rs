@@ -89,6 +89,7 @@ pub enum PlyColorType {
 
 /// Everything that decides how a mesh is exported, besides the path.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
 pub struct ExportOptions {
     /// Flat, interpolated or two-level colours.
     pub colors: ColorMode,
@@ -119,6 +120,16 @@ impl Default for ExportOptions {
         }
     }
 }
+
+with_setters!(ExportOptions {
+    with_colors => colors: ColorMode,
+    with_crease_angle_degrees => crease_angle_degrees: f64,
+    with_exposure => exposure: f64,
+    with_tone_scale => tone_scale: ToneScale,
+    with_scale => scale: f64,
+    with_ply_encoding => ply_encoding: PlyEncoding,
+    with_ply_color_type => ply_color_type: PlyColorType,
+});
 
 /// What can go wrong when exporting.
 #[derive(Debug, thiserror::Error)]

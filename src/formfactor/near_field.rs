@@ -80,15 +80,14 @@ impl Default for NearFieldParams {
     }
 }
 
-impl NearFieldParams {
-    /// Parameters with the given reach and the default CPU engine.
-    pub fn with_reach(reach: f64) -> NearFieldParams {
-        NearFieldParams {
-            reach,
-            ..NearFieldParams::default()
-        }
-    }
+with_setters!(NearFieldParams {
+    with_reach => reach: f64,
+    with_emitters => emitters: bool,
+    with_max_exact_emitters => max_exact_emitters: usize,
+    with_cpu => cpu: CpuParams,
+});
 
+impl NearFieldParams {
     /// Checks every field's range; the error names the field.
     pub fn validate(&self) -> Result<(), FormFactorError> {
         if !(self.reach.is_finite() && self.reach >= 0.0) {
@@ -480,7 +479,7 @@ mod tests {
             let mut engine = NearFieldEngine::new(
                 centroid_engine(&mesh),
                 mesh.clone(),
-                NearFieldParams::with_reach(reach),
+                NearFieldParams::default().with_reach(reach),
             )
             .unwrap();
             let corrected = engine.compute_rows(&ids).unwrap();
@@ -533,7 +532,7 @@ mod tests {
             .compute_rows(&floor)
             .unwrap();
         let raw = centroid_engine(&mesh).compute_rows(&floor).unwrap();
-        let mut params = NearFieldParams::with_reach(1.0);
+        let mut params = NearFieldParams::default().with_reach(1.0);
         let mut with = NearFieldEngine::new(centroid_engine(&mesh), mesh.clone(), params).unwrap();
         assert_eq!(with.near_field().exact_emitter_count(), light_patches.len());
         let capped = NearFieldParams {
@@ -600,7 +599,7 @@ mod tests {
         let mut off = NearFieldEngine::new(
             centroid_engine(&mesh),
             mesh.clone(),
-            NearFieldParams::with_reach(0.0),
+            NearFieldParams::default().with_reach(0.0),
         )
         .unwrap();
         assert_eq!(streamed(&mut off, &ids), raw);
@@ -634,7 +633,7 @@ mod tests {
             }
         }
         for bad in [-1.0, f64::NAN, f64::INFINITY] {
-            let error = NearField::new(mesh.clone(), NearFieldParams::with_reach(bad))
+            let error = NearField::new(mesh.clone(), NearFieldParams::default().with_reach(bad))
                 .err()
                 .expect("refused");
             assert!(error.to_string().contains("reach"), "{error}");

@@ -87,6 +87,17 @@ impl Default for HierarchicalParams {
     }
 }
 
+with_setters!(HierarchicalParams {
+    with_refine_epsilon => refine_epsilon: f64,
+    with_tolerance => tolerance: f64,
+    with_max_iterations => max_iterations: usize,
+    with_max_rounds => max_rounds: usize,
+    with_clustering => clustering: bool,
+    with_link_budget => link_budget: Option<usize>,
+    with_memory_budget_bytes => memory_budget_bytes: Option<usize>,
+    with_close_tolerance => close_tolerance: Option<f64>,
+});
+
 impl HierarchicalParams {
     /// Checks every field's range; the error names the field.
     pub fn validate(&self) -> Result<(), HierarchicalError> {

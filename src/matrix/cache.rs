@@ -50,6 +50,7 @@ use std::time::{Duration, Instant};
 
 /// How a [`PatchCache`] behaves.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
 pub struct CacheConfig {
     /// Most bytes of resident rows (`--cache MiB` times 2^20).
     pub budget_bytes: usize,
@@ -75,6 +76,14 @@ impl Default for CacheConfig {
         }
     }
 }
+
+with_setters!(CacheConfig {
+    with_budget_bytes => budget_bytes: usize,
+    with_threshold => threshold: f32,
+    with_batch_size => batch_size: usize,
+    with_close_rows => close_rows: Option<f64>,
+    with_encoding => encoding: RowEncoding,
+});
 
 /// Form-factor mass dropped by the threshold, each row counted once (the
 /// first time it was computed).

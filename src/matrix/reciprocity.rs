@@ -37,6 +37,7 @@ use rayon::prelude::*;
 
 /// What [`make_reciprocal`] is asked to do.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
 pub struct ReciprocityOptions {
     /// `None`: only average (S / A_i, rows not balanced). `Some(t)`: rows
     /// whose sum is within `t` of 1 are balanced to sum exactly 1 (the
@@ -61,6 +62,13 @@ impl Default for ReciprocityOptions {
         }
     }
 }
+
+with_setters!(ReciprocityOptions {
+    with_close_tolerance => close_tolerance: Option<f64>,
+    with_balance_tolerance => balance_tolerance: f64,
+    with_max_newton_steps => max_newton_steps: usize,
+    with_max_inner_steps => max_inner_steps: usize,
+});
 
 impl ReciprocityOptions {
     /// The options for a closed scene: rows within `tolerance` of 1 are

@@ -90,6 +90,7 @@ pub enum ColorMode {
 
 /// Parameters of the interpolation.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
 pub struct VertexColorOptions {
     /// Patches whose normals differ by more than this (degrees) do not
     /// blend at a shared corner.
@@ -103,6 +104,10 @@ impl Default for VertexColorOptions {
         }
     }
 }
+
+with_setters!(VertexColorOptions {
+    with_crease_angle_degrees => crease_angle_degrees: f64,
+});
 
 /// An indexed triangle mesh with a colour per vertex, ready to draw or
 /// write. Vertices are split wherever the colours of corners at one

@@ -53,6 +53,13 @@ impl Default for EngineOptions {
     }
 }
 
+with_setters!(EngineOptions {
+    with_choice => choice: EngineChoice,
+    with_resolution => resolution: Option<u32>,
+    with_normalize => normalize: bool,
+    with_near_field => near_field: f64,
+});
+
 /// The default hemicube resolution, in pixels across the top face.
 pub fn default_resolution() -> u32 {
     HemicubeParams::default().resolution
@@ -98,7 +105,7 @@ pub fn make_engine(
             ""
         }
     ));
-    let near = NearFieldParams::with_reach(options.near_field);
+    let near = NearFieldParams::default().with_reach(options.near_field);
     near.validate().map_err(PipelineError::Engine)?;
     let engine =
         GpuHemicubeEngine::new(context, mesh.clone(), params).map_err(PipelineError::Engine)?;

@@ -244,6 +244,24 @@ impl Default for Options {
     }
 }
 
+with_setters!(Options {
+    with_divide => divide: Option<f64>,
+    with_patches => patches: PatchTarget,
+    with_scene_format => scene_format: Option<SceneFormat>,
+    with_engine => engine: EngineOptions,
+    with_cache_bytes => cache_bytes: usize,
+    with_row_encoding => row_encoding: RowEncoding,
+    with_spill => spill: Option<SpillOptions>,
+    with_threshold => threshold: f32,
+    with_rows => rows: Rows,
+    with_matrix => matrix: Option<PathBuf>,
+    with_save_matrix => save_matrix: Option<PathBuf>,
+    with_resume => resume: Option<PathBuf>,
+    with_method => method: Method,
+    with_tolerance => tolerance: f64,
+    with_max_iterations => max_iterations: usize,
+});
+
 /// Where and how large the cache's spill file is.
 #[derive(Clone, Debug, PartialEq, Eq)]
 #[non_exhaustive]
@@ -268,6 +286,11 @@ impl Default for SpillOptions {
         SpillOptions::new(std::env::temp_dir(), 32 << 30)
     }
 }
+
+with_setters!(SpillOptions {
+    with_dir => dir: PathBuf,
+    with_limit_bytes => limit_bytes: u64,
+});
 
 /// What the pipeline tells its caller while it works.
 pub trait Observer {

@@ -16,7 +16,7 @@
 
 pub mod camera;
 pub mod geometry;
-pub mod pipeline;
+pub(crate) mod pipeline;
 pub mod tone;
 pub mod viewer;
 
@@ -123,6 +123,7 @@ pub enum ColorSource {
 
 /// Everything about a picture except the mesh, its radiosity and the camera.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
 pub struct RenderOptions {
     /// Width in pixels.
     pub width: u32,
@@ -165,6 +166,20 @@ impl Default for RenderOptions {
         }
     }
 }
+
+with_setters!(RenderOptions {
+    with_width => width: u32,
+    with_height => height: u32,
+    with_mode => mode: DrawMode,
+    with_colors => colors: ColorSource,
+    with_exposure => exposure: f64,
+    with_tone => tone: ToneScale,
+    with_cull_back_faces => cull_back_faces: bool,
+    with_point_size => point_size: f32,
+    with_line_width => line_width: f32,
+    with_crease_angle_degrees => crease_angle_degrees: f64,
+    with_background => background: [f64; 3],
+});
 
 impl RenderOptions {
     /// Checks the size and the point and line sizes.

@@ -51,6 +51,7 @@ const MAX_STROKE: f32 = 64.0;
 
 /// How the viewer starts.
 #[derive(Clone, Debug, PartialEq)]
+#[non_exhaustive]
 pub struct ViewerOptions {
     /// Window title.
     pub title: String,
@@ -61,6 +62,26 @@ pub struct ViewerOptions {
     /// Draw this many frames, save a screenshot to the path, and close.
     pub screenshot_after: Option<(u32, PathBuf)>,
 }
+
+impl ViewerOptions {
+    /// A window titled `title` drawing as `render` says from `camera`,
+    /// open until the user closes it.
+    pub fn new(title: impl Into<String>, render: RenderOptions, camera: Camera) -> Self {
+        ViewerOptions {
+            title: title.into(),
+            render,
+            camera,
+            screenshot_after: None,
+        }
+    }
+}
+
+with_setters!(ViewerOptions {
+    with_title => title: String,
+    with_render => render: RenderOptions,
+    with_camera => camera: Camera,
+    with_screenshot_after => screenshot_after: Option<(u32, PathBuf)>,
+});
 
 /// What a viewer session did.
 #[derive(Clone, Debug, Default, PartialEq)]

@@ -198,6 +198,7 @@ impl RadiositySystem {
 
 /// What a solve is asked to do.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
 pub struct SolveParams<'a> {
     /// Stop when the relative residual is at most this (default 1e-6).
     pub tolerance: f64,
@@ -217,6 +218,12 @@ impl Default for SolveParams<'_> {
         }
     }
 }
+
+with_setters!(SolveParams<'a> {
+    with_tolerance => tolerance: f64,
+    with_max_iterations => max_iterations: usize,
+    with_reference => reference: Option<&'a [Rgb]>,
+});
 
 /// One entry of the convergence history.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -43,11 +43,9 @@ fn every_solver_agrees_with_direct_on_the_cornell_box() {
     // exactly the system the gathering methods and `direct` solve.
     let matrix = reciprocal_average(&raw, &system.area, &vec![true; mesh.patch_count()]).unwrap();
 
-    let params = SolveParams {
-        tolerance: 1e-11,
-        max_iterations: 100_000,
-        reference: None,
-    };
+    let params = SolveParams::default()
+        .with_tolerance(1e-11)
+        .with_max_iterations(100_000);
     let reference = Direct::default()
         .solve_silent(&system, &mut matrix.clone(), &params)
         .unwrap()

@@ -68,20 +68,12 @@ fn rows() -> Option<&'static Rows> {
         let mut gpu = GpuHemicubeEngine::new(
             context,
             mesh.clone(),
-            HemicubeParams {
-                resolution: RESOLUTION,
-                ..HemicubeParams::default()
-            },
+            HemicubeParams::default().with_resolution(RESOLUTION),
         )
         .expect("the hemicube engine builds");
         let cpu = |receiver: ReceiverSampling| {
-            let mut engine = CpuReferenceEngine::new(
-                mesh.clone(),
-                CpuParams {
-                    receiver,
-                    ..CpuParams::default()
-                },
-            );
+            let mut engine =
+                CpuReferenceEngine::new(mesh.clone(), CpuParams::default().with_receiver(receiver));
             assert!(engine.casts_rays(), "the Cornell box needs visibility rays");
             engine.compute_rows(&ids).expect("cpu rows")
         };

@@ -92,10 +92,7 @@ fn closed_matrix(name: &str, scene: &Scene, mesh: Mesh) -> ClosedMatrix {
     let engine = engine(&mesh);
     let described = engine.describe();
     let n = mesh.patch_count();
-    let config = CacheConfig {
-        close_rows: Some(CLOSE_TOLERANCE),
-        ..CacheConfig::default()
-    };
+    let config = CacheConfig::default().with_close_rows(Some(CLOSE_TOLERANCE));
     let mut cache = PatchCache::new(engine, vec![true; n], config).expect("cache");
     assert!(cache.fill().expect("rows"), "{name}: every row fits");
     let Ok((csr, _)) = cache.into_csr() else {
@@ -220,11 +217,9 @@ fn furnace_outcome(closed: &ClosedMatrix, rho: f64, which: usize) -> Outcome {
     } else {
         MAX_ITERATIONS
     };
-    let params = SolveParams {
-        tolerance: TOLERANCE,
-        max_iterations,
-        reference: None,
-    };
+    let params = SolveParams::default()
+        .with_tolerance(TOLERANCE)
+        .with_max_iterations(max_iterations);
     let mut rows = closed.matrix.clone();
     let solution = solver
         .solve_silent(&system, &mut rows, &params)

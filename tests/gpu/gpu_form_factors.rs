@@ -23,10 +23,7 @@ fn context() -> Option<Arc<GpuContext>> {
 
 fn engine(mesh: &Arc<Mesh>, resolution: u32) -> Option<GpuHemicubeEngine> {
     let context = context()?;
-    let params = HemicubeParams {
-        resolution,
-        ..HemicubeParams::default()
-    };
+    let params = HemicubeParams::default().with_resolution(resolution);
     Some(GpuHemicubeEngine::new(context, mesh.clone(), params).expect("engine builds"))
 }
 
@@ -350,11 +347,9 @@ fn raw_weights_keep_the_discretization_bias() {
     let Some(context) = context() else {
         return;
     };
-    let params = HemicubeParams {
-        resolution: 32,
-        normalize: false,
-        ..HemicubeParams::default()
-    };
+    let params = HemicubeParams::default()
+        .with_resolution(32)
+        .with_normalize(false);
     let mut engine = GpuHemicubeEngine::new(context, mesh.clone(), params).unwrap();
     let raw_sum = engine.weights().raw_sum();
     assert!((raw_sum - 1.00053).abs() < 5e-5);
@@ -404,10 +399,7 @@ fn rows_do_not_depend_on_batch_position_order_or_padding() {
         return;
     };
     let defaults = HemicubeParams::default();
-    let one_per_batch = HemicubeParams {
-        batch_size: 1,
-        ..defaults
-    };
+    let one_per_batch = defaults.with_batch_size(1);
     for (name, scene, max_area) in [
         ("cube with a box", cube_with_box(), divide_for(32)),
         ("contacts", contacts_scene(), 0.2),
@@ -423,10 +415,7 @@ fn rows_do_not_depend_on_batch_position_order_or_padding() {
             .find(|k| gcd(*k, n) == 1 && *k < n / 2)
             .unwrap_or(1);
         let shuffled: Vec<PatchId> = (0..n).map(|k| PatchId(((k * step) % n) as u32)).collect();
-        let odd_batches = HemicubeParams {
-            batch_size: 7,
-            ..defaults
-        };
+        let odd_batches = defaults.with_batch_size(7);
         for (how, params, order) in [
             ("default batches", defaults, &ids),
             ("reversed", defaults, &reversed),
@@ -527,13 +516,11 @@ fn rows_culled(
 ) -> (Vec<FormFactorRow>, u64) {
     // Batches of a fixed size whatever the triangle count, so that every
     // hemicube lands in the same atlas cell with and without culling.
-    let params = HemicubeParams {
-        resolution: 32,
-        cull,
-        cull_back_faces,
-        max_triangles_per_batch: usize::MAX,
-        ..HemicubeParams::default()
-    };
+    let params = HemicubeParams::default()
+        .with_resolution(32)
+        .with_cull(cull)
+        .with_cull_back_faces(cull_back_faces)
+        .with_max_triangles_per_batch(usize::MAX);
     let mut engine = GpuHemicubeEngine::new(context.clone(), mesh.clone(), params).unwrap();
     let rows = engine.compute_rows(receivers).unwrap();
     (rows, engine.stats().triangles_drawn)
@@ -612,22 +599,10 @@ fn bad_parameters_and_receivers_are_refused_with_the_reason() {
     let with =
         |params: HemicubeParams| GpuHemicubeEngine::new(context.clone(), mesh.clone(), params);
     for params in [
-        HemicubeParams {
-            resolution: 33,
-            ..HemicubeParams::default()
-        },
-        HemicubeParams {
-            resolution: 0,
-            ..HemicubeParams::default()
-        },
-        HemicubeParams {
-            batch_size: 0,
-            ..HemicubeParams::default()
-        },
-        HemicubeParams {
-            resolution: 1 << 20,
-            ..HemicubeParams::default()
-        },
+        HemicubeParams::default().with_resolution(33),
+        HemicubeParams::default().with_resolution(0),
+        HemicubeParams::default().with_batch_size(0),
+        HemicubeParams::default().with_resolution(1 << 20),
     ] {
         match with(params) {
             Err(FormFactorError::InvalidParameter(message)) => eprintln!("refused: {message}"),
@@ -753,11 +728,9 @@ fn no_drawn_patch_comes_out_black_at_contacts() {
         }
         let system = RadiositySystem::from_mesh(&mesh);
         let mut matrix = CompactCsr::from_rows(&rows).unwrap();
-        let params = SolveParams {
-            tolerance: 1e-8,
-            max_iterations: 10_000,
-            reference: None,
-        };
+        let params = SolveParams::default()
+            .with_tolerance(1e-8)
+            .with_max_iterations(10_000);
         let b = GaussSeidel
             .solve_silent(&system, &mut matrix, &params)
             .unwrap()

@@ -87,14 +87,12 @@ fn compute_cornell(context: Arc<GpuContext>, max_area: f64) -> Computed {
 }
 
 fn cornell_options(size: u32) -> RenderOptions {
-    RenderOptions {
-        width: size,
-        height: size,
-        colors: ColorSource::Interpolated,
-        exposure: CORNELL_EXPOSURE,
-        tone: ToneScale::Clamp,
-        ..RenderOptions::default()
-    }
+    RenderOptions::default()
+        .with_width(size)
+        .with_height(size)
+        .with_colors(ColorSource::Interpolated)
+        .with_exposure(CORNELL_EXPOSURE)
+        .with_tone(ToneScale::Clamp)
 }
 
 /// Mean over a (2r+1)^2 window around pixel (x, y), as f64 RGB in 0..255.
@@ -312,12 +310,10 @@ fn interpolated_colours_show_no_step_across_a_two_depth_edge() {
     let size = 160;
     let renderer = Renderer::new(&context);
     let render = |colors| {
-        let options = RenderOptions {
-            width: size,
-            height: size,
-            colors,
-            ..RenderOptions::default()
-        };
+        let options = RenderOptions::default()
+            .with_width(size)
+            .with_height(size)
+            .with_colors(colors);
         renderer
             .render(&mesh, &radiosity, &camera, &options)
             .unwrap()
@@ -383,13 +379,11 @@ fn every_mode_and_colour_renders_on_every_scene() {
         for mode in modes {
             let mut covered = Vec::new();
             for colors in colours {
-                let options = RenderOptions {
-                    width: 64,
-                    height: 48,
-                    mode,
-                    colors,
-                    ..RenderOptions::default()
-                };
+                let options = RenderOptions::default()
+                    .with_width(64)
+                    .with_height(48)
+                    .with_mode(mode)
+                    .with_colors(colors);
                 let picture = renderer
                     .render(&mesh, &radiosity, &camera, &options)
                     .unwrap_or_else(|e| panic!("{} {mode:?} {colors:?}: {e}", path.display()));
@@ -412,12 +406,10 @@ fn every_mode_and_colour_renders_on_every_scene() {
                 &mesh,
                 &radiosity,
                 &camera,
-                &RenderOptions {
-                    width: 64,
-                    height: 48,
-                    colors: ColorSource::Reflectivity,
-                    ..RenderOptions::default()
-                },
+                &RenderOptions::default()
+                    .with_width(64)
+                    .with_height(48)
+                    .with_colors(ColorSource::Reflectivity),
             )
             .unwrap();
         assert!(
@@ -463,11 +455,7 @@ fn back_faces_are_culled_unless_asked() {
         fov_y_degrees: 50.0,
     };
     let renderer = Renderer::new(&context);
-    let mut options = RenderOptions {
-        width: 32,
-        height: 32,
-        ..RenderOptions::default()
-    };
+    let mut options = RenderOptions::default().with_width(32).with_height(32);
     let e = renderer
         .render(&mesh, &radiosity, &behind, &options)
         .unwrap_err();

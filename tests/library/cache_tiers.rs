@@ -26,11 +26,9 @@ fn three_passes(
     let mut cache = PatchCache::new(
         Box::new(engine),
         vec![true; n],
-        CacheConfig {
-            budget_bytes: matrix_bytes / 4,
-            encoding,
-            ..CacheConfig::default()
-        },
+        CacheConfig::default()
+            .with_budget_bytes(matrix_bytes / 4)
+            .with_encoding(encoding),
     )
     .unwrap();
     if let Some(dir) = spill {
@@ -98,10 +96,7 @@ fn with_a_disk_tier_every_row_is_computed_once() {
     let mut cache = PatchCache::new(
         Box::new(engine),
         vec![true; n],
-        CacheConfig {
-            budget_bytes: matrix_bytes / 10,
-            ..CacheConfig::default()
-        },
+        CacheConfig::default().with_budget_bytes(matrix_bytes / 10),
     )
     .unwrap();
     cache.enable_spill(dir.path(), 1 << 40).unwrap();
@@ -156,11 +151,9 @@ fn max_relative_difference(a: &[Rgb], b: &[Rgb]) -> f64 {
 #[test]
 fn every_solver_runs_on_compact_rows_in_memory_and_on_disk() {
     let (system, f) = system_and_matrix(400, 7, false);
-    let p = SolveParams {
-        tolerance: 1e-10,
-        max_iterations: 5000,
-        reference: None,
-    };
+    let p = SolveParams::default()
+        .with_tolerance(1e-10)
+        .with_max_iterations(5000);
     let compact_bytes: usize = (0..400)
         .map(|i| {
             let r = f.row_view(i);
@@ -176,10 +169,7 @@ fn every_solver_runs_on_compact_rows_in_memory_and_on_disk() {
             let mut cache = PatchCache::new(
                 Box::new(engine),
                 vec![true; 400],
-                CacheConfig {
-                    budget_bytes: compact_bytes / 3,
-                    ..CacheConfig::default()
-                },
+                CacheConfig::default().with_budget_bytes(compact_bytes / 3),
             )
             .unwrap();
             if spill {
@@ -218,11 +208,9 @@ fn closed_rows_stay_closed_in_the_compact_encoding() {
     let mut cache = PatchCache::new(
         Box::new(engine),
         vec![true; 300],
-        CacheConfig {
-            budget_bytes: f.nnz() * 2,
-            close_rows: Some(1e-3),
-            ..CacheConfig::default()
-        },
+        CacheConfig::default()
+            .with_budget_bytes(f.nnz() * 2)
+            .with_close_rows(Some(1e-3)),
     )
     .unwrap();
     assert!(!cache.fill().unwrap());

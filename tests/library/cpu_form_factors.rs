@@ -359,12 +359,10 @@ fn cube_with_box(lo: f64, hi: f64) -> Scene {
 /// The CPU engine refined against its tolerance on shadow edges and near
 /// pairs: the reference for closure and the Monte Carlo check.
 fn refined() -> CpuParams {
-    CpuParams {
-        max_refinement_occluded: 4,
-        refine_shadows: true,
-        refine_visible: true,
-        ..CpuParams::default()
-    }
+    CpuParams::default()
+        .with_max_refinement_occluded(4)
+        .with_refine_shadows(true)
+        .with_refine_visible(true)
 }
 
 #[test]
@@ -425,10 +423,7 @@ fn rays_on_a_convex_scene_change_nothing() {
     let (_, mut traced) = engine(
         &scene,
         1.0001 / 32.0,
-        CpuParams {
-            visibility: Visibility::Always,
-            ..CpuParams::default()
-        },
+        CpuParams::default().with_visibility(Visibility::Always),
     );
     assert!(traced.casts_rays());
     assert_eq!(all_rows(&mut plain), all_rows(&mut traced));
@@ -440,10 +435,7 @@ fn bad_parameters_and_receivers_are_errors() {
     let (_, mut bad) = engine(
         &scene,
         f64::INFINITY,
-        CpuParams {
-            accuracy: -1.0,
-            ..CpuParams::default()
-        },
+        CpuParams::default().with_accuracy(-1.0),
     );
     match bad.compute_rows(&[PatchId(0)]) {
         Err(FormFactorError::InvalidParameter(m)) => assert!(m.contains("accuracy"), "{m}"),

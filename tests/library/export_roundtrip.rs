@@ -284,12 +284,10 @@ fn check(back: &ReadBack, expected: &DisplayMesh, color_tolerance: f32, what: &s
 }
 
 fn options(colors: ColorMode) -> ExportOptions {
-    ExportOptions {
-        colors,
-        tone_scale: ToneScale::Brightest,
-        scale: 2.0,
-        ..ExportOptions::default()
-    }
+    ExportOptions::default()
+        .with_colors(colors)
+        .with_tone_scale(ToneScale::Brightest)
+        .with_scale(2.0)
 }
 
 /// Half an 8-bit step at the top of the sRGB curve, in linear units: the
@@ -322,19 +320,13 @@ fn every_format_reads_back_with_an_independent_reader() {
         let cases: [(&str, ExportOptions, f32); 6] = [
             (
                 "ascii.ply",
-                ExportOptions {
-                    ply_encoding: PlyEncoding::Ascii,
-                    ..base
-                },
+                base.with_ply_encoding(PlyEncoding::Ascii),
                 eight_bit_tolerance(),
             ),
             ("binary.ply", base, eight_bit_tolerance()),
             (
                 "float.ply",
-                ExportOptions {
-                    ply_color_type: PlyColorType::Float,
-                    ..base
-                },
+                base.with_ply_color_type(PlyColorType::Float),
                 1e-6,
             ),
             ("mesh.obj", base, 2e-6),
@@ -374,12 +366,10 @@ fn flat_colours_are_the_tone_mapped_patch_values() {
     let (mesh, radiosity) = lit_mesh();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("flat.glb");
-    let opts = ExportOptions {
-        colors: ColorMode::Flat,
-        exposure: 0.5,
-        tone_scale: ToneScale::Clamp,
-        ..ExportOptions::default()
-    };
+    let opts = ExportOptions::default()
+        .with_colors(ColorMode::Flat)
+        .with_exposure(0.5)
+        .with_tone_scale(ToneScale::Clamp);
     export(&mesh, &radiosity, &path, &opts).unwrap();
     let back = read_gltf(&path);
     for (t, patch_b) in radiosity.iter().enumerate() {

@@ -350,10 +350,7 @@ proptest! {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("t.ply");
         let mesh = divide(&room_in_code(), f64::INFINITY).unwrap();
-        let options = ExportOptions {
-            ply_encoding: if ascii { rrv::export::PlyEncoding::Ascii } else { rrv::export::PlyEncoding::BinaryLittleEndian },
-            ..ExportOptions::default()
-        };
+        let options = ExportOptions::default().with_ply_encoding(if ascii { rrv::export::PlyEncoding::Ascii } else { rrv::export::PlyEncoding::BinaryLittleEndian });
         export(&mesh, &vec![Rgb::splat(0.5); mesh.patch_count()], &path, &options).unwrap();
         let bytes = std::fs::read(&path).unwrap();
         let at = at % bytes.len();

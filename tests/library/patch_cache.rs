@@ -59,22 +59,18 @@ fn tiny_budget_recomputes_and_matches_unlimited() {
     let (system, f) = system_and_matrix(300, 3);
     let budget = total_bytes(&f) / 10;
     let solvers = rrv::solve::every_solver();
-    let p = SolveParams {
-        tolerance: 1e-9,
-        max_iterations: 5000,
-        reference: None,
-    };
+    let p = SolveParams::default()
+        .with_tolerance(1e-9)
+        .with_max_iterations(5000);
     for solver in solvers {
         let unlimited = solver.solve_silent(&system, &mut f.clone(), &p).unwrap();
         let (mut cache, counters) = cache_over(
             &system.area,
             &f,
-            CacheConfig {
-                budget_bytes: budget,
-                // Exact rows: the answer must not move at all.
-                encoding: RowEncoding::Exact,
-                ..CacheConfig::default()
-            },
+            // Exact rows: the answer must not move at all.
+            CacheConfig::default()
+                .with_budget_bytes(budget)
+                .with_encoding(RowEncoding::Exact),
         );
         let small = solver.solve_silent(&system, &mut cache, &p).unwrap();
         let stats = cache.stats();
@@ -146,14 +142,8 @@ fn largest_rows_are_evicted_first() {
             rrv::matrix::encoding::encoded_len(r.senders, r.factors, RowEncoding::Compact)
         })
         .sum();
-    let (mut cache, counters) = cache_over(
-        &areas,
-        &f,
-        CacheConfig {
-            budget_bytes: budget,
-            ..CacheConfig::default()
-        },
-    );
+    let (mut cache, counters) =
+        cache_over(&areas, &f, CacheConfig::default().with_budget_bytes(budget));
     // Ask from the largest down: every new row is smaller than the
     // residents, so they are evicted, largest first.
     for i in (0..20).rev() {
@@ -164,14 +154,7 @@ fn largest_rows_are_evicted_first() {
         assert_eq!(cache.is_resident(i), i < 10, "row {i}");
     }
     // Asking small to large never evicts a small row for a large one.
-    let (mut cache, _) = cache_over(
-        &areas,
-        &f,
-        CacheConfig {
-            budget_bytes: budget,
-            ..CacheConfig::default()
-        },
-    );
+    let (mut cache, _) = cache_over(&areas, &f, CacheConfig::default().with_budget_bytes(budget));
     for i in 0..20 {
         let row = cache.row(i).unwrap();
         assert_eq!(row.senders.len(), i + 1, "the served row is row {i}");
@@ -218,10 +201,7 @@ fn too_small_a_budget_hands_the_cache_back() {
     let (cache, _) = cache_over(
         &system.area,
         &f,
-        CacheConfig {
-            budget_bytes: total_bytes(&f) / 2,
-            ..CacheConfig::default()
-        },
+        CacheConfig::default().with_budget_bytes(total_bytes(&f) / 2),
     );
     match cache.into_csr() {
         Err(e @ IntoCsrError::DoesNotFit(_)) => {
@@ -258,14 +238,7 @@ fn threshold_drops_small_factors_and_reports_lost_mass() {
     ];
     let f = CompactCsr::from_rows(&rows).unwrap();
     let areas = [1.0, 3.0, 2.0, 1.0];
-    let (cache, _) = cache_over(
-        &areas,
-        &f,
-        CacheConfig {
-            threshold: 0.01,
-            ..CacheConfig::default()
-        },
-    );
+    let (cache, _) = cache_over(&areas, &f, CacheConfig::default().with_threshold(0.01));
     let (csr, stats) = cache.into_csr().unwrap();
     assert_eq!(csr.row_view(0).senders, &[1]);
     assert_eq!(csr.row_view(1).senders, &[2]);
@@ -305,10 +278,7 @@ fn closed_rows_get_exact_sums_in_the_cache() {
     let (mut cache, _) = cache_over(
         &areas,
         &f,
-        CacheConfig {
-            close_rows: Some(1e-5),
-            ..CacheConfig::default()
-        },
+        CacheConfig::default().with_close_rows(Some(1e-5)),
     );
     for i in 0..30 {
         let s = cache.row(i).unwrap().sum();
@@ -408,12 +378,7 @@ proptest! {
         let n = sizes.len();
         let f = matrix_with_row_sizes(&sizes);
         let areas = vec![1.0; n];
-        let (mut cache, counters) = cache_over(&areas, &f, CacheConfig {
-            budget_bytes: budget,
-            batch_size: batch,
-            encoding: RowEncoding::Exact,
-            ..CacheConfig::default()
-        });
+        let (mut cache, counters) = cache_over(&areas, &f, CacheConfig::default().with_budget_bytes(budget).with_batch_size(batch).with_encoding(RowEncoding::Exact));
         for op in ops {
             match op {
                 Op::Row(i) => {

@@ -21,11 +21,9 @@ fn all_solvers() -> Vec<Box<dyn Solver>> {
 }
 
 fn params(tolerance: f64, max_iterations: usize) -> SolveParams<'static> {
-    SolveParams {
-        tolerance,
-        max_iterations,
-        reference: None,
-    }
+    SolveParams::default()
+        .with_tolerance(tolerance)
+        .with_max_iterations(max_iterations)
 }
 
 fn max_rel_diff(a: &[Rgb], b: &[Rgb]) -> f64 {
@@ -293,11 +291,10 @@ fn every_solver_agrees_with_direct_on_a_random_open_system() {
     assert!(reference.info.final_residual < 1e-12);
     for solver in all_solvers() {
         let mut m = f.clone();
-        let p = SolveParams {
-            tolerance: 1e-9,
-            max_iterations: 10_000,
-            reference: Some(&reference.radiosity),
-        };
+        let p = SolveParams::default()
+            .with_tolerance(1e-9)
+            .with_max_iterations(10_000)
+            .with_reference(Some(&reference.radiosity));
         let sol = solver.solve_silent(&system, &mut m, &p).unwrap();
         assert!(sol.info.converged, "{}", solver.name());
         let d = max_rel_diff(&sol.radiosity, &reference.radiosity);

@@ -313,9 +313,7 @@ fn a_box_corner_keeps_its_faces_apart() {
     assert_eq!(at_origin, 3);
 
     // Past 90 degrees the faces blend along their shared edges.
-    let wide = VertexColorOptions {
-        crease_angle_degrees: 95.0,
-    };
+    let wide = VertexColorOptions::default().with_crease_angle_degrees(95.0);
     let blended = CornerColors::compute(&mesh, &b, &wide).unwrap();
     let mut mixed = 0;
     for (p, patch) in mesh.patches.iter().enumerate() {
@@ -374,9 +372,7 @@ fn entities_never_blend() {
         .iter()
         .map(|p| Rgb::splat(if p.entity.0 == 0 { 1.0 } else { 3.0 }))
         .collect();
-    let everything = VertexColorOptions {
-        crease_angle_degrees: 180.0,
-    };
+    let everything = VertexColorOptions::default().with_crease_angle_degrees(180.0);
     let smooth = interpolated_mesh(&mesh, &b, &everything).unwrap();
     for (e, range) in smooth.entity_vertex_ranges.iter().enumerate() {
         let expected = Rgb::splat(if e == 0 { 1.0 } else { 3.0 });

@@ -92,6 +92,7 @@ pub enum ReceiverSampling {
 
 /// Settings of the CPU reference engine.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
 pub struct CpuParams {
     /// Scales the distance-over-size thresholds that choose the quadrature
     /// rule: 1 is the default, 2 uses more points at twice the distance.
@@ -149,6 +150,18 @@ impl Default for CpuParams {
         }
     }
 }
+
+with_setters!(CpuParams {
+    with_accuracy => accuracy: f64,
+    with_max_refinement => max_refinement: u8,
+    with_max_refinement_occluded => max_refinement_occluded: u8,
+    with_tolerance => tolerance: f64,
+    with_refine_shadows => refine_shadows: bool,
+    with_refine_visible => refine_visible: bool,
+    with_visibility => visibility: Visibility,
+    with_plane_tolerance => plane_tolerance: f64,
+    with_receiver => receiver: ReceiverSampling,
+});
 
 impl CpuParams {
     /// Checks every field's range; the error names the field.

@@ -114,6 +114,7 @@ const FACE_MATRIX_BYTES: u64 = 64;
 
 /// How hemicubes are rendered.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
 pub struct HemicubeParams {
     /// Pixels across the top face (even; the side faces are half as tall).
     pub resolution: u32,
@@ -151,6 +152,15 @@ impl Default for HemicubeParams {
         }
     }
 }
+
+with_setters!(HemicubeParams {
+    with_resolution => resolution: u32,
+    with_normalize => normalize: bool,
+    with_batch_size => batch_size: usize,
+    with_max_triangles_per_batch => max_triangles_per_batch: usize,
+    with_cull => cull: bool,
+    with_cull_back_faces => cull_back_faces: bool,
+});
 
 /// Counters of the work done so far, for reports and benchmarks.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
