@@ -141,7 +141,13 @@ impl HasKind for FormFactorError {
         match self {
             FormFactorError::Gpu(e) => e.kind(),
             FormFactorError::Rows(e) => e.kind(),
-            FormFactorError::InvalidParameter(_) => Kind::Input,
+            FormFactorError::Hemicube(e) => e.kind(),
+            FormFactorError::InvalidParameter { .. }
+            | FormFactorError::RefinementLimits { .. }
+            | FormFactorError::AtlasTooTall { .. }
+            | FormFactorError::TooManyPatches { .. }
+            | FormFactorError::NoSuchPatch { .. }
+            | FormFactorError::PatchCountMismatch { .. } => Kind::Input,
             _ => Kind::Environment,
         }
     }

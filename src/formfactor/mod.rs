@@ -90,8 +90,69 @@ pub enum FormFactorError {
     #[error("the GPU engine failed")]
     Gpu(#[from] crate::gpu::GpuError),
     /// A parameter is out of range.
-    #[error("invalid form-factor parameter: {0}")]
-    InvalidParameter(String),
+    #[error("invalid form-factor parameter: {name} must be {expected}, got {value}")]
+    InvalidParameter {
+        /// The parameter, as its field is named.
+        name: &'static str,
+        /// The value given.
+        value: f64,
+        /// The range it must lie in, in words.
+        expected: &'static str,
+    },
+    /// The CPU engine's refinement limit for partly hidden pairs is above
+    /// its overall limit.
+    #[error(
+        "invalid form-factor parameter: cpu max_refinement_occluded ({occluded}) \
+         must not exceed max_refinement ({max})"
+    )]
+    RefinementLimits {
+        /// `max_refinement_occluded`.
+        occluded: u8,
+        /// `max_refinement`.
+        max: u8,
+    },
+    /// The hemicube resolution cannot be tabulated.
+    #[error("invalid form-factor parameter")]
+    Hemicube(#[from] hemicube::HemicubeError),
+    /// The resolution needs a taller atlas texture than the adapter allows.
+    #[error(
+        "invalid form-factor parameter: resolution {resolution} needs a {height}-pixel \
+         tall atlas, the adapter allows {max}"
+    )]
+    AtlasTooTall {
+        /// Pixels across the top face.
+        resolution: u32,
+        /// Pixels the atlas would need (three faces' heights).
+        height: u64,
+        /// The adapter's largest 2D texture side.
+        max: u32,
+    },
+    /// The mesh has more patches than the hemicube's pixel ids can name.
+    #[error("{patches} patches exceed the id range of the hemicube (at most {max})")]
+    TooManyPatches {
+        /// Patches of the mesh.
+        patches: usize,
+        /// The most the ids allow.
+        max: u32,
+    },
+    /// A receiver asked for is not a patch of the mesh.
+    #[error("receiving patch {patch} does not exist (the mesh has {patches} patches)")]
+    NoSuchPatch {
+        /// The receiver asked for.
+        patch: u32,
+        /// Patches of the mesh.
+        patches: usize,
+    },
+    /// Per-patch input of an engine does not match its mesh.
+    #[error("{what}: {len} for a mesh of {patches} patches")]
+    PatchCountMismatch {
+        /// What was given per patch.
+        what: &'static str,
+        /// How many were given.
+        len: usize,
+        /// Patches of the mesh.
+        patches: usize,
+    },
     /// The rows an engine derives its rows from could not be read (the
     /// averaging of rows that do not fit in memory reads the rows as
     /// computed from their cache).

@@ -91,10 +91,11 @@ impl NearFieldParams {
     /// Checks every field's range; the error names the field.
     pub fn validate(&self) -> Result<(), FormFactorError> {
         if !(self.reach.is_finite() && self.reach >= 0.0) {
-            return Err(FormFactorError::InvalidParameter(format!(
-                "near-field reach must be finite and not negative, got {}",
-                self.reach
-            )));
+            return Err(FormFactorError::InvalidParameter {
+                name: "near-field reach",
+                value: self.reach,
+                expected: "finite and not negative",
+            });
         }
         self.cpu.validate()
     }
@@ -276,11 +277,11 @@ impl NearFieldEngine {
         params: NearFieldParams,
     ) -> Result<NearFieldEngine, FormFactorError> {
         if inner.mesh().patch_count() != mesh.patch_count() {
-            return Err(FormFactorError::InvalidParameter(format!(
-                "the near-field correction is for a mesh of {} patches, the engine's has {}",
-                mesh.patch_count(),
-                inner.mesh().patch_count()
-            )));
+            return Err(FormFactorError::PatchCountMismatch {
+                what: "patches of the engine the near-field correction wraps",
+                len: inner.mesh().patch_count(),
+                patches: mesh.patch_count(),
+            });
         }
         let near = Arc::new(NearField::new(mesh, params)?);
         Ok(NearFieldEngine { inner, near })

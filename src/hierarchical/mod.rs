@@ -101,25 +101,26 @@ with_setters!(HierarchicalParams {
 impl HierarchicalParams {
     /// Checks every field's range; the error names the field.
     pub fn validate(&self) -> Result<(), HierarchicalError> {
-        let bad = |what: String| Err(HierarchicalError::InvalidParameter(what));
+        let bad = |name, value, expected| {
+            Err(HierarchicalError::InvalidParameter {
+                name,
+                value,
+                expected,
+            })
+        };
+        let positive = "positive and finite";
         if !(self.refine_epsilon.is_finite() && self.refine_epsilon > 0.0) {
-            return bad(format!(
-                "refine epsilon must be positive and finite, got {}",
-                self.refine_epsilon
-            ));
+            return bad("refine epsilon", self.refine_epsilon, positive);
         }
         if !(self.tolerance.is_finite() && self.tolerance > 0.0) {
-            return bad(format!(
-                "tolerance must be positive and finite, got {}",
-                self.tolerance
-            ));
+            return bad("tolerance", self.tolerance, positive);
         }
         if self.max_rounds == 0 {
-            return bad("max rounds must be at least 1".into());
+            return bad("max rounds", 0.0, "at least 1");
         }
         if let Some(t) = self.close_tolerance {
             if !(t.is_finite() && t >= 0.0) {
-                return bad(format!("close tolerance must be finite and >= 0, got {t}"));
+                return bad("close tolerance", t, "finite and >= 0");
             }
         }
         Ok(())
@@ -131,8 +132,15 @@ impl HierarchicalParams {
 #[non_exhaustive]
 pub enum HierarchicalError {
     /// A parameter is out of range.
-    #[error("hierarchical radiosity: {0}")]
-    InvalidParameter(String),
+    #[error("hierarchical radiosity: {name} must be {expected}, got {value}")]
+    InvalidParameter {
+        /// The parameter, in words.
+        name: &'static str,
+        /// The value given.
+        value: f64,
+        /// The range it must lie in, in words.
+        expected: &'static str,
+    },
     /// The system's arrays do not match the mesh.
     #[error("hierarchical radiosity: the system has {system} patches, the mesh {mesh}")]
     Mismatch {

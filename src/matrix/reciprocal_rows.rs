@@ -112,12 +112,14 @@ impl ReciprocalRowsEngine {
         scratch_dir: &Path,
     ) -> Result<ReciprocalRowsEngine, FormFactorError> {
         let n = mesh.patch_count();
-        if areas.len() != n || has_row.len() != n {
-            return Err(FormFactorError::InvalidParameter(format!(
-                "{} areas and {} row flags for {n} patches",
-                areas.len(),
-                has_row.len()
-            )));
+        for (what, len) in [("areas", areas.len()), ("row flags", has_row.len())] {
+            if len != n {
+                return Err(FormFactorError::PatchCountMismatch {
+                    what,
+                    len,
+                    patches: n,
+                });
+            }
         }
         let rows_error = |e| FormFactorError::Rows(Box::new(e));
         let scratch_error = |source| {

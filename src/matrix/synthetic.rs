@@ -291,11 +291,10 @@ impl FormFactorEngine for MatrixEngine {
             .iter()
             .map(|r| {
                 if r.index() >= self.matrix.patch_count() {
-                    return Err(FormFactorError::InvalidParameter(format!(
-                        "patch {} of {}",
-                        r.0,
-                        self.matrix.patch_count()
-                    )));
+                    return Err(FormFactorError::NoSuchPatch {
+                        patch: r.0,
+                        patches: self.matrix.patch_count(),
+                    });
                 }
                 self.rows_served.fetch_add(1, Ordering::Relaxed);
                 Ok(self.matrix.row_owned(r.index()))
@@ -376,10 +375,10 @@ impl FormFactorEngine for GeneratedEngine {
             .iter()
             .map(|r| {
                 if r.index() >= n {
-                    return Err(FormFactorError::InvalidParameter(format!(
-                        "patch {} of {n}",
-                        r.0
-                    )));
+                    return Err(FormFactorError::NoSuchPatch {
+                        patch: r.0,
+                        patches: n,
+                    });
                 }
                 self.rows_served.fetch_add(1, Ordering::Relaxed);
                 Ok(self.row(r.index()))

@@ -598,14 +598,25 @@ fn bad_parameters_and_receivers_are_refused_with_the_reason() {
     };
     let with =
         |params: HemicubeParams| GpuHemicubeEngine::new(context.clone(), mesh.clone(), params);
-    for params in [
-        HemicubeParams::default().with_resolution(33),
-        HemicubeParams::default().with_resolution(0),
-        HemicubeParams::default().with_batch_size(0),
-        HemicubeParams::default().with_resolution(1 << 20),
+    for (params, expected) in [
+        (HemicubeParams::default().with_resolution(33), "33"),
+        (HemicubeParams::default().with_resolution(0), "got 0"),
+        (HemicubeParams::default().with_batch_size(0), "batch size"),
+        (
+            HemicubeParams::default().with_resolution(1 << 20),
+            "1048576",
+        ),
     ] {
         match with(params) {
-            Err(FormFactorError::InvalidParameter(message)) => eprintln!("refused: {message}"),
+            Err(
+                e @ (FormFactorError::InvalidParameter { .. }
+                | FormFactorError::Hemicube(_)
+                | FormFactorError::AtlasTooTall { .. }),
+            ) => {
+                let message = rrv::error::chain(&e);
+                assert!(message.contains(expected), "{params:?}: {message}");
+                assert_eq!(rrv::error::kind_of(&e), Some(rrv::error::Kind::Input));
+            }
             Err(other) => panic!("{params:?}: wrong error {other}"),
             Ok(_) => panic!("{params:?} accepted"),
         }
@@ -615,7 +626,9 @@ fn bad_parameters_and_receivers_are_refused_with_the_reason() {
         .describe()
         .contains(&format!("{DEFAULT_RESOLUTION} px")));
     match engine.compute_rows(&[PatchId(0), PatchId(12)]) {
-        Err(FormFactorError::InvalidParameter(message)) => assert!(message.contains("12")),
+        Err(FormFactorError::NoSuchPatch { patch: 12, patches }) => {
+            assert_eq!(patches, mesh.patch_count())
+        }
         other => panic!("unexpected {other:?}"),
     }
     assert!(engine.compute_rows(&[]).unwrap().is_empty());

@@ -438,12 +438,40 @@ fn bad_parameters_and_receivers_are_errors() {
         CpuParams::default().with_accuracy(-1.0),
     );
     match bad.compute_rows(&[PatchId(0)]) {
-        Err(FormFactorError::InvalidParameter(m)) => assert!(m.contains("accuracy"), "{m}"),
+        Err(
+            e @ FormFactorError::InvalidParameter {
+                name: "cpu accuracy",
+                value: -1.0,
+                ..
+            },
+        ) => assert!(e.to_string().contains("accuracy"), "{e}"),
         other => panic!("expected an accuracy error, got {other:?}"),
+    }
+    let (_, mut bad) = engine(
+        &scene,
+        f64::INFINITY,
+        CpuParams::default()
+            .with_max_refinement(2)
+            .with_max_refinement_occluded(4),
+    );
+    match bad.compute_rows(&[PatchId(0)]) {
+        Err(
+            e @ FormFactorError::RefinementLimits {
+                occluded: 4,
+                max: 2,
+            },
+        ) => assert_eq!(
+            e.to_string(),
+            "invalid form-factor parameter: cpu max_refinement_occluded (4) \
+             must not exceed max_refinement (2)"
+        ),
+        other => panic!("expected a refinement-limit error, got {other:?}"),
     }
     let (_, mut good) = engine(&scene, f64::INFINITY, CpuParams::default());
     match good.compute_rows(&[PatchId(4)]) {
-        Err(FormFactorError::InvalidParameter(m)) => assert!(m.contains("patch 4"), "{m}"),
+        Err(e @ FormFactorError::NoSuchPatch { patch: 4, .. }) => {
+            assert!(e.to_string().contains("patch 4"), "{e}")
+        }
         other => panic!("expected a patch error, got {other:?}"),
     }
     assert_eq!(good.compute_rows(&[]).expect("empty batch"), Vec::new());

@@ -5,7 +5,7 @@
 //! the link budget stopping refinement with a coarser, finite answer.
 
 use glam::DVec3;
-use rrv::hierarchical::HierarchicalParams;
+use rrv::hierarchical::{HierarchicalError, HierarchicalParams};
 use rrv::pipeline::{
     compute_hierarchical, compute_hierarchical_scene, compute_scene, EngineChoice, Options, Silent,
 };
@@ -338,14 +338,29 @@ fn a_memory_budget_turns_into_a_link_limit() {
 }
 
 #[test]
-fn bad_parameters_are_refused() {
-    let mut params = HierarchicalParams::default();
-    params.refine_epsilon = 0.0;
-    assert!(params.validate().is_err());
-    params.refine_epsilon = f64::NAN;
-    assert!(params.validate().is_err());
-    let mut params = HierarchicalParams::default();
-    params.max_rounds = 0;
-    assert!(params.validate().is_err());
-    assert!(HierarchicalParams::default().validate().is_ok());
+fn bad_parameters_are_refused_by_name() {
+    let refused = |params: HierarchicalParams| match params.validate() {
+        Err(e @ HierarchicalError::InvalidParameter { name, .. }) => (name, e.to_string()),
+        other => panic!("{params:?}: expected a parameter error, got {other:?}"),
+    };
+    let defaults = HierarchicalParams::default();
+    let (name, message) = refused(defaults.clone().with_refine_epsilon(0.0));
+    assert_eq!(name, "refine epsilon");
+    assert_eq!(
+        message,
+        "hierarchical radiosity: refine epsilon must be positive and finite, got 0"
+    );
+    assert_eq!(
+        refused(defaults.clone().with_refine_epsilon(f64::NAN)).0,
+        "refine epsilon"
+    );
+    assert_eq!(
+        refused(defaults.clone().with_max_rounds(0)).1,
+        "hierarchical radiosity: max rounds must be at least 1, got 0"
+    );
+    assert_eq!(
+        refused(defaults.clone().with_close_tolerance(Some(-1.0))).0,
+        "close tolerance"
+    );
+    assert!(defaults.validate().is_ok());
 }

@@ -167,34 +167,38 @@ impl CpuParams {
     /// Checks every field's range; the error names the field.
     pub fn validate(&self) -> Result<(), FormFactorError> {
         if !(self.accuracy.is_finite() && self.accuracy > 0.0) {
-            return Err(FormFactorError::InvalidParameter(format!(
-                "cpu accuracy must be positive and finite, got {}",
-                self.accuracy
-            )));
+            return Err(FormFactorError::InvalidParameter {
+                name: "cpu accuracy",
+                value: self.accuracy,
+                expected: "positive and finite",
+            });
         }
         if self.max_refinement > 12 {
-            return Err(FormFactorError::InvalidParameter(format!(
-                "cpu max_refinement must be at most 12, got {}",
-                self.max_refinement
-            )));
+            return Err(FormFactorError::InvalidParameter {
+                name: "cpu max_refinement",
+                value: f64::from(self.max_refinement),
+                expected: "at most 12",
+            });
         }
         if self.max_refinement_occluded > self.max_refinement {
-            return Err(FormFactorError::InvalidParameter(format!(
-                "cpu max_refinement_occluded ({}) must not exceed max_refinement ({})",
-                self.max_refinement_occluded, self.max_refinement
-            )));
+            return Err(FormFactorError::RefinementLimits {
+                occluded: self.max_refinement_occluded,
+                max: self.max_refinement,
+            });
         }
         if !(self.tolerance.is_finite() && self.tolerance > 0.0) {
-            return Err(FormFactorError::InvalidParameter(format!(
-                "cpu tolerance must be positive and finite, got {}",
-                self.tolerance
-            )));
+            return Err(FormFactorError::InvalidParameter {
+                name: "cpu tolerance",
+                value: self.tolerance,
+                expected: "positive and finite",
+            });
         }
         if !(self.plane_tolerance.is_finite() && self.plane_tolerance >= 0.0) {
-            return Err(FormFactorError::InvalidParameter(format!(
-                "cpu plane_tolerance must be finite and not negative, got {}",
-                self.plane_tolerance
-            )));
+            return Err(FormFactorError::InvalidParameter {
+                name: "cpu plane_tolerance",
+                value: self.plane_tolerance,
+                expected: "finite and not negative",
+            });
         }
         Ok(())
     }
@@ -290,7 +294,8 @@ impl CpuReferenceEngine {
     /// An engine for `mesh`: precomputes patch geometry, tests for a convex
     /// enclosure and builds the BVH when rays will be needed. Parameters
     /// are checked by [`FormFactorEngine::compute_rows`], which reports a
-    /// bad one as [`FormFactorError::InvalidParameter`].
+    /// bad one as [`FormFactorError::InvalidParameter`] (or
+    /// [`FormFactorError::RefinementLimits`]).
     pub fn new(mesh: Arc<Mesh>, params: CpuParams) -> CpuReferenceEngine {
         let (lo, hi) = mesh.bounding_box();
         let extent = if mesh.patches.is_empty() {
@@ -987,10 +992,10 @@ impl CpuReferenceEngine {
         self.params.validate()?;
         let count = self.geometry.len();
         if let Some(bad) = receivers.iter().find(|id| id.index() >= count) {
-            return Err(FormFactorError::InvalidParameter(format!(
-                "receiving patch {} does not exist (the mesh has {count} patches)",
-                bad.0
-            )));
+            return Err(FormFactorError::NoSuchPatch {
+                patch: bad.0,
+                patches: count,
+            });
         }
         Ok(())
     }

@@ -208,38 +208,37 @@ impl GpuHemicubeEngine {
         params: HemicubeParams,
     ) -> Result<GpuHemicubeEngine, FormFactorError> {
         if params.batch_size == 0 {
-            return Err(FormFactorError::InvalidParameter(
-                "batch size must be at least 1 hemicube".to_owned(),
-            ));
+            return Err(FormFactorError::InvalidParameter {
+                name: "hemicube batch size",
+                value: params.batch_size as f64,
+                expected: "at least 1",
+            });
         }
         if 2 * mesh.patch_of_local.len() as u64 >= BACK_FACE_ID as u64 {
-            return Err(FormFactorError::InvalidParameter(format!(
-                "{} patches exceed the id range of the hemicube (at most {})",
-                mesh.patch_count(),
-                BACK_FACE_ID / 2
-            )));
+            return Err(FormFactorError::TooManyPatches {
+                patches: mesh.patch_count(),
+                max: BACK_FACE_ID / 2,
+            });
         }
         let limits = context.limits();
         let n = params.resolution;
         let max_dim = limits.max_texture_dimension_2d;
         if n % 2 == 1 || n == 0 {
-            return Err(FormFactorError::InvalidParameter(
-                HemicubeError::BadResolution(n).to_string(),
-            ));
+            return Err(HemicubeError::BadResolution(n).into());
         }
         if 3 * n as u64 > max_dim as u64 {
-            return Err(FormFactorError::InvalidParameter(format!(
-                "resolution {n} needs a {}-pixel tall atlas, the adapter allows {max_dim}",
-                3 * n as u64
-            )));
+            return Err(FormFactorError::AtlasTooTall {
+                resolution: n,
+                height: 3 * n as u64,
+                max: max_dim,
+            });
         }
         // Batches are also bounded by memory: at most 32 Mi pixels per atlas.
         let by_memory = ((32usize << 20) / (3 * n as usize * n as usize)).max(1);
         let wanted = params.batch_size.min(by_memory) as u32;
         let layers = wanted.min(limits.max_texture_array_layers).max(1);
         let layout = AtlasLayout::new(n, layers, max_dim);
-        let weights = HemicubeWeights::new(params.resolution, params.normalize)
-            .map_err(|e| FormFactorError::InvalidParameter(e.to_string()))?;
+        let weights = HemicubeWeights::new(params.resolution, params.normalize)?;
 
         let (origin, scene_radius) = if mesh.patch_count() == 0 {
             (DVec3::ZERO, 1.0)
@@ -382,10 +381,10 @@ impl FormFactorEngine for GpuHemicubeEngine {
     ) -> Result<(), FormFactorError> {
         let patch_count = self.geometry.mesh.patch_count();
         if let Some(bad) = receivers.iter().find(|r| r.index() >= patch_count) {
-            return Err(FormFactorError::InvalidParameter(format!(
-                "receiver patch {} does not exist (the mesh has {patch_count} patches)",
-                bad.0
-            )));
+            return Err(FormFactorError::NoSuchPatch {
+                patch: bad.0,
+                patches: patch_count,
+            });
         }
         let capacity = self.batch_capacity().max(1);
         let context = self.renderer.context.clone();
