@@ -9,7 +9,7 @@
 
 use crate::export::ExportError;
 use crate::formfactor::hemicube::HemicubeError;
-use crate::formfactor::FormFactorError;
+use crate::formfactor::{FormFactorError, RowError};
 use crate::gpu::GpuError;
 use crate::matrix::reciprocity::ReciprocityError;
 use crate::matrix::{IntoCsrError, InvalidMatrix, MatrixError};
@@ -69,6 +69,7 @@ fn library_kind(e: &(dyn std::error::Error + 'static)) -> Option<Kind> {
         ReciprocityError,
         FormFactorError,
         HemicubeError,
+        RowError,
         GpuError,
         SolveError,
         RenderError,
@@ -150,6 +151,12 @@ impl HasKind for FormFactorError {
             | FormFactorError::PatchCountMismatch { .. } => Kind::Input,
             _ => Kind::Environment,
         }
+    }
+}
+
+impl HasKind for RowError {
+    fn kind(&self) -> Kind {
+        Kind::Input
     }
 }
 

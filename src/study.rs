@@ -528,7 +528,7 @@ pub fn rows_to_entity_factors(
     rows.iter()
         .map(|row| {
             let mut out = vec![0.0; mesh.entity_patch_ranges.len()];
-            for (&j, &f) in row.senders.iter().zip(&row.factors) {
+            for (&j, &f) in row.senders().iter().zip(row.factors()) {
                 out[entity_of[j as usize]] += f as f64;
             }
             out

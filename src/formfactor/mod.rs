@@ -15,20 +15,127 @@ use std::ops::ControlFlow;
 
 /// One row F_i* of the form-factor matrix: for receiving patch i, the
 /// patches it sees and the fraction of its hemisphere each covers.
-/// Invariant: `senders` is strictly increasing, `factors` has the same
-/// length, every factor is finite and positive.
+/// Invariant, checked by [`FormFactorRow::new`] and kept by every method:
+/// the senders are strictly increasing, there is one factor per sender,
+/// and every factor is finite and not negative.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct FormFactorRow {
-    /// Sending patch ids, strictly increasing.
-    pub senders: Vec<u32>,
-    /// The factor for each sender.
-    pub factors: Vec<f32>,
+    senders: Vec<u32>,
+    factors: Vec<f32>,
+}
+
+/// Why [`FormFactorRow::new`] refused its parts.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum RowError {
+    /// There is not one factor per sender.
+    #[error("a form-factor row has {senders} senders but {factors} factors")]
+    Lengths {
+        /// Senders given.
+        senders: usize,
+        /// Factors given.
+        factors: usize,
+    },
+    /// A sender does not come after the one before it.
+    #[error(
+        "form-factor row senders must be strictly increasing: \
+         sender {sender} at position {position} follows {previous}"
+    )]
+    Order {
+        /// Its position in the row.
+        position: usize,
+        /// The sender before it.
+        previous: u32,
+        /// The sender out of order.
+        sender: u32,
+    },
+    /// A factor is negative, infinite or NaN.
+    #[error("the form factor of sender {sender} must be finite and not negative, got {value}")]
+    Factor {
+        /// The sender whose factor it is.
+        sender: u32,
+        /// The factor given.
+        value: f32,
+    },
+}
+
+/// The first way `senders` and `factors` break the row invariant.
+fn check_row(senders: &[u32], factors: &[f32]) -> Result<(), RowError> {
+    if senders.len() != factors.len() {
+        return Err(RowError::Lengths {
+            senders: senders.len(),
+            factors: factors.len(),
+        });
+    }
+    for (position, (&sender, &value)) in senders.iter().zip(factors).enumerate() {
+        if position > 0 && sender <= senders[position - 1] {
+            return Err(RowError::Order {
+                position,
+                previous: senders[position - 1],
+                sender,
+            });
+        }
+        if !(value.is_finite() && value >= 0.0) {
+            return Err(RowError::Factor { sender, value });
+        }
+    }
+    Ok(())
 }
 
 impl FormFactorRow {
-    /// A row from (sender, factor) pairs in any order; pairs with the same
-    /// sender are summed, zero factors dropped.
-    pub fn from_pairs(mut pairs: Vec<(u32, f32)>) -> FormFactorRow {
+    /// A row of `senders` (strictly increasing) and their `factors` (as
+    /// many, each finite and not negative); the error names the first
+    /// entry that breaks this.
+    pub fn new(senders: Vec<u32>, factors: Vec<f32>) -> Result<FormFactorRow, RowError> {
+        check_row(&senders, &factors)?;
+        Ok(FormFactorRow { senders, factors })
+    }
+
+    /// A row from parts the caller built in order (engines, decoders); the
+    /// invariant is checked in debug builds only.
+    pub(crate) fn from_sorted(senders: Vec<u32>, factors: Vec<f32>) -> FormFactorRow {
+        debug_assert_eq!(check_row(&senders, &factors), Ok(()));
+        FormFactorRow { senders, factors }
+    }
+
+    /// The sending patch ids, strictly increasing.
+    pub fn senders(&self) -> &[u32] {
+        &self.senders
+    }
+
+    /// The factor of each sender, in the order of [`FormFactorRow::senders`].
+    pub fn factors(&self) -> &[f32] {
+        &self.factors
+    }
+
+    /// (sender, factor) pairs in sender order.
+    pub fn iter(&self) -> impl Iterator<Item = (u32, f32)> + '_ {
+        self.senders
+            .iter()
+            .copied()
+            .zip(self.factors.iter().copied())
+    }
+
+    /// The senders and factors, taken apart.
+    pub fn into_parts(self) -> (Vec<u32>, Vec<f32>) {
+        (self.senders, self.factors)
+    }
+
+    /// Multiplies every factor by `scale(position, factor)`, which must
+    /// keep it finite and not negative (checked in debug builds). Tests
+    /// use it to break a matrix's symmetry on purpose.
+    #[cfg(test)]
+    pub(crate) fn scale_factors(&mut self, mut scale: impl FnMut(usize, f32) -> f32) {
+        for (k, f) in self.factors.iter_mut().enumerate() {
+            *f *= scale(k, *f);
+        }
+        debug_assert_eq!(check_row(&self.senders, &self.factors), Ok(()));
+    }
+
+    /// A row from (sender, factor) pairs in any order, each factor finite
+    /// and not negative; pairs with the same sender are summed, zero
+    /// factors dropped.
+    pub(crate) fn from_pairs(mut pairs: Vec<(u32, f32)>) -> FormFactorRow {
         pairs.sort_unstable_by_key(|p| p.0);
         let mut row = FormFactorRow::default();
         for (s, f) in pairs {
@@ -42,6 +149,7 @@ impl FormFactorRow {
                 row.factors.push(f);
             }
         }
+        debug_assert_eq!(check_row(&row.senders, &row.factors), Ok(()));
         row
     }
 

@@ -325,27 +325,28 @@ impl RowStore {
         reporter: &mut Option<Reporter>,
     ) -> Result<Kept, MatrixError> {
         let n = self.n();
-        if row.senders.len() != row.factors.len() {
+        if row.senders().len() != row.factors().len() {
             return Err(InvalidMatrix::Lengths {
                 row: Some(i),
-                columns: row.senders.len(),
-                values: row.factors.len(),
+                columns: row.senders().len(),
+                values: row.factors().len(),
             }
             .into());
         }
-        for k in 0..row.senders.len() {
-            let (s, f) = (row.senders[k], row.factors[k]);
-            if s as usize >= n || (k > 0 && s <= row.senders[k - 1]) || !f.is_finite() || f < 0.0 {
+        for k in 0..row.senders().len() {
+            let (s, f) = (row.senders()[k], row.factors()[k]);
+            if s as usize >= n || (k > 0 && s <= row.senders()[k - 1]) || !f.is_finite() || f < 0.0
+            {
                 return Err(match () {
                     _ if s as usize >= n => InvalidMatrix::ColumnOutOfRange {
                         row: i,
                         column: s,
                         patches: n,
                     },
-                    _ if k > 0 && s <= row.senders[k - 1] => InvalidMatrix::ColumnOrder {
+                    _ if k > 0 && s <= row.senders()[k - 1] => InvalidMatrix::ColumnOrder {
                         row: i,
                         column: s,
-                        previous: row.senders[k - 1],
+                        previous: row.senders()[k - 1],
                     },
                     _ => InvalidMatrix::Factor { row: i, value: f },
                 }
@@ -400,7 +401,12 @@ impl RowStore {
             self.leave_assembly(reporter);
         }
         let mut block = Vec::new();
-        encode_row(&row.senders, &row.factors, self.config.encoding, &mut block);
+        encode_row(
+            row.senders(),
+            row.factors(),
+            self.config.encoding,
+            &mut block,
+        );
         self.stats.bytes_moved += block.len() as u64;
         let kept = match self.place_block(i, block.into_boxed_slice()) {
             Ok(kept) => kept,
@@ -408,9 +414,10 @@ impl RowStore {
                 // Served from the staging area until the next batch, as it
                 // would be from memory or disk: decoded (a row is the same
                 // whichever tier serves it).
-                let mut staged = FormFactorRow::default();
-                let ratio = decode_row(&block, &mut staged.senders, &mut staged.factors)
+                let (mut senders, mut factors) = (Vec::new(), Vec::new());
+                let ratio = decode_row(&block, &mut senders, &mut factors)
                     .expect("the encoder's own block");
+                let staged = FormFactorRow::from_sorted(senders, factors);
                 self.staged.push((i, staged, ratio));
                 Kept::Dropped
             }
@@ -433,8 +440,8 @@ impl RowStore {
             self.factors.reserve_exact(grown - self.factors.len());
         }
         let start = self.senders.len();
-        self.senders.extend_from_slice(&row.senders);
-        self.factors.extend_from_slice(&row.factors);
+        self.senders.extend_from_slice(row.senders());
+        self.factors.extend_from_slice(row.factors());
         self.stats.bytes_moved += entry_bytes(len) as u64;
         self.spans[i] = Some(Span { start, len });
     }
@@ -631,8 +638,8 @@ impl RowStore {
             .iter()
             .find(|(k, _, _)| *k == i)
             .map(|(_, r, ratio)| RowView {
-                senders: &r.senders,
-                factors: &r.factors,
+                senders: r.senders(),
+                factors: r.factors(),
                 scale: scale * ratio,
             })
     }
@@ -1084,7 +1091,7 @@ mod tests {
                     .iter()
                     .map(|&s| 0.5 / k as f32 * (1.0 + (s % 13) as f32 / 13.0))
                     .collect();
-                FormFactorRow { senders, factors }
+                FormFactorRow::from_sorted(senders, factors)
             })
             .collect();
         CompactCsr::from_rows(&rows).unwrap()

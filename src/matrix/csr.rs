@@ -105,16 +105,16 @@ impl CompactCsr {
         let mut values = Vec::with_capacity(nnz);
         offsets.push(0);
         for (i, r) in rows.iter().enumerate() {
-            if r.senders.len() != r.factors.len() {
+            if r.senders().len() != r.factors().len() {
                 return Err(InvalidMatrix::Lengths {
                     row: Some(i),
-                    columns: r.senders.len(),
-                    values: r.factors.len(),
+                    columns: r.senders().len(),
+                    values: r.factors().len(),
                 }
                 .into());
             }
-            columns.extend_from_slice(&r.senders);
-            values.extend_from_slice(&r.factors);
+            columns.extend_from_slice(r.senders());
+            values.extend_from_slice(r.factors());
             offsets.push(columns.len());
         }
         CompactCsr::try_from_parts(rows.len(), offsets, columns, values)
@@ -151,10 +151,7 @@ impl CompactCsr {
     /// Row i as an owned [`FormFactorRow`] (without its scale).
     pub fn row_owned(&self, i: usize) -> FormFactorRow {
         let v = self.row_view(i);
-        FormFactorRow {
-            senders: v.senders.to_vec(),
-            factors: v.factors.to_vec(),
-        }
+        FormFactorRow::from_sorted(v.senders.to_vec(), v.factors.to_vec())
     }
 
     /// The stored parts: offsets, columns, values.

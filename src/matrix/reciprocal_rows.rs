@@ -246,7 +246,7 @@ impl ReciprocalRowsEngine {
         let column = &self.columns[j - self.bucket.start];
         let mut guard = self.raw.0.lock().unwrap_or_else(|e| e.into_inner());
         let cache = guard.as_mut().ok_or(FormFactorError::RowsReleased)?;
-        let mut out = FormFactorRow::default();
+        let (mut senders, mut factors) = (Vec::new(), Vec::new());
         let row = cache
             .row(j)
             .map_err(|e| FormFactorError::Rows(Box::new(e)))?;
@@ -276,11 +276,11 @@ impl ReciprocalRowsEngine {
             };
             let f = (s / a_j) as f32;
             if f > 0.0 {
-                out.senders.push(k);
-                out.factors.push(f);
+                senders.push(k);
+                factors.push(f);
             }
         }
-        Ok(out)
+        Ok(FormFactorRow::from_sorted(senders, factors))
     }
 }
 
@@ -340,9 +340,7 @@ mod tests {
         let rows: Vec<FormFactorRow> = (0..n)
             .map(|i| {
                 let mut row = f.row_owned(i);
-                for (k, v) in row.factors.iter_mut().enumerate() {
-                    *v *= 1.0 + 0.2 * (((i * 7 + k * 13) % 11) as f32 / 10.0 - 0.5);
-                }
+                row.scale_factors(|k, _| 1.0 + 0.2 * (((i * 7 + k * 13) % 11) as f32 / 10.0 - 0.5));
                 row
             })
             .collect();
@@ -415,8 +413,8 @@ mod tests {
             assert!(stats.buckets_read >= least_buckets, "{stats:?}");
             for (i, row) in rows.iter().enumerate() {
                 let want = expected.row_view(i);
-                assert_eq!(row.senders, want.senders, "row {i}");
-                for (a, b) in row.factors.iter().zip(want.factors) {
+                assert_eq!(row.senders(), want.senders, "row {i}");
+                for (a, b) in row.factors().iter().zip(want.factors) {
                     let b = *b as f64 * want.scale;
                     assert!(
                         (*a as f64 - b).abs() <= 1e-6 * b.abs().max(1e-6),
@@ -426,11 +424,11 @@ mod tests {
             }
             // Reciprocal: A_i F'_ij = A_j F'_ji.
             for (i, row) in rows.iter().enumerate() {
-                for (&j, &v) in row.senders.iter().zip(&row.factors) {
+                for (&j, &v) in row.senders().iter().zip(row.factors()) {
                     let back = &rows[j as usize];
-                    if let Ok(k) = back.senders.binary_search(&(i as u32)) {
+                    if let Ok(k) = back.senders().binary_search(&(i as u32)) {
                         let lhs = areas[i] * v as f64;
-                        let rhs = areas[j as usize] * back.factors[k] as f64;
+                        let rhs = areas[j as usize] * back.factors()[k] as f64;
                         assert!((lhs - rhs).abs() <= 1e-6 * lhs.max(rhs), "{i}, {j}");
                     }
                 }

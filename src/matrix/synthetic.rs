@@ -349,7 +349,7 @@ impl GeneratedEngine {
             .iter()
             .map(|_| rng.uniform(0.1, 1.0) as f32 / k as f32)
             .collect();
-        FormFactorRow { senders, factors }
+        FormFactorRow::from_sorted(senders, factors)
     }
 }
 

@@ -302,24 +302,24 @@ mod tests {
         let g = reciprocal_average(&f, &areas, &all).unwrap();
         for i in 0..60 {
             let (a, b) = (f.row_owned(i), g.row_owned(i));
-            assert_eq!(a.senders, b.senders);
-            for (x, y) in a.factors.iter().zip(&b.factors) {
+            assert_eq!(a.senders(), b.senders());
+            for (x, y) in a.factors().iter().zip(b.factors()) {
                 assert!((x - y).abs() <= 1e-6 * x.abs());
             }
         }
         // Break reciprocity: scale one row, then check A_i F_ij = A_j F_ji.
         let mut rows: Vec<_> = (0..60).map(|i| f.row_owned(i)).collect();
-        rows[5].factors.iter_mut().for_each(|x| *x *= 1.5);
+        rows[5].scale_factors(|_, _| 1.5);
         let broken = CompactCsr::from_rows(&rows).unwrap();
         let fixed = reciprocal_average(&broken, &areas, &all).unwrap();
         for i in 0..60 {
             let row = fixed.row_owned(i);
-            for (&j, &fij) in row.senders.iter().zip(&row.factors) {
+            for (&j, &fij) in row.senders().iter().zip(row.factors()) {
                 let back = fixed.row_owned(j as usize);
-                let k = back.senders.binary_search(&(i as u32)).unwrap();
+                let k = back.senders().binary_search(&(i as u32)).unwrap();
                 let (x, y) = (
                     areas[i] * fij as f64,
-                    areas[j as usize] * back.factors[k] as f64,
+                    areas[j as usize] * back.factors()[k] as f64,
                 );
                 assert!((x - y).abs() <= 1e-6 * x, "pair {i} {j}: {x} vs {y}");
             }

@@ -95,18 +95,18 @@ fn relative_l1(gpu: &FormFactorRow, cpu: &FormFactorRow) -> Option<f64> {
         return None;
     }
     let (mut i, mut j, mut difference) = (0, 0, 0.0);
-    while i < gpu.senders.len() || j < cpu.senders.len() {
-        let a = gpu.senders.get(i).copied().unwrap_or(u32::MAX);
-        let b = cpu.senders.get(j).copied().unwrap_or(u32::MAX);
+    while i < gpu.senders().len() || j < cpu.senders().len() {
+        let a = gpu.senders().get(i).copied().unwrap_or(u32::MAX);
+        let b = cpu.senders().get(j).copied().unwrap_or(u32::MAX);
         if a == b {
-            difference += (gpu.factors[i] as f64 - cpu.factors[j] as f64).abs();
+            difference += (gpu.factors()[i] as f64 - cpu.factors()[j] as f64).abs();
             i += 1;
             j += 1;
         } else if a < b {
-            difference += gpu.factors[i] as f64;
+            difference += gpu.factors()[i] as f64;
             i += 1;
         } else {
-            difference += cpu.factors[j] as f64;
+            difference += cpu.factors()[j] as f64;
             j += 1;
         }
     }
@@ -133,14 +133,8 @@ fn median_relative_l1(gpu: &[FormFactorRow], cpu: &[FormFactorRow]) -> (f64, usi
 
 #[test]
 fn the_helper_measures_relative_l1_over_both_rows_senders() {
-    let gpu = FormFactorRow {
-        senders: vec![1, 2, 5],
-        factors: vec![0.25, 0.5, 0.125],
-    };
-    let cpu = FormFactorRow {
-        senders: vec![2, 3, 5],
-        factors: vec![0.25, 0.5, 0.25],
-    };
+    let gpu = FormFactorRow::new(vec![1, 2, 5], vec![0.25, 0.5, 0.125]).unwrap();
+    let cpu = FormFactorRow::new(vec![2, 3, 5], vec![0.25, 0.5, 0.25]).unwrap();
     // |0.25 - 0| + |0.5 - 0.25| + |0 - 0.5| + |0.125 - 0.25| over 1.
     assert_eq!(relative_l1(&gpu, &cpu), Some(1.125));
     assert_eq!(relative_l1(&cpu, &cpu), Some(0.0));

@@ -33,8 +33,8 @@ fn all_rows(engine: &mut GpuHemicubeEngine) -> Vec<FormFactorRow> {
         .collect();
     let rows = engine.compute_rows(&ids).expect("rows");
     for row in &rows {
-        assert!(row.senders.windows(2).all(|w| w[0] < w[1]));
-        assert!(row.factors.iter().all(|f| f.is_finite() && *f > 0.0));
+        assert!(row.senders().windows(2).all(|w| w[0] < w[1]));
+        assert!(row.factors().iter().all(|f| f.is_finite() && *f > 0.0));
     }
     rows
 }
@@ -67,14 +67,14 @@ fn assert_relative(what: &str, got: f64, expected: f64, tolerance: f64) {
 fn reciprocity_error(mesh: &Mesh, rows: &[FormFactorRow]) -> f64 {
     let factor = |i: usize, j: u32| -> f64 {
         let row = &rows[i];
-        row.senders
+        row.senders()
             .binary_search(&j)
-            .map(|k| row.factors[k] as f64)
+            .map(|k| row.factors()[k] as f64)
             .unwrap_or(0.0)
     };
     let (mut diff, mut total) = (0.0, 0.0);
     for (i, row) in rows.iter().enumerate() {
-        for (&j, &f) in row.senders.iter().zip(&row.factors) {
+        for (&j, &f) in row.senders().iter().zip(row.factors()) {
             let forward = mesh.patches[i].area * f as f64;
             let back = mesh.patches[j as usize].area * factor(j as usize, i as u32);
             diff += (forward - back).abs() / 2.0;
@@ -334,7 +334,7 @@ fn back_faces_occlude_but_deliver_nothing() {
     };
     for i in mesh.entity_patch_ranges[entity(&mesh, "bottom").0 as usize].clone() {
         let row = &rows[i as usize];
-        assert!(row.senders.is_empty(), "patch {i} sees {row:?}");
+        assert!(row.senders().is_empty(), "patch {i} sees {row:?}");
     }
     // A square of side 5 at distance 0.5 fills most of the hemisphere.
     let top_to_plate = entity_to_entity(&mesh, &rows, entity(&mesh, "top"), entity(&mesh, "plate"));
@@ -468,11 +468,8 @@ fn rows_do_not_depend_on_batch_position_order_or_padding() {
         let mut differing = 0;
         for i in 0..n {
             let row = &padded_rows[i + 5];
-            let shifted = FormFactorRow {
-                senders: row.senders.iter().map(|&s| s.wrapping_sub(5)).collect(),
-                factors: row.factors.clone(),
-            };
-            if shifted != reference[i] {
+            let shifted: Vec<u32> = row.senders().iter().map(|&s| s.wrapping_sub(5)).collect();
+            if shifted != reference[i].senders() || row.factors() != reference[i].factors() {
                 differing += 1;
             }
         }
@@ -565,12 +562,12 @@ fn convex_back_faces_left_out_only_give_back_silhouette_pixels() {
     assert!(drawn_culled < drawn_all);
     let (mut changed, mut worst_gain) = (0, 0.0f64);
     for (k, (a, b)) in culled.iter().zip(&drawn).enumerate() {
-        for (s, f) in b.senders.iter().zip(&b.factors) {
+        for (s, f) in b.senders().iter().zip(b.factors()) {
             let got = a
-                .senders
+                .senders()
                 .iter()
                 .position(|x| x == s)
-                .map_or(0.0, |i| a.factors[i] as f64);
+                .map_or(0.0, |i| a.factors()[i] as f64);
             assert!(
                 got >= *f as f64 * (1.0 - 1e-5),
                 "row {}: factor to {s} shrank from {f} to {got}",
@@ -728,13 +725,13 @@ fn no_drawn_patch_comes_out_black_at_contacts() {
         for (id, row) in ids.iter().zip(&rows) {
             if mesh.is_hidden(*id) {
                 assert!(
-                    row.senders.is_empty(),
+                    row.senders().is_empty(),
                     "{name}: hidden patch {} has a row",
                     id.0
                 );
             }
             assert!(
-                row.senders.iter().all(|&s| !mesh.is_hidden(PatchId(s))),
+                row.senders().iter().all(|&s| !mesh.is_hidden(PatchId(s))),
                 "{name}: patch {} sees a hidden patch",
                 id.0
             );

@@ -40,11 +40,11 @@ fn three_passes(
         for i in 0..n {
             let expected = reference.row(i);
             let row = cache.row(i).unwrap();
-            let same = row.senders == expected.senders.as_slice()
+            let same = row.senders == expected.senders()
                 && row
                     .factors
                     .iter()
-                    .zip(&expected.factors)
+                    .zip(expected.factors())
                     .all(|(a, b)| (a - b).abs() <= b * 1e-3);
             wrong += usize::from(!same);
         }
@@ -103,7 +103,7 @@ fn with_a_disk_tier_every_row_is_computed_once() {
     cache.fill().unwrap();
     for _ in 0..4 {
         for i in (0..n).step_by(3) {
-            assert_eq!(cache.row(i).unwrap().senders, reference.row(i).senders);
+            assert_eq!(cache.row(i).unwrap().senders, reference.row(i).senders());
         }
     }
     let s = cache.stats();

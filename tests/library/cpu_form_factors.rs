@@ -56,10 +56,13 @@ fn assert_relative(label: &str, actual: f64, expected: f64, tolerance: f64) {
 /// contain the receiver.
 fn assert_row_invariants(rows: &[FormFactorRow]) {
     for (i, row) in rows.iter().enumerate() {
-        assert_eq!(row.senders.len(), row.factors.len());
-        assert!(row.senders.windows(2).all(|w| w[0] < w[1]), "row {i} order");
-        assert!(!row.senders.contains(&(i as u32)), "row {i} sees itself");
-        assert!(row.factors.iter().all(|f| f.is_finite() && *f > 0.0));
+        assert_eq!(row.senders().len(), row.factors().len());
+        assert!(
+            row.senders().windows(2).all(|w| w[0] < w[1]),
+            "row {i} order"
+        );
+        assert!(!row.senders().contains(&(i as u32)), "row {i} sees itself");
+        assert!(row.factors().iter().all(|f| f.is_finite() && *f > 0.0));
     }
 }
 
@@ -77,12 +80,12 @@ fn reciprocity_error(mesh: &Mesh, rows: &[FormFactorRow]) -> f64 {
     let mut total = 0.0;
     for (i, row) in rows.iter().enumerate() {
         let area_i = mesh.patches[i].area;
-        for (&j, &f_ij) in row.senders.iter().zip(&row.factors) {
+        for (&j, &f_ij) in row.senders().iter().zip(row.factors()) {
             let back = &rows[j as usize];
             let f_ji = back
-                .senders
+                .senders()
                 .binary_search(&(i as u32))
-                .map(|k| back.factors[k] as f64)
+                .map(|k| back.factors()[k] as f64)
                 .unwrap_or(0.0);
             let forward = area_i * f_ij as f64;
             difference += (forward - mesh.patches[j as usize].area * f_ji).abs();
@@ -319,7 +322,7 @@ fn faceted_sphere_rows_sum_to_one() {
     let mut worst_sphere_law: f64 = 0.0;
     for row in &rows {
         let predicted: f64 = row
-            .senders
+            .senders()
             .iter()
             .map(|&j| mesh.patches[j as usize].area / total)
             .sum();

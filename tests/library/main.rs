@@ -1,6 +1,7 @@
 //! The library without a GPU: the scene reader and its errors, the CPU
-//! reference engine, the patch cache, the solvers, hierarchical radiosity,
-//! vertex colours, the exporters' round trips and the OBJ and glTF importers.
+//! reference engine, the form-factor row's constructor, the patch cache,
+//! the solvers, hierarchical radiosity, vertex colours, the exporters'
+//! round trips and the OBJ and glTF importers.
 
 #[path = "../common/mod.rs"]
 mod common;
@@ -8,6 +9,7 @@ mod common;
 mod cache_tiers;
 mod cpu_form_factors;
 mod export_roundtrip;
+mod form_factor_row;
 mod hierarchical;
 mod import;
 mod patch_cache;

@@ -119,11 +119,14 @@ fn matrix_with_row_sizes(sizes: &[usize]) -> CompactCsr {
     let rows: Vec<FormFactorRow> = sizes
         .iter()
         .enumerate()
-        .map(|(i, &k)| FormFactorRow {
-            senders: (0..k.min(n) as u32).collect(),
-            factors: (0..k.min(n))
-                .map(|j| 0.5 / (k as f32) + (i + j) as f32 * 1e-6)
-                .collect(),
+        .map(|(i, &k)| {
+            FormFactorRow::new(
+                (0..k.min(n) as u32).collect(),
+                (0..k.min(n))
+                    .map(|j| 0.5 / (k as f32) + (i + j) as f32 * 1e-6)
+                    .collect(),
+            )
+            .unwrap()
         })
         .collect();
     CompactCsr::from_rows(&rows).unwrap()
@@ -222,18 +225,9 @@ fn too_small_a_budget_hands_the_cache_back() {
 #[test]
 fn threshold_drops_small_factors_and_reports_lost_mass() {
     let rows = vec![
-        FormFactorRow {
-            senders: vec![1, 2, 3],
-            factors: vec![0.5, 0.001, 0.002],
-        },
-        FormFactorRow {
-            senders: vec![0, 2],
-            factors: vec![0.004, 0.3],
-        },
-        FormFactorRow {
-            senders: vec![0],
-            factors: vec![0.9],
-        },
+        FormFactorRow::new(vec![1, 2, 3], vec![0.5, 0.001, 0.002]).unwrap(),
+        FormFactorRow::new(vec![0, 2], vec![0.004, 0.3]).unwrap(),
+        FormFactorRow::new(vec![0], vec![0.9]).unwrap(),
         FormFactorRow::default(),
     ];
     let f = CompactCsr::from_rows(&rows).unwrap();
