@@ -191,7 +191,7 @@ fn is_temporary_of(name: &str, file_name: &str) -> bool {
 /// Removes the temporaries of `file` (see [`is_temporary_of`]) in its
 /// folder last modified before `older_than`; returns those removed. Only
 /// regular files of exactly that pattern are touched.
-pub fn remove_stale_temporaries(file: &Path, older_than: SystemTime) -> io::Result<Vec<PathBuf>> {
+fn remove_stale_temporaries(file: &Path, older_than: SystemTime) -> io::Result<Vec<PathBuf>> {
     let Some(file_name) = file.file_name().map(|n| n.to_string_lossy().into_owned()) else {
         return Ok(Vec::new());
     };

@@ -182,7 +182,7 @@ impl NearField {
     }
 
     /// The senders near `receiver` (sorted, the receiver left out).
-    pub fn near_senders(&self, receiver: PatchId) -> Vec<u32> {
+    fn near_senders(&self, receiver: PatchId) -> Vec<u32> {
         let mut out = Vec::new();
         if self.reach <= 0.0 || receiver.index() >= self.mesh.patch_count() {
             return out;

@@ -775,18 +775,14 @@ impl PatchCache {
         self.store.config
     }
 
-    /// The engine's description.
-    pub fn describe_engine(&self) -> String {
-        self.engine.describe()
-    }
-
     /// Whether row i is held in memory now.
     pub fn is_resident(&self, i: usize) -> bool {
         i < self.store.n() && self.store.in_memory(i)
     }
 
     /// Whether row i is in the spill file.
-    pub fn is_on_disk(&self, i: usize) -> bool {
+    #[cfg(test)]
+    fn is_on_disk(&self, i: usize) -> bool {
         self.store.on_disk.get(i).is_some_and(|s| s.is_some())
     }
 

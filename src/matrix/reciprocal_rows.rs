@@ -55,7 +55,8 @@ impl RawRows {
     }
 
     /// Whether the rows as computed are still held.
-    pub fn is_held(&self) -> bool {
+    #[cfg(test)]
+    fn is_held(&self) -> bool {
         self.0.lock().unwrap_or_else(|e| e.into_inner()).is_some()
     }
 }

@@ -218,17 +218,6 @@ pub fn depth_for_triangle(v: &[DVec3; 3], max_area: f64) -> u8 {
     depth
 }
 
-/// How many splits a triangle of `area` gets under `max_area`.
-pub fn depth_for_area(area: f64, max_area: f64) -> u8 {
-    let mut depth = 0u8;
-    let mut a = area;
-    while a > max_area && depth < MAX_DEPTH {
-        a /= 4.0;
-        depth += 1;
-    }
-    depth
-}
-
 /// Cuts every triangle of `scene` into patches of area at most `max_area`.
 /// `f64::INFINITY` keeps the triangles as they are.
 pub fn divide(scene: &Scene, max_area: f64) -> Result<Mesh, DivideError> {

@@ -242,7 +242,7 @@ pub fn interpolated_mesh(
 
 /// The two-level colouring (see [`ColorMode::TwoLevel`]): three triangles
 /// per patch around a centroid vertex that carries the patch's radiosity.
-pub fn two_level_mesh(
+fn two_level_mesh(
     mesh: &Mesh,
     radiosity: &[Rgb],
     options: &VertexColorOptions,

@@ -582,7 +582,7 @@ fn available_memory() -> Option<u64> {
 
 /// Checks that the patches of the computed file at `path` are the patches
 /// of `mesh` (same count, same corners) and returns their radiosity.
-pub fn patches_of_file(
+fn patches_of_file(
     path: &Path,
     mesh: &Mesh,
     what: &'static str,

@@ -80,7 +80,7 @@ pub fn write_computed_to(out: &mut dyn Write, scene: &Scene) -> io::Result<()> {
 }
 
 /// [`write_computed_to`] with `note` in a comment after the declaration.
-pub fn write_computed_noted_to(
+fn write_computed_noted_to(
     out: &mut dyn Write,
     scene: &Scene,
     note: Option<&str>,
