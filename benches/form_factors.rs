@@ -106,7 +106,7 @@ fn hemicubes(c: &mut Criterion) {
             let params = HemicubeParams::default().with_resolution(resolution);
             let mut engine = GpuHemicubeEngine::new(context.clone(), mesh.clone(), params)
                 .expect("engine builds");
-            let label = format!("{name}, {count} patches, {} sources", mesh.sources.len());
+            let label = format!("{name}, {count} patches, {} sources", mesh.sources().len());
             group.bench_with_input(
                 BenchmarkId::new(label, format!("{resolution} px")),
                 &receivers,

@@ -195,11 +195,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "gauss-seidel: {} iterations, residual {:.2e}",
         solution.info.iterations, solution.info.residual
     );
-    for (name, range) in mesh.entity_names.iter().zip(&mesh.entity_patch_ranges) {
-        let area: f64 = range.clone().map(|i| mesh.patches[i as usize].area).sum();
+    for (name, range) in mesh.entity_names().iter().zip(mesh.entity_patch_ranges()) {
+        let area: f64 = range.clone().map(|i| mesh.patches()[i as usize].area).sum();
         let mut mean = Rgb::BLACK;
         for i in range.clone() {
-            mean = mean + solution.radiosity[i as usize] * (mesh.patches[i as usize].area / area);
+            mean = mean + solution.radiosity[i as usize] * (mesh.patches()[i as usize].area / area);
         }
         println!(
             "  {name:<12} mean radiosity {:.3} {:.3} {:.3}",

@@ -208,11 +208,11 @@ fn main() {
         ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
         let total: f64 = ranked.iter().map(|r| r.0).sum();
         for &(share, i) in ranked.iter().take(worst) {
-            let p = &mesh.patches[i as usize];
+            let p = &mesh.patches()[i as usize];
             let c = (p.vertices[0] + p.vertices[1] + p.vertices[2]) / 3.0;
             println!(
                 "    patch {i} ({}) at {:.1} {:.1} {:.1}: {:+.1}%, exposed {:.2}, {:.1}% of the squared error",
-                mesh.entity_names[p.entity.0 as usize],
+                mesh.entity_names()[p.entity.0 as usize],
                 c.x,
                 c.y,
                 c.z,
@@ -221,7 +221,7 @@ fn main() {
                 100.0 * share / total
             );
         }
-        for (e, range) in mesh.entity_patch_ranges.iter().enumerate() {
+        for (e, range) in mesh.entity_patch_ranges().iter().enumerate() {
             let patches: Vec<u32> = range
                 .clone()
                 .filter(|&p| !mesh.is_hidden(PatchId(p)))
@@ -229,7 +229,7 @@ fn main() {
             let (rms, median, bias) = differences(&mesh, &b_gpu, &b_cpu, &patches);
             println!(
                 "    {:<16} {:>6} patches: rms {:6.2}%, median {:+6.2}%, mean {:+6.2}%",
-                mesh.entity_names[e],
+                mesh.entity_names()[e],
                 patches.len(),
                 100.0 * rms,
                 100.0 * median,

@@ -68,7 +68,7 @@ fn compare(scene: Scene, divide: f64, epsilons: &[f64]) -> Result<(), Box<dyn st
     let area: Vec<f64> = matrix
         .prepared
         .mesh
-        .patches
+        .patches()
         .iter()
         .map(|p| p.area)
         .collect();

@@ -14,7 +14,7 @@ use crate::gpu::GpuError;
 use crate::matrix::reciprocity::ReciprocityError;
 use crate::matrix::{IntoCsrError, InvalidMatrix, MatrixError};
 use crate::mesh::vertex_colors::VertexColorError;
-use crate::mesh::DivideError;
+use crate::mesh::{DivideError, InvalidMesh};
 use crate::pipeline::PipelineError;
 use crate::render::RenderError;
 use crate::scene::SceneError;
@@ -63,6 +63,7 @@ fn library_kind(e: &(dyn std::error::Error + 'static)) -> Option<Kind> {
         PipelineError,
         SceneError,
         DivideError,
+        InvalidMesh,
         MatrixError,
         InvalidMatrix,
         IntoCsrError,
@@ -86,6 +87,12 @@ impl HasKind for SceneError {
             SceneError::Write { .. } => Kind::Environment,
             _ => Kind::Input,
         }
+    }
+}
+
+impl HasKind for InvalidMesh {
+    fn kind(&self) -> Kind {
+        Kind::Input
     }
 }
 

@@ -375,7 +375,7 @@ pub fn unit_cube_hemicube_rows(
     let weights = hemicube_table(resolution, table)?;
     use rayon::prelude::*;
     Ok(mesh
-        .patches
+        .patches()
         .par_iter()
         .map(|p| {
             box_hemicube_face_factors(
@@ -438,7 +438,7 @@ pub fn box_hemicube_face_factors(
 /// scene (the sum of [`point_to_polygon`] over the entity's triangles),
 /// `result[patch][entity]`; zero to the patch's own entity.
 pub fn analytic_patch_to_entity(mesh: &Mesh, scene: &Scene) -> Vec<Vec<f64>> {
-    mesh.patches
+    mesh.patches()
         .iter()
         .map(|p| {
             scene
@@ -520,14 +520,14 @@ pub fn rows_to_entity_factors(
     rows: &[crate::formfactor::FormFactorRow],
 ) -> Vec<Vec<f64>> {
     let mut entity_of = vec![0usize; mesh.patch_count()];
-    for (k, range) in mesh.entity_patch_ranges.iter().enumerate() {
+    for (k, range) in mesh.entity_patch_ranges().iter().enumerate() {
         for i in range.clone() {
             entity_of[i as usize] = k;
         }
     }
     rows.iter()
         .map(|row| {
-            let mut out = vec![0.0; mesh.entity_patch_ranges.len()];
+            let mut out = vec![0.0; mesh.entity_patch_ranges().len()];
             for (&j, &f) in row.senders().iter().zip(row.factors()) {
                 out[entity_of[j as usize]] += f as f64;
             }
@@ -555,7 +555,7 @@ mod tests {
                 .collect()
         };
         let estimate = estimate_with(HemicubeTable::Exact);
-        for (p, row) in mesh.patches.iter().zip(&exact) {
+        for (p, row) in mesh.patches().iter().zip(&exact) {
             // The analytic row of a point on a closed box sums to 1.
             assert!(
                 (row.iter().sum::<f64>() - 1.0).abs() < 1e-9,

@@ -364,7 +364,7 @@ fn summary(args: &ComputeArgs, report: &Report, snapshots: usize, start: Instant
         out,
         "patches      {} ({} entities); {}",
         mesh.patch_count(),
-        mesh.entity_names.len(),
+        mesh.entity_names().len(),
         report.prepared.cut.describe()
     );
     if mesh.hidden_and_partial_counts() != (0, 0) {
@@ -674,8 +674,8 @@ fn hierarchical_summary(
         out,
         "patches      {} ({} entities, {} source triangles)",
         mesh.patch_count(),
-        mesh.entity_names.len(),
-        mesh.sources.len()
+        mesh.entity_names().len(),
+        mesh.sources().len()
     );
     let _ = writeln!(
         out,

@@ -34,7 +34,7 @@ pub fn run(args: &DivideArgs) -> Result<(), Failure> {
     eprintln!(
         "rrv: wrote {} patches of {} entities to {}",
         mesh.patch_count(),
-        mesh.entity_names.len(),
+        mesh.entity_names().len(),
         written(&args.output)
     );
     Ok(())

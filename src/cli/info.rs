@@ -43,12 +43,12 @@ pub fn run(args: &InfoArgs) -> Result<(), Failure> {
     let closure = enclosure_report(&scene);
     let (lo, hi) = mesh.bounding_box();
     let emitters = mesh
-        .patches
+        .patches()
         .iter()
         .filter(|p| !p.material.emission.is_black())
         .count();
     let non_reflecting = mesh
-        .patches
+        .patches()
         .iter()
         .filter(|p| p.material.reflectivity.is_black())
         .count();
@@ -61,7 +61,7 @@ pub fn run(args: &InfoArgs) -> Result<(), Failure> {
         other => outln!(out, "cut        {}", other.describe()),
     }
     outln!(out, "entities   {}", scene.entities.len());
-    for (name, range) in mesh.entity_names.iter().zip(&mesh.entity_patch_ranges) {
+    for (name, range) in mesh.entity_names().iter().zip(mesh.entity_patch_ranges()) {
         outln!(out, "  {:<20} {:>8} patches", name, range.len());
     }
     outln!(out, "triangles  {}", scene.triangle_count());

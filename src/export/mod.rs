@@ -208,7 +208,7 @@ pub struct DisplayMesh {
 /// (the 2007 program's starting value, so an unsolved scene still shows its
 /// lights).
 pub fn patch_radiosity(mesh: &Mesh) -> Vec<Rgb> {
-    mesh.patches
+    mesh.patches()
         .iter()
         .map(|p| p.material.radiosity.max(p.material.emission))
         .collect()
@@ -259,7 +259,7 @@ pub fn display_mesh(
         });
     }
     let groups = mesh
-        .entity_names
+        .entity_names()
         .iter()
         .zip(
             colored
@@ -383,14 +383,14 @@ mod tests {
         let d = display_mesh(&mesh, &b, &options).unwrap();
         let brightest = (mesh.patch_count() - 1) as f32;
         for (t, tri) in d.triangles.iter().enumerate() {
-            let patch = &mesh.patches[t];
+            let patch = &mesh.patches()[t];
             for (k, &v) in tri.iter().enumerate() {
                 let expected = (patch.vertices[k] * 0.5).as_vec3().to_array();
                 assert_eq!(d.positions[v as usize], expected);
                 assert_eq!(d.colors[v as usize], [t as f32 / brightest; 3]);
             }
         }
-        assert_eq!(d.groups.len(), mesh.entity_names.len());
+        assert_eq!(d.groups.len(), mesh.entity_names().len());
         let bad = ExportOptions {
             scale: 0.0,
             ..ExportOptions::default()

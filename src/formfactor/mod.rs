@@ -342,8 +342,8 @@ pub fn entity_to_entity(
     from: crate::mesh::EntityId,
     to: crate::mesh::EntityId,
 ) -> f64 {
-    let to_range = mesh.entity_patch_ranges[to.0 as usize].clone();
-    let from_range = mesh.entity_patch_ranges[from.0 as usize].clone();
+    let to_range = mesh.entity_patch_ranges()[to.0 as usize].clone();
+    let from_range = mesh.entity_patch_ranges()[from.0 as usize].clone();
     let mut weighted = 0.0;
     let mut area = 0.0;
     for i in from_range {

@@ -135,12 +135,12 @@ impl NearField {
         params.validate()?;
         let (lo, hi) = mesh.bounding_box();
         let extent = (hi - lo).max_element().max(f64::MIN_POSITIVE);
-        let patches = Occluders::new(mesh.patches.iter().map(|p| p.vertices).collect(), extent);
+        let patches = Occluders::new(mesh.patches().iter().map(|p| p.vertices).collect(), extent);
         let cpu = CpuReferenceEngine::new(mesh.clone(), params.cpu);
         let mut emitters: Vec<u32> = if params.emitters {
             (0..mesh.patch_count() as u32)
                 .filter(|&i| {
-                    let emission = mesh.patches[i as usize].material.emission;
+                    let emission = mesh.patches()[i as usize].material.emission;
                     emission.0.iter().any(|&e| e > 0.0) && !mesh.is_hidden(PatchId(i))
                 })
                 .collect()
@@ -187,7 +187,7 @@ impl NearField {
         if self.reach <= 0.0 || receiver.index() >= self.mesh.patch_count() {
             return out;
         }
-        let vertices = self.mesh.patches[receiver.index()].vertices;
+        let vertices = self.mesh.patches()[receiver.index()].vertices;
         let (centroid, radius) = centroid_and_radius(&vertices);
         let within = self.reach * radius;
         let mut stack = Vec::new();
@@ -199,7 +199,7 @@ impl NearField {
         );
         out.retain(|&j| {
             j != receiver.0
-                && point_triangle_distance(centroid, &self.mesh.patches[j as usize].vertices)
+                && point_triangle_distance(centroid, &self.mesh.patches()[j as usize].vertices)
                     < within
         });
         out
@@ -443,9 +443,9 @@ mod tests {
         reference: &[FormFactorRow],
     ) -> f64 {
         let to_faces = |row: &FormFactorRow| {
-            let mut faces = vec![0.0f64; mesh.entity_patch_ranges.len()];
+            let mut faces = vec![0.0f64; mesh.entity_patch_ranges().len()];
             for (&s, &f) in row.senders.iter().zip(&row.factors) {
-                faces[mesh.patches[s as usize].entity.0 as usize] += f as f64;
+                faces[mesh.patches()[s as usize].entity.0 as usize] += f as f64;
             }
             faces
         };
@@ -526,9 +526,9 @@ mod tests {
             .to_vec(),
         });
         let mesh = Arc::new(divide(&scene, 1.0 / 16.0).unwrap());
-        let light_patches: Vec<u32> = mesh.entity_patch_ranges[6].clone().collect();
-        let floor: Vec<PatchId> = mesh.entity_patch_ranges[2].clone().map(PatchId).collect();
-        assert_eq!(mesh.entity_names[2], "y0");
+        let light_patches: Vec<u32> = mesh.entity_patch_ranges()[6].clone().collect();
+        let floor: Vec<PatchId> = mesh.entity_patch_ranges()[2].clone().map(PatchId).collect();
+        assert_eq!(mesh.entity_names()[2], "y0");
         let exact = CpuReferenceEngine::new(mesh.clone(), CpuParams::default())
             .compute_rows(&floor)
             .unwrap();
@@ -625,10 +625,10 @@ mod tests {
         let near = NearField::new(mesh.clone(), NearFieldParams::default()).unwrap();
         for id in all_patches(&mesh) {
             let found = near.near_senders(id);
-            let v = mesh.patches[id.index()].vertices;
+            let v = mesh.patches()[id.index()].vertices;
             let (c, r) = centroid_and_radius(&v);
             for j in 0..mesh.patch_count() as u32 {
-                let d = point_triangle_distance(c, &mesh.patches[j as usize].vertices);
+                let d = point_triangle_distance(c, &mesh.patches()[j as usize].vertices);
                 let inside = j != id.0 && d < DEFAULT_REACH * r;
                 assert_eq!(found.binary_search(&j).is_ok(), inside, "{id:?} and {j}");
             }

@@ -493,13 +493,11 @@ mod tests {
         divide_area: f64,
         threshold: f64,
     ) -> (f64, usize) {
-        let mut mesh = divide(scene, divide_area).unwrap();
-        for p in &mut mesh.patches {
-            p.material.reflectivity = Rgb::splat(1.0);
+        let mut white = scene.clone();
+        for t in white.entities.iter_mut().flat_map(|e| &mut e.triangles) {
+            t.material.reflectivity = Rgb::splat(1.0);
         }
-        for s in &mut mesh.sources {
-            s.material.reflectivity = Rgb::splat(1.0);
-        }
+        let mesh = divide(&white, divide_area).unwrap();
         let h = Hierarchy::new(&mesh, false);
         let linker = Linker {
             hierarchy: &h,
@@ -520,12 +518,12 @@ mod tests {
             hit: AtomicBool::new(false),
         };
         let links = linker.refine_all(&initial, &oracle, &budget);
-        let first = mesh.entity_patch_ranges[0].clone();
-        let first_sources: Vec<u32> = (0..mesh.sources.len() as u32)
-            .filter(|&s| mesh.sources[s as usize].entity.0 == 0)
+        let first = mesh.entity_patch_ranges()[0].clone();
+        let first_sources: Vec<u32> = (0..mesh.sources().len() as u32)
+            .filter(|&s| mesh.sources()[s as usize].entity.0 == 0)
             .collect();
         let on_first = |n: u32| first_sources.contains(&h.nodes[n as usize].sample_sources[0]);
-        let area: f64 = first.map(|i| mesh.patches[i as usize].area).sum();
+        let area: f64 = first.map(|i| mesh.patches()[i as usize].area).sum();
         let coupling: f64 = links
             .iter()
             .filter(|l| on_first(l.p) != on_first(l.q))

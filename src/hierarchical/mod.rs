@@ -271,14 +271,14 @@ pub fn solve(
         }
     }
     let (lo, hi) = mesh.bounding_box();
-    let extent = if mesh.patches.is_empty() {
+    let extent = if mesh.patches().is_empty() {
         1.0
     } else {
         (hi - lo).max_element().max(f64::MIN_POSITIVE)
     };
     let tolerance = 1e-9 * extent;
     let occluders = (!is_convex_enclosure(mesh, tolerance))
-        .then(|| Occluders::new(mesh.sources.iter().map(|s| s.vertices).collect(), extent));
+        .then(|| Occluders::new(mesh.sources().iter().map(|s| s.vertices).collect(), extent));
     let linker = Linker {
         hierarchy: &hierarchy,
         occluders,

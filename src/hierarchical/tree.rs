@@ -95,8 +95,8 @@ impl Hierarchy {
     /// mesh depth, and clusters above them when `clustering`.
     pub(crate) fn new(mesh: &Mesh, clustering: bool) -> Hierarchy {
         let mut h = Hierarchy::default();
-        let mut element_roots = Vec::with_capacity(mesh.sources.len());
-        for (s, source) in mesh.sources.iter().enumerate() {
+        let mut element_roots = Vec::with_capacity(mesh.sources().len());
+        for (s, source) in mesh.sources().iter().enumerate() {
             let cross = (source.vertices[1] - source.vertices[0])
                 .cross(source.vertices[2] - source.vertices[0]);
             if cross.length() <= 0.0 {
@@ -137,7 +137,7 @@ impl Hierarchy {
     /// The quadtree of source `s` to its mesh depth, breadth first; returns
     /// its root.
     fn build_element_tree(&mut self, mesh: &Mesh, s: u32) -> u32 {
-        let source = &mesh.sources[s as usize];
+        let source = &mesh.sources()[s as usize];
         let root = self.push_element(mesh, s, source.vertices, 0, 0);
         let mut queue = std::collections::VecDeque::from([(root, source.vertices, 0u8, 0u32)]);
         while let Some((node, vertices, level, local)) = queue.pop_front() {
@@ -169,7 +169,7 @@ impl Hierarchy {
         level: u8,
         local: u32,
     ) -> u32 {
-        let source = &mesh.sources[s as usize];
+        let source = &mesh.sources()[s as usize];
         let cross = (vertices[1] - vertices[0]).cross(vertices[2] - vertices[0]);
         let length = cross.length();
         let centre = (vertices[0] + vertices[1] + vertices[2]) / 3.0;
@@ -178,7 +178,7 @@ impl Hierarchy {
             .map(|v| (*v - centre).length())
             .fold(0.0, f64::max);
         let patch = if level == source.depth {
-            mesh.patch_of_local[(source.local_table_offset + local) as usize].0
+            mesh.patch_of_local()[(source.local_table_offset + local) as usize].0
         } else {
             NO_PATCH
         };

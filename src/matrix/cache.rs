@@ -663,7 +663,7 @@ impl PatchCache {
         needed: Vec<bool>,
         config: CacheConfig,
     ) -> Result<PatchCache, MatrixError> {
-        let areas: Vec<f64> = engine.mesh().patches.iter().map(|p| p.area).collect();
+        let areas: Vec<f64> = engine.mesh().patches().iter().map(|p| p.area).collect();
         let n = areas.len();
         if needed.len() != n {
             return Err(InvalidMatrix::PerPatch {

@@ -355,7 +355,7 @@ mod tests {
         budget: usize,
         bucket_bytes: usize,
     ) -> (Vec<FormFactorRow>, AveragingStats) {
-        let areas: Vec<f64> = mesh.patches.iter().map(|p| p.area).collect();
+        let areas: Vec<f64> = mesh.patches().iter().map(|p| p.area).collect();
         let engine = MatrixEngine::new(&areas, Arc::new(f.clone())).unwrap();
         // Exact rows past the budget: the comparison is then to f32 rounding.
         let config = CacheConfig {
@@ -403,7 +403,7 @@ mod tests {
                 .collect();
             CompactCsr::from_rows(&rows).unwrap()
         };
-        let areas: Vec<f64> = mesh.patches.iter().map(|p| p.area).collect();
+        let areas: Vec<f64> = mesh.patches().iter().map(|p| p.area).collect();
         let expected = make_reciprocal(&with_gap, &areas, &ReciprocityOptions::default())
             .unwrap()
             .matrix;
@@ -441,7 +441,7 @@ mod tests {
     fn released_rows_are_an_error_not_a_row() {
         let n = 40;
         let (mesh, f) = skewed(n);
-        let areas: Vec<f64> = mesh.patches.iter().map(|p| p.area).collect();
+        let areas: Vec<f64> = mesh.patches().iter().map(|p| p.area).collect();
         let engine = MatrixEngine::new(&areas, Arc::new(f.clone())).unwrap();
         let mut raw =
             PatchCache::new(Box::new(engine), vec![true; n], CacheConfig::default()).unwrap();

@@ -8,7 +8,7 @@
 
 use super::{CompactCsr, MatrixError};
 use crate::formfactor::{FormFactorEngine, FormFactorError, FormFactorRow};
-use crate::mesh::{EntityId, Mesh, Patch, PatchId, SourceId};
+use crate::mesh::{EntityId, Mesh, Patch, PatchId, SourceId, SourceTriangle};
 use crate::scene::Material;
 use glam::DVec3;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -200,15 +200,28 @@ pub fn mesh_with_areas(areas: &[f64]) -> Mesh {
             p
         })
         .collect();
-    Mesh {
-        entity_names: vec!["synthetic".into()],
-        entity_patch_ranges: std::iter::once(0..areas.len() as u32).collect(),
-        patch_of_local: (0..areas.len() as u32).map(PatchId).collect(),
+    // Each patch is its own source triangle, left uncut.
+    let sources = patches
+        .iter()
+        .enumerate()
+        .map(|(i, p)| SourceTriangle {
+            vertices: p.vertices,
+            material: p.material,
+            entity: EntityId(0),
+            depth: 0,
+            local_table_offset: i as u32,
+        })
+        .collect();
+    Mesh::new(
+        vec!["synthetic".into()],
+        std::iter::once(0..areas.len() as u32).collect(),
         patches,
-        sources: Vec::new(),
-        max_area: f64::INFINITY,
-        exposure: Vec::new(),
-    }
+        sources,
+        (0..areas.len() as u32).map(PatchId).collect(),
+        f64::INFINITY,
+        Vec::new(),
+    )
+    .expect("one uncut source per patch")
 }
 
 /// A [`FormFactorEngine`] serving the rows of a stored matrix, counting the
@@ -330,7 +343,7 @@ impl GeneratedEngine {
 
     /// Row i, as the engine computes it.
     pub fn row(&self, i: usize) -> FormFactorRow {
-        let n = self.mesh.patches.len();
+        let n = self.mesh.patches().len();
         let mut rng = SplitMix64(i as u64 * 0x9E37 + 1);
         let k = self.max_factors / 12 + rng.below(self.max_factors - self.max_factors / 12 + 1);
         let mut senders = Vec::with_capacity(k);
@@ -357,7 +370,7 @@ impl FormFactorEngine for GeneratedEngine {
     fn describe(&self) -> String {
         format!(
             "generated rows ({} patches, up to {} factors a row)",
-            self.mesh.patches.len(),
+            self.mesh.patches().len(),
             self.max_factors
         )
     }
@@ -370,7 +383,7 @@ impl FormFactorEngine for GeneratedEngine {
         &mut self,
         receivers: &[PatchId],
     ) -> Result<Vec<FormFactorRow>, FormFactorError> {
-        let n = self.mesh.patches.len();
+        let n = self.mesh.patches().len();
         receivers
             .iter()
             .map(|r| {

@@ -128,24 +128,88 @@ pub struct SourceTriangle {
 /// entities and source triangles.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Mesh {
-    /// Entity names in scene order.
-    pub entity_names: Vec<String>,
-    /// For each entity, the range of its patch ids.
-    pub entity_patch_ranges: Vec<Range<u32>>,
-    /// Every patch, indexed by [`PatchId`].
-    pub patches: Vec<Patch>,
-    /// Every source triangle, in scene order.
-    pub sources: Vec<SourceTriangle>,
-    /// For source `s`, entry `s.local_table_offset + local_index` is the
-    /// patch with that local index.
-    pub patch_of_local: Vec<PatchId>,
-    /// The area limit the mesh was cut with (`f64::INFINITY` for none).
-    pub max_area: f64,
-    /// For every patch, how much of it lies outside every other closed
-    /// body and where it is sampled as a receiver ([`exposure`]); empty
-    /// for a mesh not made by [`divide`], where every patch counts as
-    /// exposed at its centroid (read it through [`Mesh::exposure`]).
-    pub exposure: Vec<PatchExposure>,
+    entity_names: Vec<String>,
+    entity_patch_ranges: Vec<Range<u32>>,
+    patches: Vec<Patch>,
+    sources: Vec<SourceTriangle>,
+    patch_of_local: Vec<PatchId>,
+    max_area: f64,
+    exposure: Vec<PatchExposure>,
+}
+
+/// Which invariant of a [`Mesh`] its parts break ([`Mesh::new`]).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum InvalidMesh {
+    /// Entity names and patch ranges differ in number.
+    #[error("a mesh has {names} entity names but {ranges} patch ranges")]
+    EntityCount {
+        /// Names given.
+        names: usize,
+        /// Ranges given.
+        ranges: usize,
+    },
+    /// An entity's patches do not start where the previous entity's end,
+    /// or the last does not end at the patch count.
+    #[error("entity {entity}'s patches {start}..{end} do not follow on at patch {expected}")]
+    EntityRange {
+        /// The entity.
+        entity: usize,
+        /// Its range's start.
+        start: u32,
+        /// Its range's end.
+        end: u32,
+        /// Where it should start (or, past the last entity, the patch count).
+        expected: u32,
+    },
+    /// A patch lies in one entity's range but names another entity, or
+    /// another entity than its source triangle.
+    #[error("patch {patch} is in entity {entity}'s range but belongs to entity {named}")]
+    PatchEntity {
+        /// The patch.
+        patch: u32,
+        /// The entity whose range holds it.
+        entity: usize,
+        /// The entity it (or its source) names.
+        named: u32,
+    },
+    /// A source's table entries do not follow the previous source's.
+    #[error("source {source_index}'s table offset is {offset}, expected {expected}")]
+    TableOffset {
+        /// The source triangle.
+        source_index: usize,
+        /// Its offset.
+        offset: u32,
+        /// The previous source's offset plus its 4^depth entries.
+        expected: u64,
+    },
+    /// The local-index table has a length other than the patch count.
+    #[error("the local-index table has {entries} entries for {patches} patches")]
+    TableLength {
+        /// Entries of the table (the sources' 4^depth together).
+        entries: u64,
+        /// Patches.
+        patches: usize,
+    },
+    /// A table entry names a patch that is not the source's child with
+    /// that local index.
+    #[error("source {source_index}'s local index {local} maps to patch {patch}, which is not that piece")]
+    LocalIndex {
+        /// The source triangle.
+        source_index: usize,
+        /// The local index.
+        local: u32,
+        /// The patch the table names.
+        patch: u32,
+    },
+    /// The exposure is neither empty nor one per patch.
+    #[error("{exposures} exposures for {patches} patches (none, or one per patch)")]
+    ExposureCount {
+        /// Exposures given.
+        exposures: usize,
+        /// Patches.
+        patches: usize,
+    },
 }
 
 /// The ways subdivision can be asked for wrongly.
@@ -287,6 +351,7 @@ pub fn divide(scene: &Scene, max_area: f64) -> Result<Mesh, DivideError> {
             .push(first..mesh.patches.len() as u32);
     }
     mesh.exposure = exposure::exposure(&mesh);
+    debug_assert_eq!(mesh.check(), Ok(()));
     Ok(mesh)
 }
 
@@ -299,6 +364,164 @@ struct QueuedPiece {
 }
 
 impl Mesh {
+    /// A mesh from its parts, checked: the entity ranges run contiguously
+    /// over the patches in order and each holds only its entity's patches;
+    /// the sources' tables follow one another, `4^depth` entries each, and
+    /// entry `local_table_offset + l` of `patch_of_local` is the source's
+    /// patch with local index `l`, so every patch is named exactly once;
+    /// `exposure` is empty (every patch exposed at its centroid) or one per
+    /// patch. [`divide`] makes meshes that keep all of this.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        entity_names: Vec<String>,
+        entity_patch_ranges: Vec<Range<u32>>,
+        patches: Vec<Patch>,
+        sources: Vec<SourceTriangle>,
+        patch_of_local: Vec<PatchId>,
+        max_area: f64,
+        exposure: Vec<PatchExposure>,
+    ) -> Result<Mesh, InvalidMesh> {
+        let mesh = Mesh {
+            entity_names,
+            entity_patch_ranges,
+            patches,
+            sources,
+            patch_of_local,
+            max_area,
+            exposure,
+        };
+        mesh.check()?;
+        Ok(mesh)
+    }
+
+    /// The first invariant of [`Mesh::new`] this mesh breaks.
+    fn check(&self) -> Result<(), InvalidMesh> {
+        if self.entity_names.len() != self.entity_patch_ranges.len() {
+            return Err(InvalidMesh::EntityCount {
+                names: self.entity_names.len(),
+                ranges: self.entity_patch_ranges.len(),
+            });
+        }
+        let mut next = 0u32;
+        for (entity, range) in self.entity_patch_ranges.iter().enumerate() {
+            if range.start != next || range.end < range.start {
+                return Err(InvalidMesh::EntityRange {
+                    entity,
+                    start: range.start,
+                    end: range.end,
+                    expected: next,
+                });
+            }
+            next = range.end;
+        }
+        if next as usize != self.patches.len() {
+            return Err(InvalidMesh::EntityRange {
+                entity: self.entity_patch_ranges.len(),
+                start: next,
+                end: next,
+                expected: self.patches.len() as u32,
+            });
+        }
+        for (entity, range) in self.entity_patch_ranges.iter().enumerate() {
+            for p in range.clone() {
+                let patch = &self.patches[p as usize];
+                let source_entity = self
+                    .sources
+                    .get(patch.source.0 as usize)
+                    .map(|s| s.entity.0);
+                for named in [Some(patch.entity.0), source_entity] {
+                    let named = named.unwrap_or(u32::MAX);
+                    if named as usize != entity {
+                        return Err(InvalidMesh::PatchEntity {
+                            patch: p,
+                            entity,
+                            named,
+                        });
+                    }
+                }
+            }
+        }
+        let mut offset = 0u64;
+        for (source_index, source) in self.sources.iter().enumerate() {
+            if u64::from(source.local_table_offset) != offset || source.depth > MAX_DEPTH {
+                return Err(InvalidMesh::TableOffset {
+                    source_index,
+                    offset: source.local_table_offset,
+                    expected: offset,
+                });
+            }
+            offset += 1u64 << (2 * u32::from(source.depth));
+        }
+        if offset != self.patch_of_local.len() as u64 || offset != self.patches.len() as u64 {
+            return Err(InvalidMesh::TableLength {
+                entries: offset,
+                patches: self.patches.len(),
+            });
+        }
+        for (source_index, source) in self.sources.iter().enumerate() {
+            for local in 0..1u32 << (2 * u32::from(source.depth)) {
+                let id = self.patch_of_local[(source.local_table_offset + local) as usize];
+                let fits = self
+                    .patches
+                    .get(id.index())
+                    .is_some_and(|p| p.source.0 as usize == source_index && p.local_index == local);
+                if !fits {
+                    return Err(InvalidMesh::LocalIndex {
+                        source_index,
+                        local,
+                        patch: id.0,
+                    });
+                }
+            }
+        }
+        if !self.exposure.is_empty() && self.exposure.len() != self.patches.len() {
+            return Err(InvalidMesh::ExposureCount {
+                exposures: self.exposure.len(),
+                patches: self.patches.len(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Entity names in scene order.
+    pub fn entity_names(&self) -> &[String] {
+        &self.entity_names
+    }
+
+    /// For each entity, the range of its patch ids (contiguous, in order).
+    pub fn entity_patch_ranges(&self) -> &[Range<u32>] {
+        &self.entity_patch_ranges
+    }
+
+    /// Every patch, indexed by [`PatchId`].
+    pub fn patches(&self) -> &[Patch] {
+        &self.patches
+    }
+
+    /// Every source triangle, in scene order.
+    pub fn sources(&self) -> &[SourceTriangle] {
+        &self.sources
+    }
+
+    /// For source `s`, entry `s.local_table_offset + local_index` is the
+    /// patch with that local index.
+    pub fn patch_of_local(&self) -> &[PatchId] {
+        &self.patch_of_local
+    }
+
+    /// The area limit the mesh was cut with (`f64::INFINITY` for none).
+    pub fn max_area(&self) -> f64 {
+        self.max_area
+    }
+
+    /// For every patch, how much of it lies outside every other closed
+    /// body and where it is sampled as a receiver ([`exposure`]); empty
+    /// for a mesh not made by [`divide`], where every patch counts as
+    /// exposed at its centroid (read one through [`Mesh::exposure`]).
+    pub fn exposures(&self) -> &[PatchExposure] {
+        &self.exposure
+    }
+
     /// Number of patches.
     pub fn patch_count(&self) -> usize {
         self.patches.len()
@@ -404,6 +627,81 @@ impl Mesh {
 mod tests {
     use super::*;
     use crate::scene::{shapes, Entity};
+
+    /// The parts of `mesh`, changed by `edit`, given to [`Mesh::new`].
+    fn rebuilt(mesh: &Mesh, edit: impl FnOnce(&mut Mesh)) -> Result<Mesh, InvalidMesh> {
+        let mut m = mesh.clone();
+        edit(&mut m);
+        Mesh::new(
+            m.entity_names,
+            m.entity_patch_ranges,
+            m.patches,
+            m.sources,
+            m.patch_of_local,
+            m.max_area,
+            m.exposure,
+        )
+    }
+
+    #[test]
+    fn the_constructor_takes_a_divided_mesh_and_refuses_each_broken_invariant() {
+        let scene = shapes::parallel_squares(1.0, 1.0, Material::default());
+        let mesh = divide(&scene, 0.3).unwrap();
+        assert!(mesh.sources().iter().all(|s| s.depth == 1));
+        assert_eq!((mesh.entity_names().len(), mesh.patch_count()), (2, 16));
+        assert_eq!(mesh.exposures().len(), 16);
+        assert_eq!(rebuilt(&mesh, |_| {}).as_ref(), Ok(&mesh));
+        assert_eq!(
+            rebuilt(&mesh, |m| m.exposure.clear()).unwrap().exposures(),
+            &[]
+        );
+        let n = mesh.patch_count() as u32;
+        let refused = |edit: fn(&mut Mesh)| rebuilt(&mesh, edit).unwrap_err();
+        assert!(matches!(
+            refused(|m| {
+                m.entity_names.pop();
+            }),
+            InvalidMesh::EntityCount { .. }
+        ));
+        assert!(matches!(
+            refused(|m| m.entity_patch_ranges[1].start += 1),
+            InvalidMesh::EntityRange { entity: 1, .. }
+        ));
+        assert_eq!(
+            refused(|m| m.entity_patch_ranges.last_mut().unwrap().end -= 1),
+            InvalidMesh::EntityRange {
+                entity: 2,
+                start: n - 1,
+                end: n - 1,
+                expected: n
+            }
+        );
+        assert!(matches!(
+            refused(|m| m.patches[0].entity = EntityId(1)),
+            InvalidMesh::PatchEntity { patch: 0, .. }
+        ));
+        assert!(matches!(
+            refused(|m| m.sources[1].local_table_offset += 1),
+            InvalidMesh::TableOffset {
+                source_index: 1,
+                ..
+            }
+        ));
+        assert!(matches!(
+            refused(|m| m.patch_of_local.swap(0, 1)),
+            InvalidMesh::LocalIndex {
+                source_index: 0,
+                local: 0,
+                ..
+            }
+        ));
+        assert!(matches!(
+            refused(|m| {
+                m.exposure.pop();
+            }),
+            InvalidMesh::ExposureCount { .. }
+        ));
+    }
 
     #[test]
     fn divide_is_breadth_first_and_uniform_per_source() {

@@ -603,7 +603,7 @@ fn patches_of_file(
     }
     let (lo, hi) = mesh.bounding_box();
     let tolerance = 1e-6 * (hi - lo).max_element().max(f64::MIN_POSITIVE);
-    for (i, (t, p)) in triangles.iter().zip(&mesh.patches).enumerate() {
+    for (i, (t, p)) in triangles.iter().zip(mesh.patches()).enumerate() {
         let off = t
             .vertices
             .iter()

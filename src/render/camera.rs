@@ -100,7 +100,7 @@ pub fn frame_mesh(mesh: &Mesh, aspect: f64) -> Result<Camera, RenderError> {
     // Front-facing minus back-facing area seen from d: (sum of A n) . d.
     // An open box's open side wins; closed rooms and closed objects sum
     // to zero and keep the default.
-    let area_normal: DVec3 = mesh.patches.iter().map(|p| p.normal * p.area).sum();
+    let area_normal: DVec3 = mesh.patches().iter().map(|p| p.normal * p.area).sum();
     let facing = |d: DVec3| area_normal.dot(d.normalize());
     let margin = 1e-6 * mesh.total_area();
     let mut best = (candidates[0], facing(candidates[0]));
@@ -339,7 +339,7 @@ mod tests {
             ..Scene::default()
         };
         let mesh = crate::mesh::divide(&scene, f64::INFINITY).unwrap();
-        assert!(mesh.patches[2].normal.z < -0.99, "the wall faces -z");
+        assert!(mesh.patches()[2].normal.z < -0.99, "the wall faces -z");
         let c = frame_mesh(&mesh, 1.0).unwrap();
         assert!(c.eye.z < 0.0 && c.eye.y > 0.5, "{:?}", c.eye);
     }

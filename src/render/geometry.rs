@@ -132,11 +132,11 @@ impl DrawGeometry {
             ToneMap::new(settings.exposure, settings.tone, values).map_err(RenderError::Colors)
         };
         let reflectivity: Vec<Rgb> = mesh
-            .patches
+            .patches()
             .iter()
             .map(|p| p.material.reflectivity)
             .collect();
-        let emission: Vec<Rgb> = mesh.patches.iter().map(|p| p.material.emission).collect();
+        let emission: Vec<Rgb> = mesh.patches().iter().map(|p| p.material.emission).collect();
         let identity = ToneMap { factor: 1.0 };
         // (fill mesh, its colours, outline mesh, its colours, overlay)
         let (fill, fill_colors, outline) = match settings.source {

@@ -105,7 +105,7 @@ pub const AUTOMATIC_EXPOSURE_PERCENTILE: f64 = 0.95;
 /// light (nothing to expose for).
 pub fn automatic_exposure(mesh: &Mesh, radiosity: &[Rgb]) -> Option<f64> {
     let mut values: Vec<(f64, f64)> = mesh
-        .patches
+        .patches()
         .iter()
         .zip(radiosity)
         .enumerate()
@@ -141,7 +141,7 @@ pub const SIMPLE_SHADING_LIGHT: DVec3 = DVec3::new(0.3, 1.0, 0.5);
 /// picture that shows it must say so.
 pub fn simple_shading(mesh: &Mesh) -> Vec<Rgb> {
     let light = SIMPLE_SHADING_LIGHT.normalize();
-    mesh.patches
+    mesh.patches()
         .iter()
         .map(|p| {
             let lit = 0.5 + 0.5 * p.normal.dot(light).max(0.0);
@@ -153,7 +153,9 @@ pub fn simple_shading(mesh: &Mesh) -> Vec<Rgb> {
 /// Whether no patch of `mesh` carries a computed radiosity (every
 /// `radiosity` attribute is black): a plain scene, not a computed file.
 pub fn is_uncomputed(mesh: &Mesh) -> bool {
-    mesh.patches.iter().all(|p| p.material.radiosity.is_black())
+    mesh.patches()
+        .iter()
+        .all(|p| p.material.radiosity.is_black())
 }
 
 #[cfg(test)]
@@ -217,7 +219,7 @@ mod tests {
         let n = mesh.patch_count();
         let b: Vec<Rgb> = (0..n)
             .map(|i| {
-                if mesh.patches[i].material.emission.is_black() {
+                if mesh.patches()[i].material.emission.is_black() {
                     Rgb::splat((i + 1) as f64 / n as f64)
                 } else {
                     Rgb::splat(100.0)
@@ -226,7 +228,7 @@ mod tests {
             .collect();
         let exposure = automatic_exposure(&mesh, &b).unwrap();
         let mut dark: Vec<f64> = (0..n)
-            .filter(|&i| mesh.patches[i].material.emission.is_black())
+            .filter(|&i| mesh.patches()[i].material.emission.is_black())
             .map(|i| b[i][0])
             .collect();
         dark.sort_by(f64::total_cmp);
@@ -246,7 +248,7 @@ mod tests {
         let mesh = crate::mesh::divide(&scene, f64::INFINITY).unwrap();
         assert!(is_uncomputed(&mesh));
         let shaded = simple_shading(&mesh);
-        for (p, s) in mesh.patches.iter().zip(&shaded) {
+        for (p, s) in mesh.patches().iter().zip(&shaded) {
             let lit = 0.5 + 0.5 * p.normal.dot(SIMPLE_SHADING_LIGHT.normalize()).max(0.0);
             let expected = p.material.emission + p.material.reflectivity * lit;
             assert_eq!(*s, expected);

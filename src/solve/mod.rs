@@ -79,7 +79,7 @@ impl RadiositySystem {
     /// balance; its area stays, unused). A patch partly inside one counts
     /// with its exposed area ([`Mesh::exposed_area`]).
     pub fn from_mesh(mesh: &Mesh) -> RadiositySystem {
-        let p = &mesh.patches;
+        let p = mesh.patches();
         let hidden = |i: usize| mesh.is_hidden(crate::mesh::PatchId(i as u32));
         let unless_hidden = |i: usize, c: Rgb| if hidden(i) { Rgb::default() } else { c };
         RadiositySystem {
@@ -858,7 +858,7 @@ mod tests {
         let mut emitted = 0.0;
         for i in 0..mesh.patch_count() {
             let id = PatchId(i as u32);
-            let patch = &mesh.patches[i];
+            let patch = &mesh.patches()[i];
             if mesh.is_hidden(id) {
                 assert!(system.emission[i].is_black() && system.reflectivity[i].is_black());
                 assert!(system.initial[i].is_black());

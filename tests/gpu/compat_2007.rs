@@ -35,9 +35,9 @@ fn load(name: &str) -> Option<Scene> {
 
 /// Patches of every entity not named "teapot".
 fn non_teapot_patches(mesh: &Mesh) -> usize {
-    mesh.entity_names
+    mesh.entity_names()
         .iter()
-        .zip(&mesh.entity_patch_ranges)
+        .zip(mesh.entity_patch_ranges())
         .filter(|(name, _)| name.as_str() != "teapot")
         .map(|(_, range)| range.len())
         .sum()
@@ -55,7 +55,7 @@ fn check_counts(scene_name: &str, expected: &[(f64, usize)]) {
             "{scene_name} at divide {max_area}"
         );
         assert!(mesh
-            .patches
+            .patches()
             .iter()
             .all(|p| p.area <= max_area * (1.0 + 1e-6)));
     }
@@ -95,11 +95,11 @@ fn room3_at_divide_1_matches_the_2007_output_patch_for_patch() {
     let scene = load_scene(&folder.join("room3.xml")).unwrap();
     let mesh = divide(&scene, 1.0).unwrap();
     let ours = non_teapot_entities(
-        &mesh.entity_names,
-        mesh.entity_patch_ranges
+        mesh.entity_names(),
+        mesh.entity_patch_ranges()
             .iter()
             .map(|r| {
-                mesh.patches[r.start as usize..r.end as usize]
+                mesh.patches()[r.start as usize..r.end as usize]
                     .iter()
                     .map(|p| p.vertices)
                     .collect()
@@ -188,7 +188,7 @@ fn a_split_makes_the_2007_children_in_the_2007_order() {
     let m01 = (v[0] + v[1]) / 2.0;
     let m12 = (v[1] + v[2]) / 2.0;
     let m20 = (v[2] + v[0]) / 2.0;
-    let got: Vec<[DVec3; 3]> = mesh.patches.iter().map(|p| p.vertices).collect();
+    let got: Vec<[DVec3; 3]> = mesh.patches().iter().map(|p| p.vertices).collect();
     assert_eq!(
         got,
         [
@@ -199,7 +199,7 @@ fn a_split_makes_the_2007_children_in_the_2007_order() {
         ]
     );
     assert!(mesh
-        .patches
+        .patches()
         .iter()
         .all(|p| p.area == 1.0 && p.normal == DVec3::Z));
 }
@@ -222,12 +222,12 @@ fn pieces_leave_the_queue_breadth_first_across_an_entity() {
     b.instance("pillar").unwrap();
     let mesh = divide(&b.build().unwrap(), 1.0).unwrap();
     assert_eq!(mesh.patch_count(), 4 * 16 + 8 * 64);
-    let normals: Vec<DVec3> = mesh.patches.iter().map(|p| p.normal.round()).collect();
+    let normals: Vec<DVec3> = mesh.patches().iter().map(|p| p.normal.round()).collect();
     assert!(normals[..32].iter().all(|n| *n == -DVec3::Y));
     assert!(normals[32..64].iter().all(|n| *n == DVec3::Y));
     assert!(normals[64..192].iter().all(|n| *n == -DVec3::X));
     assert!(normals[192..320].iter().all(|n| *n == DVec3::X));
-    let total: f64 = mesh.patches.iter().map(|p| p.area).sum();
+    let total: f64 = mesh.patches().iter().map(|p| p.area).sum();
     assert!((total - (4.0 * 3.0 * 20.0 + 2.0 * 9.0)).abs() < 1e-9);
 }
 

@@ -197,7 +197,7 @@ fn face_to_face_factors_of_the_room_agree() {
     let mesh = &rows.mesh;
     let entity = |name: &str| {
         EntityId(
-            mesh.entity_names
+            mesh.entity_names()
                 .iter()
                 .position(|n| n == name)
                 .unwrap_or_else(|| panic!("no entity {name}")) as u32,

@@ -98,7 +98,7 @@ fn closed_matrix(name: &str, scene: &Scene, mesh: Mesh) -> ClosedMatrix {
     let Ok((csr, _)) = cache.into_csr() else {
         panic!("{name}: rows do not assemble");
     };
-    let areas: Vec<f64> = mesh.patches.iter().map(|p| p.area).collect();
+    let areas: Vec<f64> = mesh.patches().iter().map(|p| p.area).collect();
     let out = make_reciprocal(&csr, &areas, &ReciprocityOptions::closed(CLOSE_TOLERANCE))
         .expect("reciprocity");
     let r = out.report;
@@ -384,7 +384,7 @@ fn sphere_with_emitters_matches_the_analytic_solution_closer_as_it_is_refined() 
         // the polyhedron, from the CPU reference engine, give the same
         // errors as the hemicubes here: 12% and 4.8% at the worst patch).
         let faceting = mesh
-            .patches
+            .patches()
             .iter()
             .flat_map(|p| {
                 let v = p.vertices;

@@ -41,7 +41,7 @@ fn all_rows(engine: &mut GpuHemicubeEngine) -> Vec<FormFactorRow> {
 
 fn entity(mesh: &Mesh, name: &str) -> EntityId {
     EntityId(
-        mesh.entity_names
+        mesh.entity_names()
             .iter()
             .position(|n| n == name)
             .unwrap_or_else(|| panic!("no entity {name}")) as u32,
@@ -75,8 +75,8 @@ fn reciprocity_error(mesh: &Mesh, rows: &[FormFactorRow]) -> f64 {
     let (mut diff, mut total) = (0.0, 0.0);
     for (i, row) in rows.iter().enumerate() {
         for (&j, &f) in row.senders().iter().zip(row.factors()) {
-            let forward = mesh.patches[i].area * f as f64;
-            let back = mesh.patches[j as usize].area * factor(j as usize, i as u32);
+            let forward = mesh.patches()[i].area * f as f64;
+            let back = mesh.patches()[j as usize].area * factor(j as usize, i as u32);
             diff += (forward - back).abs() / 2.0;
             total += (forward + back) / 2.0;
         }
@@ -94,7 +94,7 @@ fn divide_for(patches_per_unit_face: u32) -> f64 {
 fn cube_from_inside_matches_analytic_factors_and_rows_sum_to_one() {
     // 2 triangles x 4^4 = 512 patches per face.
     let mesh = Arc::new(divide(&unit_cube_inward(Material::default()), divide_for(512)).unwrap());
-    assert_eq!(mesh.entity_patch_ranges[0].len(), 512);
+    assert_eq!(mesh.entity_patch_ranges()[0].len(), 512);
     let Some(mut engine) = engine(&mesh, 128) else {
         return;
     };
@@ -332,7 +332,7 @@ fn back_faces_occlude_but_deliver_nothing() {
     let Some((mesh, rows)) = two_faces(&scene, divide_for(32), 64) else {
         return;
     };
-    for i in mesh.entity_patch_ranges[entity(&mesh, "bottom").0 as usize].clone() {
+    for i in mesh.entity_patch_ranges()[entity(&mesh, "bottom").0 as usize].clone() {
         let row = &rows[i as usize];
         assert!(row.senders().is_empty(), "patch {i} sees {row:?}");
     }
@@ -753,12 +753,12 @@ fn no_drawn_patch_comes_out_black_at_contacts() {
             mesh.patch_count() - hidden,
             "{name}: hidden patches are drawn"
         );
-        for (e, range) in mesh.entity_patch_ranges.iter().enumerate() {
+        for (e, range) in mesh.entity_patch_ranges().iter().enumerate() {
             let luminance = |i: u32| b[i as usize].0.iter().sum::<f64>();
             let mut values: Vec<f64> = range
                 .clone()
                 .filter(|i| drawn.contains(i))
-                .filter(|&i| !mesh.patches[i as usize].material.reflectivity.is_black())
+                .filter(|&i| !mesh.patches()[i as usize].material.reflectivity.is_black())
                 .map(luminance)
                 .collect();
             if values.is_empty() {
@@ -777,10 +777,10 @@ fn no_drawn_patch_comes_out_black_at_contacts() {
                 darkest >= 0.01 * median,
                 "{name}: drawn patch {which} of {} ({:.1}% exposed, sampled at {:?}, centroid {:?}) \
                  has radiosity {darkest:.4}, its median {median:.4}",
-                mesh.entity_names[e],
+                mesh.entity_names()[e],
                 100.0 * exposure.fraction,
                 exposure.point,
-                mesh.patches[which as usize].centroid
+                mesh.patches()[which as usize].centroid
             );
         }
         eprintln!("{name}: {hidden} hidden patches undrawn, {partial} sampled on their exposed part, none drawn black");

@@ -248,7 +248,7 @@ fn two_depth_plane() -> Mesh {
         ..Scene::default()
     };
     let mesh = divide(&scene, 0.05).unwrap();
-    let depths: Vec<u8> = mesh.sources.iter().map(|s| s.depth).collect();
+    let depths: Vec<u8> = mesh.sources().iter().map(|s| s.depth).collect();
     assert_eq!(depths, vec![2, 3]);
     mesh
 }
@@ -294,7 +294,7 @@ fn interpolated_colours_show_no_step_across_a_two_depth_edge() {
     // Lit unevenly: radiosity grows along x and falls along y, per patch
     // (the patches' own flat values are steps everywhere).
     let radiosity: Vec<Rgb> = mesh
-        .patches
+        .patches()
         .iter()
         .map(|p| {
             let c = p.centroid;

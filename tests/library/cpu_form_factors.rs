@@ -32,7 +32,7 @@ fn all_rows(engine: &mut CpuReferenceEngine) -> Vec<FormFactorRow> {
 
 fn entity(mesh: &Mesh, name: &str) -> EntityId {
     EntityId(
-        mesh.entity_names
+        mesh.entity_names()
             .iter()
             .position(|n| n == name)
             .unwrap_or_else(|| panic!("no entity {name}")) as u32,
@@ -79,7 +79,7 @@ fn reciprocity_error(mesh: &Mesh, rows: &[FormFactorRow]) -> f64 {
     let mut difference = 0.0;
     let mut total = 0.0;
     for (i, row) in rows.iter().enumerate() {
-        let area_i = mesh.patches[i].area;
+        let area_i = mesh.patches()[i].area;
         for (&j, &f_ij) in row.senders().iter().zip(row.factors()) {
             let back = &rows[j as usize];
             let f_ji = back
@@ -88,7 +88,7 @@ fn reciprocity_error(mesh: &Mesh, rows: &[FormFactorRow]) -> f64 {
                 .map(|k| back.factors()[k] as f64)
                 .unwrap_or(0.0);
             let forward = area_i * f_ij as f64;
-            difference += (forward - mesh.patches[j as usize].area * f_ji).abs();
+            difference += (forward - mesh.patches()[j as usize].area * f_ji).abs();
             total += forward;
         }
     }
@@ -324,7 +324,7 @@ fn faceted_sphere_rows_sum_to_one() {
         let predicted: f64 = row
             .senders()
             .iter()
-            .map(|&j| mesh.patches[j as usize].area / total)
+            .map(|&j| mesh.patches()[j as usize].area / total)
             .sum();
         worst_sphere_law = worst_sphere_law.max((row.sum() - predicted).abs());
     }
@@ -527,7 +527,7 @@ fn monte_carlo_factor(
     n: usize,
     batches: usize,
 ) -> (f64, f64, f64) {
-    let (pi, pj) = (&mesh.patches[i], &mesh.patches[j]);
+    let (pi, pj) = (&mesh.patches()[i], &mesh.patches()[j]);
     let mut means = Vec::new();
     let (mut seen, mut tried) = (0usize, 0usize);
     let mut state = 0x9e37_79b9_7f4a_7c15u64 ^ ((i as u64) << 20) ^ j as u64;
@@ -584,8 +584,8 @@ fn occluded_factors_agree_with_an_independent_monte_carlo_integral() {
         .flat_map(|e| e.triangles.iter().map(|t| t.vertices))
         .collect();
     let (mesh, engine) = engine(&scene, 1.0001 / 32.0, refined());
-    let floor = mesh.entity_patch_ranges[entity(&mesh, "z0").0 as usize].clone();
-    let ceiling = mesh.entity_patch_ranges[entity(&mesh, "z1").0 as usize].clone();
+    let floor = mesh.entity_patch_ranges()[entity(&mesh, "z0").0 as usize].clone();
+    let ceiling = mesh.entity_patch_ranges()[entity(&mesh, "z1").0 as usize].clone();
     let mut partial = Vec::new();
     let mut clear = Vec::new();
     for i in floor.clone().step_by(5) {

@@ -64,7 +64,7 @@ fn lit_mesh() -> (Mesh, Vec<Rgb>) {
     };
     let mesh = divide(&scene, 1.0 / 64.0).unwrap();
     let radiosity = mesh
-        .patches
+        .patches()
         .iter()
         .map(|patch| {
             if patch.entity.0 == 1 {

@@ -140,9 +140,9 @@ fn inside_a_sphere_with_uneven_emission_it_matches_the_exact_matrix() {
     .unwrap();
     let mesh = &report.prepared.mesh;
     let (b, m) = (&report.solution.radiosity, &matrix.solution.radiosity);
-    let total: f64 = mesh.patches.iter().map(|p| p.area).sum();
+    let total: f64 = mesh.patches().iter().map(|p| p.area).sum();
     let mean_e: f64 = mesh
-        .patches
+        .patches()
         .iter()
         .map(|p| p.area * p.material.emission[0])
         .sum::<f64>()
@@ -150,7 +150,7 @@ fn inside_a_sphere_with_uneven_emission_it_matches_the_exact_matrix() {
     let ambient = rho / (1.0 - rho) * mean_e;
     let (mut diff, mut norm) = (0.0, 0.0);
     let (mut worst, mut matrix_worst) = (0.0f64, 0.0f64);
-    for (i, p) in mesh.patches.iter().enumerate() {
+    for (i, p) in mesh.patches().iter().enumerate() {
         let analytic = p.material.emission[0] + ambient;
         diff += p.area * (b[i][0] - m[i][0]).powi(2);
         norm += p.area * m[i][0].powi(2);

@@ -100,7 +100,10 @@ fn a_scene_computes_to_the_same_radiosity_from_xml_obj_and_gltf() {
         .count();
     assert_eq!(lit, patches);
     for other in &results[1..] {
-        assert_eq!(other.prepared.mesh.patches, reference.prepared.mesh.patches);
+        assert_eq!(
+            other.prepared.mesh.patches(),
+            reference.prepared.mesh.patches()
+        );
         for (a, b) in other
             .solution
             .radiosity
@@ -140,11 +143,11 @@ fn exported_obj_and_gltf_read_back_as_the_same_patches() {
             // PLY has no groups: one entity named after the file.
             assert_eq!(names, ["lit"]);
         } else {
-            assert_eq!(names, mesh.entity_names, "{name}");
+            assert_eq!(names, mesh.entity_names(), "{name}");
         }
         let triangles: Vec<_> = imported.scene.triangles().collect();
         assert_eq!(triangles.len(), mesh.patch_count(), "{name}");
-        for (t, p) in triangles.iter().zip(&mesh.patches) {
+        for (t, p) in triangles.iter().zip(mesh.patches()) {
             for (a, b) in t.vertices.iter().zip(&p.vertices) {
                 assert!((*a - *b).length() < 1e-6, "{name}: {a} vs {b}");
             }

@@ -288,12 +288,12 @@ fn written_patches_load_again_as_the_same_patches() {
     // The patches as a scene, one entity per mesh entity.
     let patches = Scene {
         entities: mesh
-            .entity_names
+            .entity_names()
             .iter()
-            .zip(&mesh.entity_patch_ranges)
+            .zip(mesh.entity_patch_ranges())
             .map(|(name, range)| Entity {
                 name: name.clone(),
-                triangles: mesh.patches[range.start as usize..range.end as usize]
+                triangles: mesh.patches()[range.start as usize..range.end as usize]
                     .iter()
                     .map(|p| Triangle {
                         vertices: p.vertices,
@@ -312,7 +312,7 @@ fn written_patches_load_again_as_the_same_patches() {
     // Dividing again at the same limit changes nothing.
     let again = divide(&resumed, 1.5).unwrap();
     assert_eq!(again.patch_count(), mesh.patch_count());
-    for (a, b) in again.patches.iter().zip(&mesh.patches) {
+    for (a, b) in again.patches().iter().zip(mesh.patches()) {
         assert_eq!(a.vertices, b.vertices);
         assert_eq!(a.material, b.material);
         assert_eq!(a.entity, b.entity);

@@ -59,13 +59,13 @@ fn two_depth_plane() -> (Scene, Mesh) {
         ..Scene::default()
     };
     let mesh = divide(&scene, 1.0001 / 64.0).unwrap();
-    assert_eq!(mesh.sources[0].depth, 3);
-    assert_eq!(mesh.sources[1].depth, 2);
+    assert_eq!(mesh.sources()[0].depth, 3);
+    assert_eq!(mesh.sources()[1].depth, 2);
     (scene, mesh)
 }
 
 fn centroid_samples(mesh: &Mesh) -> Vec<Rgb> {
-    mesh.patches.iter().map(|p| field(p.centroid)).collect()
+    mesh.patches().iter().map(|p| field(p.centroid)).collect()
 }
 
 fn on_shared_edge(v: DVec3) -> bool {
@@ -141,7 +141,7 @@ fn interpolated_colours_reproduce_a_linear_field() {
     // about it, so there the value is exact.
     let grad = field_gradient_norm();
     let mut exact_interior = 0;
-    for (p, patch) in mesh.patches.iter().enumerate() {
+    for (p, patch) in mesh.patches().iter().enumerate() {
         for c in 0..3 {
             let v = patch.vertices[c];
             let value = corners.values[p][c];
@@ -158,7 +158,7 @@ fn interpolated_colours_reproduce_a_linear_field() {
             };
             let bound = grad * reach;
             assert!(error <= bound, "corner {v}: error {error} over {bound}");
-            let source = &mesh.sources[patch.source.0 as usize];
+            let source = &mesh.sources()[patch.source.0 as usize];
             if strictly_inside(v, &source.vertices) {
                 assert!(error < 1e-12, "interior corner {v}: error {error}");
                 exact_interior += 1;
@@ -181,7 +181,7 @@ fn interpolated_colours_reproduce_a_linear_field() {
 
 /// The farthest centroid of the patches with a corner at `v`.
 fn reach_at(mesh: &Mesh, v: DVec3) -> f64 {
-    mesh.patches
+    mesh.patches()
         .iter()
         .filter(|q| q.vertices.iter().any(|w| w.distance(v) < 1e-12))
         .map(|q| q.centroid.distance(v))
@@ -292,13 +292,13 @@ fn a_box_corner_keeps_its_faces_apart() {
             Rgb::new(0.0, 0.0, 1.0)
         }
     };
-    for p in &mesh.patches {
+    for p in mesh.patches() {
         assert!(p.normal.y > 0.99 || p.normal.x > 0.99 || p.normal.z > 0.99);
     }
-    let b: Vec<Rgb> = mesh.patches.iter().map(face_value).collect();
+    let b: Vec<Rgb> = mesh.patches().iter().map(face_value).collect();
     let default = VertexColorOptions::default();
     let kept = CornerColors::compute(&mesh, &b, &default).unwrap();
-    for (p, patch) in mesh.patches.iter().enumerate() {
+    for (p, patch) in mesh.patches().iter().enumerate() {
         for c in 0..3 {
             assert_eq!(kept.values[p][c], face_value(patch));
         }
@@ -316,7 +316,7 @@ fn a_box_corner_keeps_its_faces_apart() {
     let wide = VertexColorOptions::default().with_crease_angle_degrees(95.0);
     let blended = CornerColors::compute(&mesh, &b, &wide).unwrap();
     let mut mixed = 0;
-    for (p, patch) in mesh.patches.iter().enumerate() {
+    for (p, patch) in mesh.patches().iter().enumerate() {
         for c in 0..3 {
             let value = blended.values[p][c];
             let on_two_faces = patch.vertices[c]
@@ -368,7 +368,7 @@ fn entities_never_blend() {
     };
     let mesh = divide(&scene, 1.0001 / 8.0).unwrap();
     let b: Vec<Rgb> = mesh
-        .patches
+        .patches()
         .iter()
         .map(|p| Rgb::splat(if p.entity.0 == 0 { 1.0 } else { 3.0 }))
         .collect();
@@ -421,7 +421,7 @@ fn chained_t_junctions_resolve_in_order() {
     };
     let mesh = divide(&scene, f64::INFINITY).unwrap();
     let b: Vec<Rgb> = [1.0, 2.0, 4.0, 8.0, 16.0].map(Rgb::splat).to_vec();
-    let area: Vec<f64> = mesh.patches.iter().map(|q| q.area).collect();
+    let area: Vec<f64> = mesh.patches().iter().map(|q| q.area).collect();
     let mean = |patches: &[usize]| {
         let w: f64 = patches.iter().map(|&i| area[i]).sum();
         patches.iter().map(|&i| b[i][0] * area[i]).sum::<f64>() / w
@@ -437,7 +437,7 @@ fn chained_t_junctions_resolve_in_order() {
     assert_eq!(corners.t_junction_corners, 4);
     let value_at = |x: f64, y: f64| -> Vec<f64> {
         let mut found = Vec::new();
-        for (i, patch) in mesh.patches.iter().enumerate() {
+        for (i, patch) in mesh.patches().iter().enumerate() {
             for c in 0..3 {
                 if patch.vertices[c].distance(p(x, y)) < 1e-12 {
                     found.push(corners.values[i][c][0]);

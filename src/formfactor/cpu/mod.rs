@@ -238,7 +238,7 @@ pub fn is_convex_enclosure(mesh: &Mesh, tolerance: f64) -> bool {
     let mut corners: HashSet<[u64; 3]> = HashSet::new();
     let mut planes: Vec<(DVec3, f64)> = Vec::new();
     let mut plane_keys: HashSet<[u64; 4]> = HashSet::new();
-    for source in &mesh.sources {
+    for source in mesh.sources() {
         let [a, b, c] = source.vertices;
         for v in source.vertices {
             corners.insert([v.x.to_bits(), v.y.to_bits(), v.z.to_bits()]);
@@ -298,7 +298,7 @@ impl CpuReferenceEngine {
     /// [`FormFactorError::RefinementLimits`]).
     pub fn new(mesh: Arc<Mesh>, params: CpuParams) -> CpuReferenceEngine {
         let (lo, hi) = mesh.bounding_box();
-        let extent = if mesh.patches.is_empty() {
+        let extent = if mesh.patches().is_empty() {
             1.0
         } else {
             (hi - lo).max_element().max(f64::MIN_POSITIVE)
@@ -309,7 +309,7 @@ impl CpuReferenceEngine {
             0.0
         };
         let geometry = mesh
-            .patches
+            .patches()
             .iter()
             .enumerate()
             .map(|(i, p)| {
@@ -333,7 +333,7 @@ impl CpuReferenceEngine {
             Visibility::Never => false,
         };
         let occluders = needs_rays
-            .then(|| Occluders::new(mesh.patches.iter().map(|p| p.vertices).collect(), extent));
+            .then(|| Occluders::new(mesh.patches().iter().map(|p| p.vertices).collect(), extent));
         let partly_hidden = mesh.hidden_and_partial_counts().1 > 0;
         let exposure_test = partly_hidden.then(|| ExposureTest::new(&mesh));
         CpuReferenceEngine {
@@ -957,7 +957,7 @@ impl CpuReferenceEngine {
             return None;
         }
         let test = self.exposure_test.as_ref()?;
-        let patch = &self.mesh.patches[receiver];
+        let patch = &self.mesh.patches()[receiver];
         let mut stack = Vec::new();
         let points = crate::mesh::exposure::pieces(patch.vertices)
             .iter()
@@ -1053,11 +1053,11 @@ mod tests {
         let area = rows(&mesh, CpuParams::default(), &receivers);
         assert_eq!(centroid, traced, "unblocked rays change nothing");
         for (i, row) in centroid.iter().enumerate() {
-            let r = &mesh.patches[i];
+            let r = &mesh.patches()[i];
             assert_eq!(row.senders, vec![2, 3]);
             for j in [2u32, 3] {
                 let expected =
-                    point_to_polygon(r.centroid, r.normal, &mesh.patches[j as usize].vertices);
+                    point_to_polygon(r.centroid, r.normal, &mesh.patches()[j as usize].vertices);
                 let got = factor(row, j).unwrap();
                 assert!(
                     relative(got, expected) < 1e-6,
@@ -1106,18 +1106,18 @@ mod tests {
             ..Scene::default()
         };
         let mesh = Arc::new(divide(&scene, 1.0001 / 128.0).unwrap());
-        let top = mesh.entity_patch_ranges[1].clone();
-        let occluder = mesh.entity_patch_ranges[2].clone();
+        let top = mesh.entity_patch_ranges()[1].clone();
+        let occluder = mesh.entity_patch_ranges()[2].clone();
         assert_eq!(top.len(), 128);
         let target = DVec3::new(0.45, 0.55, 0.0);
-        let receiver = mesh.entity_patch_ranges[0]
+        let receiver = mesh.entity_patch_ranges()[0]
             .clone()
             .min_by(|&a, &b| {
-                let d = |i: u32| (mesh.patches[i as usize].centroid - target).length();
+                let d = |i: u32| (mesh.patches()[i as usize].centroid - target).length();
                 d(a).total_cmp(&d(b))
             })
             .unwrap();
-        let r = &mesh.patches[receiver as usize];
+        let r = &mesh.patches()[receiver as usize];
         let c = r.centroid;
         let engine = CpuReferenceEngine::new(mesh.clone(), centroid_params(Visibility::Auto));
         assert!(engine.casts_rays());
@@ -1136,7 +1136,7 @@ mod tests {
         ];
         let (mut hidden, mut clear, mut total) = (0, 0, 0.0);
         for j in top.clone() {
-            let v = mesh.patches[j as usize].vertices;
+            let v = mesh.patches()[j as usize].vertices;
             let got = factor(row, j);
             total += got.unwrap_or(0.0);
             let inside = |p: DVec3| p.x > lo_x && p.x < hi_x && p.y > lo_y && p.y < hi_y;
@@ -1179,7 +1179,7 @@ mod tests {
         );
         // The occluder itself is in full view of the centroid.
         for j in occluder {
-            let expected = point_to_polygon(c, r.normal, &mesh.patches[j as usize].vertices);
+            let expected = point_to_polygon(c, r.normal, &mesh.patches()[j as usize].vertices);
             let got = factor(row, j).expect("the occluder is seen");
             assert!(
                 relative(got, expected) < 1e-5,
@@ -1226,15 +1226,15 @@ mod tests {
             ..Scene::default()
         };
         let mesh = Arc::new(divide(&scene, f64::INFINITY).unwrap());
-        assert!(mesh.patches[0].normal.z > 0.0 && mesh.patches[1].normal.z > 0.0);
-        assert!(mesh.patches[2].normal.y > 0.0 && mesh.patches[3].normal.y > 0.0);
+        assert!(mesh.patches()[0].normal.z > 0.0 && mesh.patches()[1].normal.z > 0.0);
+        assert!(mesh.patches()[2].normal.y > 0.0 && mesh.patches()[3].normal.y > 0.0);
         let receivers = [PatchId(0), PatchId(1)];
         let centroid = rows(&mesh, centroid_params(Visibility::Auto), &receivers);
         let area = rows(&mesh, CpuParams::default(), &receivers);
-        let c = mesh.patches[0].centroid;
-        assert!(c.y > 0.0 && mesh.patches[1].centroid.y < 0.0);
+        let c = mesh.patches()[0].centroid;
+        assert!(c.y > 0.0 && mesh.patches()[1].centroid.y < 0.0);
         for j in [2u32, 3] {
-            let expected = point_to_polygon(c, DVec3::Z, &mesh.patches[j as usize].vertices);
+            let expected = point_to_polygon(c, DVec3::Z, &mesh.patches()[j as usize].vertices);
             let got = factor(&centroid[0], j).expect("the wall is seen");
             assert!(relative(got, expected) < 1e-5, "F0{j}: {got} vs {expected}");
         }

@@ -356,7 +356,7 @@ impl BatchRenderer {
             .iter()
             .enumerate()
             .map(|(i, p)| {
-                let source = &mesh.sources[i / 3];
+                let source = &mesh.sources()[i / 3];
                 SourceVertex {
                     position: p.as_vec3().to_array(),
                     cell_offset: 2 * source.local_table_offset,
@@ -378,7 +378,7 @@ impl BatchRenderer {
         let face_buffer = Self::face_buffer(device, 5 * layout.capacity() as u64 * face_stride);
         let index_buffer = Self::index_buffer(
             device,
-            3 * geometry.mesh.sources.len().max(1) * 5 * layout.capacity().min(4),
+            3 * geometry.mesh.sources().len().max(1) * 5 * layout.capacity().min(4),
         );
 
         let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {

@@ -61,8 +61,8 @@ impl ConvexBodies {
     }
 
     pub(super) fn find(mesh: &Mesh, vertices: &[DVec3], triangles: &[[u32; 3]]) -> ConvexBodies {
-        let mut by_entity: Vec<Vec<u32>> = vec![Vec::new(); mesh.entity_names.len()];
-        for (t, source) in mesh.sources.iter().enumerate() {
+        let mut by_entity: Vec<Vec<u32>> = vec![Vec::new(); mesh.entity_names().len()];
+        for (t, source) in mesh.sources().iter().enumerate() {
             if let Some(list) = by_entity.get_mut(source.entity.0 as usize) {
                 list.push(t as u32);
             }

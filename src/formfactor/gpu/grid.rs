@@ -61,10 +61,10 @@ pub(super) fn local_centroid(local_index: u32, depth: u8) -> (f64, f64) {
 /// surfaces in contact, delivers nothing, as the hidden patch sends
 /// nothing).
 pub(super) fn cell_to_patch_table(mesh: &Mesh) -> Vec<u32> {
-    let mut table = vec![u32::MAX; 2 * mesh.patch_of_local.len()];
+    let mut table = vec![u32::MAX; 2 * mesh.patch_of_local().len()];
     for patch_index in (0..mesh.patch_count()).filter(|&p| !mesh.is_hidden(PatchId(p as u32))) {
-        let patch = &mesh.patches[patch_index];
-        let source = &mesh.sources[patch.source.0 as usize];
+        let patch = &mesh.patches()[patch_index];
+        let source = &mesh.sources()[patch.source.0 as usize];
         let (b1, b2) = local_centroid(patch.local_index, source.depth);
         let cell = 2 * source.local_table_offset + grid_cell(b1, b2, source.depth);
         table[cell as usize] = patch_index as u32;

@@ -214,7 +214,7 @@ impl GpuHemicubeEngine {
                 expected: "at least 1",
             });
         }
-        if 2 * mesh.patch_of_local.len() as u64 >= BACK_FACE_ID as u64 {
+        if 2 * mesh.patch_of_local().len() as u64 >= BACK_FACE_ID as u64 {
             return Err(FormFactorError::TooManyPatches {
                 patches: mesh.patch_count(),
                 max: BACK_FACE_ID / 2,
@@ -247,7 +247,7 @@ impl GpuHemicubeEngine {
             ((lo + hi) * 0.5, (0.5 * (hi - lo).length()).max(1e-30))
         };
         let corners: Vec<DVec3> = mesh
-            .sources
+            .sources()
             .iter()
             .flat_map(|s| s.vertices.map(|v| v - origin))
             .collect();
@@ -526,7 +526,7 @@ mod tests {
         // Depths 0 to 4 on the cube's faces (area 0.5 per source triangle).
         for (max_area, depth) in [(1.0, 0u8), (0.2, 1), (0.04, 2), (0.008, 3), (0.002, 4)] {
             let mesh = divide(&unit_cube_inward(Material::default()), max_area).unwrap();
-            assert!(mesh.sources.iter().all(|s| s.depth == depth));
+            assert!(mesh.sources().iter().all(|s| s.depth == depth));
             let table = cell_to_patch_table(&mesh);
             let used: Vec<u32> = table.iter().copied().filter(|&p| p != u32::MAX).collect();
             assert_eq!(used.len(), mesh.patch_count(), "depth {depth}");
@@ -545,8 +545,8 @@ mod tests {
     fn points_inside_a_patch_map_to_that_patch() {
         let mesh = divide(&unit_cube_inward(Material::default()), 0.002).unwrap();
         let table = cell_to_patch_table(&mesh);
-        for (index, patch) in mesh.patches.iter().enumerate() {
-            let source = &mesh.sources[patch.source.0 as usize];
+        for (index, patch) in mesh.patches().iter().enumerate() {
+            let source = &mesh.sources()[patch.source.0 as usize];
             let [a, b, c] = source.vertices;
             // Points near each corner of the patch, pulled towards its centroid.
             for corner in patch.vertices {
@@ -599,7 +599,7 @@ mod tests {
             ..Default::default()
         };
         let mesh = divide(&scene, 0.3).unwrap();
-        let corners: Vec<DVec3> = mesh.sources.iter().flat_map(|s| s.vertices).collect();
+        let corners: Vec<DVec3> = mesh.sources().iter().flat_map(|s| s.vertices).collect();
         let (vertices, triangles) = distinct_vertices(&corners);
         let bodies = ConvexBodies::find(&mesh, &vertices, &triangles);
         (mesh, bodies)
@@ -619,13 +619,13 @@ mod tests {
             1,
             "only the block is a closed convex body"
         );
-        let block_sources = mesh.sources.iter().filter(|s| s.entity.0 == 1).count();
+        let block_sources = mesh.sources().iter().filter(|s| s.entity.0 == 1).count();
         assert_eq!(bodies.bodies[0].0.len(), block_sources);
         // Seen from outside, the three faces turned away are back faces.
         let eye = DVec3::new(2.0, 0.5, 0.5);
         let outside = bodies.bodies_seen_from_outside(eye);
         assert_eq!(outside, vec![true]);
-        let hidden = (0..mesh.sources.len())
+        let hidden = (0..mesh.sources().len())
             .filter(|&t| bodies.is_hidden_back_face(t, eye, &outside))
             .count();
         assert_eq!(
@@ -636,17 +636,19 @@ mod tests {
         // From inside nothing is dropped.
         let inside = bodies.bodies_seen_from_outside(DVec3::splat(0.5));
         assert_eq!(inside, vec![false]);
-        assert!((0..mesh.sources.len()).all(|t| !bodies.is_hidden_back_face(
-            t,
-            DVec3::splat(0.5),
-            &inside
-        )));
+        assert!(
+            (0..mesh.sources().len()).all(|t| !bodies.is_hidden_back_face(
+                t,
+                DVec3::splat(0.5),
+                &inside
+            ))
+        );
     }
 
     #[test]
     fn shared_corners_are_transformed_once() {
         let mesh = divide(&unit_cube_inward(Material::default()), 0.5001).unwrap();
-        let corners: Vec<DVec3> = mesh.sources.iter().flat_map(|s| s.vertices).collect();
+        let corners: Vec<DVec3> = mesh.sources().iter().flat_map(|s| s.vertices).collect();
         let (vertices, triangles) = distinct_vertices(&corners);
         assert_eq!(vertices.len(), 8, "a cube has eight corners");
         assert_eq!(triangles.len(), 12);
