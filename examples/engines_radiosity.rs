@@ -33,11 +33,9 @@ use std::time::Instant;
 fn solve(mesh: &Mesh, rows: &[FormFactorRow]) -> Vec<Rgb> {
     let system = RadiositySystem::from_mesh(mesh);
     let mut matrix = CompactCsr::from_rows(rows).expect("rows form a matrix");
-    let params = SolveParams {
-        tolerance: 1e-8,
-        max_iterations: 100_000,
-        reference: None,
-    };
+    let params = SolveParams::default()
+        .with_tolerance(1e-8)
+        .with_max_iterations(100_000);
     GaussSeidel
         .solve_silent(&system, &mut matrix, &params)
         .expect("the solve converges")
@@ -156,10 +154,7 @@ fn main() {
     let b_cpu = solve(&mesh, &cpu_rows);
     let drawn: Vec<u32> = ids.iter().map(|p| p.0).collect();
     let context = Arc::new(rrv::gpu::GpuContext::new().expect("a GPU adapter"));
-    let params = HemicubeParams {
-        resolution,
-        ..HemicubeParams::default()
-    };
+    let params = HemicubeParams::default().with_resolution(resolution);
     for setting in reaches {
         let emitters = setting.ends_with('e');
         let reach: f64 = setting
@@ -169,7 +164,7 @@ fn main() {
         let start = Instant::now();
         let gpu =
             GpuHemicubeEngine::new(context.clone(), mesh.clone(), params).expect("the GPU engine");
-        let mut near = NearFieldParams::with_reach(reach);
+        let mut near = NearFieldParams::default().with_reach(reach);
         near.emitters = emitters;
         let mut engine =
             NearFieldEngine::new(Box::new(gpu), mesh.clone(), near).expect("the near-field engine");
@@ -213,11 +208,11 @@ fn main() {
         ranked.sort_by(|a, b| b.0.total_cmp(&a.0));
         let total: f64 = ranked.iter().map(|r| r.0).sum();
         for &(share, i) in ranked.iter().take(worst) {
-            let p = &mesh.patches[i as usize];
+            let p = &mesh.patches()[i as usize];
             let c = (p.vertices[0] + p.vertices[1] + p.vertices[2]) / 3.0;
             println!(
                 "    patch {i} ({}) at {:.1} {:.1} {:.1}: {:+.1}%, exposed {:.2}, {:.1}% of the squared error",
-                mesh.entity_names[p.entity.0 as usize],
+                mesh.entity_names()[p.entity.0 as usize],
                 c.x,
                 c.y,
                 c.z,
@@ -226,7 +221,7 @@ fn main() {
                 100.0 * share / total
             );
         }
-        for (e, range) in mesh.entity_patch_ranges.iter().enumerate() {
+        for (e, range) in mesh.entity_patch_ranges().iter().enumerate() {
             let patches: Vec<u32> = range
                 .clone()
                 .filter(|&p| !mesh.is_hidden(PatchId(p)))
@@ -234,7 +229,7 @@ fn main() {
             let (rms, median, bias) = differences(&mesh, &b_gpu, &b_cpu, &patches);
             println!(
                 "    {:<16} {:>6} patches: rms {:6.2}%, median {:+6.2}%, mean {:+6.2}%",
-                mesh.entity_names[e],
+                mesh.entity_names()[e],
                 patches.len(),
                 100.0 * rms,
                 100.0 * median,

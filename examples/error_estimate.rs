@@ -100,15 +100,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .iter()
         .map(|p| {
             let row = reference.form_factors.rows().row(p.index())?;
-            Ok(rrv::formfactor::FormFactorRow::from_pairs(
-                row.senders
-                    .iter()
-                    .zip(row.factors)
-                    .map(|(&j, &f)| (j, (f64::from(f) * row.scale) as f32))
-                    .collect(),
-            ))
+            let factors = row
+                .factors
+                .iter()
+                .map(|&f| (f64::from(f) * row.scale) as f32)
+                .collect();
+            Ok(rrv::formfactor::FormFactorRow::new(
+                row.senders.to_vec(),
+                factors,
+            )?)
         })
-        .collect::<Result<_, rrv::matrix::MatrixError>>()?;
+        .collect::<Result<_, Box<dyn std::error::Error>>>()?;
     let against_solved = estimate_from_rows(
         &mesh,
         system,
@@ -164,7 +166,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         println!(
             "  its worst patch {} ({}): whole difference {:+.1}%",
             patch.0,
-            mesh.entity_names[mesh.patches[patch.index()].entity.0 as usize],
+            mesh.entity_names()[mesh.patches()[patch.index()].entity.0 as usize],
             100.0 * true_error[patch.index()].unwrap_or(f64::NAN)
         );
     }

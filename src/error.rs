@@ -9,12 +9,12 @@
 
 use crate::export::ExportError;
 use crate::formfactor::hemicube::HemicubeError;
-use crate::formfactor::FormFactorError;
+use crate::formfactor::{FormFactorError, RowError};
 use crate::gpu::GpuError;
 use crate::matrix::reciprocity::ReciprocityError;
 use crate::matrix::{IntoCsrError, InvalidMatrix, MatrixError};
 use crate::mesh::vertex_colors::VertexColorError;
-use crate::mesh::DivideError;
+use crate::mesh::{DivideError, InvalidMesh};
 use crate::pipeline::PipelineError;
 use crate::render::RenderError;
 use crate::scene::SceneError;
@@ -63,12 +63,14 @@ fn library_kind(e: &(dyn std::error::Error + 'static)) -> Option<Kind> {
         PipelineError,
         SceneError,
         DivideError,
+        InvalidMesh,
         MatrixError,
         InvalidMatrix,
         IntoCsrError,
         ReciprocityError,
         FormFactorError,
         HemicubeError,
+        RowError,
         GpuError,
         SolveError,
         RenderError,
@@ -85,6 +87,12 @@ impl HasKind for SceneError {
             SceneError::Write { .. } => Kind::Environment,
             _ => Kind::Input,
         }
+    }
+}
+
+impl HasKind for InvalidMesh {
+    fn kind(&self) -> Kind {
+        Kind::Input
     }
 }
 
@@ -141,9 +149,21 @@ impl HasKind for FormFactorError {
         match self {
             FormFactorError::Gpu(e) => e.kind(),
             FormFactorError::Rows(e) => e.kind(),
-            FormFactorError::InvalidParameter(_) => Kind::Input,
+            FormFactorError::Hemicube(e) => e.kind(),
+            FormFactorError::InvalidParameter { .. }
+            | FormFactorError::RefinementLimits { .. }
+            | FormFactorError::AtlasTooTall { .. }
+            | FormFactorError::TooManyPatches { .. }
+            | FormFactorError::NoSuchPatch { .. }
+            | FormFactorError::PatchCountMismatch { .. } => Kind::Input,
             _ => Kind::Environment,
         }
+    }
+}
+
+impl HasKind for RowError {
+    fn kind(&self) -> Kind {
+        Kind::Input
     }
 }
 

@@ -33,7 +33,7 @@ pub fn run(args: &DivideArgs) -> Result<(), Failure> {
     eprintln!(
         "rrv: wrote {} patches of {} entities to {} (cut: {})",
         mesh.patch_count(),
-        mesh.entity_names.len(),
+        mesh.entity_names().len(),
         written(&args.output),
         cut.describe()
     );

@@ -89,6 +89,7 @@ pub enum PlyColorType {
 
 /// Everything that decides how a mesh is exported, besides the path.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
 pub struct ExportOptions {
     /// Flat, interpolated or two-level colours.
     pub colors: ColorMode,
@@ -119,6 +120,16 @@ impl Default for ExportOptions {
         }
     }
 }
+
+with_setters!(ExportOptions {
+    with_colors => colors: ColorMode,
+    with_crease_angle_degrees => crease_angle_degrees: f64,
+    with_exposure => exposure: f64,
+    with_tone_scale => tone_scale: ToneScale,
+    with_scale => scale: f64,
+    with_ply_encoding => ply_encoding: PlyEncoding,
+    with_ply_color_type => ply_color_type: PlyColorType,
+});
 
 /// What can go wrong when exporting.
 #[derive(Debug, thiserror::Error)]
@@ -197,7 +208,7 @@ pub struct DisplayMesh {
 /// (the 2007 program's starting value, so an unsolved scene still shows its
 /// lights).
 pub fn patch_radiosity(mesh: &Mesh) -> Vec<Rgb> {
-    mesh.patches
+    mesh.patches()
         .iter()
         .map(|p| p.material.radiosity.max(p.material.emission))
         .collect()
@@ -248,7 +259,7 @@ pub fn display_mesh(
         });
     }
     let groups = mesh
-        .entity_names
+        .entity_names()
         .iter()
         .zip(
             colored
@@ -372,14 +383,14 @@ mod tests {
         let d = display_mesh(&mesh, &b, &options).unwrap();
         let brightest = (mesh.patch_count() - 1) as f32;
         for (t, tri) in d.triangles.iter().enumerate() {
-            let patch = &mesh.patches[t];
+            let patch = &mesh.patches()[t];
             for (k, &v) in tri.iter().enumerate() {
                 let expected = (patch.vertices[k] * 0.5).as_vec3().to_array();
                 assert_eq!(d.positions[v as usize], expected);
                 assert_eq!(d.colors[v as usize], [t as f32 / brightest; 3]);
             }
         }
-        assert_eq!(d.groups.len(), mesh.entity_names.len());
+        assert_eq!(d.groups.len(), mesh.entity_names().len());
         let bad = ExportOptions {
             scale: 0.0,
             ..ExportOptions::default()

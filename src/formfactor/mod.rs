@@ -15,20 +15,127 @@ use std::ops::ControlFlow;
 
 /// One row F_i* of the form-factor matrix: for receiving patch i, the
 /// patches it sees and the fraction of its hemisphere each covers.
-/// Invariant: `senders` is strictly increasing, `factors` has the same
-/// length, every factor is finite and positive.
+/// Invariant, checked by [`FormFactorRow::new`] and kept by every method:
+/// the senders are strictly increasing, there is one factor per sender,
+/// and every factor is finite and not negative.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct FormFactorRow {
-    /// Sending patch ids, strictly increasing.
-    pub senders: Vec<u32>,
-    /// The factor for each sender.
-    pub factors: Vec<f32>,
+    senders: Vec<u32>,
+    factors: Vec<f32>,
+}
+
+/// Why [`FormFactorRow::new`] refused its parts.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum RowError {
+    /// There is not one factor per sender.
+    #[error("a form-factor row has {senders} senders but {factors} factors")]
+    Lengths {
+        /// Senders given.
+        senders: usize,
+        /// Factors given.
+        factors: usize,
+    },
+    /// A sender does not come after the one before it.
+    #[error(
+        "form-factor row senders must be strictly increasing: \
+         sender {sender} at position {position} follows {previous}"
+    )]
+    Order {
+        /// Its position in the row.
+        position: usize,
+        /// The sender before it.
+        previous: u32,
+        /// The sender out of order.
+        sender: u32,
+    },
+    /// A factor is negative, infinite or NaN.
+    #[error("the form factor of sender {sender} must be finite and not negative, got {value}")]
+    Factor {
+        /// The sender whose factor it is.
+        sender: u32,
+        /// The factor given.
+        value: f32,
+    },
+}
+
+/// The first way `senders` and `factors` break the row invariant.
+fn check_row(senders: &[u32], factors: &[f32]) -> Result<(), RowError> {
+    if senders.len() != factors.len() {
+        return Err(RowError::Lengths {
+            senders: senders.len(),
+            factors: factors.len(),
+        });
+    }
+    for (position, (&sender, &value)) in senders.iter().zip(factors).enumerate() {
+        if position > 0 && sender <= senders[position - 1] {
+            return Err(RowError::Order {
+                position,
+                previous: senders[position - 1],
+                sender,
+            });
+        }
+        if !(value.is_finite() && value >= 0.0) {
+            return Err(RowError::Factor { sender, value });
+        }
+    }
+    Ok(())
 }
 
 impl FormFactorRow {
-    /// A row from (sender, factor) pairs in any order; pairs with the same
-    /// sender are summed, zero factors dropped.
-    pub fn from_pairs(mut pairs: Vec<(u32, f32)>) -> FormFactorRow {
+    /// A row of `senders` (strictly increasing) and their `factors` (as
+    /// many, each finite and not negative); the error names the first
+    /// entry that breaks this.
+    pub fn new(senders: Vec<u32>, factors: Vec<f32>) -> Result<FormFactorRow, RowError> {
+        check_row(&senders, &factors)?;
+        Ok(FormFactorRow { senders, factors })
+    }
+
+    /// A row from parts the caller built in order (engines, decoders); the
+    /// invariant is checked in debug builds only.
+    pub(crate) fn from_sorted(senders: Vec<u32>, factors: Vec<f32>) -> FormFactorRow {
+        debug_assert_eq!(check_row(&senders, &factors), Ok(()));
+        FormFactorRow { senders, factors }
+    }
+
+    /// The sending patch ids, strictly increasing.
+    pub fn senders(&self) -> &[u32] {
+        &self.senders
+    }
+
+    /// The factor of each sender, in the order of [`FormFactorRow::senders`].
+    pub fn factors(&self) -> &[f32] {
+        &self.factors
+    }
+
+    /// (sender, factor) pairs in sender order.
+    pub fn iter(&self) -> impl Iterator<Item = (u32, f32)> + '_ {
+        self.senders
+            .iter()
+            .copied()
+            .zip(self.factors.iter().copied())
+    }
+
+    /// The senders and factors, taken apart.
+    pub fn into_parts(self) -> (Vec<u32>, Vec<f32>) {
+        (self.senders, self.factors)
+    }
+
+    /// Multiplies every factor by `scale(position, factor)`, which must
+    /// keep it finite and not negative (checked in debug builds). Tests
+    /// use it to break a matrix's symmetry on purpose.
+    #[cfg(test)]
+    pub(crate) fn scale_factors(&mut self, mut scale: impl FnMut(usize, f32) -> f32) {
+        for (k, f) in self.factors.iter_mut().enumerate() {
+            *f *= scale(k, *f);
+        }
+        debug_assert_eq!(check_row(&self.senders, &self.factors), Ok(()));
+    }
+
+    /// A row from (sender, factor) pairs in any order, each factor finite
+    /// and not negative; pairs with the same sender are summed, zero
+    /// factors dropped.
+    pub(crate) fn from_pairs(mut pairs: Vec<(u32, f32)>) -> FormFactorRow {
         pairs.sort_unstable_by_key(|p| p.0);
         let mut row = FormFactorRow::default();
         for (s, f) in pairs {
@@ -42,6 +149,7 @@ impl FormFactorRow {
                 row.factors.push(f);
             }
         }
+        debug_assert_eq!(check_row(&row.senders, &row.factors), Ok(()));
         row
     }
 
@@ -90,8 +198,69 @@ pub enum FormFactorError {
     #[error("the GPU engine failed")]
     Gpu(#[from] crate::gpu::GpuError),
     /// A parameter is out of range.
-    #[error("invalid form-factor parameter: {0}")]
-    InvalidParameter(String),
+    #[error("invalid form-factor parameter: {name} must be {expected}, got {value}")]
+    InvalidParameter {
+        /// The parameter, as its field is named.
+        name: &'static str,
+        /// The value given.
+        value: f64,
+        /// The range it must lie in, in words.
+        expected: &'static str,
+    },
+    /// The CPU engine's refinement limit for partly hidden pairs is above
+    /// its overall limit.
+    #[error(
+        "invalid form-factor parameter: cpu max_refinement_occluded ({occluded}) \
+         must not exceed max_refinement ({max})"
+    )]
+    RefinementLimits {
+        /// `max_refinement_occluded`.
+        occluded: u8,
+        /// `max_refinement`.
+        max: u8,
+    },
+    /// The hemicube resolution cannot be tabulated.
+    #[error("invalid form-factor parameter")]
+    Hemicube(#[from] hemicube::HemicubeError),
+    /// The resolution needs a taller atlas texture than the adapter allows.
+    #[error(
+        "invalid form-factor parameter: resolution {resolution} needs a {height}-pixel \
+         tall atlas, the adapter allows {max}"
+    )]
+    AtlasTooTall {
+        /// Pixels across the top face.
+        resolution: u32,
+        /// Pixels the atlas would need (three faces' heights).
+        height: u64,
+        /// The adapter's largest 2D texture side.
+        max: u32,
+    },
+    /// The mesh has more patches than the hemicube's pixel ids can name.
+    #[error("{patches} patches exceed the id range of the hemicube (at most {max})")]
+    TooManyPatches {
+        /// Patches of the mesh.
+        patches: usize,
+        /// The most the ids allow.
+        max: u32,
+    },
+    /// A receiver asked for is not a patch of the mesh.
+    #[error("receiving patch {patch} does not exist (the mesh has {patches} patches)")]
+    NoSuchPatch {
+        /// The receiver asked for.
+        patch: u32,
+        /// Patches of the mesh.
+        patches: usize,
+    },
+    /// Per-patch input of an engine does not match its mesh.
+    #[error("{what}: {len} for a mesh of {patches} patches")]
+    PatchCountMismatch {
+        /// What was given per patch.
+        what: &'static str,
+        /// How many were given.
+        len: usize,
+        /// Patches of the mesh.
+        patches: usize,
+    },
     /// The rows an engine derives its rows from could not be read (the
     /// averaging of rows that do not fit in memory reads the rows as
     /// computed from their cache).
@@ -173,8 +342,8 @@ pub fn entity_to_entity(
     from: crate::mesh::EntityId,
     to: crate::mesh::EntityId,
 ) -> f64 {
-    let to_range = mesh.entity_patch_ranges[to.0 as usize].clone();
-    let from_range = mesh.entity_patch_ranges[from.0 as usize].clone();
+    let to_range = mesh.entity_patch_ranges()[to.0 as usize].clone();
+    let from_range = mesh.entity_patch_ranges()[from.0 as usize].clone();
     let mut weighted = 0.0;
     let mut area = 0.0;
     for i in from_range {

@@ -80,22 +80,22 @@ impl Default for NearFieldParams {
     }
 }
 
-impl NearFieldParams {
-    /// Parameters with the given reach and the default CPU engine.
-    pub fn with_reach(reach: f64) -> NearFieldParams {
-        NearFieldParams {
-            reach,
-            ..NearFieldParams::default()
-        }
-    }
+with_setters!(NearFieldParams {
+    with_reach => reach: f64,
+    with_emitters => emitters: bool,
+    with_max_exact_emitters => max_exact_emitters: usize,
+    with_cpu => cpu: CpuParams,
+});
 
+impl NearFieldParams {
     /// Checks every field's range; the error names the field.
     pub fn validate(&self) -> Result<(), FormFactorError> {
         if !(self.reach.is_finite() && self.reach >= 0.0) {
-            return Err(FormFactorError::InvalidParameter(format!(
-                "near-field reach must be finite and not negative, got {}",
-                self.reach
-            )));
+            return Err(FormFactorError::InvalidParameter {
+                name: "near-field reach",
+                value: self.reach,
+                expected: "finite and not negative",
+            });
         }
         self.cpu.validate()
     }
@@ -139,9 +139,9 @@ impl NearField {
         params.validate()?;
         let (lo, hi) = mesh.bounding_box();
         let extent = (hi - lo).max_element().max(f64::MIN_POSITIVE);
-        let patches = Occluders::new(mesh.patches.iter().map(|p| p.vertices).collect(), extent);
+        let patches = Occluders::new(mesh.patches().iter().map(|p| p.vertices).collect(), extent);
         let reaches = Occluders::new(
-            mesh.patches
+            mesh.patches()
                 .iter()
                 .map(|p| {
                     let (centroid, radius) = centroid_and_radius(&p.vertices);
@@ -156,7 +156,7 @@ impl NearField {
         let mut emitters: Vec<u32> = if params.emitters {
             (0..mesh.patch_count() as u32)
                 .filter(|&i| {
-                    let emission = mesh.patches[i as usize].material.emission;
+                    let emission = mesh.patches()[i as usize].material.emission;
                     emission.0.iter().any(|&e| e > 0.0) && !mesh.is_hidden(PatchId(i))
                 })
                 .collect()
@@ -206,12 +206,12 @@ impl NearField {
     /// or in neither: the rows are later made reciprocal (A_i F_ij
     /// averaged with A_j F_ji), and an exact factor averaged with a
     /// hemicube one would keep half the hemicube's error.
-    pub fn near_senders(&self, receiver: PatchId) -> Vec<u32> {
+    fn near_senders(&self, receiver: PatchId) -> Vec<u32> {
         let mut out = self.near_senders_by_own_reach(receiver);
         if self.reach <= 0.0 || receiver.index() >= self.mesh.patch_count() {
             return out;
         }
-        let vertices = self.mesh.patches[receiver.index()].vertices;
+        let vertices = self.mesh.patches()[receiver.index()].vertices;
         let lo = vertices[0].min(vertices[1]).min(vertices[2]);
         let hi = vertices[0].max(vertices[1]).max(vertices[2]);
         let mut stack = Vec::new();
@@ -221,7 +221,7 @@ impl NearField {
             if j == receiver.0 {
                 return false;
             }
-            let (centroid, radius) = centroid_and_radius(&self.mesh.patches[j as usize].vertices);
+            let (centroid, radius) = centroid_and_radius(&self.mesh.patches()[j as usize].vertices);
             point_triangle_distance(centroid, &vertices) < self.reach * radius
         });
         out.extend(reverse);
@@ -236,7 +236,7 @@ impl NearField {
         if self.reach <= 0.0 || receiver.index() >= self.mesh.patch_count() {
             return out;
         }
-        let vertices = self.mesh.patches[receiver.index()].vertices;
+        let vertices = self.mesh.patches()[receiver.index()].vertices;
         let (centroid, radius) = centroid_and_radius(&vertices);
         let within = self.reach * radius;
         let mut stack = Vec::new();
@@ -248,7 +248,7 @@ impl NearField {
         );
         out.retain(|&j| {
             j != receiver.0
-                && point_triangle_distance(centroid, &self.mesh.patches[j as usize].vertices)
+                && point_triangle_distance(centroid, &self.mesh.patches()[j as usize].vertices)
                     < within
         });
         out
@@ -336,11 +336,11 @@ impl NearFieldEngine {
         params: NearFieldParams,
     ) -> Result<NearFieldEngine, FormFactorError> {
         if inner.mesh().patch_count() != mesh.patch_count() {
-            return Err(FormFactorError::InvalidParameter(format!(
-                "the near-field correction is for a mesh of {} patches, the engine's has {}",
-                mesh.patch_count(),
-                inner.mesh().patch_count()
-            )));
+            return Err(FormFactorError::PatchCountMismatch {
+                what: "patches of the engine the near-field correction wraps",
+                len: inner.mesh().patch_count(),
+                patches: mesh.patch_count(),
+            });
         }
         let near = Arc::new(NearField::new(mesh, params)?);
         Ok(NearFieldEngine { inner, near })
@@ -502,9 +502,9 @@ mod tests {
         reference: &[FormFactorRow],
     ) -> f64 {
         let to_faces = |row: &FormFactorRow| {
-            let mut faces = vec![0.0f64; mesh.entity_patch_ranges.len()];
+            let mut faces = vec![0.0f64; mesh.entity_patch_ranges().len()];
             for (&s, &f) in row.senders.iter().zip(&row.factors) {
-                faces[mesh.patches[s as usize].entity.0 as usize] += f as f64;
+                faces[mesh.patches()[s as usize].entity.0 as usize] += f as f64;
             }
             faces
         };
@@ -539,7 +539,7 @@ mod tests {
             let mut engine = NearFieldEngine::new(
                 centroid_engine(&mesh),
                 mesh.clone(),
-                NearFieldParams::with_reach(reach),
+                NearFieldParams::default().with_reach(reach),
             )
             .unwrap();
             let corrected = engine.compute_rows(&ids).unwrap();
@@ -585,14 +585,14 @@ mod tests {
             .to_vec(),
         });
         let mesh = Arc::new(divide(&scene, 1.0 / 16.0).unwrap());
-        let light_patches: Vec<u32> = mesh.entity_patch_ranges[6].clone().collect();
-        let floor: Vec<PatchId> = mesh.entity_patch_ranges[2].clone().map(PatchId).collect();
-        assert_eq!(mesh.entity_names[2], "y0");
+        let light_patches: Vec<u32> = mesh.entity_patch_ranges()[6].clone().collect();
+        let floor: Vec<PatchId> = mesh.entity_patch_ranges()[2].clone().map(PatchId).collect();
+        assert_eq!(mesh.entity_names()[2], "y0");
         let exact = CpuReferenceEngine::new(mesh.clone(), CpuParams::default())
             .compute_rows(&floor)
             .unwrap();
         let raw = centroid_engine(&mesh).compute_rows(&floor).unwrap();
-        let mut params = NearFieldParams::with_reach(1.0);
+        let mut params = NearFieldParams::default().with_reach(1.0);
         let mut with = NearFieldEngine::new(centroid_engine(&mesh), mesh.clone(), params).unwrap();
         assert_eq!(with.near_field().exact_emitter_count(), light_patches.len());
         let capped = NearFieldParams {
@@ -659,7 +659,7 @@ mod tests {
         let mut off = NearFieldEngine::new(
             centroid_engine(&mesh),
             mesh.clone(),
-            NearFieldParams::with_reach(0.0),
+            NearFieldParams::default().with_reach(0.0),
         )
         .unwrap();
         assert_eq!(streamed(&mut off, &ids), raw);
@@ -697,8 +697,8 @@ mod tests {
             .map(|id| near.near_senders(id))
             .collect();
         let within = |i: u32, j: u32| {
-            let (c, r) = centroid_and_radius(&mesh.patches[i as usize].vertices);
-            point_triangle_distance(c, &mesh.patches[j as usize].vertices) < DEFAULT_REACH * r
+            let (c, r) = centroid_and_radius(&mesh.patches()[i as usize].vertices);
+            point_triangle_distance(c, &mesh.patches()[j as usize].vertices) < DEFAULT_REACH * r
         };
         let mut one_sided = 0;
         for id in all_patches(&mesh) {
@@ -711,7 +711,7 @@ mod tests {
         }
         assert!(one_sided > 0, "the test needs pairs near by one reach only");
         for bad in [-1.0, f64::NAN, f64::INFINITY] {
-            let error = NearField::new(mesh.clone(), NearFieldParams::with_reach(bad))
+            let error = NearField::new(mesh.clone(), NearFieldParams::default().with_reach(bad))
                 .err()
                 .expect("refused");
             assert!(error.to_string().contains("reach"), "{error}");

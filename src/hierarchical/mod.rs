@@ -87,28 +87,40 @@ impl Default for HierarchicalParams {
     }
 }
 
+with_setters!(HierarchicalParams {
+    with_refine_epsilon => refine_epsilon: f64,
+    with_tolerance => tolerance: f64,
+    with_max_iterations => max_iterations: usize,
+    with_max_rounds => max_rounds: usize,
+    with_clustering => clustering: bool,
+    with_link_budget => link_budget: Option<usize>,
+    with_memory_budget_bytes => memory_budget_bytes: Option<usize>,
+    with_close_tolerance => close_tolerance: Option<f64>,
+});
+
 impl HierarchicalParams {
     /// Checks every field's range; the error names the field.
     pub fn validate(&self) -> Result<(), HierarchicalError> {
-        let bad = |what: String| Err(HierarchicalError::InvalidParameter(what));
+        let bad = |name, value, expected| {
+            Err(HierarchicalError::InvalidParameter {
+                name,
+                value,
+                expected,
+            })
+        };
+        let positive = "positive and finite";
         if !(self.refine_epsilon.is_finite() && self.refine_epsilon > 0.0) {
-            return bad(format!(
-                "refine epsilon must be positive and finite, got {}",
-                self.refine_epsilon
-            ));
+            return bad("refine epsilon", self.refine_epsilon, positive);
         }
         if !(self.tolerance.is_finite() && self.tolerance > 0.0) {
-            return bad(format!(
-                "tolerance must be positive and finite, got {}",
-                self.tolerance
-            ));
+            return bad("tolerance", self.tolerance, positive);
         }
         if self.max_rounds == 0 {
-            return bad("max rounds must be at least 1".into());
+            return bad("max rounds", 0.0, "at least 1");
         }
         if let Some(t) = self.close_tolerance {
             if !(t.is_finite() && t >= 0.0) {
-                return bad(format!("close tolerance must be finite and >= 0, got {t}"));
+                return bad("close tolerance", t, "finite and >= 0");
             }
         }
         Ok(())
@@ -120,8 +132,15 @@ impl HierarchicalParams {
 #[non_exhaustive]
 pub enum HierarchicalError {
     /// A parameter is out of range.
-    #[error("hierarchical radiosity: {0}")]
-    InvalidParameter(String),
+    #[error("hierarchical radiosity: {name} must be {expected}, got {value}")]
+    InvalidParameter {
+        /// The parameter, in words.
+        name: &'static str,
+        /// The value given.
+        value: f64,
+        /// The range it must lie in, in words.
+        expected: &'static str,
+    },
     /// The system's arrays do not match the mesh.
     #[error("hierarchical radiosity: the system has {system} patches, the mesh {mesh}")]
     Mismatch {
@@ -252,14 +271,14 @@ pub fn solve(
         }
     }
     let (lo, hi) = mesh.bounding_box();
-    let extent = if mesh.patches.is_empty() {
+    let extent = if mesh.patches().is_empty() {
         1.0
     } else {
         (hi - lo).max_element().max(f64::MIN_POSITIVE)
     };
     let tolerance = 1e-9 * extent;
     let occluders = (!is_convex_enclosure(mesh, tolerance))
-        .then(|| Occluders::new(mesh.sources.iter().map(|s| s.vertices).collect(), extent));
+        .then(|| Occluders::new(mesh.sources().iter().map(|s| s.vertices).collect(), extent));
     let linker = Linker {
         hierarchy: &hierarchy,
         occluders,

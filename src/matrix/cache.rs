@@ -50,6 +50,7 @@ use std::time::{Duration, Instant};
 
 /// How a [`PatchCache`] behaves.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
 pub struct CacheConfig {
     /// Most bytes of resident rows (`--cache MiB` times 2^20).
     pub budget_bytes: usize,
@@ -75,6 +76,14 @@ impl Default for CacheConfig {
         }
     }
 }
+
+with_setters!(CacheConfig {
+    with_budget_bytes => budget_bytes: usize,
+    with_threshold => threshold: f32,
+    with_batch_size => batch_size: usize,
+    with_close_rows => close_rows: Option<f64>,
+    with_encoding => encoding: RowEncoding,
+});
 
 /// Form-factor mass dropped by the threshold, each row counted once (the
 /// first time it was computed).
@@ -316,27 +325,28 @@ impl RowStore {
         reporter: &mut Option<Reporter>,
     ) -> Result<Kept, MatrixError> {
         let n = self.n();
-        if row.senders.len() != row.factors.len() {
+        if row.senders().len() != row.factors().len() {
             return Err(InvalidMatrix::Lengths {
                 row: Some(i),
-                columns: row.senders.len(),
-                values: row.factors.len(),
+                columns: row.senders().len(),
+                values: row.factors().len(),
             }
             .into());
         }
-        for k in 0..row.senders.len() {
-            let (s, f) = (row.senders[k], row.factors[k]);
-            if s as usize >= n || (k > 0 && s <= row.senders[k - 1]) || !f.is_finite() || f < 0.0 {
+        for k in 0..row.senders().len() {
+            let (s, f) = (row.senders()[k], row.factors()[k]);
+            if s as usize >= n || (k > 0 && s <= row.senders()[k - 1]) || !f.is_finite() || f < 0.0
+            {
                 return Err(match () {
                     _ if s as usize >= n => InvalidMatrix::ColumnOutOfRange {
                         row: i,
                         column: s,
                         patches: n,
                     },
-                    _ if k > 0 && s <= row.senders[k - 1] => InvalidMatrix::ColumnOrder {
+                    _ if k > 0 && s <= row.senders()[k - 1] => InvalidMatrix::ColumnOrder {
                         row: i,
                         column: s,
-                        previous: row.senders[k - 1],
+                        previous: row.senders()[k - 1],
                     },
                     _ => InvalidMatrix::Factor { row: i, value: f },
                 }
@@ -391,7 +401,12 @@ impl RowStore {
             self.leave_assembly(reporter);
         }
         let mut block = Vec::new();
-        encode_row(&row.senders, &row.factors, self.config.encoding, &mut block);
+        encode_row(
+            row.senders(),
+            row.factors(),
+            self.config.encoding,
+            &mut block,
+        );
         self.stats.bytes_moved += block.len() as u64;
         let kept = match self.place_block(i, block.into_boxed_slice()) {
             Ok(kept) => kept,
@@ -399,9 +414,10 @@ impl RowStore {
                 // Served from the staging area until the next batch, as it
                 // would be from memory or disk: decoded (a row is the same
                 // whichever tier serves it).
-                let mut staged = FormFactorRow::default();
-                let ratio = decode_row(&block, &mut staged.senders, &mut staged.factors)
+                let (mut senders, mut factors) = (Vec::new(), Vec::new());
+                let ratio = decode_row(&block, &mut senders, &mut factors)
                     .expect("the encoder's own block");
+                let staged = FormFactorRow::from_sorted(senders, factors);
                 self.staged.push((i, staged, ratio));
                 Kept::Dropped
             }
@@ -424,8 +440,8 @@ impl RowStore {
             self.factors.reserve_exact(grown - self.factors.len());
         }
         let start = self.senders.len();
-        self.senders.extend_from_slice(&row.senders);
-        self.factors.extend_from_slice(&row.factors);
+        self.senders.extend_from_slice(row.senders());
+        self.factors.extend_from_slice(row.factors());
         self.stats.bytes_moved += entry_bytes(len) as u64;
         self.spans[i] = Some(Span { start, len });
     }
@@ -622,8 +638,8 @@ impl RowStore {
             .iter()
             .find(|(k, _, _)| *k == i)
             .map(|(_, r, ratio)| RowView {
-                senders: &r.senders,
-                factors: &r.factors,
+                senders: r.senders(),
+                factors: r.factors(),
                 scale: scale * ratio,
             })
     }
@@ -647,7 +663,7 @@ impl PatchCache {
         needed: Vec<bool>,
         config: CacheConfig,
     ) -> Result<PatchCache, MatrixError> {
-        let areas: Vec<f64> = engine.mesh().patches.iter().map(|p| p.area).collect();
+        let areas: Vec<f64> = engine.mesh().patches().iter().map(|p| p.area).collect();
         let n = areas.len();
         if needed.len() != n {
             return Err(InvalidMatrix::PerPatch {
@@ -759,18 +775,14 @@ impl PatchCache {
         self.store.config
     }
 
-    /// The engine's description.
-    pub fn describe_engine(&self) -> String {
-        self.engine.describe()
-    }
-
     /// Whether row i is held in memory now.
     pub fn is_resident(&self, i: usize) -> bool {
         i < self.store.n() && self.store.in_memory(i)
     }
 
     /// Whether row i is in the spill file.
-    pub fn is_on_disk(&self, i: usize) -> bool {
+    #[cfg(test)]
+    fn is_on_disk(&self, i: usize) -> bool {
         self.store.on_disk.get(i).is_some_and(|s| s.is_some())
     }
 
@@ -1075,7 +1087,7 @@ mod tests {
                     .iter()
                     .map(|&s| 0.5 / k as f32 * (1.0 + (s % 13) as f32 / 13.0))
                     .collect();
-                FormFactorRow { senders, factors }
+                FormFactorRow::from_sorted(senders, factors)
             })
             .collect();
         CompactCsr::from_rows(&rows).unwrap()

@@ -55,7 +55,8 @@ impl RawRows {
     }
 
     /// Whether the rows as computed are still held.
-    pub fn is_held(&self) -> bool {
+    #[cfg(test)]
+    fn is_held(&self) -> bool {
         self.0.lock().unwrap_or_else(|e| e.into_inner()).is_some()
     }
 }
@@ -112,12 +113,14 @@ impl ReciprocalRowsEngine {
         scratch_dir: &Path,
     ) -> Result<ReciprocalRowsEngine, FormFactorError> {
         let n = mesh.patch_count();
-        if areas.len() != n || has_row.len() != n {
-            return Err(FormFactorError::InvalidParameter(format!(
-                "{} areas and {} row flags for {n} patches",
-                areas.len(),
-                has_row.len()
-            )));
+        for (what, len) in [("areas", areas.len()), ("row flags", has_row.len())] {
+            if len != n {
+                return Err(FormFactorError::PatchCountMismatch {
+                    what,
+                    len,
+                    patches: n,
+                });
+            }
         }
         let rows_error = |e| FormFactorError::Rows(Box::new(e));
         let scratch_error = |source| {
@@ -244,7 +247,7 @@ impl ReciprocalRowsEngine {
         let column = &self.columns[j - self.bucket.start];
         let mut guard = self.raw.0.lock().unwrap_or_else(|e| e.into_inner());
         let cache = guard.as_mut().ok_or(FormFactorError::RowsReleased)?;
-        let mut out = FormFactorRow::default();
+        let (mut senders, mut factors) = (Vec::new(), Vec::new());
         let row = cache
             .row(j)
             .map_err(|e| FormFactorError::Rows(Box::new(e)))?;
@@ -274,11 +277,11 @@ impl ReciprocalRowsEngine {
             };
             let f = (s / a_j) as f32;
             if f > 0.0 {
-                out.senders.push(k);
-                out.factors.push(f);
+                senders.push(k);
+                factors.push(f);
             }
         }
-        Ok(out)
+        Ok(FormFactorRow::from_sorted(senders, factors))
     }
 }
 
@@ -338,9 +341,7 @@ mod tests {
         let rows: Vec<FormFactorRow> = (0..n)
             .map(|i| {
                 let mut row = f.row_owned(i);
-                for (k, v) in row.factors.iter_mut().enumerate() {
-                    *v *= 1.0 + 0.2 * (((i * 7 + k * 13) % 11) as f32 / 10.0 - 0.5);
-                }
+                row.scale_factors(|k, _| 1.0 + 0.2 * (((i * 7 + k * 13) % 11) as f32 / 10.0 - 0.5));
                 row
             })
             .collect();
@@ -354,7 +355,7 @@ mod tests {
         budget: usize,
         bucket_bytes: usize,
     ) -> (Vec<FormFactorRow>, AveragingStats) {
-        let areas: Vec<f64> = mesh.patches.iter().map(|p| p.area).collect();
+        let areas: Vec<f64> = mesh.patches().iter().map(|p| p.area).collect();
         let engine = MatrixEngine::new(&areas, Arc::new(f.clone())).unwrap();
         // Exact rows past the budget: the comparison is then to f32 rounding.
         let config = CacheConfig {
@@ -402,7 +403,7 @@ mod tests {
                 .collect();
             CompactCsr::from_rows(&rows).unwrap()
         };
-        let areas: Vec<f64> = mesh.patches.iter().map(|p| p.area).collect();
+        let areas: Vec<f64> = mesh.patches().iter().map(|p| p.area).collect();
         let expected = make_reciprocal(&with_gap, &areas, &ReciprocityOptions::default())
             .unwrap()
             .matrix;
@@ -413,8 +414,8 @@ mod tests {
             assert!(stats.buckets_read >= least_buckets, "{stats:?}");
             for (i, row) in rows.iter().enumerate() {
                 let want = expected.row_view(i);
-                assert_eq!(row.senders, want.senders, "row {i}");
-                for (a, b) in row.factors.iter().zip(want.factors) {
+                assert_eq!(row.senders(), want.senders, "row {i}");
+                for (a, b) in row.factors().iter().zip(want.factors) {
                     let b = *b as f64 * want.scale;
                     assert!(
                         (*a as f64 - b).abs() <= 1e-6 * b.abs().max(1e-6),
@@ -424,11 +425,11 @@ mod tests {
             }
             // Reciprocal: A_i F'_ij = A_j F'_ji.
             for (i, row) in rows.iter().enumerate() {
-                for (&j, &v) in row.senders.iter().zip(&row.factors) {
+                for (&j, &v) in row.senders().iter().zip(row.factors()) {
                     let back = &rows[j as usize];
-                    if let Ok(k) = back.senders.binary_search(&(i as u32)) {
+                    if let Ok(k) = back.senders().binary_search(&(i as u32)) {
                         let lhs = areas[i] * v as f64;
-                        let rhs = areas[j as usize] * back.factors[k] as f64;
+                        let rhs = areas[j as usize] * back.factors()[k] as f64;
                         assert!((lhs - rhs).abs() <= 1e-6 * lhs.max(rhs), "{i}, {j}");
                     }
                 }
@@ -440,7 +441,7 @@ mod tests {
     fn released_rows_are_an_error_not_a_row() {
         let n = 40;
         let (mesh, f) = skewed(n);
-        let areas: Vec<f64> = mesh.patches.iter().map(|p| p.area).collect();
+        let areas: Vec<f64> = mesh.patches().iter().map(|p| p.area).collect();
         let engine = MatrixEngine::new(&areas, Arc::new(f.clone())).unwrap();
         let mut raw =
             PatchCache::new(Box::new(engine), vec![true; n], CacheConfig::default()).unwrap();

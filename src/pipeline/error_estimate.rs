@@ -94,10 +94,8 @@ pub fn reciprocal_reference_rows(
         .map(|(&patch, row)| {
             let i = patch.index();
             let pairs = row
-                .senders
                 .iter()
-                .zip(&row.factors)
-                .map(|(&j, &f)| {
+                .map(|(j, f)| {
                     let ju = j as usize;
                     if !needed.get(ju).copied().unwrap_or(false) {
                         return (j, f);
@@ -169,7 +167,7 @@ pub fn estimate_from_rows(
         let i = patch.index();
         let solved = rows.row(i)?.gather(radiosity);
         let mut exact = [0.0f64; 3];
-        for (&j, &f) in reference_row.senders.iter().zip(&reference_row.factors) {
+        for (j, f) in reference_row.iter() {
             for (c, total) in exact.iter_mut().enumerate() {
                 *total += f64::from(f) * radiosity[j as usize][c];
             }
@@ -289,17 +287,13 @@ mod tests {
         // Row 0 with every factor 10% high: d_0 = rho_0 * 0.1 * F_0 B
         // too much light, so the answer is brighter than the reference.
         let mut perturbed = reference.clone();
-        for f in &mut perturbed[0].factors {
-            *f *= 1.1;
-        }
+        perturbed[0].scale_factors(|_, f| f * 1.1);
         let mut matrix = CompactCsr::from_rows(&perturbed).unwrap();
         let estimate =
             estimate_from_rows(&mesh, &system, &mut matrix, &radiosity, &ids, &reference).unwrap();
         let gathered: f64 = reference[0]
-            .senders
             .iter()
-            .zip(&reference[0].factors)
-            .map(|(&j, &f)| f64::from(f) * radiosity[j as usize][0])
+            .map(|(j, f)| f64::from(f) * radiosity[j as usize][0])
             .sum();
         let rho = system.reflectivity[0][0];
         let b = radiosity[0][0];

@@ -92,16 +92,13 @@ fn closed_matrix(name: &str, scene: &Scene, mesh: Mesh) -> ClosedMatrix {
     let engine = engine(&mesh);
     let described = engine.describe();
     let n = mesh.patch_count();
-    let config = CacheConfig {
-        close_rows: Some(CLOSE_TOLERANCE),
-        ..CacheConfig::default()
-    };
+    let config = CacheConfig::default().with_close_rows(Some(CLOSE_TOLERANCE));
     let mut cache = PatchCache::new(engine, vec![true; n], config).expect("cache");
     assert!(cache.fill().expect("rows"), "{name}: every row fits");
     let Ok((csr, _)) = cache.into_csr() else {
         panic!("{name}: rows do not assemble");
     };
-    let areas: Vec<f64> = mesh.patches.iter().map(|p| p.area).collect();
+    let areas: Vec<f64> = mesh.patches().iter().map(|p| p.area).collect();
     let out = make_reciprocal(&csr, &areas, &ReciprocityOptions::closed(CLOSE_TOLERANCE))
         .expect("reciprocity");
     let r = out.report;
@@ -220,11 +217,9 @@ fn furnace_outcome(closed: &ClosedMatrix, rho: f64, which: usize) -> Outcome {
     } else {
         MAX_ITERATIONS
     };
-    let params = SolveParams {
-        tolerance: TOLERANCE,
-        max_iterations,
-        reference: None,
-    };
+    let params = SolveParams::default()
+        .with_tolerance(TOLERANCE)
+        .with_max_iterations(max_iterations);
     let mut rows = closed.matrix.clone();
     let solution = solver
         .solve_silent(&system, &mut rows, &params)
@@ -389,7 +384,7 @@ fn sphere_with_emitters_matches_the_analytic_solution_closer_as_it_is_refined() 
         // the polyhedron, from the CPU reference engine, give the same
         // errors as the hemicubes here: 12% and 4.8% at the worst patch).
         let faceting = mesh
-            .patches
+            .patches()
             .iter()
             .flat_map(|p| {
                 let v = p.vertices;

@@ -23,10 +23,7 @@ fn context() -> Option<Arc<GpuContext>> {
 
 fn engine(mesh: &Arc<Mesh>, resolution: u32) -> Option<GpuHemicubeEngine> {
     let context = context()?;
-    let params = HemicubeParams {
-        resolution,
-        ..HemicubeParams::default()
-    };
+    let params = HemicubeParams::default().with_resolution(resolution);
     Some(GpuHemicubeEngine::new(context, mesh.clone(), params).expect("engine builds"))
 }
 
@@ -36,15 +33,15 @@ fn all_rows(engine: &mut GpuHemicubeEngine) -> Vec<FormFactorRow> {
         .collect();
     let rows = engine.compute_rows(&ids).expect("rows");
     for row in &rows {
-        assert!(row.senders.windows(2).all(|w| w[0] < w[1]));
-        assert!(row.factors.iter().all(|f| f.is_finite() && *f > 0.0));
+        assert!(row.senders().windows(2).all(|w| w[0] < w[1]));
+        assert!(row.factors().iter().all(|f| f.is_finite() && *f > 0.0));
     }
     rows
 }
 
 fn entity(mesh: &Mesh, name: &str) -> EntityId {
     EntityId(
-        mesh.entity_names
+        mesh.entity_names()
             .iter()
             .position(|n| n == name)
             .unwrap_or_else(|| panic!("no entity {name}")) as u32,
@@ -70,16 +67,16 @@ fn assert_relative(what: &str, got: f64, expected: f64, tolerance: f64) {
 fn reciprocity_error(mesh: &Mesh, rows: &[FormFactorRow]) -> f64 {
     let factor = |i: usize, j: u32| -> f64 {
         let row = &rows[i];
-        row.senders
+        row.senders()
             .binary_search(&j)
-            .map(|k| row.factors[k] as f64)
+            .map(|k| row.factors()[k] as f64)
             .unwrap_or(0.0)
     };
     let (mut diff, mut total) = (0.0, 0.0);
     for (i, row) in rows.iter().enumerate() {
-        for (&j, &f) in row.senders.iter().zip(&row.factors) {
-            let forward = mesh.patches[i].area * f as f64;
-            let back = mesh.patches[j as usize].area * factor(j as usize, i as u32);
+        for (&j, &f) in row.senders().iter().zip(row.factors()) {
+            let forward = mesh.patches()[i].area * f as f64;
+            let back = mesh.patches()[j as usize].area * factor(j as usize, i as u32);
             diff += (forward - back).abs() / 2.0;
             total += (forward + back) / 2.0;
         }
@@ -97,7 +94,7 @@ fn divide_for(patches_per_unit_face: u32) -> f64 {
 fn cube_from_inside_matches_analytic_factors_and_rows_sum_to_one() {
     // 2 triangles x 4^4 = 512 patches per face.
     let mesh = Arc::new(divide(&unit_cube_inward(Material::default()), divide_for(512)).unwrap());
-    assert_eq!(mesh.entity_patch_ranges[0].len(), 512);
+    assert_eq!(mesh.entity_patch_ranges()[0].len(), 512);
     let Some(mut engine) = engine(&mesh, 128) else {
         return;
     };
@@ -335,9 +332,9 @@ fn back_faces_occlude_but_deliver_nothing() {
     let Some((mesh, rows)) = two_faces(&scene, divide_for(32), 64) else {
         return;
     };
-    for i in mesh.entity_patch_ranges[entity(&mesh, "bottom").0 as usize].clone() {
+    for i in mesh.entity_patch_ranges()[entity(&mesh, "bottom").0 as usize].clone() {
         let row = &rows[i as usize];
-        assert!(row.senders.is_empty(), "patch {i} sees {row:?}");
+        assert!(row.senders().is_empty(), "patch {i} sees {row:?}");
     }
     // A square of side 5 at distance 0.5 fills most of the hemisphere.
     let top_to_plate = entity_to_entity(&mesh, &rows, entity(&mesh, "top"), entity(&mesh, "plate"));
@@ -350,11 +347,9 @@ fn raw_weights_keep_the_discretization_bias() {
     let Some(context) = context() else {
         return;
     };
-    let params = HemicubeParams {
-        resolution: 32,
-        normalize: false,
-        ..HemicubeParams::default()
-    };
+    let params = HemicubeParams::default()
+        .with_resolution(32)
+        .with_normalize(false);
     let mut engine = GpuHemicubeEngine::new(context, mesh.clone(), params).unwrap();
     let raw_sum = engine.weights().raw_sum();
     assert!((raw_sum - 1.00053).abs() < 5e-5);
@@ -404,10 +399,7 @@ fn rows_do_not_depend_on_batch_position_order_or_padding() {
         return;
     };
     let defaults = HemicubeParams::default();
-    let one_per_batch = HemicubeParams {
-        batch_size: 1,
-        ..defaults
-    };
+    let one_per_batch = defaults.with_batch_size(1);
     for (name, scene, max_area) in [
         ("cube with a box", cube_with_box(), divide_for(32)),
         ("contacts", contacts_scene(), 0.2),
@@ -423,10 +415,7 @@ fn rows_do_not_depend_on_batch_position_order_or_padding() {
             .find(|k| gcd(*k, n) == 1 && *k < n / 2)
             .unwrap_or(1);
         let shuffled: Vec<PatchId> = (0..n).map(|k| PatchId(((k * step) % n) as u32)).collect();
-        let odd_batches = HemicubeParams {
-            batch_size: 7,
-            ..defaults
-        };
+        let odd_batches = defaults.with_batch_size(7);
         for (how, params, order) in [
             ("default batches", defaults, &ids),
             ("reversed", defaults, &reversed),
@@ -479,11 +468,8 @@ fn rows_do_not_depend_on_batch_position_order_or_padding() {
         let mut differing = 0;
         for i in 0..n {
             let row = &padded_rows[i + 5];
-            let shifted = FormFactorRow {
-                senders: row.senders.iter().map(|&s| s.wrapping_sub(5)).collect(),
-                factors: row.factors.clone(),
-            };
-            if shifted != reference[i] {
+            let shifted: Vec<u32> = row.senders().iter().map(|&s| s.wrapping_sub(5)).collect();
+            if shifted != reference[i].senders() || row.factors() != reference[i].factors() {
                 differing += 1;
             }
         }
@@ -527,13 +513,11 @@ fn rows_culled(
 ) -> (Vec<FormFactorRow>, u64) {
     // Batches of a fixed size whatever the triangle count, so that every
     // hemicube lands in the same atlas cell with and without culling.
-    let params = HemicubeParams {
-        resolution: 32,
-        cull,
-        cull_back_faces,
-        max_triangles_per_batch: usize::MAX,
-        ..HemicubeParams::default()
-    };
+    let params = HemicubeParams::default()
+        .with_resolution(32)
+        .with_cull(cull)
+        .with_cull_back_faces(cull_back_faces)
+        .with_max_triangles_per_batch(usize::MAX);
     let mut engine = GpuHemicubeEngine::new(context.clone(), mesh.clone(), params).unwrap();
     let rows = engine.compute_rows(receivers).unwrap();
     (rows, engine.stats().triangles_drawn)
@@ -578,12 +562,12 @@ fn convex_back_faces_left_out_only_give_back_silhouette_pixels() {
     assert!(drawn_culled < drawn_all);
     let (mut changed, mut worst_gain) = (0, 0.0f64);
     for (k, (a, b)) in culled.iter().zip(&drawn).enumerate() {
-        for (s, f) in b.senders.iter().zip(&b.factors) {
+        for (s, f) in b.senders().iter().zip(b.factors()) {
             let got = a
-                .senders
+                .senders()
                 .iter()
                 .position(|x| x == s)
-                .map_or(0.0, |i| a.factors[i] as f64);
+                .map_or(0.0, |i| a.factors()[i] as f64);
             assert!(
                 got >= *f as f64 * (1.0 - 1e-5),
                 "row {}: factor to {s} shrank from {f} to {got}",
@@ -611,26 +595,25 @@ fn bad_parameters_and_receivers_are_refused_with_the_reason() {
     };
     let with =
         |params: HemicubeParams| GpuHemicubeEngine::new(context.clone(), mesh.clone(), params);
-    for params in [
-        HemicubeParams {
-            resolution: 33,
-            ..HemicubeParams::default()
-        },
-        HemicubeParams {
-            resolution: 0,
-            ..HemicubeParams::default()
-        },
-        HemicubeParams {
-            batch_size: 0,
-            ..HemicubeParams::default()
-        },
-        HemicubeParams {
-            resolution: 1 << 20,
-            ..HemicubeParams::default()
-        },
+    for (params, expected) in [
+        (HemicubeParams::default().with_resolution(33), "33"),
+        (HemicubeParams::default().with_resolution(0), "got 0"),
+        (HemicubeParams::default().with_batch_size(0), "batch size"),
+        (
+            HemicubeParams::default().with_resolution(1 << 20),
+            "1048576",
+        ),
     ] {
         match with(params) {
-            Err(FormFactorError::InvalidParameter(message)) => eprintln!("refused: {message}"),
+            Err(
+                e @ (FormFactorError::InvalidParameter { .. }
+                | FormFactorError::Hemicube(_)
+                | FormFactorError::AtlasTooTall { .. }),
+            ) => {
+                let message = rrv::error::chain(&e);
+                assert!(message.contains(expected), "{params:?}: {message}");
+                assert_eq!(rrv::error::kind_of(&e), Some(rrv::error::Kind::Input));
+            }
             Err(other) => panic!("{params:?}: wrong error {other}"),
             Ok(_) => panic!("{params:?} accepted"),
         }
@@ -640,7 +623,9 @@ fn bad_parameters_and_receivers_are_refused_with_the_reason() {
         .describe()
         .contains(&format!("{DEFAULT_RESOLUTION} px")));
     match engine.compute_rows(&[PatchId(0), PatchId(12)]) {
-        Err(FormFactorError::InvalidParameter(message)) => assert!(message.contains("12")),
+        Err(FormFactorError::NoSuchPatch { patch: 12, patches }) => {
+            assert_eq!(patches, mesh.patch_count())
+        }
         other => panic!("unexpected {other:?}"),
     }
     assert!(engine.compute_rows(&[]).unwrap().is_empty());
@@ -740,24 +725,22 @@ fn no_drawn_patch_comes_out_black_at_contacts() {
         for (id, row) in ids.iter().zip(&rows) {
             if mesh.is_hidden(*id) {
                 assert!(
-                    row.senders.is_empty(),
+                    row.senders().is_empty(),
                     "{name}: hidden patch {} has a row",
                     id.0
                 );
             }
             assert!(
-                row.senders.iter().all(|&s| !mesh.is_hidden(PatchId(s))),
+                row.senders().iter().all(|&s| !mesh.is_hidden(PatchId(s))),
                 "{name}: patch {} sees a hidden patch",
                 id.0
             );
         }
         let system = RadiositySystem::from_mesh(&mesh);
         let mut matrix = CompactCsr::from_rows(&rows).unwrap();
-        let params = SolveParams {
-            tolerance: 1e-8,
-            max_iterations: 10_000,
-            reference: None,
-        };
+        let params = SolveParams::default()
+            .with_tolerance(1e-8)
+            .with_max_iterations(10_000);
         let b = GaussSeidel
             .solve_silent(&system, &mut matrix, &params)
             .unwrap()
@@ -770,12 +753,12 @@ fn no_drawn_patch_comes_out_black_at_contacts() {
             mesh.patch_count() - hidden,
             "{name}: hidden patches are drawn"
         );
-        for (e, range) in mesh.entity_patch_ranges.iter().enumerate() {
+        for (e, range) in mesh.entity_patch_ranges().iter().enumerate() {
             let luminance = |i: u32| b[i as usize].0.iter().sum::<f64>();
             let mut values: Vec<f64> = range
                 .clone()
                 .filter(|i| drawn.contains(i))
-                .filter(|&i| !mesh.patches[i as usize].material.reflectivity.is_black())
+                .filter(|&i| !mesh.patches()[i as usize].material.reflectivity.is_black())
                 .map(luminance)
                 .collect();
             if values.is_empty() {
@@ -794,10 +777,10 @@ fn no_drawn_patch_comes_out_black_at_contacts() {
                 darkest >= 0.01 * median,
                 "{name}: drawn patch {which} of {} ({:.1}% exposed, sampled at {:?}, centroid {:?}) \
                  has radiosity {darkest:.4}, its median {median:.4}",
-                mesh.entity_names[e],
+                mesh.entity_names()[e],
                 100.0 * exposure.fraction,
                 exposure.point,
-                mesh.patches[which as usize].centroid
+                mesh.patches()[which as usize].centroid
             );
         }
         eprintln!("{name}: {hidden} hidden patches undrawn, {partial} sampled on their exposed part, none drawn black");

@@ -26,11 +26,9 @@ fn three_passes(
     let mut cache = PatchCache::new(
         Box::new(engine),
         vec![true; n],
-        CacheConfig {
-            budget_bytes: matrix_bytes / 4,
-            encoding,
-            ..CacheConfig::default()
-        },
+        CacheConfig::default()
+            .with_budget_bytes(matrix_bytes / 4)
+            .with_encoding(encoding),
     )
     .unwrap();
     if let Some(dir) = spill {
@@ -42,11 +40,11 @@ fn three_passes(
         for i in 0..n {
             let expected = reference.row(i);
             let row = cache.row(i).unwrap();
-            let same = row.senders == expected.senders.as_slice()
+            let same = row.senders == expected.senders()
                 && row
                     .factors
                     .iter()
-                    .zip(&expected.factors)
+                    .zip(expected.factors())
                     .all(|(a, b)| (a - b).abs() <= b * 1e-3);
             wrong += usize::from(!same);
         }
@@ -98,17 +96,14 @@ fn with_a_disk_tier_every_row_is_computed_once() {
     let mut cache = PatchCache::new(
         Box::new(engine),
         vec![true; n],
-        CacheConfig {
-            budget_bytes: matrix_bytes / 10,
-            ..CacheConfig::default()
-        },
+        CacheConfig::default().with_budget_bytes(matrix_bytes / 10),
     )
     .unwrap();
     cache.enable_spill(dir.path(), 1 << 40).unwrap();
     cache.fill().unwrap();
     for _ in 0..4 {
         for i in (0..n).step_by(3) {
-            assert_eq!(cache.row(i).unwrap().senders, reference.row(i).senders);
+            assert_eq!(cache.row(i).unwrap().senders, reference.row(i).senders());
         }
     }
     let s = cache.stats();
@@ -156,11 +151,9 @@ fn max_relative_difference(a: &[Rgb], b: &[Rgb]) -> f64 {
 #[test]
 fn every_solver_runs_on_compact_rows_in_memory_and_on_disk() {
     let (system, f) = system_and_matrix(400, 7, false);
-    let p = SolveParams {
-        tolerance: 1e-10,
-        max_iterations: 5000,
-        reference: None,
-    };
+    let p = SolveParams::default()
+        .with_tolerance(1e-10)
+        .with_max_iterations(5000);
     let compact_bytes: usize = (0..400)
         .map(|i| {
             let r = f.row_view(i);
@@ -176,10 +169,7 @@ fn every_solver_runs_on_compact_rows_in_memory_and_on_disk() {
             let mut cache = PatchCache::new(
                 Box::new(engine),
                 vec![true; 400],
-                CacheConfig {
-                    budget_bytes: compact_bytes / 3,
-                    ..CacheConfig::default()
-                },
+                CacheConfig::default().with_budget_bytes(compact_bytes / 3),
             )
             .unwrap();
             if spill {
@@ -218,11 +208,9 @@ fn closed_rows_stay_closed_in_the_compact_encoding() {
     let mut cache = PatchCache::new(
         Box::new(engine),
         vec![true; 300],
-        CacheConfig {
-            budget_bytes: f.nnz() * 2,
-            close_rows: Some(1e-3),
-            ..CacheConfig::default()
-        },
+        CacheConfig::default()
+            .with_budget_bytes(f.nnz() * 2)
+            .with_close_rows(Some(1e-3)),
     )
     .unwrap();
     assert!(!cache.fill().unwrap());

@@ -32,7 +32,7 @@ fn all_rows(engine: &mut CpuReferenceEngine) -> Vec<FormFactorRow> {
 
 fn entity(mesh: &Mesh, name: &str) -> EntityId {
     EntityId(
-        mesh.entity_names
+        mesh.entity_names()
             .iter()
             .position(|n| n == name)
             .unwrap_or_else(|| panic!("no entity {name}")) as u32,
@@ -56,10 +56,13 @@ fn assert_relative(label: &str, actual: f64, expected: f64, tolerance: f64) {
 /// contain the receiver.
 fn assert_row_invariants(rows: &[FormFactorRow]) {
     for (i, row) in rows.iter().enumerate() {
-        assert_eq!(row.senders.len(), row.factors.len());
-        assert!(row.senders.windows(2).all(|w| w[0] < w[1]), "row {i} order");
-        assert!(!row.senders.contains(&(i as u32)), "row {i} sees itself");
-        assert!(row.factors.iter().all(|f| f.is_finite() && *f > 0.0));
+        assert_eq!(row.senders().len(), row.factors().len());
+        assert!(
+            row.senders().windows(2).all(|w| w[0] < w[1]),
+            "row {i} order"
+        );
+        assert!(!row.senders().contains(&(i as u32)), "row {i} sees itself");
+        assert!(row.factors().iter().all(|f| f.is_finite() && *f > 0.0));
     }
 }
 
@@ -76,16 +79,16 @@ fn reciprocity_error(mesh: &Mesh, rows: &[FormFactorRow]) -> f64 {
     let mut difference = 0.0;
     let mut total = 0.0;
     for (i, row) in rows.iter().enumerate() {
-        let area_i = mesh.patches[i].area;
-        for (&j, &f_ij) in row.senders.iter().zip(&row.factors) {
+        let area_i = mesh.patches()[i].area;
+        for (&j, &f_ij) in row.senders().iter().zip(row.factors()) {
             let back = &rows[j as usize];
             let f_ji = back
-                .senders
+                .senders()
                 .binary_search(&(i as u32))
-                .map(|k| back.factors[k] as f64)
+                .map(|k| back.factors()[k] as f64)
                 .unwrap_or(0.0);
             let forward = area_i * f_ij as f64;
-            difference += (forward - mesh.patches[j as usize].area * f_ji).abs();
+            difference += (forward - mesh.patches()[j as usize].area * f_ji).abs();
             total += forward;
         }
     }
@@ -319,9 +322,9 @@ fn faceted_sphere_rows_sum_to_one() {
     let mut worst_sphere_law: f64 = 0.0;
     for row in &rows {
         let predicted: f64 = row
-            .senders
+            .senders()
             .iter()
-            .map(|&j| mesh.patches[j as usize].area / total)
+            .map(|&j| mesh.patches()[j as usize].area / total)
             .sum();
         worst_sphere_law = worst_sphere_law.max((row.sum() - predicted).abs());
     }
@@ -359,12 +362,10 @@ fn cube_with_box(lo: f64, hi: f64) -> Scene {
 /// The CPU engine refined against its tolerance on shadow edges and near
 /// pairs: the reference for closure and the Monte Carlo check.
 fn refined() -> CpuParams {
-    CpuParams {
-        max_refinement_occluded: 4,
-        refine_shadows: true,
-        refine_visible: true,
-        ..CpuParams::default()
-    }
+    CpuParams::default()
+        .with_max_refinement_occluded(4)
+        .with_refine_shadows(true)
+        .with_refine_visible(true)
 }
 
 #[test]
@@ -425,10 +426,7 @@ fn rays_on_a_convex_scene_change_nothing() {
     let (_, mut traced) = engine(
         &scene,
         1.0001 / 32.0,
-        CpuParams {
-            visibility: Visibility::Always,
-            ..CpuParams::default()
-        },
+        CpuParams::default().with_visibility(Visibility::Always),
     );
     assert!(traced.casts_rays());
     assert_eq!(all_rows(&mut plain), all_rows(&mut traced));
@@ -440,18 +438,43 @@ fn bad_parameters_and_receivers_are_errors() {
     let (_, mut bad) = engine(
         &scene,
         f64::INFINITY,
-        CpuParams {
-            accuracy: -1.0,
-            ..CpuParams::default()
-        },
+        CpuParams::default().with_accuracy(-1.0),
     );
     match bad.compute_rows(&[PatchId(0)]) {
-        Err(FormFactorError::InvalidParameter(m)) => assert!(m.contains("accuracy"), "{m}"),
+        Err(
+            e @ FormFactorError::InvalidParameter {
+                name: "cpu accuracy",
+                value: -1.0,
+                ..
+            },
+        ) => assert!(e.to_string().contains("accuracy"), "{e}"),
         other => panic!("expected an accuracy error, got {other:?}"),
+    }
+    let (_, mut bad) = engine(
+        &scene,
+        f64::INFINITY,
+        CpuParams::default()
+            .with_max_refinement(2)
+            .with_max_refinement_occluded(4),
+    );
+    match bad.compute_rows(&[PatchId(0)]) {
+        Err(
+            e @ FormFactorError::RefinementLimits {
+                occluded: 4,
+                max: 2,
+            },
+        ) => assert_eq!(
+            e.to_string(),
+            "invalid form-factor parameter: cpu max_refinement_occluded (4) \
+             must not exceed max_refinement (2)"
+        ),
+        other => panic!("expected a refinement-limit error, got {other:?}"),
     }
     let (_, mut good) = engine(&scene, f64::INFINITY, CpuParams::default());
     match good.compute_rows(&[PatchId(4)]) {
-        Err(FormFactorError::InvalidParameter(m)) => assert!(m.contains("patch 4"), "{m}"),
+        Err(e @ FormFactorError::NoSuchPatch { patch: 4, .. }) => {
+            assert!(e.to_string().contains("patch 4"), "{e}")
+        }
         other => panic!("expected a patch error, got {other:?}"),
     }
     assert_eq!(good.compute_rows(&[]).expect("empty batch"), Vec::new());
@@ -504,7 +527,7 @@ fn monte_carlo_factor(
     n: usize,
     batches: usize,
 ) -> (f64, f64, f64) {
-    let (pi, pj) = (&mesh.patches[i], &mesh.patches[j]);
+    let (pi, pj) = (&mesh.patches()[i], &mesh.patches()[j]);
     let mut means = Vec::new();
     let (mut seen, mut tried) = (0usize, 0usize);
     let mut state = 0x9e37_79b9_7f4a_7c15u64 ^ ((i as u64) << 20) ^ j as u64;
@@ -561,8 +584,8 @@ fn occluded_factors_agree_with_an_independent_monte_carlo_integral() {
         .flat_map(|e| e.triangles.iter().map(|t| t.vertices))
         .collect();
     let (mesh, engine) = engine(&scene, 1.0001 / 32.0, refined());
-    let floor = mesh.entity_patch_ranges[entity(&mesh, "z0").0 as usize].clone();
-    let ceiling = mesh.entity_patch_ranges[entity(&mesh, "z1").0 as usize].clone();
+    let floor = mesh.entity_patch_ranges()[entity(&mesh, "z0").0 as usize].clone();
+    let ceiling = mesh.entity_patch_ranges()[entity(&mesh, "z1").0 as usize].clone();
     let mut partial = Vec::new();
     let mut clear = Vec::new();
     for i in floor.clone().step_by(5) {

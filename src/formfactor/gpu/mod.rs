@@ -114,6 +114,7 @@ const FACE_MATRIX_BYTES: u64 = 64;
 
 /// How hemicubes are rendered.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
 pub struct HemicubeParams {
     /// Pixels across the top face (even; the side faces are half as tall).
     pub resolution: u32,
@@ -151,6 +152,15 @@ impl Default for HemicubeParams {
         }
     }
 }
+
+with_setters!(HemicubeParams {
+    with_resolution => resolution: u32,
+    with_normalize => normalize: bool,
+    with_batch_size => batch_size: usize,
+    with_max_triangles_per_batch => max_triangles_per_batch: usize,
+    with_cull => cull: bool,
+    with_cull_back_faces => cull_back_faces: bool,
+});
 
 /// Counters of the work done so far, for reports and benchmarks.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -198,38 +208,37 @@ impl GpuHemicubeEngine {
         params: HemicubeParams,
     ) -> Result<GpuHemicubeEngine, FormFactorError> {
         if params.batch_size == 0 {
-            return Err(FormFactorError::InvalidParameter(
-                "batch size must be at least 1 hemicube".to_owned(),
-            ));
+            return Err(FormFactorError::InvalidParameter {
+                name: "hemicube batch size",
+                value: params.batch_size as f64,
+                expected: "at least 1",
+            });
         }
-        if 2 * mesh.patch_of_local.len() as u64 >= BACK_FACE_ID as u64 {
-            return Err(FormFactorError::InvalidParameter(format!(
-                "{} patches exceed the id range of the hemicube (at most {})",
-                mesh.patch_count(),
-                BACK_FACE_ID / 2
-            )));
+        if 2 * mesh.patch_of_local().len() as u64 >= BACK_FACE_ID as u64 {
+            return Err(FormFactorError::TooManyPatches {
+                patches: mesh.patch_count(),
+                max: BACK_FACE_ID / 2,
+            });
         }
         let limits = context.limits();
         let n = params.resolution;
         let max_dim = limits.max_texture_dimension_2d;
         if n % 2 == 1 || n == 0 {
-            return Err(FormFactorError::InvalidParameter(
-                HemicubeError::BadResolution(n).to_string(),
-            ));
+            return Err(HemicubeError::BadResolution(n).into());
         }
         if 3 * n as u64 > max_dim as u64 {
-            return Err(FormFactorError::InvalidParameter(format!(
-                "resolution {n} needs a {}-pixel tall atlas, the adapter allows {max_dim}",
-                3 * n as u64
-            )));
+            return Err(FormFactorError::AtlasTooTall {
+                resolution: n,
+                height: 3 * n as u64,
+                max: max_dim,
+            });
         }
         // Batches are also bounded by memory: at most 32 Mi pixels per atlas.
         let by_memory = ((32usize << 20) / (3 * n as usize * n as usize)).max(1);
         let wanted = params.batch_size.min(by_memory) as u32;
         let layers = wanted.min(limits.max_texture_array_layers).max(1);
         let layout = AtlasLayout::new(n, layers, max_dim);
-        let weights = HemicubeWeights::new(params.resolution, params.normalize)
-            .map_err(|e| FormFactorError::InvalidParameter(e.to_string()))?;
+        let weights = HemicubeWeights::new(params.resolution, params.normalize)?;
 
         let (origin, scene_radius) = if mesh.patch_count() == 0 {
             (DVec3::ZERO, 1.0)
@@ -238,7 +247,7 @@ impl GpuHemicubeEngine {
             ((lo + hi) * 0.5, (0.5 * (hi - lo).length()).max(1e-30))
         };
         let corners: Vec<DVec3> = mesh
-            .sources
+            .sources()
             .iter()
             .flat_map(|s| s.vertices.map(|v| v - origin))
             .collect();
@@ -372,10 +381,10 @@ impl FormFactorEngine for GpuHemicubeEngine {
     ) -> Result<(), FormFactorError> {
         let patch_count = self.geometry.mesh.patch_count();
         if let Some(bad) = receivers.iter().find(|r| r.index() >= patch_count) {
-            return Err(FormFactorError::InvalidParameter(format!(
-                "receiver patch {} does not exist (the mesh has {patch_count} patches)",
-                bad.0
-            )));
+            return Err(FormFactorError::NoSuchPatch {
+                patch: bad.0,
+                patches: patch_count,
+            });
         }
         let capacity = self.batch_capacity().max(1);
         let context = self.renderer.context.clone();
@@ -517,7 +526,7 @@ mod tests {
         // Depths 0 to 4 on the cube's faces (area 0.5 per source triangle).
         for (max_area, depth) in [(1.0, 0u8), (0.2, 1), (0.04, 2), (0.008, 3), (0.002, 4)] {
             let mesh = divide(&unit_cube_inward(Material::default()), max_area).unwrap();
-            assert!(mesh.sources.iter().all(|s| s.depth == depth));
+            assert!(mesh.sources().iter().all(|s| s.depth == depth));
             let table = cell_to_patch_table(&mesh);
             let used: Vec<u32> = table.iter().copied().filter(|&p| p != u32::MAX).collect();
             assert_eq!(used.len(), mesh.patch_count(), "depth {depth}");
@@ -536,8 +545,8 @@ mod tests {
     fn points_inside_a_patch_map_to_that_patch() {
         let mesh = divide(&unit_cube_inward(Material::default()), 0.002).unwrap();
         let table = cell_to_patch_table(&mesh);
-        for (index, patch) in mesh.patches.iter().enumerate() {
-            let source = &mesh.sources[patch.source.0 as usize];
+        for (index, patch) in mesh.patches().iter().enumerate() {
+            let source = &mesh.sources()[patch.source.0 as usize];
             let [a, b, c] = source.vertices;
             // Points near each corner of the patch, pulled towards its centroid.
             for corner in patch.vertices {
@@ -590,7 +599,7 @@ mod tests {
             ..Default::default()
         };
         let mesh = divide(&scene, 0.3).unwrap();
-        let corners: Vec<DVec3> = mesh.sources.iter().flat_map(|s| s.vertices).collect();
+        let corners: Vec<DVec3> = mesh.sources().iter().flat_map(|s| s.vertices).collect();
         let (vertices, triangles) = distinct_vertices(&corners);
         let bodies = ConvexBodies::find(&mesh, &vertices, &triangles);
         (mesh, bodies)
@@ -610,13 +619,13 @@ mod tests {
             1,
             "only the block is a closed convex body"
         );
-        let block_sources = mesh.sources.iter().filter(|s| s.entity.0 == 1).count();
+        let block_sources = mesh.sources().iter().filter(|s| s.entity.0 == 1).count();
         assert_eq!(bodies.bodies[0].0.len(), block_sources);
         // Seen from outside, the three faces turned away are back faces.
         let eye = DVec3::new(2.0, 0.5, 0.5);
         let outside = bodies.bodies_seen_from_outside(eye);
         assert_eq!(outside, vec![true]);
-        let hidden = (0..mesh.sources.len())
+        let hidden = (0..mesh.sources().len())
             .filter(|&t| bodies.is_hidden_back_face(t, eye, &outside))
             .count();
         assert_eq!(
@@ -627,17 +636,19 @@ mod tests {
         // From inside nothing is dropped.
         let inside = bodies.bodies_seen_from_outside(DVec3::splat(0.5));
         assert_eq!(inside, vec![false]);
-        assert!((0..mesh.sources.len()).all(|t| !bodies.is_hidden_back_face(
-            t,
-            DVec3::splat(0.5),
-            &inside
-        )));
+        assert!(
+            (0..mesh.sources().len()).all(|t| !bodies.is_hidden_back_face(
+                t,
+                DVec3::splat(0.5),
+                &inside
+            ))
+        );
     }
 
     #[test]
     fn shared_corners_are_transformed_once() {
         let mesh = divide(&unit_cube_inward(Material::default()), 0.5001).unwrap();
-        let corners: Vec<DVec3> = mesh.sources.iter().flat_map(|s| s.vertices).collect();
+        let corners: Vec<DVec3> = mesh.sources().iter().flat_map(|s| s.vertices).collect();
         let (vertices, triangles) = distinct_vertices(&corners);
         assert_eq!(vertices.len(), 8, "a cube has eight corners");
         assert_eq!(triangles.len(), 12);
