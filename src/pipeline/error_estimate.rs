@@ -287,7 +287,7 @@ mod tests {
         // Row 0 with every factor 10% high: d_0 = rho_0 * 0.1 * F_0 B
         // too much light, so the answer is brighter than the reference.
         let mut perturbed = reference.clone();
-        perturbed[0].scale_factors(|_, f| f * 1.1);
+        perturbed[0].scale_factors(|_, _| 1.1);
         let mut matrix = CompactCsr::from_rows(&perturbed).unwrap();
         let estimate =
             estimate_from_rows(&mesh, &system, &mut matrix, &radiosity, &ids, &reference).unwrap();
