@@ -6,11 +6,18 @@
 //! numbers are the cache's own cost per row; a real hemicube costs about a
 //! millisecond. Also prints bytes moved, rows recomputed and disk traffic
 //! of one run of each.
+//!
+//! A second group times the solve past the budget: Gauss-Seidel sweeps
+//! over a filled cache (rows compact in memory and on disk, nothing
+//! recomputed) against the same sweeps over the assembled `f32` CSR, in
+//! factors swept per second.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use rrv::matrix::synthetic::GeneratedEngine;
 use rrv::matrix::{CacheConfig, CacheStats, PatchCache, RowEncoding, RowSource};
 use rrv::scene::Rgb;
+use rrv::solve::{GaussSeidel, RadiositySystem, SolveParams, Solver};
+use std::ops::ControlFlow;
 use std::time::Duration;
 
 const PATCHES: usize = 40_000;
@@ -78,5 +85,86 @@ fn bench(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench);
+/// Patches of the sweep bench: 60k rows of up to 1200 factors (about
+/// 39 M factors, 310 MB as f32).
+const SWEEP_PATCHES: usize = 60_000;
+const SWEEP_MAX_FACTORS: usize = 1200;
+/// Gauss-Seidel sweeps per solve (plus the final residual pass).
+const SWEEPS: usize = 2;
+
+/// A filled cache over the generated rows with `budget_bytes` of memory
+/// and a disk tier in `dir`, and the bytes the rows take as f32.
+fn filled(budget_bytes: usize, dir: &std::path::Path) -> (PatchCache, usize) {
+    let engine = GeneratedEngine::new(SWEEP_PATCHES, SWEEP_MAX_FACTORS);
+    let mut cache = PatchCache::new(
+        Box::new(engine),
+        vec![true; SWEEP_PATCHES],
+        CacheConfig {
+            budget_bytes,
+            ..CacheConfig::default()
+        },
+    )
+    .unwrap();
+    cache.enable_spill(dir, 1 << 40).unwrap();
+    cache.fill().unwrap();
+    let nnz = cache.stats().distinct_nnz as usize;
+    (cache, nnz)
+}
+
+fn sweep_system() -> RadiositySystem {
+    let emission = (0..SWEEP_PATCHES)
+        .map(|i| {
+            if i % 97 == 0 {
+                Rgb::new(1.0, 0.8, 0.6)
+            } else {
+                Rgb::BLACK
+            }
+        })
+        .collect();
+    let reflectivity = vec![Rgb::new(0.7, 0.6, 0.5); SWEEP_PATCHES];
+    RadiositySystem::new(vec![1.0; SWEEP_PATCHES], emission, reflectivity)
+}
+
+fn gauss_seidel(system: &RadiositySystem, rows: &mut dyn RowSource) -> f64 {
+    let params = SolveParams {
+        tolerance: 1e-300,
+        max_iterations: SWEEPS,
+        reference: None,
+    };
+    let solution = GaussSeidel
+        .solve(system, rows, &params, &mut |_, _| ControlFlow::Continue(()))
+        .unwrap();
+    solution.radiosity[1][0]
+}
+
+fn sweep_bench(c: &mut Criterion) {
+    let system = sweep_system();
+    let dir = tempfile::tempdir().unwrap();
+    let (fits, nnz) = filled(usize::MAX / 2, dir.path());
+    let (mut csr, _) = fits.into_csr().unwrap();
+    // Compact rows take about 2.3 bytes a factor: a budget of one byte a
+    // factor keeps about 40 % of them in memory, the rest on disk.
+    let (mut pressed, _) = filled(nnz, dir.path());
+    let s = pressed.stats();
+    println!(
+        "sweep bench: {nnz} factors, {:.1} MB in memory, {:.1} MB on disk ({} rows)",
+        s.resident_bytes as f64 / 1e6,
+        s.disk_bytes as f64 / 1e6,
+        s.spilled_rows
+    );
+    let mut group = c.benchmark_group("gauss-seidel past the budget (60k rows)");
+    group
+        .sample_size(10)
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(10))
+        .throughput(Throughput::Elements(((SWEEPS + 1) * nnz) as u64));
+    group.bench_function("f32 csr", |b| b.iter(|| gauss_seidel(&system, &mut csr)));
+    group.bench_function("compact + disk", |b| {
+        b.iter(|| gauss_seidel(&system, &mut pressed))
+    });
+    group.finish();
+    assert_eq!(pressed.stats().recomputed_rows, 0);
+}
+
+criterion_group!(benches, bench, sweep_bench);
 criterion_main!(benches);

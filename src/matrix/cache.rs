@@ -38,11 +38,12 @@
 //! A threshold drops factors below it when a row arrives; the dropped mass
 //! is reported per row (largest) and in total (plain and area-weighted).
 
-use super::encoding::{decode_row, encode_row, RowEncoding};
+use super::encoding::{decode_row, decode_row_into, encode_row, factor_count, RowEncoding};
 use super::spill::{SpillFile, SpillSlot};
-use super::{CompactCsr, InvalidMatrix, MatrixError, RowSource, RowView};
+use super::{CompactCsr, InvalidMatrix, MatrixError, RowBlock, RowSource, RowView};
 use crate::formfactor::{FormFactorEngine, FormFactorRow};
 use crate::mesh::PatchId;
+use rayon::prelude::*;
 use std::collections::BTreeSet;
 use std::ops::ControlFlow;
 use std::path::Path;
@@ -189,6 +190,18 @@ enum Location {
     Disk(SpillSlot),
     Staged,
     Nowhere,
+}
+
+/// Where a row of a block being read comes from (see
+/// [`PatchCache::read_chunk`]).
+#[derive(Clone, Copy)]
+enum Source {
+    Arena(Span),
+    Block,
+    /// The k-th block read back from disk for the chunk.
+    Disk(usize),
+    /// The k-th staged row.
+    Staged(usize),
 }
 
 /// What became of a stored row.
@@ -852,6 +865,170 @@ impl PatchCache {
         Ok(all_kept)
     }
 
+    /// Appends rows `chunk` (at most a batch) to `out` as
+    /// [`RowSource::row`] would serve them one by one, counters included:
+    /// misses computed in one engine batch, then the blocks on disk read
+    /// back and every row decoded side by side on the rayon pool. A block
+    /// that fails its check on the way back is forgotten and the chunk
+    /// served row by row instead (which recomputes it).
+    fn read_chunk(&mut self, chunk: &[u32], out: &mut RowBlock) -> Result<(), MatrixError> {
+        let mut missing: Vec<PatchId> = Vec::new();
+        for &i in chunk {
+            if !self.store.is_kept(i as usize) && !missing.contains(&PatchId(i)) {
+                missing.push(PatchId(i));
+            }
+        }
+        self.compute(&missing, false, &mut |_| {})?;
+        let store = &self.store;
+        let mut sources = Vec::with_capacity(chunk.len());
+        let mut disk: Vec<(u32, SpillSlot)> = Vec::new();
+        for &i in chunk {
+            let i_u = i as usize;
+            sources.push(match store.location(i_u) {
+                Location::Arena => Source::Arena(store.spans[i_u].expect("located")),
+                Location::Block => Source::Block,
+                Location::Disk(slot) => {
+                    disk.push((i, slot));
+                    Source::Disk(disk.len() - 1)
+                }
+                Location::Staged => Source::Staged(
+                    store
+                        .staged
+                        .iter()
+                        .position(|(k, _, _)| *k == i_u)
+                        .expect("located"),
+                ),
+                Location::Nowhere => {
+                    // Evicted again by a larger row of the same batch, with
+                    // no disk tier to take it: served row by row, which
+                    // recomputes it.
+                    return self.read_row_by_row(chunk, out);
+                }
+            });
+        }
+        let read: Vec<Option<Vec<u8>>> = match store.spill.as_ref() {
+            Some(spill) if !disk.is_empty() => disk
+                .par_iter()
+                .with_min_len(1)
+                .map(|&(i, slot)| {
+                    let mut bytes = Vec::new();
+                    spill
+                        .read(i, slot, &mut bytes)
+                        .ok()
+                        .filter(|_| factor_count(&bytes).is_ok())
+                        .map(|_| bytes)
+                })
+                .collect(),
+            _ => Vec::new(),
+        };
+        if read.iter().any(Option::is_none) {
+            for (&(i, _), bytes) in disk.iter().zip(&read) {
+                if bytes.is_none() {
+                    self.store.stats.disk_faults += 1;
+                    self.store.on_disk[i as usize] = None;
+                    if self.store.decoded_row == Some(i as usize) {
+                        self.store.decoded_row = None;
+                    }
+                }
+            }
+            return self.read_row_by_row(chunk, out);
+        }
+        let read: Vec<Vec<u8>> = read.into_iter().flatten().collect();
+        let store = &mut self.store;
+        for (&i, source) in chunk.iter().zip(&sources) {
+            let i_u = i as usize;
+            store.stats.requests += 1;
+            if store.last_request.is_none_or(|last| i_u < last) {
+                store.stats.passes += 1;
+            }
+            store.last_request = Some(i_u);
+            if let Source::Disk(k) = *source {
+                let bytes = &read[k];
+                store.stats.disk_reads += 1;
+                store.stats.disk_read_bytes += bytes.len() as u64;
+                // Room in memory: the row stays there too, as in `load`.
+                let size = bytes.len();
+                if !store.assembling
+                    && !store.in_memory(i_u)
+                    && store.memory_bytes() + size <= store.config.budget_bytes
+                {
+                    store.blocks[i_u] = Some(bytes.as_slice().into());
+                    store.block_bytes += size;
+                    store.by_size.insert((size, i));
+                    store.note_resident();
+                }
+            }
+            if store.in_memory(i_u) {
+                store.stats.hits += 1;
+            }
+        }
+        let store = &self.store;
+        let block_of = |i: usize| store.blocks[i].as_deref().expect("located");
+        let lengths: Vec<usize> = chunk
+            .iter()
+            .zip(&sources)
+            .map(|(&i, source)| match *source {
+                Source::Arena(span) => span.len,
+                Source::Block => factor_count(block_of(i as usize)).expect("the encoder's own"),
+                Source::Disk(k) => factor_count(&read[k]).expect("checked when read"),
+                Source::Staged(k) => store.staged[k].1.nnz(),
+            })
+            .collect();
+        let slots = out.reserve_rows(chunk, &lengths);
+        let failed = slots
+            .into_par_iter()
+            .zip(chunk.par_iter().zip(&sources))
+            .with_min_len(1)
+            .find_map_any(|((senders, factors, scale), (&i, source))| {
+                let i = i as usize;
+                let base = store.scales[i];
+                let decoded = match *source {
+                    Source::Arena(span) => {
+                        let range = span.start..span.start + span.len;
+                        senders.copy_from_slice(&store.senders[range.clone()]);
+                        factors.copy_from_slice(&store.factors[range]);
+                        Ok(base)
+                    }
+                    Source::Block => {
+                        decode_row_into(block_of(i), senders, factors).map(|ratio| base * ratio)
+                    }
+                    Source::Disk(k) => {
+                        decode_row_into(&read[k], senders, factors).map(|ratio| base * ratio)
+                    }
+                    Source::Staged(k) => {
+                        let (_, row, ratio) = &store.staged[k];
+                        senders.copy_from_slice(&row.senders);
+                        factors.copy_from_slice(&row.factors);
+                        Ok(base * ratio)
+                    }
+                };
+                match decoded {
+                    Ok(s) => {
+                        *scale = s;
+                        None
+                    }
+                    Err(_) => Some(i),
+                }
+            });
+        if let Some(i) = failed {
+            return Err(MatrixError::Invalid(InvalidMatrix::RowLost(i)));
+        }
+        if let Some(&last) = chunk.last() {
+            self.store
+                .report(&mut self.reporter, CachePhase::Rows, last as usize);
+        }
+        Ok(())
+    }
+
+    /// Appends rows `chunk` to `out` one [`RowSource::row`] at a time.
+    fn read_row_by_row(&mut self, chunk: &[u32], out: &mut RowBlock) -> Result<(), MatrixError> {
+        for &i in chunk {
+            let row = self.row(i as usize)?;
+            out.push(i as usize, row);
+        }
+        Ok(())
+    }
+
     /// Computes every needed row not yet kept and returns whether they all
     /// fit in the budget as `f32` rows (then [`PatchCache::into_csr`]
     /// succeeds without calling the engine). Past the budget it goes on
@@ -1029,6 +1206,22 @@ impl RowSource for PatchCache {
         self.store
             .view(i)
             .ok_or_else(|| MatrixError::Invalid(InvalidMatrix::RowLost(i)))
+    }
+
+    fn read_block(&mut self, rows: &[u32], out: &mut RowBlock) -> Result<(), MatrixError> {
+        out.clear();
+        let n = self.store.n();
+        if let Some(&i) = rows.iter().find(|&&i| i as usize >= n) {
+            return Err(MatrixError::RowOutOfRange {
+                row: i as usize,
+                patches: n,
+            });
+        }
+        let batch = self.store.config.batch_size;
+        for chunk in rows.chunks(batch) {
+            self.read_chunk(chunk, out)?;
+        }
+        Ok(())
     }
 
     fn prefetch(&mut self, rows: &[u32]) -> Result<(), MatrixError> {

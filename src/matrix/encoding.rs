@@ -69,8 +69,15 @@ fn put_varint(out: &mut Vec<u8>, mut v: u64) {
     out.push(v as u8);
 }
 
-#[inline]
+#[inline(always)]
 fn get_varint(bytes: &[u8], pos: &mut usize) -> Result<u64, DecodeError> {
+    // One byte, the usual case (gaps and runs under 64).
+    if let Some(&b) = bytes.get(*pos) {
+        if b < 0x80 {
+            *pos += 1;
+            return Ok(b as u64);
+        }
+    }
     let mut v = 0u64;
     let mut shift = 0;
     loop {
@@ -204,12 +211,47 @@ pub fn decode_row(
 ) -> Result<f64, DecodeError> {
     senders.clear();
     factors.clear();
-    let mut pos = 0;
+    let n = factor_count(bytes)?;
+    senders.resize(n, 0);
+    factors.resize(n, 0.0);
+    let ratio = decode_row_into(bytes, senders, factors);
+    if ratio.is_err() {
+        senders.clear();
+        factors.clear();
+    }
+    ratio
+}
+
+/// The tag, the factor count and the position after them.
+#[inline]
+fn header(bytes: &[u8]) -> Result<(u8, usize, usize), DecodeError> {
     let tag = *bytes.first().ok_or(DecodeError("empty block"))?;
-    pos += 1;
+    let mut pos = 1;
     let n = get_varint(bytes, &mut pos)? as usize;
     if n > bytes.len() {
         return Err(DecodeError("more factors than bytes"));
+    }
+    Ok((tag, n, pos))
+}
+
+/// The number of factors of a block, read from its header alone.
+pub fn factor_count(bytes: &[u8]) -> Result<usize, DecodeError> {
+    header(bytes).map(|(_, n, _)| n)
+}
+
+/// Decodes a block into `senders` and `factors`, which must be exactly
+/// [`factor_count`] long, and returns the row's sum ratio as
+/// [`decode_row`] does. Writes into given slices so that the rows of a
+/// block can be decoded side by side into one buffer (the patch cache's
+/// `read_block`); the values are those of [`decode_row`], bit for bit.
+pub fn decode_row_into(
+    bytes: &[u8],
+    senders: &mut [u32],
+    factors: &mut [f32],
+) -> Result<f64, DecodeError> {
+    let (tag, n, mut pos) = header(bytes)?;
+    if senders.len() != n || factors.len() != n {
+        return Err(DecodeError("output length is not the factor count"));
     }
     let (largest, ratio) = match tag {
         TAG_EXACT => (0.0, 1.0),
@@ -227,39 +269,63 @@ pub fn decode_row(
         }
         _ => return Err(DecodeError("unknown tag")),
     };
-    senders.reserve(n);
+    // Runs of 1 to 8 senders in random order would cost a mispredicted
+    // branch per token in a loop of their length and on the token's run
+    // bit: a short run's length is taken without a branch (one-byte
+    // varint) and eight senders are always written (the ones past the run
+    // are overwritten by the next tokens).
+    let mut filled = 0usize;
     let mut next = 0u64;
-    while senders.len() < n {
+    while filled < n {
         let token = get_varint(bytes, &mut pos)?;
         let start = next + (token >> 1);
-        let run = if token & 1 == 1 {
+        let is_run = token & 1;
+        let after = bytes.get(pos).copied().unwrap_or(0x80);
+        let run = if after < 0x80 {
+            pos += is_run as usize;
+            1 + is_run * (after as u64 + 1)
+        } else if is_run == 1 {
             get_varint(bytes, &mut pos)? + 2
         } else {
             1
         };
-        if senders.len() as u64 + run > n as u64 || start + run > u32::MAX as u64 + 1 {
+        if run > (n - filled) as u64 || start + run > u32::MAX as u64 + 1 {
             return Err(DecodeError("sender run past the row"));
         }
-        senders.extend(start as u32..(start + run) as u32);
-        next = start + run;
+        let run = run as usize;
+        let first = start as u32;
+        if filled + 8 <= n {
+            let eight: &mut [u32; 8] = (&mut senders[filled..filled + 8])
+                .try_into()
+                .expect("eight senders");
+            for (k, s) in eight.iter_mut().enumerate() {
+                *s = first.wrapping_add(k as u32);
+            }
+            for k in 8..run {
+                senders[filled + k] = first + k as u32;
+            }
+        } else {
+            for (k, s) in senders[filled..filled + run].iter_mut().enumerate() {
+                *s = first + k as u32;
+            }
+        }
+        filled += run;
+        next = start + run as u64;
     }
     let width = if tag == TAG_EXACT { 4 } else { 2 };
     let body = bytes
         .get(pos..)
         .filter(|b| b.len() == n * width)
         .ok_or(DecodeError("factor bytes do not match the count"))?;
-    factors.reserve(n);
     if tag == TAG_EXACT {
-        factors.extend(
-            body.chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])),
-        );
+        for (f, c) in factors.iter_mut().zip(body.chunks_exact(4)) {
+            *f = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+        }
     } else {
         let table = powers();
-        factors.extend(
-            body.chunks_exact(2)
-                .map(|c| largest * table[u16::from_le_bytes([c[0], c[1]]) as usize]),
-        );
+        for (f, c) in factors.iter_mut().zip(body.chunks_exact(2)) {
+            *f = largest * table[u16::from_le_bytes([c[0], c[1]]) as usize];
+        }
     }
     Ok(ratio)
 }

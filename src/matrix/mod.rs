@@ -37,6 +37,7 @@ pub use cache::{
 };
 pub use csr::CompactCsr;
 pub use encoding::RowEncoding;
+
 pub use market::{load_matrix_market, save_matrix_market};
 
 use crate::formfactor::FormFactorError;
@@ -99,6 +100,100 @@ impl RowView<'_> {
     }
 }
 
+/// Rows read ahead of a sweep by [`RowSource::read_block`]: each row's
+/// senders and factors back to back in one buffer, with its scale, in the
+/// order asked for. The values are those [`RowSource::row`] gives, bit for
+/// bit, so a solver that applies them in order computes what it would row
+/// by row.
+#[derive(Clone, Debug, Default)]
+pub struct RowBlock {
+    rows: Vec<u32>,
+    offsets: Vec<usize>,
+    senders: Vec<u32>,
+    factors: Vec<f32>,
+    scales: Vec<f64>,
+}
+
+impl RowBlock {
+    /// Empties the block, keeping its buffers.
+    pub fn clear(&mut self) {
+        self.rows.clear();
+        self.offsets.clear();
+        self.senders.clear();
+        self.factors.clear();
+        self.scales.clear();
+    }
+
+    /// Rows held.
+    pub fn len(&self) -> usize {
+        self.rows.len()
+    }
+
+    /// Whether no row is held.
+    pub fn is_empty(&self) -> bool {
+        self.rows.is_empty()
+    }
+
+    /// The patch index of the k-th row held.
+    pub fn row_index(&self, k: usize) -> usize {
+        self.rows[k] as usize
+    }
+
+    /// The k-th row held.
+    pub fn view(&self, k: usize) -> RowView<'_> {
+        let start = if k == 0 { 0 } else { self.offsets[k - 1] };
+        let range = start..self.offsets[k];
+        RowView {
+            senders: &self.senders[range.clone()],
+            factors: &self.factors[range],
+            scale: self.scales[k],
+        }
+    }
+
+    /// Appends a copy of row `i`.
+    pub fn push(&mut self, i: usize, row: RowView<'_>) {
+        self.rows.push(i as u32);
+        self.senders.extend_from_slice(row.senders);
+        self.factors.extend_from_slice(row.factors);
+        self.offsets.push(self.senders.len());
+        self.scales.push(row.scale);
+    }
+
+    /// Appends rows `rows` with `lengths` factors each, their senders,
+    /// factors and scales zero for the caller to write: returns one
+    /// (senders, factors, scale) per row, disjoint, so that the rows can
+    /// be written side by side.
+    pub(crate) fn reserve_rows(
+        &mut self,
+        rows: &[u32],
+        lengths: &[usize],
+    ) -> Vec<(&mut [u32], &mut [f32], &mut f64)> {
+        let first = self.senders.len();
+        let first_row = self.scales.len();
+        let total: usize = lengths.iter().sum();
+        self.rows.extend_from_slice(rows);
+        self.scales.resize(first_row + rows.len(), 0.0);
+        let mut end = first;
+        for &len in lengths {
+            end += len;
+            self.offsets.push(end);
+        }
+        self.senders.resize(first + total, 0);
+        self.factors.resize(first + total, 0.0);
+        let mut senders = &mut self.senders[first..];
+        let mut factors = &mut self.factors[first..];
+        let mut out = Vec::with_capacity(lengths.len());
+        for (&len, scale) in lengths.iter().zip(&mut self.scales[first_row..]) {
+            let (s, s_rest) = std::mem::take(&mut senders).split_at_mut(len);
+            let (f, f_rest) = std::mem::take(&mut factors).split_at_mut(len);
+            out.push((s, f, scale));
+            senders = s_rest;
+            factors = f_rest;
+        }
+        out
+    }
+}
+
 /// Where a solver gets rows from: an assembled [`CompactCsr`] or a
 /// [`PatchCache`] that may recompute them.
 pub trait RowSource {
@@ -112,6 +207,21 @@ pub trait RowSource {
     /// compute its misses in one engine batch. Does nothing by default.
     fn prefetch(&mut self, rows: &[u32]) -> Result<(), MatrixError> {
         let _ = rows;
+        Ok(())
+    }
+
+    /// Rows `rows` (a sweep's next rows, in order) copied into `out`
+    /// (cleared first), as [`RowSource::row`] gives them. The default
+    /// prefetches them and copies them one by one; the patch cache decodes
+    /// and reads them back from disk side by side on the rayon pool, which
+    /// is what makes a sweep past the budget fast.
+    fn read_block(&mut self, rows: &[u32], out: &mut RowBlock) -> Result<(), MatrixError> {
+        out.clear();
+        self.prefetch(rows)?;
+        for &i in rows {
+            let row = self.row(i as usize)?;
+            out.push(i as usize, row);
+        }
         Ok(())
     }
 

@@ -54,10 +54,11 @@ fn build_symmetric(
     let assembled = rows.as_csr().is_some();
     for i in 0..n {
         if prep.reflects[i] {
-            if !assembled {
-                prefetch.before(rows, i)?;
-            }
-            let row = rows.row(i)?;
+            let row = if assembled {
+                rows.row(i)?
+            } else {
+                prefetch.row(rows, i)?
+            };
             let a = system.area[i] * row.scale;
             p_col.extend_from_slice(row.senders);
             p_val.extend(row.factors.iter().map(|&f| a * f as f64));

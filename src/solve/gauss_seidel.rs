@@ -108,10 +108,11 @@ fn relaxed_sweeps(
             if !prep.reflects[i] {
                 continue;
             }
-            if !assembled {
-                prefetch.before(rows, i)?;
-            }
-            let (g, sum) = rows.row(i)?.gather_sum(&b);
+            let (g, sum) = if assembled {
+                rows.row(i)?.gather_sum(&b)
+            } else {
+                prefetch.row(rows, i)?.gather_sum(&b)
+            };
             let e = system.emission[i];
             let rho = system.reflectivity[i];
             let mut d = [0.0; 3];

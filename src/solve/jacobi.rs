@@ -140,8 +140,7 @@ impl Solver for Jacobi {
                     if !prep.reflects[i] {
                         continue;
                     }
-                    prefetch.before(rows, i)?;
-                    let (g, sum) = rows.row(i)?.gather_sum(&b);
+                    let (g, sum) = prefetch.row(rows, i)?.gather_sum(&b);
                     let u = update(
                         &prep,
                         system.emission[i],

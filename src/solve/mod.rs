@@ -37,7 +37,7 @@ pub use gauss_seidel::{GaussSeidel, Sor};
 pub use jacobi::Jacobi;
 pub use progressive::Progressive;
 
-use crate::matrix::{MatrixError, RowSource, RowUse};
+use crate::matrix::{MatrixError, RowBlock, RowSource, RowUse, RowView};
 use crate::mesh::Mesh;
 use crate::scene::Rgb;
 use rayon::prelude::*;
@@ -589,8 +589,7 @@ impl Prepared {
         let mut worst = 0.0f64;
         for i in 0..n {
             let g = if self.reflects[i] {
-                prefetch.before(rows, i)?;
-                rows.row(i)?.gather(b)
+                prefetch.row(rows, i)?.gather(b)
             } else {
                 Rgb::BLACK
             };
@@ -665,47 +664,65 @@ pub(crate) fn checked_solution(
     Ok(Solution { radiosity, info })
 }
 
-/// Prefetches rows ahead of a sequential sweep over a cache, in batches,
-/// with a buffer allocated once.
+/// Reads rows ahead of a sequential sweep over a row source that is not an
+/// assembled matrix: the next needed rows, a block at a time, through
+/// [`RowSource::read_block`] (which the patch cache decodes side by side),
+/// then hands them out one by one. The rows are the values `row` gives,
+/// so the sweep computes exactly what it would row by row. On an
+/// assembled matrix it reads rows in place.
 pub(crate) struct Prefetcher<'a> {
     needed: &'a [bool],
-    buffer: Vec<u32>,
-    next: usize,
+    ids: Vec<u32>,
+    block: RowBlock,
+    pos: usize,
 }
 
-/// Rows asked for at once ahead of a sweep.
-const PREFETCH_BATCH: usize = 64;
+/// Rows read ahead at once in a sweep (a patch cache cuts them into its
+/// engine batches for misses).
+const PREFETCH_BATCH: usize = 128;
 
 impl<'a> Prefetcher<'a> {
     pub(crate) fn new(needed: &'a [bool]) -> Prefetcher<'a> {
         Prefetcher {
             needed,
-            buffer: Vec::with_capacity(PREFETCH_BATCH),
-            next: 0,
+            ids: Vec::with_capacity(PREFETCH_BATCH),
+            block: RowBlock::default(),
+            pos: 0,
         }
     }
 
-    /// Restarts at row 0 for a new sweep.
+    /// Restarts for a new sweep.
     pub(crate) fn reset(&mut self) {
-        self.next = 0;
+        self.block.clear();
+        self.pos = 0;
     }
 
-    /// Called before reading row `i` (increasing within a sweep).
+    /// Row `i` (increasing within a sweep).
     #[inline]
-    pub(crate) fn before(&mut self, rows: &mut dyn RowSource, i: usize) -> Result<(), MatrixError> {
-        if i < self.next {
-            return Ok(());
+    pub(crate) fn row<'r>(
+        &'r mut self,
+        rows: &'r mut dyn RowSource,
+        i: usize,
+    ) -> Result<RowView<'r>, MatrixError> {
+        if rows.as_csr().is_some() {
+            return rows.row(i);
         }
-        self.buffer.clear();
-        let mut k = i;
-        while k < self.needed.len() && self.buffer.len() < PREFETCH_BATCH {
-            if self.needed[k] {
-                self.buffer.push(k as u32);
+        if !(self.pos < self.block.len() && self.block.row_index(self.pos) == i) {
+            self.ids.clear();
+            self.ids.push(i as u32);
+            let mut k = i + 1;
+            while k < self.needed.len() && self.ids.len() < PREFETCH_BATCH {
+                if self.needed[k] {
+                    self.ids.push(k as u32);
+                }
+                k += 1;
             }
-            k += 1;
+            rows.read_block(&self.ids, &mut self.block)?;
+            self.pos = 0;
         }
-        self.next = k;
-        rows.prefetch(&self.buffer)
+        let k = self.pos;
+        self.pos += 1;
+        Ok(self.block.view(k))
     }
 }
 

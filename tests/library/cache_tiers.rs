@@ -232,3 +232,106 @@ fn closed_rows_stay_closed_in_the_compact_encoding() {
         assert!((s - 1.0).abs() < 1e-12, "row {i}: {s}");
     }
 }
+
+/// A row source that serves a cache row by row, as the solvers read it
+/// before rows were read in blocks: `read_block` is the trait's default
+/// (prefetch, then one `row` at a time).
+struct RowByRow<'a>(&'a mut PatchCache);
+
+impl RowSource for RowByRow<'_> {
+    fn patch_count(&self) -> usize {
+        self.0.patch_count()
+    }
+
+    fn row(&mut self, i: usize) -> Result<rrv::matrix::RowView<'_>, rrv::matrix::MatrixError> {
+        self.0.row(i)
+    }
+
+    fn prefetch(&mut self, rows: &[u32]) -> Result<(), rrv::matrix::MatrixError> {
+        self.0.prefetch(rows)
+    }
+}
+
+#[test]
+fn blocks_decoded_side_by_side_solve_bit_for_bit_as_row_by_row() {
+    let (system, f) = system_and_matrix(3000, 11, false);
+    let p = SolveParams {
+        tolerance: 1e-12,
+        max_iterations: 40,
+        reference: None,
+    };
+    let solvers: Vec<(&str, Box<dyn rrv::solve::Solver>)> = vec![
+        ("gauss-seidel", Box::new(rrv::solve::GaussSeidel)),
+        ("sor", Box::new(rrv::solve::Sor::default())),
+        ("jacobi", Box::new(rrv::solve::Jacobi::default())),
+        ("cg", Box::new(rrv::solve::ConjugateGradient)),
+    ];
+    let dir = tempfile::tempdir().unwrap();
+    // Compact rows in memory and on disk; exact rows on disk; compact rows
+    // without a disk tier (some recomputed, some served from the staging
+    // area of their batch).
+    let tiers = [
+        (RowEncoding::Compact, f.nnz(), true),
+        (RowEncoding::Exact, f.nnz() * 2, true),
+        (RowEncoding::Compact, f.nnz(), false),
+    ];
+    for (encoding, budget, spill) in tiers {
+        let make = || {
+            let engine = MatrixEngine::new(&system.area, Arc::new(f.clone())).unwrap();
+            let counters = engine.counters();
+            let mut cache = PatchCache::new(
+                Box::new(engine),
+                vec![true; system.patch_count()],
+                CacheConfig {
+                    budget_bytes: budget,
+                    encoding,
+                    ..CacheConfig::default()
+                },
+            )
+            .unwrap();
+            if spill {
+                cache.enable_spill(dir.path(), 1 << 30).unwrap();
+            }
+            assert!(!cache.fill().unwrap());
+            (cache, counters)
+        };
+        for (name, solver) in &solvers {
+            let (mut plain, plain_rows) = make();
+            let (mut fast, fast_rows) = make();
+            let a = solver
+                .solve_silent(&system, &mut RowByRow(&mut plain), &p)
+                .unwrap();
+            let b = solver.solve_silent(&system, &mut fast, &p).unwrap();
+            let case = format!("{name}, {encoding:?}, spill {spill}");
+            if *name == "cg" {
+                // CG's dot products are rayon reductions, whose splitting
+                // varies from run to run: equal to rounding.
+                let d = max_relative_difference(&b.radiosity, &a.radiosity);
+                assert!(d <= 1e-12, "{case}: {d:e}");
+            } else {
+                assert_eq!(a.radiosity, b.radiosity, "{case}");
+                assert_eq!(a.info.iterations, b.info.iterations, "{case}");
+                assert_eq!(
+                    a.info.final_residual.to_bits(),
+                    b.info.final_residual.to_bits(),
+                    "{case}"
+                );
+            }
+            let (s, t) = (plain.stats(), fast.stats());
+            if spill {
+                assert!(s.disk_reads > 0, "{case}: {s:?}");
+                assert_eq!(t.recomputed_rows, 0, "{case}: {t:?}");
+            } else {
+                assert!(s.recomputed_rows > 0, "{case}: {s:?}");
+            }
+            assert_eq!(s.requests, t.requests, "{case}");
+            // Without a disk tier the blocks recompute no more rows than
+            // the row-by-row reads (fewer: a batch's rows are served from
+            // its staging area together).
+            assert!(fast_rows.rows() <= plain_rows.rows(), "{case}");
+            if spill {
+                assert_eq!(plain_rows.rows(), fast_rows.rows(), "{case}");
+            }
+        }
+    }
+}
