@@ -221,6 +221,8 @@ struct RowStore {
     areas: Vec<f64>,
     /// Whether rows still go to the `f32` arena.
     assembling: bool,
+    /// The budget that replaces the configured one when the arena ends.
+    budget_past_arena: Option<usize>,
     /// The arena: senders and factors of resident rows, back to back.
     senders: Vec<u32>,
     factors: Vec<f32>,
@@ -449,6 +451,9 @@ impl RowStore {
     /// long. Costs the arena once, the rows that were appended to it.
     fn leave_assembly(&mut self, reporter: &mut Option<Reporter>) {
         self.assembling = false;
+        if let Some(budget) = self.budget_past_arena.take() {
+            self.config.budget_bytes = budget;
+        }
         self.stats.encoded = true;
         self.by_size.clear();
         // Last span first; at one start an empty row before none: the
@@ -687,6 +692,7 @@ impl PatchCache {
                 needed,
                 areas,
                 assembling: true,
+                budget_past_arena: None,
                 senders: Vec::new(),
                 factors: Vec::new(),
                 spans: vec![None; n],
@@ -741,6 +747,21 @@ impl PatchCache {
             }
         }
         store.note_resident();
+    }
+
+    /// Gives the rows `budget_bytes` instead of the configured budget from
+    /// the moment they leave the `f32` arena (the first row that does not
+    /// fit as `f32`; at once if that has happened). While the arena lasts
+    /// the whole budget is used, so a matrix that fits is assembled as
+    /// before. The pipeline gives rows that will be averaged out of core
+    /// a quarter here, so that they, a bucket of columns and the averaged
+    /// rows stay within the budget together.
+    pub fn set_budget_past_arena(&mut self, budget_bytes: usize) {
+        if self.store.assembling {
+            self.store.budget_past_arena = Some(budget_bytes);
+        } else {
+            self.set_budget(budget_bytes);
+        }
     }
 
     /// Whether every needed row can be served without the engine (from

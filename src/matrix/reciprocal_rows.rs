@@ -85,8 +85,14 @@ pub struct ReciprocalRowsEngine {
     bucket_files: Vec<std::fs::File>,
     scratch_dir: PathBuf,
     bucket: Range<usize>,
-    /// Column j (j in `bucket`): (i, A_i F_ij) for every row i, i rising.
-    columns: Vec<Vec<(u32, f32)>>,
+    /// Entries of each column of F (rows with a row only).
+    column_counts: Vec<usize>,
+    /// The columns of `bucket`, back to back: column j (j in `bucket`) is
+    /// `entries[column_starts[j - bucket.start]..column_starts[j - bucket.start + 1]]`,
+    /// (i, A_i F_ij) for every row i, i rising. Sized exactly from the
+    /// counts, so a bucket takes its `bucket_bytes` and no more.
+    entries: Vec<(u32, f32)>,
+    column_starts: Vec<usize>,
     stats: Arc<Mutex<AveragingStats>>,
 }
 
@@ -189,7 +195,9 @@ impl ReciprocalRowsEngine {
             bucket_files,
             scratch_dir: scratch_dir.to_path_buf(),
             bucket: 0..0,
-            columns: Vec::new(),
+            column_counts,
+            entries: Vec::new(),
+            column_starts: Vec::new(),
             stats: Arc::new(Mutex::new(AveragingStats {
                 passes: 2,
                 ..AveragingStats::default()
@@ -213,19 +221,42 @@ impl ReciprocalRowsEngine {
                 source,
             }))
         };
+        let mut column_starts = Vec::with_capacity(end - first + 1);
+        let mut total = 0;
+        for &count in &self.column_counts[first..end] {
+            column_starts.push(total);
+            total += count;
+        }
+        column_starts.push(total);
+        let mut cursor = column_starts[..end - first].to_vec();
+        self.entries.clear();
+        self.entries.resize(total, (0, 0.0));
+        // Streamed through a small buffer: the file is half again the
+        // entries' size (12-byte records), and is never held whole.
         let file = &mut self.bucket_files[b];
-        let mut bytes = Vec::new();
         file.seek(SeekFrom::Start(0)).map_err(scratch_error)?;
-        file.read_to_end(&mut bytes).map_err(scratch_error)?;
-        self.columns = vec![Vec::new(); end - first];
-        for record in bytes.chunks_exact(RECORD_BYTES) {
+        let mut reader = std::io::BufReader::with_capacity(1 << 20, &mut *file);
+        let mut record = [0u8; RECORD_BYTES];
+        for _ in 0..total {
+            reader.read_exact(&mut record).map_err(scratch_error)?;
             let word = |k: usize| [record[k], record[k + 1], record[k + 2], record[k + 3]];
-            let column = u32::from_le_bytes(word(0)) as usize;
+            let column = (u32::from_le_bytes(word(0)) as usize).wrapping_sub(first);
             let row = u32::from_le_bytes(word(4));
             let g = f32::from_le_bytes(word(8));
-            self.columns[column - first].push((row, g));
+            let slot = cursor
+                .get_mut(column)
+                .filter(|c| **c < column_starts[column + 1])
+                .ok_or_else(|| {
+                    scratch_error(std::io::Error::new(
+                        std::io::ErrorKind::InvalidData,
+                        "a column entry outside its bucket",
+                    ))
+                })?;
+            self.entries[*slot] = (row, g);
+            *slot += 1;
         }
-        let entries = bytes.len() / RECORD_BYTES;
+        self.column_starts = column_starts;
+        let entries = total;
         self.bucket = first..end;
         let mut stats = self.stats.lock().unwrap_or_else(|e| e.into_inner());
         stats.buckets_read += 1;
@@ -241,7 +272,8 @@ impl ReciprocalRowsEngine {
         if !self.bucket.contains(&j) {
             self.gather(j)?;
         }
-        let column = &self.columns[j - self.bucket.start];
+        let k = j - self.bucket.start;
+        let column = &self.entries[self.column_starts[k]..self.column_starts[k + 1]];
         let mut guard = self.raw.0.lock().unwrap_or_else(|e| e.into_inner());
         let cache = guard.as_mut().ok_or(FormFactorError::RowsReleased)?;
         let mut out = FormFactorRow::default();
@@ -434,6 +466,210 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// A closed non-reciprocal matrix: reciprocal rows summing to 1, each
+    /// factor perturbed by up to +-0.5 %, so rows stay within 1e-2 of 1.
+    fn closed_skewed(n: usize) -> (Arc<Mesh>, CompactCsr) {
+        let (areas, mut f) = random_reciprocal(RandomSystemShape {
+            patches: n,
+            nonzeros_per_row: 16,
+            row_sum_range: (1.0, 1.0),
+            local_fraction: 0.7,
+            seed: 23,
+        });
+        f.close_rows(1e-3);
+        let rows: Vec<FormFactorRow> = (0..n)
+            .map(|i| {
+                let view = f.row_view(i);
+                let mut row = f.row_owned(i);
+                for (k, v) in row.factors.iter_mut().enumerate() {
+                    let wobble = 1.0 + 0.01 * (((i * 5 + k * 11) % 9) as f64 / 8.0 - 0.5);
+                    *v = (*v as f64 * view.scale * wobble) as f32;
+                }
+                row
+            })
+            .collect();
+        (
+            Arc::new(mesh_with_areas(&areas)),
+            CompactCsr::from_rows(&rows).unwrap(),
+        )
+    }
+
+    /// The rows as computed in a spilling cache of `budget` bytes, and an
+    /// averaging engine over them with buckets of `bucket_bytes`.
+    fn averaging_engine(
+        mesh: &Arc<Mesh>,
+        f: &CompactCsr,
+        budget: usize,
+        bucket_bytes: usize,
+        dir: &Path,
+    ) -> (RawRows, ReciprocalRowsEngine) {
+        let n = f.patch_count();
+        let areas: Vec<f64> = mesh.patches.iter().map(|p| p.area).collect();
+        let engine = MatrixEngine::new(&areas, Arc::new(f.clone())).unwrap();
+        let config = CacheConfig {
+            budget_bytes: budget,
+            ..CacheConfig::default()
+        };
+        let mut raw = PatchCache::new(Box::new(engine), vec![true; n], config).unwrap();
+        raw.enable_spill(dir, 1 << 30).unwrap();
+        assert!(!raw.fill().unwrap(), "past the budget");
+        assert!(raw.keeps_every_needed_row());
+        let raw = RawRows::new(Box::new(raw));
+        let averaging = ReciprocalRowsEngine::new(
+            mesh.clone(),
+            raw.clone(),
+            areas,
+            vec![true; n],
+            bucket_bytes,
+            dir,
+        )
+        .unwrap();
+        (raw, averaging)
+    }
+
+    #[test]
+    fn a_closed_scene_averaged_out_of_core_is_closed_and_solves_as_in_memory() {
+        use crate::scene::Rgb;
+        use crate::solve::{GaussSeidel, RadiositySystem, SolveParams, Solver};
+        let n = 600;
+        let (mesh, f) = closed_skewed(n);
+        let areas: Vec<f64> = mesh.patches.iter().map(|p| p.area).collect();
+        let dir = tempfile::tempdir().unwrap();
+        // A tenth of the matrix in memory, buckets of about 2 KiB.
+        let (raw, averaging) = averaging_engine(&mesh, &f, f.nnz() * 8 / 10, 2048, dir.path());
+        let config = CacheConfig {
+            budget_bytes: f.nnz() * 8 / 10,
+            close_rows: Some(1e-2),
+            ..CacheConfig::default()
+        };
+        let mut averaged = PatchCache::new(Box::new(averaging), vec![true; n], config).unwrap();
+        averaged.enable_spill(dir.path(), 1 << 30).unwrap();
+        assert!(!averaged.fill().unwrap());
+        assert!(averaged.keeps_every_needed_row());
+        raw.release();
+        assert!(averaged.stats().spilled_rows > 0, "{:?}", averaged.stats());
+        // Every averaged row is closed by its scale, compact or not.
+        for i in 0..n {
+            let sum = averaged.row(i).unwrap().sum();
+            assert!((sum - 1.0).abs() <= 1e-9, "row {i} sums to {sum}");
+        }
+        // The in-memory path: averaged and balanced symmetrically.
+        let close = ReciprocityOptions {
+            close_tolerance: Some(1e-2),
+            ..ReciprocityOptions::default()
+        };
+        let mut in_memory = make_reciprocal(&f, &areas, &close).unwrap().matrix;
+        let emission = (0..n)
+            .map(|i| {
+                if i % 37 == 0 {
+                    Rgb::new(1.0, 2.0, 3.0)
+                } else {
+                    Rgb::BLACK
+                }
+            })
+            .collect();
+        let system = RadiositySystem::new(areas, emission, vec![Rgb::new(0.8, 0.6, 0.4); n]);
+        let params = SolveParams {
+            tolerance: 1e-10,
+            max_iterations: 2000,
+            reference: None,
+        };
+        let a = GaussSeidel
+            .solve_silent(&system, &mut in_memory, &params)
+            .unwrap();
+        let b = GaussSeidel
+            .solve_silent(&system, &mut averaged, &params)
+            .unwrap();
+        assert!(a.info.converged && b.info.converged);
+        assert_eq!(averaged.stats().recomputed_rows, 0);
+        // Compact factors (1.7e-4) and closure by a scale instead of the
+        // symmetric balance (about 1e-4 per row) move a closed scene's
+        // radiosity by a few 1e-4, not more.
+        let worst = a
+            .radiosity
+            .iter()
+            .zip(&b.radiosity)
+            .flat_map(|(x, y)| (0..3).map(move |c| ((x[c] - y[c]) / x[c]).abs()))
+            .fold(0.0f64, f64::max);
+        assert!(worst <= 2e-3, "{worst:e}");
+    }
+
+    #[test]
+    fn averaged_rows_asked_out_of_order_across_buckets_are_the_same_rows() {
+        let n = 300;
+        let (mesh, f) = skewed(n);
+        let dir = tempfile::tempdir().unwrap();
+        let (_raw, mut in_order) = averaging_engine(&mesh, &f, 8192, 1024, dir.path());
+        let ids: Vec<PatchId> = (0..n).map(|i| PatchId(i as u32)).collect();
+        let expected = in_order.compute_rows(&ids).unwrap();
+        let buckets = in_order.bucket_starts.len() - 1;
+        assert!(buckets >= 10, "{buckets} buckets");
+        assert_eq!(
+            in_order.stats_handle().lock().unwrap().buckets_read,
+            buckets
+        );
+        let (_raw, mut shuffled) = averaging_engine(&mesh, &f, 8192, 1024, dir.path());
+        // Back and forth between the first and the last buckets, then
+        // backwards, each row asked twice in a row once.
+        let mut order: Vec<usize> = (0..n / 2).flat_map(|k| [k, n - 1 - k]).collect();
+        order.extend((0..n).rev());
+        order.insert(7, order[7]);
+        for &i in &order {
+            let row = shuffled.compute_rows(&[PatchId(i as u32)]).unwrap();
+            assert_eq!(row[0].senders, expected[i].senders, "row {i}");
+            assert_eq!(row[0].factors, expected[i].factors, "row {i}");
+        }
+        let read = shuffled.stats_handle().lock().unwrap().buckets_read;
+        assert!(
+            read > 2 * buckets,
+            "{read} bucket reads for {buckets} buckets"
+        );
+    }
+
+    #[test]
+    fn a_spill_file_full_during_the_averaged_fill_recomputes_from_the_rows_as_computed() {
+        let n = 300;
+        let (mesh, f) = skewed(n);
+        let dir = tempfile::tempdir().unwrap();
+        let (_raw, mut reference) = averaging_engine(&mesh, &f, 8192, 4096, dir.path());
+        let ids: Vec<PatchId> = (0..n).map(|i| PatchId(i as u32)).collect();
+        let expected = reference.compute_rows(&ids).unwrap();
+        let (raw, averaging) = averaging_engine(&mesh, &f, 8192, 4096, dir.path());
+        let config = CacheConfig {
+            budget_bytes: 4096,
+            encoding: crate::matrix::RowEncoding::Exact,
+            ..CacheConfig::default()
+        };
+        let mut averaged = PatchCache::new(Box::new(averaging), vec![true; n], config).unwrap();
+        // Room for a handful of rows only.
+        averaged.enable_spill(dir.path(), 2000).unwrap();
+        assert!(!averaged.fill().unwrap());
+        assert!(averaged.spill_failure().unwrap().contains("limit"));
+        // The pipeline keeps the rows as computed in this case (it
+        // releases them only when every averaged row is kept).
+        assert!(!averaged.keeps_every_needed_row());
+        assert!(raw.is_held());
+        for pass in 0..2 {
+            for (i, want) in expected.iter().enumerate() {
+                let row = averaged.row(i).unwrap();
+                assert_eq!(row.senders, want.senders, "pass {pass}, row {i}");
+                assert_eq!(row.factors, want.factors, "pass {pass}, row {i}");
+            }
+        }
+        assert!(averaged.stats().recomputed_rows > 0);
+        // Once they are released, a row that must be recomputed is an
+        // error, never a row made from something else.
+        raw.release();
+        let missing = (0..n)
+            .find(|&i| !averaged.is_resident(i) && !averaged.is_on_disk(i))
+            .expect("rows kept nowhere");
+        let e = averaged.row(missing).err().expect("an error");
+        assert!(
+            matches!(&e, MatrixError::Engine(FormFactorError::RowsReleased)),
+            "{e:?}"
+        );
     }
 
     #[test]

@@ -739,6 +739,11 @@ pub fn form_factors(
         if let Some(reporter) = observer.cache_reporter() {
             cache.set_reporter(reporter);
         }
+        if reciprocal && options.spill.is_some() {
+            // Past the arena these rows will be averaged out of core: their
+            // share of the budget from then on (see `average_out_of_core`).
+            cache.set_budget_past_arena(options.cache_bytes / 4);
+        }
         let total = needed.iter().filter(|&&x| x).count();
         let fits = cache.fill_with_progress(&mut |done, _| observer.rows(done, total))?;
         if fits {
@@ -774,6 +779,8 @@ pub fn form_factors(
             };
             (storage, origin)
         } else {
+            // Solved as computed: the rows get the whole budget back.
+            cache.set_budget(options.cache_bytes);
             let origin = Origin::Computed {
                 engine: engine_name,
                 stats: Box::new(cache.stats()),
@@ -834,9 +841,12 @@ pub struct OutOfCoreAveraging {
 
 /// Averages the rows in `raw` (filled, every needed row kept in memory or
 /// on disk) into a second cache. While it is filled the rows as computed
-/// get a quarter of the budget, the columns of one bucket half, the
-/// averaged rows a quarter; once every averaged row is kept the rows as
-/// computed are freed and the averaged rows get the whole budget.
+/// get a quarter of the budget (from the moment they left the `f32` arena:
+/// `set_budget_past_arena`, so that they never fill the whole budget in
+/// compact blocks first), the columns of one bucket half (sized exactly
+/// from the column counts), the averaged rows a quarter; once every
+/// averaged row is kept the rows as computed are freed and the averaged
+/// rows get the whole budget.
 fn average_out_of_core(
     mut raw: PatchCache,
     prepared: &Prepared,
