@@ -665,7 +665,7 @@ mod tests {
         let missing = (0..n)
             .find(|&i| !averaged.is_resident(i) && !averaged.is_on_disk(i))
             .expect("rows kept nowhere");
-        let e = averaged.row(missing).err().expect("an error");
+        let e = averaged.row(missing).expect_err("an error");
         assert!(
             matches!(&e, MatrixError::Engine(FormFactorError::RowsReleased)),
             "{e:?}"
