@@ -32,8 +32,17 @@
 //! latest engine batch that were not kept stay in a staging area until the
 //! next batch (at most `batch_size` rows, its peak reported apart as
 //! [`CacheStats::transient_bytes`]), so a prefetched batch is never
-//! computed twice. Fixed per-patch bookkeeping (a few words per patch) and
-//! one decoded row of scratch space are not counted.
+//! computed twice. Fixed per-patch bookkeeping (a few words per patch),
+//! one decoded row of scratch space and the rows a solver reads ahead
+//! (a [`RowBlock`], 128 rows in the solvers, decoded as `f32`) are not
+//! counted.
+//!
+//! Sweeps read rows a block at a time ([`RowSource::read_block`]): the
+//! misses of a block are computed in one engine batch, its rows on disk
+//! read back (and checked) and every row decoded side by side on the
+//! rayon pool, then handed to the solver in order. The rows are the
+//! values [`RowSource::row`] serves, so a sweep computes the same numbers
+//! either way (`tests/library/cache_tiers.rs` compares them bit for bit).
 //!
 //! A threshold drops factors below it when a row arrives; the dropped mass
 //! is reported per row (largest) and in total (plain and area-weighted).

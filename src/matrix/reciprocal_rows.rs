@@ -93,6 +93,8 @@ pub struct ReciprocalRowsEngine {
     /// counts, so a bucket takes its `bucket_bytes` and no more.
     entries: Vec<(u32, f32)>,
     column_starts: Vec<usize>,
+    /// The last patch with a row, after which the columns are freed.
+    last_row: Option<usize>,
     stats: Arc<Mutex<AveragingStats>>,
 }
 
@@ -186,6 +188,7 @@ impl ReciprocalRowsEngine {
             .collect::<Result<Vec<_>, _>>()
             .map_err(scratch_error)?;
         drop(guard);
+        let last_row = has_row.iter().rposition(|&h| h);
         Ok(ReciprocalRowsEngine {
             mesh,
             raw,
@@ -196,6 +199,7 @@ impl ReciprocalRowsEngine {
             scratch_dir: scratch_dir.to_path_buf(),
             bucket: 0..0,
             column_counts,
+            last_row,
             entries: Vec::new(),
             column_starts: Vec::new(),
             stats: Arc::new(Mutex::new(AveragingStats {
@@ -309,6 +313,16 @@ impl ReciprocalRowsEngine {
                 out.senders.push(k);
                 out.factors.push(f);
             }
+        }
+        drop(guard);
+        if Some(j) == self.last_row {
+            // The last row with a row: an in-order fill is done, and the
+            // columns (half the budget) go now rather than with the
+            // engine, which the averaged cache keeps through the solve.
+            // A row asked again gathers its bucket again.
+            self.entries = Vec::new();
+            self.column_starts = Vec::new();
+            self.bucket = 0..0;
         }
         Ok(out)
     }
