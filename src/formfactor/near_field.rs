@@ -7,13 +7,15 @@
 //! the square of size over distance.
 //!
 //! For each receiver i, the senders whose triangle comes nearer to i's
-//! centroid than `reach` times i's radius (centroid to farthest corner)
-//! are found in a BVH of all patches, and their hemicube factors are
+//! centroid than `reach` times i's radius (centroid to farthest corner),
+//! and those whose own reach takes in i's triangle (so that a pair is
+//! exact in both rows or in neither before the rows are made reciprocal),
+//! are found in BVHs of all patches and of their reaches, and their hemicube factors are
 //! replaced by the CPU reference engine's area-integrated ones, with its
 //! visibility ([`CpuReferenceEngine::factors`]): exact where the hemicube
 //! is worst, at a cost of a few pairs per row. Every emitting patch is
-//! treated as near too, however far, while the scene has at most
-//! [`DEFAULT_MAX_EXACT_EMITTERS`] of them: direct light dominates most
+//! treated as near too, however far, and its own row is exact whole,
+//! while the scene has at most [`DEFAULT_MAX_EXACT_EMITTERS`] of them: direct light dominates most
 //! patches' radiosity, a small light aliases across a hemicube's pixels,
 //! and a shadow edge crossing a receiver decides what its one point sees.
 //! The rest of the row (the far
@@ -65,9 +67,12 @@ pub struct NearFieldParams {
 /// The most emitting patches whose factors are all exact by default.
 pub const DEFAULT_MAX_EXACT_EMITTERS: usize = 64;
 
-/// The reach `rrv` uses unless told otherwise; docs/accuracy-engines.md
-/// shows error and time for others.
-pub const DEFAULT_REACH: f64 = 3.0;
+/// The reach `rrv` uses unless told otherwise: with the near set
+/// symmetric, room3 at divide 1 came out as close to the CPU engine at 1.5
+/// as at 3 (1.65% and 1.62% rms, estimated) for 1.29x the hemicube rows'
+/// time instead of 1.91x; docs/accuracy-engines.md shows error and time
+/// for others.
+pub const DEFAULT_REACH: f64 = 1.5;
 
 impl Default for NearFieldParams {
     fn default() -> NearFieldParams {
