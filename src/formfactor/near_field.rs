@@ -67,12 +67,15 @@ pub struct NearFieldParams {
 /// The most emitting patches whose factors are all exact by default.
 pub const DEFAULT_MAX_EXACT_EMITTERS: usize = 64;
 
-/// The reach `rrv` uses unless told otherwise: with the near set
-/// symmetric, room3 at divide 1 came out as close to the CPU engine at 1.5
-/// as at 3 (1.65% and 1.62% rms, estimated) for 1.29x the hemicube rows'
-/// time instead of 1.91x; docs/accuracy-engines.md shows error and time
-/// for others.
-pub const DEFAULT_REACH: f64 = 1.5;
+/// The reach `rrv` uses unless told otherwise. With the near set
+/// symmetric, room3 at divide 1 comes out about as close to the CPU engine
+/// at 1.5 as at 3 (1.65% and 1.62% rms, estimated) for 1.29x the hemicube
+/// rows' time instead of 1.91x, but on a closed cube of 32 patches a face
+/// reach 1.5 leaves a worse worst patch-to-face factor (8.8e-3) than no
+/// correction (4.2e-3), where 3 leaves 1.6e-3: a face cut into a
+/// corrected and an uncorrected part close to the receiver. The default
+/// stays 3; docs/accuracy-engines.md shows error and time for others.
+pub const DEFAULT_REACH: f64 = 3.0;
 
 impl Default for NearFieldParams {
     fn default() -> NearFieldParams {
