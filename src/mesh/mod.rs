@@ -27,6 +27,7 @@ pub(crate) mod occluders;
 pub mod patch_size;
 pub mod topology;
 pub mod vertex_colors;
+pub mod weld;
 
 use crate::scene::{Material, Scene, Triangle};
 use glam::DVec3;

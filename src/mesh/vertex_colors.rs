@@ -25,6 +25,7 @@
 //! which turn these values into display colours, are the rendering side's
 //! (`render::tone`).
 
+use super::weld::Welder;
 use super::{Mesh, PatchId};
 use crate::scene::Rgb;
 use glam::DVec3;
@@ -38,9 +39,6 @@ pub const DEFAULT_CREASE_ANGLE_DEGREES: f64 = 30.0;
 /// How many rounds of T-junction resolution are tried at most; each round
 /// settles one more level of a chain of T-junctions.
 const MAX_T_JUNCTION_ROUNDS: usize = 32;
-
-/// Welding tolerance relative to an entity's bounding-box diagonal.
-const RELATIVE_WELD_TOLERANCE: f64 = 1e-9;
 
 /// What can be wrong with a request for vertex colours or tone mapping.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -336,45 +334,6 @@ fn compatible(mesh: &Mesh, p: u32, q: u32, cos_crease: f64) -> bool {
             >= cos_crease - 1e-12
 }
 
-/// A hash grid of points for neighbour queries.
-struct PointGrid {
-    cell: f64,
-    cells: HashMap<[i64; 3], Vec<u32>>,
-}
-
-impl PointGrid {
-    fn new(cell: f64) -> PointGrid {
-        PointGrid {
-            cell,
-            cells: HashMap::new(),
-        }
-    }
-
-    fn key(&self, p: DVec3) -> [i64; 3] {
-        (p / self.cell).floor().as_i64vec3().to_array()
-    }
-
-    fn insert(&mut self, p: DVec3, id: u32) {
-        let key = self.key(p);
-        self.cells.entry(key).or_default().push(id);
-    }
-
-    /// Every id stored in a cell that overlaps the box `p ± radius`.
-    fn for_each_near(&self, p: DVec3, radius: f64, mut f: impl FnMut(u32)) {
-        let lo = self.key(p - DVec3::splat(radius));
-        let hi = self.key(p + DVec3::splat(radius));
-        for x in lo[0]..=hi[0] {
-            for y in lo[1]..=hi[1] {
-                for z in lo[2]..=hi[2] {
-                    if let Some(ids) = self.cells.get(&[x, y, z]) {
-                        ids.iter().for_each(|&id| f(id));
-                    }
-                }
-            }
-        }
-    }
-}
-
 /// A corner whose value comes from the edge of a coarser patch.
 struct TJunction {
     /// The welded point.
@@ -389,8 +348,9 @@ struct TJunction {
 
 /// Per-entity working state: welded points and the corners at each.
 struct EntityCorners {
-    grid: PointGrid,
-    tolerance: f64,
+    /// The entity's points (the one rule of [`super::weld`]), numbered
+    /// globally from `first_point`.
+    welder: Welder,
     /// Global id of this entity's first point.
     first_point: u32,
     /// For each point of the entity (local index), the (patch, corner)
@@ -418,49 +378,27 @@ impl EntityCorners {
         } else {
             (hi - lo).length()
         };
-        let tolerance = (RELATIVE_WELD_TOLERANCE * diagonal).max(f64::MIN_POSITIVE);
         let mean_edge = edge_sum / (3.0 * count);
-        let cell = if mean_edge > tolerance * 16.0 {
-            mean_edge
-        } else {
-            diagonal.max(1.0)
-        };
+        let first_point = out.points.len() as u32;
         let mut entity = EntityCorners {
-            grid: PointGrid::new(cell),
-            tolerance,
-            first_point: out.points.len() as u32,
+            welder: Welder::new(diagonal, mean_edge).with_first_id(first_point),
+            first_point,
             incident: Vec::new(),
             patches: patches.clone(),
         };
         for p in patches {
             for c in 0..3 {
-                let position = mesh.patches[p as usize].vertices[c];
-                let point = match entity.find_point(&out.points, position) {
-                    Some(point) => point,
-                    None => {
-                        let point = out.points.len() as u32;
-                        out.points.push(position);
-                        entity.grid.insert(position, point);
-                        entity.incident.push(Vec::new());
-                        point
-                    }
-                };
+                let position = mesh.patches()[p as usize].vertices[c];
+                let (point, added) = entity.welder.point(position);
+                if added {
+                    out.points.push(position);
+                    entity.incident.push(Vec::new());
+                }
                 out.corner_points[p as usize][c] = point;
                 entity.incident[(point - entity.first_point) as usize].push((p, c as u8));
             }
         }
         entity
-    }
-
-    /// The welded point within tolerance of `position`, if any.
-    fn find_point(&self, points: &[DVec3], position: DVec3) -> Option<u32> {
-        let mut found = None;
-        self.grid.for_each_near(position, self.tolerance, |id| {
-            if found.is_none() && points[id as usize].distance(position) <= self.tolerance {
-                found = Some(id);
-            }
-        });
-        found
     }
 
     fn incident_at(&self, point: u32) -> &[(u32, u8)] {
@@ -560,7 +498,7 @@ impl EntityCorners {
                 let a = source.vertices[e];
                 let b = source.vertices[(e + 1) % 3];
                 let length = (b - a).length();
-                if length <= self.tolerance * 2.0 {
+                if length <= self.welder.tolerance() * 2.0 {
                     continue;
                 }
                 let direction = (b - a) / length;
@@ -568,23 +506,25 @@ impl EntityCorners {
                 // Collect candidate points near the edge: sample it at half
                 // a grid cell and look around each sample.
                 seen_points.clear();
-                let steps = ((length / (0.5 * self.grid.cell)).ceil() as usize).max(1);
+                let steps = ((length / (0.5 * self.welder.grid().cell())).ceil() as usize).max(1);
                 for i in 0..=steps {
                     let sample = a + (b - a) * (i as f64 / steps as f64);
-                    self.grid
-                        .for_each_near(sample, 0.5 * self.grid.cell + self.tolerance, |id| {
-                            seen_points.push(id)
-                        });
+                    self.welder.grid().for_each_near(
+                        sample,
+                        0.5 * self.welder.grid().cell() + self.welder.tolerance(),
+                        |id| seen_points.push(id),
+                    );
                 }
                 seen_points.sort_unstable();
                 seen_points.dedup();
                 for &point in &seen_points {
                     let v = out.points[point as usize];
                     let along = (v - a).dot(direction);
-                    if along <= self.tolerance || along >= length - self.tolerance {
+                    if along <= self.welder.tolerance() || along >= length - self.welder.tolerance()
+                    {
                         continue;
                     }
-                    if (v - (a + direction * along)).length() > self.tolerance {
+                    if (v - (a + direction * along)).length() > self.welder.tolerance() {
                         continue;
                     }
                     let incident = self.incident_at(point);
@@ -597,17 +537,15 @@ impl EntityCorners {
                     let u = along / segment_length;
                     let j = (u.floor() as u64).min(segments - 1);
                     let fraction = u - j as f64;
-                    if fraction * segment_length <= self.tolerance
-                        || (1.0 - fraction) * segment_length <= self.tolerance
+                    if fraction * segment_length <= self.welder.tolerance()
+                        || (1.0 - fraction) * segment_length <= self.welder.tolerance()
                     {
                         continue; // on a lattice point: welded, not a T
                     }
                     let start = a + (b - a) * (j as f64 / segments as f64);
                     let end = a + (b - a) * ((j + 1) as f64 / segments as f64);
-                    let (Some(p0), Some(p1)) = (
-                        self.find_point(&out.points, start),
-                        self.find_point(&out.points, end),
-                    ) else {
+                    let (Some(p0), Some(p1)) = (self.welder.find(start), self.welder.find(end))
+                    else {
                         continue;
                     };
                     let coarse = self.incident_at(p0).iter().find_map(|&(q, c0)| {

@@ -235,14 +235,12 @@ struct PatchGeometry {
 /// not be closed (two facing squares qualify). O(S * V) for S source
 /// planes and V distinct corners; false for an empty mesh.
 pub fn is_convex_enclosure(mesh: &Mesh, tolerance: f64) -> bool {
-    let mut corners: HashSet<[u64; 3]> = HashSet::new();
+    let sources: Vec<[DVec3; 3]> = mesh.sources().iter().map(|s| s.vertices).collect();
+    // The corners welded by the one rule of `mesh::weld`.
+    let corners = crate::mesh::weld::WeldedTriangles::new(&sources).vertices;
     let mut planes: Vec<(DVec3, f64)> = Vec::new();
     let mut plane_keys: HashSet<[u64; 4]> = HashSet::new();
-    for source in mesh.sources() {
-        let [a, b, c] = source.vertices;
-        for v in source.vertices {
-            corners.insert([v.x.to_bits(), v.y.to_bits(), v.z.to_bits()]);
-        }
+    for &[a, b, c] in &sources {
         let cross = (b - a).cross(c - a);
         let length = cross.length();
         if length > 0.0 {
@@ -261,16 +259,6 @@ pub fn is_convex_enclosure(mesh: &Mesh, tolerance: f64) -> bool {
     if planes.is_empty() {
         return false;
     }
-    let corners: Vec<DVec3> = corners
-        .into_iter()
-        .map(|k| {
-            DVec3::new(
-                f64::from_bits(k[0]),
-                f64::from_bits(k[1]),
-                f64::from_bits(k[2]),
-            )
-        })
-        .collect();
     planes
         .iter()
         .all(|&(n, offset)| corners.iter().all(|&v| n.dot(v) - offset >= -tolerance))

@@ -4,28 +4,6 @@
 
 use super::*;
 
-/// The distinct points of `corners` (three per triangle, compared bit for
-/// bit) and each triangle's corners as indices into them.
-pub(super) fn distinct_vertices(corners: &[DVec3]) -> (Vec<DVec3>, Vec<[u32; 3]>) {
-    let mut index: std::collections::HashMap<[u64; 3], u32> = Default::default();
-    let mut vertices = Vec::new();
-    let triangles = corners
-        .chunks_exact(3)
-        .map(|tri| {
-            [0, 1, 2].map(|k| {
-                let p = tri[k];
-                *index
-                    .entry([p.x.to_bits(), p.y.to_bits(), p.z.to_bits()])
-                    .or_insert_with(|| {
-                        vertices.push(p);
-                        (vertices.len() - 1) as u32
-                    })
-            })
-        })
-        .collect();
-    (vertices, triangles)
-}
-
 /// The entities that are closed convex bodies with their faces turned
 /// outwards (globes, cuboids, capped barrels): seen from a point outside
 /// one, every back face lies behind a front face of the same body, so it
@@ -112,22 +90,10 @@ impl ConvexBodies {
         found
     }
 
-    /// Whether every directed edge of the triangles `list` is matched by
-    /// exactly one edge running the other way.
+    /// Whether every edge of the triangles `list` is traversed exactly
+    /// once in each direction ([`crate::mesh::weld::edge_counts`]).
     pub(super) fn is_closed(list: &[u32], triangles: &[[u32; 3]]) -> bool {
-        let mut edges: Vec<(u32, u32)> = list
-            .iter()
-            .flat_map(|&t| {
-                let [a, b, c] = triangles[t as usize];
-                [(a, b), (b, c), (c, a)]
-            })
-            .collect();
-        edges.sort_unstable();
-        let unique = edges.windows(2).all(|w| w[0] != w[1]);
-        unique
-            && edges
-                .iter()
-                .all(|&(a, b)| a != b && edges.binary_search(&(b, a)).is_ok())
+        crate::mesh::weld::edge_counts(triangles, Some(list)).is_closed()
     }
 
     /// For every body: whether `eye` lies outside it (strictly in front of

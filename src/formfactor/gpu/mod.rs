@@ -251,7 +251,10 @@ impl GpuHemicubeEngine {
             .iter()
             .flat_map(|s| s.vertices.map(|v| v - origin))
             .collect();
-        let (vertices, triangles) = distinct_vertices(&corners);
+        let crate::mesh::weld::WeldedTriangles {
+            vertices,
+            triangles,
+        } = crate::mesh::weld::WeldedTriangles::from_corners(&corners);
         let convex = if params.cull_back_faces {
             ConvexBodies::find(&mesh, &vertices, &triangles)
         } else {
@@ -600,7 +603,10 @@ mod tests {
         };
         let mesh = divide(&scene, 0.3).unwrap();
         let corners: Vec<DVec3> = mesh.sources().iter().flat_map(|s| s.vertices).collect();
-        let (vertices, triangles) = distinct_vertices(&corners);
+        let crate::mesh::weld::WeldedTriangles {
+            vertices,
+            triangles,
+        } = crate::mesh::weld::WeldedTriangles::from_corners(&corners);
         let bodies = ConvexBodies::find(&mesh, &vertices, &triangles);
         (mesh, bodies)
     }
@@ -649,7 +655,10 @@ mod tests {
     fn shared_corners_are_transformed_once() {
         let mesh = divide(&unit_cube_inward(Material::default()), 0.5001).unwrap();
         let corners: Vec<DVec3> = mesh.sources().iter().flat_map(|s| s.vertices).collect();
-        let (vertices, triangles) = distinct_vertices(&corners);
+        let crate::mesh::weld::WeldedTriangles {
+            vertices,
+            triangles,
+        } = crate::mesh::weld::WeldedTriangles::from_corners(&corners);
         assert_eq!(vertices.len(), 8, "a cube has eight corners");
         assert_eq!(triangles.len(), 12);
         for (t, tri) in triangles.iter().enumerate() {
