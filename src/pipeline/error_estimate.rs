@@ -224,7 +224,10 @@ pub fn estimate_error(
         count,
     );
     let start = Instant::now();
-    let reference = if report.form_factors.reciprocity.is_some() {
+    // Rows averaged in memory or out of core are solved reciprocal.
+    let averaged =
+        report.form_factors.reciprocity.is_some() || report.form_factors.out_of_core.is_some();
+    let reference = if averaged {
         reciprocal_reference_rows(
             &prepared.mesh,
             &prepared.system,

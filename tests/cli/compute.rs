@@ -1151,32 +1151,37 @@ fn estimate_error_of_the_reference_engine_against_itself_is_near_zero() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("lit.xml");
     let scene = repo("scenes/cornell-box.xml");
-    let output = compute(
-        &scene,
-        &out,
-        &[
+    // In memory, and past a budget of 0 MiB, where the rows are averaged
+    // out of core (the reference must then be averaged too, or the CPU
+    // engine's own non-reciprocity would read as a percent of error).
+    for budget in [None, Some("0")] {
+        let mut args = vec![
             "--engine",
             "cpu",
             "--patches",
             "200",
             "--estimate-error",
             "40",
-        ],
-    );
-    let said = text(&output);
-    assert!(output.status.success(), "{said}");
-    let line = said
-        .lines()
-        .find(|l| l.starts_with("error est."))
-        .unwrap_or_else(|| panic!("no estimate in {said}"));
-    assert!(line.contains("from 40 CPU reference rows"), "{line}");
-    let rms: f64 = line
-        .split_whitespace()
-        .nth(2)
-        .and_then(|v| v.trim_end_matches('%').parse().ok())
-        .unwrap_or_else(|| panic!("no rms in {line}"));
-    assert!(rms < 0.05, "{line}");
-    assert!(load_scene(&out).is_ok());
+        ];
+        if let Some(mib) = budget {
+            args.extend(["--cache", mib]);
+        }
+        let output = compute(&scene, &out, &args);
+        let said = text(&output);
+        assert!(output.status.success(), "{said}");
+        let line = said
+            .lines()
+            .find(|l| l.starts_with("error est."))
+            .unwrap_or_else(|| panic!("no estimate in {said}"));
+        assert!(line.contains("from 40 CPU reference rows"), "{line}");
+        let rms: f64 = line
+            .split_whitespace()
+            .nth(2)
+            .and_then(|v| v.trim_end_matches('%').parse().ok())
+            .unwrap_or_else(|| panic!("no rms in {line}"));
+        assert!(rms < 0.05, "budget {budget:?}: {line}");
+        assert!(load_scene(&out).is_ok());
+    }
 
     let refused = compute(
         &scene,
