@@ -735,10 +735,11 @@ fn hierarchical_summary(
     let _ = writeln!(out, "scene        {}", args.scene.display());
     let _ = writeln!(
         out,
-        "patches      {} ({} entities, {} source triangles)",
+        "patches      {} ({} entities, {} source triangles); {}",
         mesh.patch_count(),
         mesh.entity_names().len(),
-        mesh.sources().len()
+        mesh.sources().len(),
+        report.prepared.cut.describe()
     );
     let _ = writeln!(
         out,

@@ -1191,3 +1191,58 @@ fn estimate_error_of_the_reference_engine_against_itself_is_near_zero() {
     assert_eq!(refused.status.code(), Some(2), "{}", text(&refused));
     assert!(text(&refused).contains("--estimate-error"));
 }
+
+/// `rrv compute --method hierarchical` end to end: the Cornell box at
+/// divide 5000 (824 patches) solves, balances its energy within 1% (0.27%
+/// measured), writes every patch with a finite radiosity and the cut in a
+/// comment, and writes snapshots that say their iteration.
+#[test]
+fn the_hierarchical_method_writes_a_balanced_answer_and_its_snapshots() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("lit.xml");
+    let scene = repo("scenes/cornell-box.xml");
+    let output = compute(
+        &scene,
+        &out,
+        &[
+            "--method",
+            "hierarchical",
+            "--divide",
+            "5000",
+            "--snapshot-every",
+            "10",
+        ],
+    );
+    let said = text(&output);
+    assert!(output.status.success(), "{said}");
+    assert!(said.contains("method       hierarchical"), "{said}");
+    assert!(
+        said.contains("patches      824 (8 entities, 32 source triangles); divide 5000 (given)"),
+        "{said}"
+    );
+    let energy = said.lines().find(|l| l.starts_with("energy")).unwrap();
+    let percent: f64 = energy
+        .rsplit('(')
+        .next()
+        .and_then(|tail| tail.split('%').next())
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no balance in {energy}"));
+    assert!(percent.abs() < 1.0, "{energy}");
+    let written = std::fs::read_to_string(&out).unwrap();
+    assert!(
+        written.contains("<!-- rrv compute: divide 5000 (given) -->"),
+        "{}",
+        &written[..200]
+    );
+    let lit = radiosity(&out);
+    assert_eq!(lit.len(), 824);
+    assert!(lit.iter().flatten().all(|v| v.is_finite() && *v >= 0.0));
+    assert!(lit.iter().any(|b| b[0] > 0.0));
+    let snapshot = dir.path().join("lit.snapshot-000010.xml");
+    let text_of_snapshot = std::fs::read_to_string(&snapshot).unwrap();
+    assert!(
+        text_of_snapshot.contains("snapshot after iteration 10"),
+        "{}",
+        &text_of_snapshot[..200]
+    );
+}
