@@ -42,25 +42,6 @@ fn materials_of(scene: &Scene) -> (Vec<Material>, Vec<Vec<usize>>) {
     (materials, per_entity)
 }
 
-/// A name usable as one OBJ token.
-fn token(name: &str) -> String {
-    let cleaned: String = name
-        .chars()
-        .map(|c| {
-            if c.is_whitespace() || c.is_control() {
-                '_'
-            } else {
-                c
-            }
-        })
-        .collect();
-    if cleaned.is_empty() {
-        "entity".to_owned()
-    } else {
-        cleaned
-    }
-}
-
 /// The OBJ text (naming `mtl_file` in its `mtllib`) and the MTL text of
 /// `scene`'s triangles and materials. Entity names are kept, with spaces
 /// turned into `_`.
@@ -79,7 +60,7 @@ pub fn obj_with_materials(scene: &Scene, mtl_file: &str) -> (String, String) {
     let mut obj = format!("# rrv export: the scene's triangles and materials\nmtllib {mtl_file}\n");
     let mut next_vertex = 1usize;
     for (entity, slots) in scene.entities.iter().zip(&per_entity) {
-        let _ = writeln!(obj, "o {}", token(&entity.name));
+        let _ = writeln!(obj, "o {}", super::obj::object_name(&entity.name));
         let mut current = None;
         for (t, &slot) in entity.triangles.iter().zip(slots) {
             if current != Some(slot) {

@@ -35,7 +35,7 @@ pub fn encode(display: &DisplayMesh) -> Vec<u8> {
 }
 
 /// An entity name usable as an OBJ object name (one token, printable).
-fn object_name(name: &str) -> String {
+pub(super) fn object_name(name: &str) -> String {
     let cleaned: String = name
         .chars()
         .map(|c| {

@@ -146,15 +146,8 @@ mod tests {
     use super::*;
     use crate::scene::{shapes, Material};
 
-    /// The inward cube [0, size]^3: six faces facing in.
     fn room(size: f64) -> Scene {
-        let mut scene = shapes::unit_cube_inward(Material::default());
-        for entity in &mut scene.entities {
-            for t in &mut entity.triangles {
-                t.vertices = t.vertices.map(|v| v * size);
-            }
-        }
-        scene
+        shapes::cube_inward(size, Material::default())
     }
 
     #[test]

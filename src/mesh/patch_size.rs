@@ -151,13 +151,7 @@ mod tests {
     use crate::scene::{shapes, Material};
 
     fn room(size: f64) -> Scene {
-        let mut scene = shapes::unit_cube_inward(Material::default());
-        for entity in &mut scene.entities {
-            for t in &mut entity.triangles {
-                t.vertices = t.vertices.map(|v| v * size);
-            }
-        }
-        scene
+        shapes::cube_inward(size, Material::default())
     }
 
     /// Against a scan of limits: the chosen cut is within the target and

@@ -69,6 +69,17 @@ pub fn unit_cube_inward(material: Material) -> Scene {
     }
 }
 
+/// [`unit_cube_inward`] scaled to the cube [0, size]^3.
+pub fn cube_inward(size: f64, material: Material) -> Scene {
+    let mut scene = unit_cube_inward(material);
+    for entity in &mut scene.entities {
+        for t in &mut entity.triangles {
+            t.vertices = t.vertices.map(|v| v * size);
+        }
+    }
+    scene
+}
+
 /// Two parallel, directly opposed squares of side `side` at `distance`:
 /// entity `bottom` in z = 0 facing +z, entity `top` in z = distance facing -z.
 pub fn parallel_squares(side: f64, distance: f64, material: Material) -> Scene {

@@ -55,11 +55,14 @@ pub fn mean_colour(bytes: &[u8], mime_type: Option<&str>) -> Result<Rgb, Texture
     if count == 0 {
         return Err(TextureError::Empty);
     }
-    // Every 16-bit code in linear light, once: the loop is then a lookup
-    // and an add per channel.
-    let linear: Vec<f64> = (0..=u16::MAX)
-        .map(|code| crate::render::tone::srgb_decode(f64::from(code) / f64::from(u16::MAX)))
-        .collect();
+    // Every 16-bit code in linear light, once per process: the loop is
+    // then a lookup and an add per channel.
+    static LINEAR: std::sync::OnceLock<Vec<f64>> = std::sync::OnceLock::new();
+    let linear = LINEAR.get_or_init(|| {
+        (0..=u16::MAX)
+            .map(|code| crate::render::tone::srgb_decode(f64::from(code) / f64::from(u16::MAX)))
+            .collect()
+    });
     let mut sum = [0.0f64; 3];
     for texel in texels.pixels() {
         for (total, &code) in sum.iter_mut().zip(&texel.0) {
