@@ -163,6 +163,11 @@ fn subtract(
     rest: &mut Vec<DVec3>,
     part: &mut Vec<DVec3>,
 ) {
+    if disjoint(piece, shadow, normal) {
+        // Clipping by the shadow's edges would cut the piece for nothing.
+        out.push(piece.to_vec());
+        return;
+    }
     rest.clear();
     rest.extend_from_slice(piece);
     for k in 0..shadow.len() {
@@ -188,6 +193,42 @@ fn subtract(
         }
     }
     // What is left lies inside every edge: in the shadow.
+}
+
+/// Whether the convex polygons `a` and `b` (in one plane with unit normal
+/// `normal`, `b` counter-clockwise about it, `a` either way) share no
+/// area: an edge of either has the other wholly on its outer side (the
+/// separating axis theorem in the plane). `a`'s edges separate nothing
+/// when it has no area (its winding is then unknown), and such a piece is
+/// cut as before.
+fn disjoint(a: &[DVec3], b: &[DVec3], normal: DVec3) -> bool {
+    let separates = |polygon: &[DVec3], other: &[DVec3], sign: f64| {
+        let size = (1..polygon.len())
+            .map(|k| polygon[k].distance_squared(polygon[0]))
+            .fold(0.0, f64::max);
+        (0..polygon.len()).any(|k| {
+            let p = polygon[k];
+            let edge = polygon[(k + 1) % polygon.len()] - p;
+            // Clipping leaves repeated vertices and, by rounding, edges a
+            // few ulps long that double back along their neighbour: no
+            // such edge may separate (skipping one only keeps a piece that
+            // is then cut as before).
+            if edge.length_squared() <= 1e-18 * size {
+                return false;
+            }
+            let outward = edge.cross(normal) * sign;
+            other.iter().all(|&v| outward.dot(v - p) >= 0.0)
+        })
+    };
+    let winding = |polygon: &[DVec3]| {
+        let mut area = DVec3::ZERO;
+        for k in 0..polygon.len() {
+            area += polygon[k].cross(polygon[(k + 1) % polygon.len()]);
+        }
+        area.dot(normal).signum()
+    };
+    let sign = winding(a);
+    separates(b, a, 1.0) || (sign != 0.0 && separates(a, b, sign))
 }
 
 #[cfg(test)]
@@ -261,6 +302,48 @@ mod tests {
         let visible = seen(&sender, &occluders);
         let whole = point_to_polygon(x, DVec3::Y, &sender);
         assert!((visible - whole).abs() < 1e-12);
+    }
+
+    #[test]
+    fn disjoint_pieces_are_told_apart_from_touching_and_overlapping_ones() {
+        let normal = DVec3::X;
+        // Points of the plane x = 0 by (y, z); counter-clockwise about +x.
+        let p = |y: f64, z: f64| DVec3::new(0.0, y, z);
+        let unit = [p(0.0, 0.0), p(1.0, 0.0), p(1.0, 1.0), p(0.0, 1.0)];
+        let shifted = |dy: f64, dz: f64| unit.map(|v| v + DVec3::new(0.0, dy, dz));
+        assert!(disjoint(&shifted(2.0, 0.0), &unit, normal), "apart");
+        assert!(
+            disjoint(&shifted(1.0, 0.0), &unit, normal),
+            "sharing an edge"
+        );
+        assert!(!disjoint(&shifted(0.5, 0.5), &unit, normal), "overlapping");
+        let mut reversed = shifted(2.0, 0.0);
+        reversed.reverse();
+        assert!(disjoint(&reversed, &unit, normal), "either winding");
+        reversed = shifted(0.5, 0.5);
+        reversed.reverse();
+        assert!(!disjoint(&reversed, &unit, normal), "either winding");
+        // A piece as clipping left it (room for a shadow found in the
+        // closed cube with a box): its last edge is a few ulps long and
+        // doubles back along the edge before it, so its outward side
+        // faces inward; it must not separate the overlapping shadow.
+        let piece = [
+            p(1.0, 0.49999999999999994),
+            p(0.8214285714285714, 0.32142857142857134),
+            p(0.8214285714285714, 0.25),
+            p(1.0, 0.25),
+            p(1.0, 0.5),
+        ];
+        let shadow = [
+            p(0.6250000000000001, 0.125),
+            p(1.0, 0.125),
+            p(1.0, 0.49999999999999994),
+        ];
+        assert!(!disjoint(&piece, &shadow, normal));
+        // A piece with no area across the square separates nothing by
+        // its own edges (with no winding, their outer side is unknown).
+        let flat = [p(-1.0, 0.5), p(0.5, 0.5), p(2.0, 0.5)];
+        assert!(!disjoint(&flat, &unit, normal));
     }
 
     #[test]
