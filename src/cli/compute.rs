@@ -140,7 +140,8 @@ pub struct ComputeArgs {
     /// After the solve, estimate the answer's error from N patches whose
     /// rows the CPU reference engine computes again (first order: the
     /// error each sampled row puts into its own patch; see
-    /// docs/accuracy-engines.md). Costs N CPU rows.
+    /// docs/accuracy-engines.md). Costs N CPU rows, at the reference
+    /// settings with --cpu-reference.
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     estimate_error: Option<u64>,
     /// No progress bars or engine messages (the summary is still printed).
@@ -360,12 +361,13 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
             eprintln!("rrv: estimating the error from {count} CPU reference rows");
         }
         // Kept as its message: the answer is written either way.
-        rrv::pipeline::error_estimate::estimate_error(
-            &mut report,
-            count as usize,
-            rrv::formfactor::cpu::CpuParams::default(),
-        )
-        .map_err(|e| rrv::error::chain(&e))
+        let params = if args.engine.cpu_reference {
+            rrv::formfactor::cpu::CpuParams::reference()
+        } else {
+            rrv::formfactor::cpu::CpuParams::default()
+        };
+        rrv::pipeline::error_estimate::estimate_error(&mut report, count as usize, params)
+            .map_err(|e| rrv::error::chain(&e))
     });
     print_stdout(&summary(
         args,

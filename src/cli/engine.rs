@@ -41,6 +41,11 @@ pub struct EngineArgs {
     /// factor (0: hemicube rows as they are).
     #[arg(long, value_name = "RADII", default_value_t = rrv::formfactor::near_field::DEFAULT_REACH)]
     pub near_field: f64,
+    /// CPU engine: the accuracy tests' reference settings (every partly
+    /// hidden and near pair refined to 1e-7 on its factor; rows of closed
+    /// scenes sum to 1 within 1e-5) at many times the default's cost.
+    #[arg(long)]
+    pub cpu_reference: bool,
 }
 
 impl EngineArgs {
@@ -55,6 +60,7 @@ impl EngineArgs {
         options.resolution = self.resolution;
         options.normalize = !self.no_normalize;
         options.near_field = self.near_field;
+        options.cpu_reference = self.cpu_reference;
         options
     }
 }

@@ -40,6 +40,11 @@ pub struct EngineOptions {
     /// GPU engine: senders nearer than this many receiver radii get the
     /// CPU engine's area-integrated factor (0: hemicube rows as they are).
     pub near_field: f64,
+    /// CPU engine: [`CpuParams::reference`] (partly hidden and near pairs
+    /// refined to an absolute tolerance, rows closed within 1e-5) instead
+    /// of the defaults, at many times the cost where much is partly
+    /// hidden.
+    pub cpu_reference: bool,
 }
 
 impl Default for EngineOptions {
@@ -49,6 +54,7 @@ impl Default for EngineOptions {
             resolution: None,
             normalize: true,
             near_field: DEFAULT_REACH,
+            cpu_reference: false,
         }
     }
 }
@@ -58,6 +64,7 @@ with_setters!(EngineOptions {
     with_resolution => resolution: Option<u32>,
     with_normalize => normalize: bool,
     with_near_field => near_field: f64,
+    with_cpu_reference => cpu_reference: bool,
 });
 
 /// The default hemicube resolution, in pixels across the top face.
@@ -86,6 +93,11 @@ pub fn make_engine(
         }
         Err(e) => return Err(PipelineError::Engine(e.into())),
     };
+    if options.cpu_reference {
+        observer.notice(
+            "--cpu-reference applies to the CPU engine (and to --estimate-error's rows) only",
+        );
+    }
     let summary = context.adapter_summary();
     let mut params = HemicubeParams {
         normalize: options.normalize,
@@ -135,7 +147,12 @@ fn cpu_engine(
     if options.near_field != DEFAULT_REACH {
         observer.notice("--near-field applies to the GPU engine only; ignored");
     }
-    let params = CpuParams::default();
+    let params = if options.cpu_reference {
+        observer.notice("CPU engine at its reference settings (CpuParams::reference)");
+        CpuParams::reference()
+    } else {
+        CpuParams::default()
+    };
     params.validate().map_err(PipelineError::Engine)?;
     Ok(Box::new(CpuReferenceEngine::new(mesh, params)))
 }

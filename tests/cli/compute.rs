@@ -1192,6 +1192,48 @@ fn estimate_error_of_the_reference_engine_against_itself_is_near_zero() {
     assert!(text(&refused).contains("--estimate-error"));
 }
 
+/// `--cpu-reference` runs the CPU engine at its reference settings: it
+/// says so, the furnace answer stays exact, and `--estimate-error` then
+/// samples reference rows (against themselves: near nothing).
+#[test]
+fn the_reference_settings_are_said_and_keep_the_furnace_exact() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("lit.xml");
+    let scene = repo("scenes/furnace-cube.xml");
+    let output = compute(
+        &scene,
+        &out,
+        &[
+            "--engine",
+            "cpu",
+            "--cpu-reference",
+            "--divide",
+            "0.05",
+            "--estimate-error",
+            "20",
+        ],
+    );
+    let said = text(&output);
+    assert!(output.status.success(), "{said}");
+    assert!(said.contains("reference settings"), "{said}");
+    let line = said
+        .lines()
+        .find(|l| l.starts_with("error est."))
+        .unwrap_or_else(|| panic!("no estimate in {said}"));
+    let rms: f64 = line
+        .split_whitespace()
+        .nth(2)
+        .and_then(|v| v.trim_end_matches('%').parse().ok())
+        .unwrap_or_else(|| panic!("no rms in {line}"));
+    assert!(rms < 0.01, "{line}");
+    // E = 1, rho = 0.5 everywhere: B = 2.
+    for b in radiosity(&out) {
+        for c in b {
+            assert!((c - 2.0).abs() < 2e-5, "{c}");
+        }
+    }
+}
+
 /// `rrv compute --method hierarchical` end to end: the Cornell box at
 /// divide 5000 (824 patches) solves, balances its energy within 1% (0.27%
 /// measured), writes every patch with a finite radiosity and the cut in a

@@ -359,8 +359,11 @@ fn cube_with_box(lo: f64, hi: f64) -> Scene {
     scene
 }
 
-/// The CPU engine refined against its tolerance on shadow edges and near
-/// pairs: the reference for closure and the Monte Carlo check.
+/// The CPU engine refined against a tolerance relative to each pair's
+/// factor on shadow edges and near pairs: the reference for the Monte
+/// Carlo check, whose pairs are compared one by one (closure, a sum over
+/// pairs, is checked with `CpuParams::reference`, whose tolerance is
+/// absolute).
 fn refined() -> CpuParams {
     CpuParams::default()
         .with_max_refinement_occluded(4)
@@ -372,8 +375,9 @@ fn refined() -> CpuParams {
 fn cube_with_a_box_inside_rows_sum_to_one() {
     let scene = cube_with_box(0.3, 0.6);
     assert!(rrv::mesh::enclosure_report(&scene).is_closed());
-    // 32 patches per wall, 8 per box face.
-    let (mesh, mut engine) = engine(&scene, 1.0001 / 32.0, refined());
+    // 32 patches per wall, 8 per box face. Every patch sees only front
+    // faces of a closed scene: every row must sum to 1.
+    let (mesh, engine) = engine(&scene, 1.0001 / 32.0, CpuParams::reference());
     println!(
         "occluded cube: {} patches, {}",
         mesh.patch_count(),
@@ -381,19 +385,45 @@ fn cube_with_a_box_inside_rows_sum_to_one() {
     );
     assert!(!engine.is_convex_enclosure());
     assert!(engine.casts_rays());
-    let rows = all_rows(&mut engine);
+    let ids: Vec<PatchId> = (0..mesh.patch_count() as u32).map(PatchId).collect();
+    let estimated = engine.estimated_rows(&ids).expect("rows");
+    let rows: Vec<FormFactorRow> = estimated.iter().map(|r| r.row.clone()).collect();
     assert_row_invariants(&rows);
     let worst = worst_row_sum_error(&rows);
     let mean = rows.iter().map(|r| (r.sum() - 1.0).abs()).sum::<f64>() / rows.len() as f64;
     println!("occluded cube |row sum - 1|: worst {worst:.2e}, mean {mean:.2e}");
-    // Exact shadows from every point and pieces refined until their rule
-    // agrees with their children's (measured: mean 3.4e-6, worst 1.8e-5;
-    // with the default engine, refined by distance alone, 6.6e-5 and
-    // 5.6e-4, and with sixteen rays per point 1e-3 and 5e-3).
-    assert!(mean < 1e-5, "occluded cube mean row-sum error {mean}");
-    assert!(worst < 5e-5, "occluded cube row sums off by {worst}");
-    // The default engine, as rrv compute --engine cpu runs it.
+    // Exact shadows from every point, and every partly hidden or near
+    // pair refined until its pieces agree with their children within 1e-7
+    // (measured: mean 2.8e-7, worst 2.7e-6; with the default engine,
+    // refined by distance alone, 6.6e-5 and 5.6e-4; with a tolerance of
+    // 1e-3 of each pair's factor 3.4e-6 and 1.8e-5; with sixteen rays per
+    // point 1e-3 and 5e-3).
+    assert!(mean < 1e-6, "occluded cube mean row-sum error {mean}");
+    assert!(worst < 1e-5, "occluded cube row sums off by {worst}");
+    // Each row's stated error covers its closure error, but for the far
+    // visible pairs it leaves out (within 1e-6 on the empty cube) and the
+    // rows' f32 factors.
+    let mut largest_estimate = 0.0f64;
+    for (i, r) in estimated.iter().enumerate() {
+        let error = r.error.expect("the reference engine estimates its errors");
+        largest_estimate = largest_estimate.max(error);
+        assert!(
+            (r.row.sum() - 1.0).abs() <= error + 1e-6,
+            "row {i}: sums to {} with a stated error of {error:.2e}",
+            r.row.sum()
+        );
+    }
+    println!("largest stated row error {largest_estimate:.2e}");
+    assert!(largest_estimate > 0.0 && largest_estimate < 1e-5);
+    // The rows are the engine's rows, with or without the estimate.
+    let mut plain = CpuReferenceEngine::new(mesh.clone(), CpuParams::reference());
+    assert_eq!(plain.compute_rows(&ids[..8]).unwrap(), rows[..8]);
+    // The default engine, as rrv compute --engine cpu runs it, states no
+    // error: it does not refine the pairs whose quadrature is uncertain.
     let mut default_engine = CpuReferenceEngine::new(mesh.clone(), CpuParams::default());
+    assert!(default_engine.estimated_rows(&ids[..1]).unwrap()[0]
+        .error
+        .is_none());
     let default_rows = all_rows(&mut default_engine);
     let default_worst = worst_row_sum_error(&default_rows);
     let default_mean = default_rows
@@ -413,7 +443,8 @@ fn cube_with_a_box_inside_rows_sum_to_one() {
     );
     let reciprocity = reciprocity_error(&mesh, &rows);
     println!("occluded cube reciprocity error (area weighted) {reciprocity:.2e}");
-    assert!(reciprocity < 1e-4, "occluded reciprocity {reciprocity}");
+    // (Measured 4.6e-6; 1.8e-5 with a tolerance relative to each pair.)
+    assert!(reciprocity < 2e-5, "occluded reciprocity {reciprocity}");
 }
 
 #[test]

@@ -63,6 +63,27 @@ use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{mpsc, Arc};
 
+/// The absolute tolerance of [`CpuParams::reference`] on each refined
+/// pair's factor.
+pub const REFERENCE_TOLERANCE: f64 = 1e-7;
+
+/// A row with the CPU engine's estimate of its error.
+#[derive(Clone, Debug, PartialEq)]
+#[non_exhaustive]
+pub struct EstimatedRow {
+    /// The row, as [`FormFactorEngine::compute_rows`] gives it.
+    pub row: FormFactorRow,
+    /// The sum over the row's refined pairs of the last difference
+    /// between a piece's rule and the rule over its children: an estimate
+    /// (usually an overestimate) of |row - exact row| summed over senders.
+    /// Far visible pairs, integrated by a rule chosen from distance alone,
+    /// are not in it: their smooth integrand leaves rows of an empty cube
+    /// within 1e-6 of closure. `None` unless the engine refines both
+    /// partly hidden and near visible pairs
+    /// ([`CpuParams::estimates_errors`]).
+    pub error: Option<f64>,
+}
+
 /// When the CPU engine casts visibility rays.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Visibility {
@@ -108,12 +129,19 @@ pub struct CpuParams {
     /// With `refine_shadows` or `refine_visible`, a piece of the receiver
     /// is split again while its rule and the seven-point rule over its four
     /// children differ by more than this fraction of the pair's unoccluded
-    /// factor (up to `max_refinement` splits in all, and
+    /// factor, or by more than `absolute_tolerance` when that is set (up
+    /// to `max_refinement` splits in all, and
     /// `max_refinement_occluded` where the pair is partly hidden): a shadow
     /// edge crossing the receiver and a shared edge's logarithmic kink need
     /// more points than the distance alone says. Must be positive and
     /// finite.
     pub tolerance: f64,
+    /// When positive, the refinement's tolerance is this absolute
+    /// difference on the pair's factor instead of `tolerance` times the
+    /// pair's unoccluded factor: what a row's closure needs, since a
+    /// row's error is the sum of its pairs'. 0 (the default) leaves
+    /// `tolerance` in charge; must be finite and not negative.
+    pub absolute_tolerance: f64,
     /// Refine every piece of a partly hidden pair against `tolerance`.
     /// Off by default: it brings such pairs within 0.2% of a Monte Carlo
     /// integral (5.7% off before, `tests/cpu_form_factors.rs`) at several
@@ -142,6 +170,7 @@ impl Default for CpuParams {
             max_refinement: 5,
             max_refinement_occluded: 2,
             tolerance: 1e-3,
+            absolute_tolerance: 0.0,
             refine_shadows: false,
             refine_visible: false,
             visibility: Visibility::Auto,
@@ -156,6 +185,7 @@ with_setters!(CpuParams {
     with_max_refinement => max_refinement: u8,
     with_max_refinement_occluded => max_refinement_occluded: u8,
     with_tolerance => tolerance: f64,
+    with_absolute_tolerance => absolute_tolerance: f64,
     with_refine_shadows => refine_shadows: bool,
     with_refine_visible => refine_visible: bool,
     with_visibility => visibility: Visibility,
@@ -164,6 +194,30 @@ with_setters!(CpuParams {
 });
 
 impl CpuParams {
+    /// The engine as the oracle of accuracy tests: every partly hidden
+    /// pair and every visible pair near enough for the seven-point rule
+    /// refined until its pieces agree with their children within 1e-7 on
+    /// the factor (up to four splits where the pair is partly hidden).
+    /// Rows of a closed cube with a box inside sum to 1 within 3e-6
+    /// (5.6e-4 with the defaults), and each row comes with an estimate of
+    /// its error ([`CpuReferenceEngine::estimated_rows`]), at about fifty
+    /// times the default's cost where many pairs are partly hidden
+    /// (docs/accuracy-engines.md).
+    pub fn reference() -> CpuParams {
+        CpuParams::default()
+            .with_refine_shadows(true)
+            .with_refine_visible(true)
+            .with_max_refinement_occluded(4)
+            .with_absolute_tolerance(REFERENCE_TOLERANCE)
+    }
+
+    /// Whether every pair whose quadrature is uncertain is refined, so
+    /// that rows carry an error estimate: partly hidden pairs
+    /// (`refine_shadows`) and near visible pairs (`refine_visible`).
+    pub fn estimates_errors(&self) -> bool {
+        self.refine_shadows && self.refine_visible
+    }
+
     /// Checks every field's range; the error names the field.
     pub fn validate(&self) -> Result<(), FormFactorError> {
         if !(self.accuracy.is_finite() && self.accuracy > 0.0) {
@@ -191,6 +245,13 @@ impl CpuParams {
                 name: "cpu tolerance",
                 value: self.tolerance,
                 expected: "positive and finite",
+            });
+        }
+        if !(self.absolute_tolerance.is_finite() && self.absolute_tolerance >= 0.0) {
+            return Err(FormFactorError::InvalidParameter {
+                name: "cpu absolute_tolerance",
+                value: self.absolute_tolerance,
+                expected: "finite and not negative",
             });
         }
         if !(self.plane_tolerance.is_finite() && self.plane_tolerance >= 0.0) {
@@ -376,10 +437,36 @@ impl CpuReferenceEngine {
             .collect()
     }
 
+    /// Rows of `receivers` with an estimate of each one's error (see
+    /// [`EstimatedRow`]), computed on every core.
+    pub fn estimated_rows(
+        &self,
+        receivers: &[PatchId],
+    ) -> Result<Vec<EstimatedRow>, FormFactorError> {
+        self.check_receivers(receivers)?;
+        let estimates = self.params.estimates_errors();
+        Ok(receivers
+            .par_iter()
+            .map(|id| {
+                let (row, error) = self.row_and_error(id.index());
+                EstimatedRow {
+                    row,
+                    error: estimates.then_some(error),
+                }
+            })
+            .collect())
+    }
+
     /// The row of one receiving patch.
     fn row(&self, receiver: usize) -> FormFactorRow {
+        self.row_and_error(receiver).0
+    }
+
+    /// The row of one receiving patch and the sum of its refined pairs'
+    /// error estimates.
+    fn row_and_error(&self, receiver: usize) -> (FormFactorRow, f64) {
         if !self.geometry[receiver].usable {
-            return FormFactorRow::default();
+            return (FormFactorRow::default(), 0.0);
         }
         let mut scratch = PairScratch {
             exposed_part: self.exposed_part(receiver),
@@ -392,9 +479,10 @@ impl CpuReferenceEngine {
             // floor patch 2640 beside a cuboid summed to 1.0101, refined
             // 0.99986). Such a row is computed again with them refined.
             scratch.refine_shadows = true;
+            scratch.error = 0.0;
             row = self.row_with(receiver, &mut scratch);
         }
-        row
+        (row, scratch.error)
     }
 
     fn row_with(&self, receiver: usize, scratch: &mut PairScratch) -> FormFactorRow {
@@ -425,6 +513,7 @@ impl CpuReferenceEngine {
         let PairScratch {
             exposed_part,
             refine_shadows: _,
+            error,
             clipped,
             stack,
             candidates,
@@ -529,17 +618,17 @@ impl CpuReferenceEngine {
                     // serve) are checked against their children: the
                     // shared edge's logarithmic kink needs more than the
                     // distance says. Far pairs are smooth.
-                    let scale = kernel(r.centroid).max(f64::MIN_POSITIVE);
-                    quadrature::refined_mean(
+                    let (mean, estimate) = quadrature::refined_mean(
                         &r.vertices,
                         &thresholds,
                         self.params.max_refinement,
-                        self.params.tolerance * scale,
+                        self.refinement_tolerance(|| kernel(r.centroid)),
                         quadrature::Check::NearPieces,
                         &mut distance,
                         &mut |x| kernel(x),
-                    )
-                    .0
+                    );
+                    *error += estimate;
+                    mean
                 }
             },
             PairVisibility::Partial => {
@@ -588,24 +677,36 @@ impl CpuReferenceEngine {
                         &mut visible,
                     ),
                     None => {
-                        // The tolerance is a fraction of the factor the
-                        // pair would have unoccluded, from the centroid.
-                        let scale = kernel(r.centroid).max(f64::MIN_POSITIVE);
-                        quadrature::refined_mean(
+                        // Absolute, or a fraction of the factor the pair
+                        // would have unoccluded, from the centroid.
+                        let tolerance = self.refinement_tolerance(|| kernel(r.centroid));
+                        let (mean, estimate) = quadrature::refined_mean(
                             &r.vertices,
                             &thresholds,
                             self.params.max_refinement_occluded,
-                            self.params.tolerance * scale,
+                            tolerance,
                             quadrature::Check::EveryPiece,
                             &mut distance,
                             &mut visible,
-                        )
-                        .0
+                        );
+                        *error += estimate;
+                        mean
                     }
                 }
             }
         };
         mean
+    }
+
+    /// The tolerance of a refined pair's quadrature: `absolute_tolerance`
+    /// when set, else `tolerance` times the pair's unoccluded factor from
+    /// the receiver's centroid (`unoccluded`).
+    fn refinement_tolerance(&self, unoccluded: impl FnOnce() -> f64) -> f64 {
+        if self.params.absolute_tolerance > 0.0 {
+            self.params.absolute_tolerance
+        } else {
+            self.params.tolerance * unoccluded().max(f64::MIN_POSITIVE)
+        }
     }
 
     /// The factor from the receiver's centroid to the sender, with
@@ -729,6 +830,8 @@ struct PairScratch {
     /// Refine partly hidden pairs whatever `CpuParams::refine_shadows`
     /// says (set for a row whose sum came out impossible).
     refine_shadows: bool,
+    /// The sum of the refined pairs' error estimates so far.
+    error: f64,
     clipped: Vec<DVec3>,
     stack: Vec<usize>,
     candidates: Vec<u32>,
@@ -835,6 +938,10 @@ impl FormFactorEngine for CpuReferenceEngine {
             "visibility not tested"
         };
         let sampling = match self.params.receiver {
+            ReceiverSampling::Area if self.params == CpuParams::reference() => format!(
+                "accuracy {}, reference settings (uncertain pairs refined to {:e})",
+                self.params.accuracy, self.params.absolute_tolerance
+            ),
             ReceiverSampling::Area => format!("accuracy {}", self.params.accuracy),
             ReceiverSampling::Centroid => "receivers sampled at their centroids".to_owned(),
         };
