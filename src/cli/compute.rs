@@ -538,10 +538,11 @@ fn summary(
                     out,
                     "reciprocity  rows past the cache budget: A_i F_ij averaged with A_j F_ji out of \
                      core ({} passes over the rows as computed, {} buckets of columns read back, \
-                     {} column entries at most){}; the same system as in memory{}",
+                     {} column entries at most, {} of scratch){}; the same system as in memory{}",
                     o.averaging.passes,
                     o.averaging.buckets_read,
                     o.averaging.peak_column_entries,
+                    human_bytes(o.averaging.scratch_bytes as f64),
                     if o.assembled {
                         ", then fitting the budget and balanced in memory"
                     } else {

@@ -17,7 +17,7 @@
 //! column of F, which cuts the patches into buckets of consecutive columns
 //! of at most `bucket_bytes` of entries each, and once to scatter every
 //! entry (j, i, A_i F_ij) into its bucket's scratch file (unlinked, in the
-//! spill directory). Asked for row j, it reads j's bucket back (once per
+//! spill directory; about 6 bytes an entry, [`RecordCursor`]). Asked for row j, it reads j's bucket back (once per
 //! bucket when rows come in order) and merges row j with column j: F'_jk = (A_j F_jk + A_k F_kj) / (2 A_j) where
 //! patch k has a row, F_jk where it has none (as in memory). The averaged
 //! rows go into a second cache; a closed scene's rows are then closed by a
@@ -72,6 +72,8 @@ pub struct AveragingStats {
     pub buckets_read: usize,
     /// Most column entries held at once.
     pub peak_column_entries: usize,
+    /// Bytes written to the scratch files of columns (about 6 an entry).
+    pub scratch_bytes: u64,
 }
 
 /// Serves the averaged rows of the rows as computed in a [`RawRows`].
@@ -99,8 +101,97 @@ pub struct ReciprocalRowsEngine {
     stats: Arc<Mutex<AveragingStats>>,
 }
 
-/// Bytes of one scattered entry: column, row, A_i F_ij.
-const RECORD_BYTES: usize = 12;
+/// One scattered entry (j, i, A_i F_ij) in a bucket file, compactly:
+/// rows are scattered in increasing order and a row's senders are
+/// increasing, so the row is a varint step from the bucket's previous
+/// entry's (0: the same row; k >= 1: k rows on, or row k - 1 for the
+/// bucket's first entry), the column a varint (after a step of 0 the gap
+/// from the previous entry's column, minus one; else its offset in the
+/// bucket), then the value as f32. About 6 bytes an entry where three words took 12: room2 at divide
+/// 0.1 (2 G factors) would have needed 24 GB of scratch.
+#[derive(Clone, Copy, Default)]
+struct RecordCursor {
+    /// The row and column of the previous entry, or `None` before the
+    /// first.
+    previous: Option<(u32, u32)>,
+}
+
+/// The most bytes one record takes: two 5-byte varints (of u32) and the
+/// value.
+const RECORD_MAX_BYTES: usize = 14;
+
+impl RecordCursor {
+    /// Appends the record of (`offset` = j - first, `row` = i, `value`) to
+    /// `out`, returning its length.
+    fn encode(
+        &mut self,
+        offset: u32,
+        row: u32,
+        value: f32,
+        out: &mut [u8; RECORD_MAX_BYTES],
+    ) -> usize {
+        let (step, column) = match self.previous {
+            Some((i, j)) if i == row => (0, offset - j - 1),
+            Some((i, _)) => (row - i, offset),
+            None => (row + 1, offset),
+        };
+        let mut len = 0;
+        for mut v in [step, column] {
+            while v >= 0x80 {
+                out[len] = (v as u8) | 0x80;
+                v >>= 7;
+                len += 1;
+            }
+            out[len] = v as u8;
+            len += 1;
+        }
+        out[len..len + 4].copy_from_slice(&value.to_le_bytes());
+        self.previous = Some((row, offset));
+        len + 4
+    }
+
+    /// Reads the next record from `input`: (offset in the bucket, row,
+    /// value). A malformed record is `InvalidData`.
+    fn decode(&mut self, input: &mut impl Read) -> std::io::Result<(u32, u32, f32)> {
+        let bad =
+            |what: &str| std::io::Error::new(std::io::ErrorKind::InvalidData, what.to_owned());
+        let step = read_varint(input)?;
+        let gap_or_offset = read_varint(input)?;
+        let (row, offset) = match (self.previous, step) {
+            (Some((i, j)), 0) => (u64::from(i), u64::from(j) + 1 + gap_or_offset),
+            (None, 0) => return Err(bad("a bucket's first entry continues no row")),
+            (previous, step) => (
+                previous.map_or(step - 1, |(i, _)| u64::from(i) + step),
+                gap_or_offset,
+            ),
+        };
+        let (row, offset) = match (u32::try_from(row), u32::try_from(offset)) {
+            (Ok(r), Ok(o)) => (r, o),
+            _ => return Err(bad("a bucket entry's row or column out of range")),
+        };
+        let mut value = [0u8; 4];
+        input.read_exact(&mut value)?;
+        self.previous = Some((row, offset));
+        Ok((offset, row, f32::from_le_bytes(value)))
+    }
+}
+
+/// A LEB128 varint from a reader.
+fn read_varint(input: &mut impl Read) -> std::io::Result<u64> {
+    let mut v = 0u64;
+    for shift in (0..64).step_by(7) {
+        let mut byte = [0u8; 1];
+        input.read_exact(&mut byte)?;
+        v |= u64::from(byte[0] & 0x7f) << shift;
+        if byte[0] < 0x80 {
+            return Ok(v);
+        }
+    }
+    Err(std::io::Error::new(
+        std::io::ErrorKind::InvalidData,
+        "a bucket entry's varint is too long",
+    ))
+}
 
 /// Bytes of one gathered column entry.
 const COLUMN_ENTRY_BYTES: usize = std::mem::size_of::<(u32, f32)>();
@@ -169,7 +260,9 @@ impl ReciprocalRowsEngine {
             })
             .collect::<Result<Vec<_>, _>>()
             .map_err(scratch_error)?;
-        let mut record = [0u8; RECORD_BYTES];
+        let mut record = [0u8; RECORD_MAX_BYTES];
+        let mut cursors = vec![RecordCursor::default(); buckets];
+        let mut scratch_bytes = 0u64;
         for (i, &has) in has_row.iter().enumerate() {
             if !has {
                 continue;
@@ -177,12 +270,13 @@ impl ReciprocalRowsEngine {
             let row = cache.row(i).map_err(rows_error)?;
             for (&j, &f) in row.senders.iter().zip(row.factors) {
                 let g = (areas[i] * row.scale * f64::from(f)) as f32;
-                record[..4].copy_from_slice(&j.to_le_bytes());
-                record[4..8].copy_from_slice(&(i as u32).to_le_bytes());
-                record[8..].copy_from_slice(&g.to_le_bytes());
-                writers[bucket_of[j as usize] as usize]
-                    .write_all(&record)
+                let b = bucket_of[j as usize] as usize;
+                let offset = j - bucket_starts[b] as u32;
+                let len = cursors[b].encode(offset, i as u32, g, &mut record);
+                writers[b]
+                    .write_all(&record[..len])
                     .map_err(scratch_error)?;
+                scratch_bytes += len as u64;
             }
         }
         let bucket_files = writers
@@ -207,6 +301,7 @@ impl ReciprocalRowsEngine {
             column_starts: Vec::new(),
             stats: Arc::new(Mutex::new(AveragingStats {
                 passes: 2,
+                scratch_bytes,
                 ..AveragingStats::default()
             })),
         })
@@ -238,18 +333,14 @@ impl ReciprocalRowsEngine {
         let mut cursor = column_starts[..end - first].to_vec();
         self.entries.clear();
         self.entries.resize(total, (0, 0.0));
-        // Streamed through a small buffer: the file is half again the
-        // entries' size (12-byte records), and is never held whole.
+        // Streamed through a small buffer: the file is never held whole.
         let file = &mut self.bucket_files[b];
         file.seek(SeekFrom::Start(0)).map_err(scratch_error)?;
         let mut reader = std::io::BufReader::with_capacity(1 << 20, &mut *file);
-        let mut record = [0u8; RECORD_BYTES];
+        let mut cursor_in_file = RecordCursor::default();
         for _ in 0..total {
-            reader.read_exact(&mut record).map_err(scratch_error)?;
-            let word = |k: usize| [record[k], record[k + 1], record[k + 2], record[k + 3]];
-            let column = (u32::from_le_bytes(word(0)) as usize).wrapping_sub(first);
-            let row = u32::from_le_bytes(word(4));
-            let g = f32::from_le_bytes(word(8));
+            let (offset, row, g) = cursor_in_file.decode(&mut reader).map_err(scratch_error)?;
+            let column = offset as usize;
             let slot = cursor
                 .get_mut(column)
                 .filter(|c| **c < column_starts[column + 1])
@@ -685,6 +776,49 @@ mod tests {
             matches!(&e, MatrixError::Engine(FormFactorError::RowsReleased)),
             "{e:?}"
         );
+    }
+
+    #[test]
+    fn bucket_records_round_trip_and_malformed_ones_are_errors() {
+        // Rows in increasing order, columns increasing within a row, gaps
+        // and steps of every varint length.
+        let mut entries = Vec::new();
+        for (row, columns) in [
+            (0u32, vec![0u32, 1, 2, 200, 70_000]),
+            (1, vec![5]),
+            (300, vec![0, 127, 128, 16_384]),
+            (3_000_000, vec![4_000_000_000]),
+        ] {
+            for c in columns {
+                entries.push((c, row, row as f32 * 0.5 + c as f32));
+            }
+        }
+        let mut file = Vec::new();
+        let mut cursor = RecordCursor::default();
+        let mut record = [0u8; RECORD_MAX_BYTES];
+        for &(offset, row, value) in &entries {
+            let len = cursor.encode(offset, row, value, &mut record);
+            file.extend_from_slice(&record[..len]);
+        }
+        assert!(file.len() < entries.len() * 12, "{} bytes", file.len());
+        let mut input = &file[..];
+        let mut cursor = RecordCursor::default();
+        for &expected in &entries {
+            assert_eq!(cursor.decode(&mut input).unwrap(), expected);
+        }
+        assert!(input.is_empty());
+        // Truncated, and a first entry that claims to continue a row.
+        let mut cut = &file[..file.len() - 2];
+        let mut cursor = RecordCursor::default();
+        let errors = (0..entries.len())
+            .filter_map(|_| cursor.decode(&mut cut).err())
+            .count();
+        assert!(errors > 0);
+        let mut continuing = &[0u8, 0, 0, 0, 0, 0][..];
+        let error = RecordCursor::default().decode(&mut continuing).unwrap_err();
+        assert_eq!(error.kind(), std::io::ErrorKind::InvalidData);
+        let mut endless = &[0xffu8; 16][..];
+        assert!(read_varint(&mut endless).is_err());
     }
 
     #[test]

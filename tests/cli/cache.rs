@@ -89,6 +89,31 @@ fn a_budget_of_nothing_spills_every_row_and_gives_the_same_answer() {
             assert!(said.contains("rows read back"), "{said}");
             // The same system as in memory: averaged with the columns.
             assert!(said.contains("A_j F_ji out of core"), "{said}");
+            // Its scratch, said in bytes: compact records, well under the
+            // 12 bytes an entry of three words would take.
+            let scratch = said
+                .split(" of scratch")
+                .next()
+                .and_then(|s| s.rsplit(", ").next())
+                .unwrap_or_else(|| panic!("no scratch in {said}"));
+            let nonzeros: f64 = said
+                .lines()
+                .find(|l| l.starts_with("non-zeros"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|n| n.parse().ok())
+                .unwrap_or_else(|| panic!("no non-zeros in {said}"));
+            let (number, unit) = scratch.split_once(' ').expect("a size");
+            let bytes = number.parse::<f64>().unwrap()
+                * match unit {
+                    "B" => 1.0,
+                    "KiB" => 1024.0,
+                    "MiB" => 1024.0 * 1024.0,
+                    other => panic!("unit {other} in {scratch}"),
+                };
+            assert!(
+                bytes > 4.0 * nonzeros && bytes < 8.0 * nonzeros,
+                "{scratch} for {nonzeros} entries"
+            );
         }
         // The spill file had no name: nothing is left behind.
         assert_eq!(std::fs::read_dir(spill.path()).unwrap().count(), 0);
