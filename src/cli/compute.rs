@@ -366,8 +366,30 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
         } else {
             rrv::formfactor::cpu::CpuParams::default()
         };
-        rrv::pipeline::error_estimate::estimate_error(&mut report, count as usize, params)
-            .map_err(|e| rrv::error::chain(&e))
+        // A line at least every 5 s without a terminal, as in every phase.
+        let started = Instant::now();
+        let last = std::sync::Mutex::new(started);
+        let quiet = args.quiet;
+        let progress = |done: usize, total: usize| {
+            let mut last = last.lock().unwrap_or_else(|e| e.into_inner());
+            if quiet || last.elapsed() < std::time::Duration::from_secs(5) {
+                return;
+            }
+            *last = Instant::now();
+            let elapsed = started.elapsed().as_secs_f64();
+            let left = elapsed / done.max(1) as f64 * total.saturating_sub(done) as f64;
+            eprintln!(
+                "rrv: error estimate: {done}/{total} reference rows and columns, {elapsed:.0} s, \
+                 about {left:.0} s left"
+            );
+        };
+        rrv::pipeline::error_estimate::estimate_error_observed(
+            &mut report,
+            count as usize,
+            params,
+            &progress,
+        )
+        .map_err(|e| rrv::error::chain(&e))
     });
     print_stdout(&summary(
         args,

@@ -68,9 +68,11 @@ pub struct NearFieldParams {
 pub const DEFAULT_MAX_EXACT_EMITTERS: usize = 64;
 
 /// The reach `rrv` uses unless told otherwise. With the near set
-/// symmetric, room3 at divide 1 comes out about as close to the CPU engine
-/// at 1.5 as at 3 (1.65% and 1.62% rms, estimated) for 1.29x the hemicube
-/// rows' time instead of 1.91x, but on a closed cube of 32 patches a face
+/// symmetric, room3 at divide 1 comes out as close to the CPU engine's
+/// reference settings at 1.5 as at 3 (1.41% and 1.40% rms, estimated from
+/// 150 patches) for 1.41x the hemicube rows' time instead of 1.92x, but
+/// the coarse Cornell box at divide 5000 is 0.68% off at 1.5 and 0.49% at
+/// 3, and on a closed cube of 32 patches a face
 /// reach 1.5 leaves a worse worst patch-to-face factor (8.8e-3) than no
 /// correction (4.2e-3), where 3 leaves 1.6e-3: a face cut into a
 /// corrected and an uncorrected part close to the receiver. The default

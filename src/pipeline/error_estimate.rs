@@ -65,8 +65,27 @@ pub fn reference_rows(
     patches: &[PatchId],
     params: CpuParams,
 ) -> Result<Vec<FormFactorRow>, PipelineError> {
+    reference_rows_observed(mesh, patches, params, &|_| {})
+}
+
+/// [`reference_rows`], calling `done` with the count of rows finished as
+/// each one is.
+fn reference_rows_observed(
+    mesh: &Arc<Mesh>,
+    patches: &[PatchId],
+    params: CpuParams,
+    done: &(dyn Fn(usize) + Sync),
+) -> Result<Vec<FormFactorRow>, PipelineError> {
     let mut engine = CpuReferenceEngine::new(mesh.clone(), params);
-    engine.compute_rows(patches).map_err(PipelineError::Engine)
+    let mut rows = Vec::with_capacity(patches.len());
+    engine
+        .stream_rows(patches, &mut |_, row| {
+            rows.push(row);
+            done(rows.len());
+            std::ops::ControlFlow::Continue(())
+        })
+        .map_err(PipelineError::Engine)?;
+    Ok(rows)
 }
 
 /// The reference rows of `patches` made reciprocal as the rows a run
@@ -85,8 +104,23 @@ pub fn reciprocal_reference_rows(
     patches: &[PatchId],
     params: CpuParams,
 ) -> Result<Vec<FormFactorRow>, PipelineError> {
+    reciprocal_reference_rows_observed(mesh, system, needed, patches, params, &|_| {})
+}
+
+/// [`reciprocal_reference_rows`], calling `done` with the count of rows
+/// and columns finished (of twice the patches) as each one is.
+fn reciprocal_reference_rows_observed(
+    mesh: &Arc<Mesh>,
+    system: &RadiositySystem,
+    needed: &[bool],
+    patches: &[PatchId],
+    params: CpuParams,
+    done: &(dyn Fn(usize) + Sync),
+) -> Result<Vec<FormFactorRow>, PipelineError> {
     use rayon::prelude::*;
-    let raw = reference_rows(mesh, patches, params)?;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let raw = reference_rows_observed(mesh, patches, params, done)?;
+    let columns = AtomicUsize::new(0);
     let engine = CpuReferenceEngine::new(mesh.clone(), params);
     // One engine call per pair: grouping the calls by sender (one
     // receiver set-up each) measured the same, 9.7 s against 9.9 s for
@@ -110,6 +144,7 @@ pub fn reciprocal_reference_rows(
                     (j, averaged as f32)
                 })
                 .collect();
+            done(patches.len() + columns.fetch_add(1, Ordering::Relaxed) + 1);
             FormFactorRow::from_pairs(pairs)
         })
         .collect())
@@ -222,6 +257,18 @@ pub fn estimate_error(
     count: usize,
     params: CpuParams,
 ) -> Result<ErrorEstimate, PipelineError> {
+    estimate_error_observed(report, count, params, &|_, _| {})
+}
+
+/// [`estimate_error`], calling `progress(done, total)` from worker threads
+/// as each reference row, and then each column, is finished: the CPU rows
+/// can take minutes (room3 at the reference settings: 419 s for 150).
+pub fn estimate_error_observed(
+    report: &mut Report,
+    count: usize,
+    params: CpuParams,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<ErrorEstimate, PipelineError> {
     let prepared = &report.prepared;
     let patches = sample_patches(
         &prepared.mesh,
@@ -235,15 +282,20 @@ pub fn estimate_error(
     let averaged =
         report.form_factors.reciprocity.is_some() || report.form_factors.out_of_core.is_some();
     let reference = if averaged {
-        reciprocal_reference_rows(
+        let total = 2 * patches.len();
+        reciprocal_reference_rows_observed(
             &prepared.mesh,
             &prepared.system,
             &report.form_factors.needed,
             &patches,
             params,
+            &|done| progress(done, total),
         )?
     } else {
-        reference_rows(&prepared.mesh, &patches, params)?
+        let total = patches.len();
+        reference_rows_observed(&prepared.mesh, &patches, params, &|done| {
+            progress(done, total)
+        })?
     };
     let reference_time = start.elapsed();
     let mut estimate = estimate_from_rows(

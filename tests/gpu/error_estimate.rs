@@ -9,8 +9,9 @@
 use crate::common;
 use rrv::formfactor::cpu::CpuParams;
 use rrv::mesh::PatchId;
-use rrv::pipeline::error_estimate::{estimate_error, sample_patches};
+use rrv::pipeline::error_estimate::{estimate_error_observed, sample_patches};
 use rrv::pipeline::{compute, EngineChoice, Options, Report, Silent};
+use std::sync::Mutex;
 
 const SAMPLE: usize = 200;
 
@@ -67,8 +68,23 @@ fn the_estimate_follows_the_difference_to_the_reference_answer() {
             SAMPLE,
         );
         let truth = rms(&answer, &reference, &sampled);
-        let estimate = estimate_error(&mut answer, SAMPLE, CpuParams::default()).unwrap();
+        // Progress: one call per reference row and per column (the rows
+        // are averaged), each saying the total.
+        let calls = Mutex::new(Vec::new());
+        let estimate =
+            estimate_error_observed(&mut answer, SAMPLE, CpuParams::default(), &|done, total| {
+                calls.lock().unwrap().push((done, total))
+            })
+            .unwrap();
         assert_eq!(estimate.sampled, sampled.len());
+        let mut calls = calls.into_inner().unwrap();
+        calls.sort_unstable();
+        let total = 2 * sampled.len();
+        assert_eq!(
+            calls,
+            (1..=total).map(|k| (k, total)).collect::<Vec<_>>(),
+            "every row and column reported once"
+        );
         eprintln!(
             "near field {near_field}: difference {:.3}% over the sample, {:.3}% over all; estimate {}",
             100.0 * truth,
