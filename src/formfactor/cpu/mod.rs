@@ -78,7 +78,9 @@ pub struct EstimatedRow {
     /// (usually an overestimate) of |row - exact row| summed over senders.
     /// Far visible pairs, integrated by a rule chosen from distance alone,
     /// are not in it: their smooth integrand leaves rows of an empty cube
-    /// within 1e-6 of closure. `None` unless the engine refines both
+    /// within 1e-6 of closure. Nor is a receiver partly inside another
+    /// body, whose pairs are averaged over its 64 exposed points without
+    /// refinement. `None` unless the engine refines both
     /// partly hidden and near visible pairs
     /// ([`CpuParams::estimates_errors`]).
     pub error: Option<f64>,
