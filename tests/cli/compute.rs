@@ -1142,6 +1142,20 @@ fn every_reader_survives_seeded_mutations_with_exit_2_naming_the_file() {
     );
 }
 
+/// The summary's `error est.` line and the rms percentage it starts with.
+fn estimate_line(said: &str) -> (&str, f64) {
+    let line = said
+        .lines()
+        .find(|l| l.starts_with("error est."))
+        .unwrap_or_else(|| panic!("no estimate in {said}"));
+    let rms = line
+        .split_whitespace()
+        .nth(2)
+        .and_then(|v| v.trim_end_matches('%').parse().ok())
+        .unwrap_or_else(|| panic!("no rms in {line}"));
+    (line, rms)
+}
+
 /// `--estimate-error` on rows of the CPU engine estimates against the CPU
 /// engine itself: its rows and the reference rows made reciprocal agree,
 /// so what it prints must be close to nothing, with the sample size said;
@@ -1169,16 +1183,8 @@ fn estimate_error_of_the_reference_engine_against_itself_is_near_zero() {
         let output = compute(&scene, &out, &args);
         let said = text(&output);
         assert!(output.status.success(), "{said}");
-        let line = said
-            .lines()
-            .find(|l| l.starts_with("error est."))
-            .unwrap_or_else(|| panic!("no estimate in {said}"));
+        let (line, rms) = estimate_line(&said);
         assert!(line.contains("from 40 CPU reference rows"), "{line}");
-        let rms: f64 = line
-            .split_whitespace()
-            .nth(2)
-            .and_then(|v| v.trim_end_matches('%').parse().ok())
-            .unwrap_or_else(|| panic!("no rms in {line}"));
         assert!(rms < 0.05, "budget {budget:?}: {line}");
         assert!(load_scene(&out).is_ok());
     }
@@ -1216,15 +1222,7 @@ fn the_reference_settings_are_said_and_keep_the_furnace_exact() {
     let said = text(&output);
     assert!(output.status.success(), "{said}");
     assert!(said.contains("reference settings"), "{said}");
-    let line = said
-        .lines()
-        .find(|l| l.starts_with("error est."))
-        .unwrap_or_else(|| panic!("no estimate in {said}"));
-    let rms: f64 = line
-        .split_whitespace()
-        .nth(2)
-        .and_then(|v| v.trim_end_matches('%').parse().ok())
-        .unwrap_or_else(|| panic!("no rms in {line}"));
+    let (line, rms) = estimate_line(&said);
     assert!(rms < 0.01, "{line}");
     // E = 1, rho = 0.5 everywhere: B = 2.
     for b in radiosity(&out) {
