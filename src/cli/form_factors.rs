@@ -88,7 +88,8 @@ impl Observer for RowsWatch {
             )
         });
         let rate = done as f64 / self.started.elapsed().as_secs_f64().max(1e-9);
-        bar.update(done as u64, &format!("{rate:.0} hemicubes/s"));
+        // Rows, not hemicubes: the CPU engine reports here too.
+        bar.update(done as u64, &format!("{rate:.0} rows/s"));
         if done == total {
             bar.finish();
         }
