@@ -696,3 +696,29 @@ fn no_row_of_room3_sums_to_more_light_than_leaves_it() {
     let row = &cpu.compute_rows(&[PatchId(2640)]).unwrap()[0];
     assert!((row.sum() - 0.99986).abs() < 1e-3, "{}", row.sum());
 }
+
+/// `scenes/contacts.xml` (a globe through its shade, a panel 1 mm under the
+/// ceiling, a ball half sunk into a box, all in a closed room): no row of
+/// the default engine sums above 1 by more than the retry threshold. Its
+/// ball patches see the walls past more than 96 candidate triangles, where
+/// sixteen probe segments that all pass used to call a partly hidden pair
+/// visible; the retry of an impossible row now clips every shadow exactly
+/// (measured here, 1208 patches: worst row 1.0049 before, 1.0020 after;
+/// at 836 patches 1.076 before, 1.0014 after).
+#[test]
+fn no_row_of_the_hard_contacts_sums_above_one() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/contacts.xml");
+    let scene = rrv::scene::load_scene(&path).expect("contacts scene loads");
+    let (mesh, mut engine) = engine(&scene, 0.5, CpuParams::default());
+    let rows = all_rows(&mut engine);
+    assert_row_invariants(&rows);
+    let worst = rows.iter().map(|r| r.sum()).fold(0.0, f64::max);
+    println!(
+        "contacts: {} patches, largest row sum {worst:.6}",
+        mesh.patch_count()
+    );
+    assert!(
+        worst <= 1.0 + rrv::formfactor::cpu::IMPOSSIBLE_ROW_SUM,
+        "a row sums to {worst}"
+    );
+}

@@ -584,10 +584,17 @@ impl CpuReferenceEngine {
                 );
                 if candidates.is_empty() {
                     PairVisibility::Visible
-                } else if candidates.len() <= EXACT_WITHOUT_PROBES || exposed_part.is_some() {
+                } else if candidates.len() <= EXACT_WITHOUT_PROBES
+                    || exposed_part.is_some()
+                    || refine_shadows
+                {
                     // (A partly hidden receiver is never probed: its
                     // probe points may lie inside the body that hides
-                    // it, and would call the pair hidden.)
+                    // it, and would call the pair hidden. Nor is a pair
+                    // whose shadows are refined: sixteen segments that
+                    // all pass can miss an occluder that covers part of
+                    // the pair, and rows of the contacts scene summed to
+                    // 1.076 that way.)
                     PairVisibility::Partial
                 } else {
                     // Many triangles in the way (a teapot's): probe
@@ -940,9 +947,19 @@ impl FormFactorEngine for CpuReferenceEngine {
             "visibility not tested"
         };
         let sampling = match self.params.receiver {
-            ReceiverSampling::Area if self.params == CpuParams::reference() => format!(
-                "accuracy {}, reference settings (uncertain pairs refined to {:e})",
-                self.params.accuracy, self.params.absolute_tolerance
+            ReceiverSampling::Area if self.params.estimates_errors() => format!(
+                "accuracy {}, uncertain pairs refined to {}{}",
+                self.params.accuracy,
+                if self.params.absolute_tolerance > 0.0 {
+                    format!("{:e} on the factor", self.params.absolute_tolerance)
+                } else {
+                    format!("{:e} of the factor", self.params.tolerance)
+                },
+                if self.params == CpuParams::reference() {
+                    " (reference settings)"
+                } else {
+                    ""
+                }
             ),
             ReceiverSampling::Area => format!("accuracy {}", self.params.accuracy),
             ReceiverSampling::Centroid => "receivers sampled at their centroids".to_owned(),
