@@ -130,6 +130,11 @@ impl RecordCursor {
         value: f32,
         out: &mut [u8; RECORD_MAX_BYTES],
     ) -> usize {
+        // Callers scatter rows in increasing order and a row's senders
+        // increasing (the row invariant); anything else would wrap below.
+        debug_assert!(self
+            .previous
+            .is_none_or(|(i, j)| row > i || (row == i && offset > j)));
         let (step, column) = match self.previous {
             Some((i, j)) if i == row => (0, offset - j - 1),
             Some((i, _)) => (row - i, offset),

@@ -332,6 +332,16 @@ fn a_saved_matrix_of_other_patches_is_refused() {
     assert!(text(&other).contains("patches"), "{}", text(&other));
 }
 
+/// The furnace scene's answer in `path`: E = 1, rho = 0.5 everywhere
+/// gives B = 2 in every channel of every patch.
+fn assert_furnace_answer(path: &Path) {
+    for b in radiosity(path) {
+        for c in b {
+            assert!((c - 2.0).abs() < 2e-5, "{}: {c}", path.display());
+        }
+    }
+}
+
 #[test]
 fn a_tiny_cache_recomputes_rows_and_gives_the_same_answer() {
     let dir = tempfile::tempdir().unwrap();
@@ -374,12 +384,7 @@ fn a_tiny_cache_recomputes_rows_and_gives_the_same_answer() {
     assert!(text(&b).contains("rows recomputed"), "{}", text(&b));
     let difference = max_relative_difference(&radiosity(&full), &radiosity(&tiny));
     assert!(difference < 1e-6, "{difference:e}");
-    // The furnace answer itself: E = 1, rho = 0.5 everywhere gives B = 2.
-    for b in radiosity(&full) {
-        for c in b {
-            assert!((c - 2.0).abs() < 2e-5, "{c}");
-        }
-    }
+    assert_furnace_answer(&full);
 }
 
 #[test]
@@ -1224,12 +1229,7 @@ fn the_reference_settings_are_said_and_keep_the_furnace_exact() {
     assert!(said.contains("reference settings"), "{said}");
     let (line, rms) = estimate_line(&said);
     assert!(rms < 0.01, "{line}");
-    // E = 1, rho = 0.5 everywhere: B = 2.
-    for b in radiosity(&out) {
-        for c in b {
-            assert!((c - 2.0).abs() < 2e-5, "{c}");
-        }
-    }
+    assert_furnace_answer(&out);
 }
 
 /// `rrv compute --method hierarchical` end to end: the Cornell box at

@@ -227,8 +227,10 @@ fn disjoint(a: &[DVec3], b: &[DVec3], normal: DVec3) -> bool {
         }
         area.dot(normal).signum()
     };
-    let sign = winding(a);
-    separates(b, a, 1.0) || (sign != 0.0 && separates(a, b, sign))
+    separates(b, a, 1.0) || {
+        let sign = winding(a);
+        sign != 0.0 && separates(a, b, sign)
+    }
 }
 
 #[cfg(test)]
