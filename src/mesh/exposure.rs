@@ -11,23 +11,29 @@
 //! even when most of the patch is in the open.
 //!
 //! [`exposure`] finds, for every patch, the fraction of its area outside
-//! every other closed body (sampled at the centroids of its sixteen
-//! grand-children, each lifted a hair off the surface along the patch's
-//! normal) and the point where it should be sampled as a receiver: its
-//! centroid, or, for a patch partly hidden, the exposed sample farthest
-//! from every hidden one (clear of the body that hides the rest). A body is a connected set of
-//! source triangles (connected through shared edges, corners welded on a
-//! grid of 1e-9 of the scene's extent, as in [`super::topology`]) whose
-//! every edge is matched by exactly one edge running the other way; its
-//! solid is the inside when its faces point outwards (positive volume, a
-//! box or a globe) and the outside when they point inwards (a closed room).
-//! A body open along one planar convex loop (a block without a bottom,
-//! standing on the floor) is closed by a cap across the loop, when its faces
-//! then point outwards. A point is in a body's solid by the parity of the crossings of three rays
-//! in fixed generic directions (majority vote). Patches never test against
-//! the body they belong to. Only samples near another body's surface (their
-//! patch's box meets the box of one of the body's triangles) are tested
-//! sixteen times; the others share their centroid's answer.
+//! every other closed body and the point where it should be sampled as a
+//! receiver: its centroid, or, for a patch partly hidden, the exposed
+//! sample farthest from every hidden one (clear of the body that hides the
+//! rest). Each sample is lifted a hair off the surface along the patch's
+//! normal. A patch that no other body's surface crosses and in front of
+//! which no surface comes within the contact gap is exposed or hidden as a
+//! whole, as its centroid is. Any other is cut into sixteen pieces by two
+//! midpoint splits; a piece that passes the same test answers as its
+//! centroid does, and one that does not is sampled at its own sixteen
+//! grand-children's centroids, so the fraction is resolved to 1/256 where
+//! the boundary runs (a panel under a twelfth of a ceiling patch is found
+//! although none of the patch's sixteen centroids lies under it). A body is
+//! a connected set of source triangles (connected through shared edges,
+//! corners welded on a grid of 1e-9 of the scene's extent, as in
+//! [`super::topology`]) whose every edge is matched by exactly one edge
+//! running the other way; its solid is the inside when its faces point
+//! outwards (positive volume, a box or a globe) and the outside when they
+//! point inwards (a closed room). A body open along one planar convex loop
+//! (a block without a bottom, standing on the floor) is closed by a cap
+//! across the loop, when its faces then point outwards. A point is in a
+//! body's solid by the parity of the crossings of three rays in fixed
+//! generic directions (majority vote), counted in a BVH of the body's
+//! triangles. Patches never test against the body they belong to.
 
 use super::occluders::Occluders;
 use super::{split_triangle, Mesh, Patch};
@@ -65,8 +71,9 @@ fn patch_may_touch(
 /// where a receiver's hemicube stands.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PatchExposure {
-    /// Fraction of the patch's area outside every other closed body, in
-    /// sixteenths: 1 for a patch in the open, 0 for a hidden one.
+    /// Fraction of the patch's area outside every other closed body (the
+    /// share of its exposed samples, [`ExposureTest::samples`]): 1 for a
+    /// patch in the open, 0 for a hidden one.
     pub fraction: f64,
     /// A point of the patch (on its plane) that is exposed: the centroid of
     /// a patch wholly exposed (or hidden); for one partly hidden, the
@@ -98,11 +105,10 @@ const RAY_DIRECTIONS: [DVec3; 3] = [
     DVec3::new(0.188_211_497, -0.731_062_779, 0.655_821_913),
 ];
 
-/// A closed body: its triangles, their boxes, its box, and which side is
+/// A closed body: its triangles in a BVH, its box, and which side is
 /// solid.
 struct Body {
-    triangles: Vec<[DVec3; 3]>,
-    boxes: Vec<(DVec3, DVec3)>,
+    triangles: Occluders,
     lo: DVec3,
     hi: DVec3,
     /// True when the faces point inwards (a room): the solid is outside.
@@ -110,18 +116,18 @@ struct Body {
 }
 
 impl Body {
-    /// Whether `p` lies in the body's solid.
-    fn contains(&self, p: DVec3) -> bool {
+    /// Whether `p` lies in the body's solid. `stack` is scratch space.
+    fn contains(&self, p: DVec3, stack: &mut Vec<usize>) -> bool {
         let inside_box = p.cmpge(self.lo).all() && p.cmple(self.hi).all();
+        // Beyond this along any direction the ray has left the box.
+        let reach = (self.hi - self.lo).length() * 2.0 + 1.0;
         let inside = inside_box && {
             let votes = RAY_DIRECTIONS
                 .iter()
                 .filter(|&&d| {
                     let crossings = self
                         .triangles
-                        .iter()
-                        .filter(|t| ray_crosses_triangle(p, d, t))
-                        .count();
+                        .count_along(p, p + d * reach, stack, |t| ray_crosses_triangle(p, d, t));
                     crossings % 2 == 1
                 })
                 .count();
@@ -131,13 +137,10 @@ impl Body {
     }
 
     /// Whether a triangle of the body comes within the box `lo..hi`.
-    fn surface_meets_box(&self, lo: DVec3, hi: DVec3) -> bool {
-        if !(lo.cmple(self.hi).all() && hi.cmpge(self.lo).all()) {
-            return false;
-        }
-        self.boxes
-            .iter()
-            .any(|(tlo, thi)| lo.cmple(*thi).all() && hi.cmpge(*tlo).all())
+    fn surface_meets_box(&self, lo: DVec3, hi: DVec3, stack: &mut Vec<usize>) -> bool {
+        lo.cmple(self.hi).all()
+            && hi.cmpge(self.lo).all()
+            && self.triangles.any_overlapping(lo, hi, stack)
     }
 }
 
@@ -296,22 +299,13 @@ fn closed_bodies(mesh: &Mesh) -> (Vec<Body>, Vec<usize>) {
         if !boundary.is_empty() && volume < 0.0 {
             continue;
         }
-        let boxes: Vec<(DVec3, DVec3)> = triangles
-            .iter()
-            .map(|v| (v[0].min(v[1]).min(v[2]), v[0].max(v[1]).max(v[2])))
-            .collect();
-        let (blo, bhi) = boxes
-            .iter()
-            .fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(l, h), b| {
-                (l.min(b.0), h.max(b.1))
-            });
+        let (blo, bhi) = (blo_of(&triangles), bhi_of(&triangles));
         let index = bodies.len();
         for &t in &group {
             body_of[t] = index;
         }
         bodies.push(Body {
-            triangles,
-            boxes,
+            triangles: Occluders::new(triangles, size.max(f64::MIN_POSITIVE)),
             lo: blo,
             hi: bhi,
             inward: volume < 0.0,
@@ -495,16 +489,35 @@ fn samples(v: [DVec3; 3]) -> [DVec3; SAMPLES_PER_PATCH] {
     pieces(v).map(|g| (g[0] + g[1] + g[2]) / 3.0)
 }
 
-/// The exposure of every patch of `mesh` (see the module documentation).
+/// One sample of a patch near another surface: a point of the patch, the
+/// share of the patch's area it stands for, and whether it is exposed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ExposureSample {
+    /// The centroid of the piece it stands for, on the patch's plane.
+    pub point: DVec3,
+    /// The piece's share of the patch's area: 1/64 or 1/256; a patch's
+    /// samples' weights sum to 1.
+    pub weight: f64,
+    /// Whether the point is exposed ([`ExposureTest::is_exposed`]).
+    pub exposed: bool,
+}
+
 /// The test of single points of a patch: is a point outside every other
-/// closed body and not pressed against a surface? Built once per mesh; the
-/// CPU reference engine asks it for the quadrature points of the patches
-/// that are partly hidden.
+/// closed body and not pressed against a surface? Built once per mesh;
+/// [`exposure`] asks it for every patch, and the CPU reference engine for
+/// the samples of the patches that are partly hidden.
 pub struct ExposureTest {
     bodies: Vec<Body>,
     body_of: Vec<usize>,
     surfaces: Occluders,
     lift: f64,
+}
+
+/// Scratch space of [`ExposureTest`]'s queries.
+#[derive(Default)]
+pub struct ExposureScratch {
+    stack: Vec<usize>,
+    found: Vec<u32>,
 }
 
 impl ExposureTest {
@@ -537,7 +550,7 @@ impl ExposureTest {
         self.bodies
             .iter()
             .enumerate()
-            .all(|(b, body)| b == own || !body.contains(lifted))
+            .all(|(b, body)| b == own || !body.contains(lifted, stack))
             && !self.surfaces.blocked(
                 lifted,
                 lifted + n * contact,
@@ -546,94 +559,246 @@ impl ExposureTest {
                 stack,
             )
     }
+
+    /// Whether part of `piece` (a triangle of `patch`'s plane) may be
+    /// hidden: another body's surface meets its box, or some surface other
+    /// than the patch's own source triangle reaches into the slab of
+    /// [`CONTACT_GAP`] in front of it (the piece shrunk a tenth towards its
+    /// centroid, so that a wall standing on its edge does not count).
+    /// Conservative: a false answer proves every point of the piece
+    /// answers [`ExposureTest::is_exposed`] as its centroid does, but for
+    /// bodies wholly containing the piece.
+    fn may_be_hidden(
+        &self,
+        patch: &Patch,
+        piece: &[DVec3; 3],
+        scratch: &mut ExposureScratch,
+    ) -> bool {
+        let own = self.body_of[patch.source.0 as usize];
+        let margin = DVec3::splat(2.0 * self.lift);
+        let lo = piece[0].min(piece[1]).min(piece[2]) - margin;
+        let hi = piece[0].max(piece[1]).max(piece[2]) + margin;
+        let crossing = self
+            .bodies
+            .iter()
+            .enumerate()
+            .any(|(b, body)| b != own && body.surface_meets_box(lo, hi, &mut scratch.stack));
+        if crossing {
+            return true;
+        }
+        let n = patch.normal;
+        let contact = CONTACT_GAP * patch.area.sqrt();
+        let centre = (piece[0] + piece[1] + piece[2]) / 3.0;
+        let shrunk = piece.map(|v| v + (centre - v) * 0.1);
+        let (mut slab_lo, mut slab_hi) = (DVec3::INFINITY, DVec3::NEG_INFINITY);
+        for v in shrunk {
+            for p in [v, v + n * (contact + self.lift)] {
+                slab_lo = slab_lo.min(p);
+                slab_hi = slab_hi.max(p);
+            }
+        }
+        let ExposureScratch { stack, found } = scratch;
+        self.surfaces.overlapping(slab_lo, slab_hi, stack, found);
+        let plane = piece[0];
+        found.iter().any(|&t| {
+            if t == patch.source.0 {
+                return false;
+            }
+            let heights = self.surfaces.triangle(t).map(|v| n.dot(v - plane));
+            let (low, high) = heights
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &x| {
+                    (l.min(x), h.max(x))
+                });
+            high > self.lift && low <= contact + self.lift
+        })
+    }
+
+    /// Whether some part of `patch` may be hidden (see
+    /// [`ExposureTest::may_be_hidden`]; also true when a surface lies
+    /// within the contact gap in front of its centroid). False: the patch
+    /// is hidden or exposed as a whole, as its centroid is.
+    pub fn patch_may_be_partly_hidden(&self, patch: &Patch, scratch: &mut ExposureScratch) -> bool {
+        let n = patch.normal;
+        let contact = CONTACT_GAP * patch.area.sqrt();
+        let centroid = patch.centroid;
+        let own_source = patch.source.0;
+        self.may_be_hidden(patch, &patch.vertices, scratch)
+            || self.surfaces.blocked(
+                centroid + n * self.lift,
+                centroid + n * (self.lift + contact),
+                own_source,
+                own_source,
+                &mut scratch.stack,
+            )
+            || patch_may_touch(
+                &self.surfaces,
+                patch,
+                contact,
+                self.lift,
+                &mut scratch.stack,
+            )
+    }
+
+    /// How each of the sixteen pieces of two midpoint splits ([`pieces`])
+    /// of a patch that may be partly hidden is exposed: as a whole, as its
+    /// centroid is, or, where part of the piece may be hidden, sample by
+    /// sample at its sixteen grand-children's centroids, so that a panel
+    /// covering a twelfth of a ceiling patch between two of its sixteen
+    /// centroids is found.
+    pub fn pieces(&self, patch: &Patch, scratch: &mut ExposureScratch) -> Vec<PieceExposure> {
+        pieces(patch.vertices)
+            .into_iter()
+            .map(|piece| {
+                if self.may_be_hidden(patch, &piece, scratch) {
+                    let points = samples(piece);
+                    let exposed =
+                        points.map(|point| self.is_exposed(patch, point, &mut scratch.stack));
+                    PieceExposure::Sampled {
+                        piece,
+                        points: Box::new(points),
+                        exposed,
+                    }
+                } else {
+                    let centre = (piece[0] + piece[1] + piece[2]) / 3.0;
+                    PieceExposure::Whole {
+                        piece,
+                        exposed: self.is_exposed(patch, centre, &mut scratch.stack),
+                    }
+                }
+            })
+            .collect()
+    }
+
+    /// The samples of a patch that may be partly hidden, from
+    /// [`ExposureTest::pieces`]: a piece exposed or hidden as a whole by
+    /// the centroids of its four children (weight 1/64 each), any other by
+    /// its sixteen samples (1/256 each). The weights sum to 1.
+    pub fn samples(&self, patch: &Patch, scratch: &mut ExposureScratch) -> Vec<ExposureSample> {
+        let mut out = Vec::with_capacity(4 * SAMPLES_PER_PATCH);
+        for piece in self.pieces(patch, scratch) {
+            match piece {
+                PieceExposure::Whole { piece, exposed } => {
+                    for g in split_triangle(piece) {
+                        out.push(ExposureSample {
+                            point: (g[0] + g[1] + g[2]) / 3.0,
+                            weight: 1.0 / 64.0,
+                            exposed,
+                        });
+                    }
+                }
+                PieceExposure::Sampled {
+                    points, exposed, ..
+                } => {
+                    for (&point, exposed) in points.iter().zip(exposed) {
+                        out.push(ExposureSample {
+                            point,
+                            weight: 1.0 / 256.0,
+                            exposed,
+                        });
+                    }
+                }
+            }
+        }
+        out
+    }
+}
+
+/// How one of the sixteen pieces of a patch is exposed
+/// ([`ExposureTest::pieces`]).
+#[derive(Clone, Debug, PartialEq)]
+pub enum PieceExposure {
+    /// No other body's surface crosses the piece and none comes within the
+    /// contact gap in front of it: it is exposed or hidden as a whole.
+    Whole {
+        /// The piece.
+        piece: [DVec3; 3],
+        /// Whether it is exposed.
+        exposed: bool,
+    },
+    /// The boundary of the hidden part may run through the piece: its
+    /// sixteen grand-children's centroids ([`pieces`] order: every fourth,
+    /// from the first, is the centroid of one of its four children), each
+    /// exposed or not.
+    Sampled {
+        /// The piece.
+        piece: [DVec3; 3],
+        /// The sample points.
+        points: Box<[DVec3; SAMPLES_PER_PATCH]>,
+        /// Whether each is exposed.
+        exposed: [bool; SAMPLES_PER_PATCH],
+    },
 }
 
 /// The exposure of every patch of `mesh` (see the module documentation).
 pub fn exposure(mesh: &Mesh) -> Vec<PatchExposure> {
     let test = ExposureTest::new(mesh);
-    let (bodies, body_of, surfaces, lift) =
-        (&test.bodies, &test.body_of, &test.surfaces, test.lift);
     mesh.patches
         .par_iter()
-        .map_init(Vec::new, |stack, patch| {
+        .map_init(ExposureScratch::default, |scratch, patch| {
             let centroid = patch.centroid;
-            let own = body_of[patch.source.0 as usize];
-            let others = || {
-                bodies
-                    .iter()
-                    .enumerate()
-                    .filter(move |(b, _)| *b != own)
-                    .map(|(_, body)| body)
-            };
             if patch.area <= 0.0 {
                 return PatchExposure {
                     fraction: 1.0,
                     point: centroid,
                 };
             }
-            let n = patch.normal;
-            let own_source = patch.source.0;
-            let contact = CONTACT_GAP * patch.area.sqrt();
-            let v = patch.vertices;
-            let margin = DVec3::splat(2.0 * lift);
-            let (plo, phi) = (
-                v[0].min(v[1]).min(v[2]) - margin,
-                v[0].max(v[1]).max(v[2]) + margin,
-            );
-            let near_a_surface = others().any(|body| body.surface_meets_box(plo, phi))
-                || surfaces.blocked(
-                    centroid + n * lift,
-                    centroid + n * (lift + contact),
-                    own_source,
-                    own_source,
-                    stack,
-                )
-                || patch_may_touch(surfaces, patch, contact, lift, stack);
-            let mut exposed = |p: DVec3| test.is_exposed(patch, p, stack);
-            if !near_a_surface {
-                let open = exposed(centroid);
+            if !test.patch_may_be_partly_hidden(patch, scratch) {
+                let open = test.is_exposed(patch, centroid, &mut scratch.stack);
                 return PatchExposure {
                     fraction: if open { 1.0 } else { 0.0 },
                     point: centroid,
                 };
             }
-            let points = samples(v);
-            let open: Vec<bool> = points.iter().map(|&p| exposed(p)).collect();
-            let count = open.iter().filter(|&&o| o).count();
-            let fraction = count as f64 / SAMPLES_PER_PATCH as f64;
-            // The hemicube of a partly hidden patch stands on the exposed
-            // sample farthest from every hidden one: a point at the foot of
-            // the body that hides the rest would see the body's wall nearer
-            // than its near plane, and through it.
-            let point = if count == 0 || count == SAMPLES_PER_PATCH {
-                centroid
-            } else {
-                let hidden: Vec<DVec3> = points
-                    .iter()
-                    .zip(&open)
-                    .filter(|(_, &o)| !o)
-                    .map(|(&p, _)| p)
-                    .collect();
-                let clearance = |p: DVec3| {
-                    hidden
-                        .iter()
-                        .map(|h| (*h - p).length_squared())
-                        .fold(f64::INFINITY, f64::min)
+            let samples = test.samples(patch, scratch);
+            let fraction: f64 = samples.iter().filter(|s| s.exposed).map(|s| s.weight).sum();
+            let all_open = samples.iter().all(|s| s.exposed);
+            let none_open = samples.iter().all(|s| !s.exposed);
+            if all_open || none_open {
+                return PatchExposure {
+                    fraction: if all_open { 1.0 } else { 0.0 },
+                    point: centroid,
                 };
-                points
+            }
+            // The hemicube of a partly hidden patch stands on the exposed
+            // sample nearest the exposed part's centroid among those at
+            // least half as far from every hidden sample as the farthest
+            // one: a point at the foot of the body that hides the rest
+            // would see the body's wall nearer than its near plane, and
+            // through it, and the farthest point alone sees the room from
+            // the patch's far corner (the Cornell box's floor factors came
+            // out 2.8% high against the area-integrated factors once small
+            // hidden corners were found).
+            let hidden: Vec<DVec3> = samples
+                .iter()
+                .filter(|s| !s.exposed)
+                .map(|s| s.point)
+                .collect();
+            let clearance = |p: DVec3| {
+                hidden
                     .iter()
-                    .zip(&open)
-                    .filter(|(_, &o)| o)
-                    .map(|(&p, _)| p)
-                    .max_by(|a, b| {
-                        clearance(*a).total_cmp(&clearance(*b)).then(
-                            (*b - centroid)
-                                .length_squared()
-                                .total_cmp(&(*a - centroid).length_squared()),
-                        )
-                    })
-                    .expect("at least one exposed sample")
+                    .map(|h| (*h - p).length_squared())
+                    .fold(f64::INFINITY, f64::min)
             };
+            let open: Vec<(DVec3, f64, f64)> = samples
+                .iter()
+                .filter(|s| s.exposed)
+                .map(|s| (s.point, s.weight, clearance(s.point)))
+                .collect();
+            let open_weight: f64 = open.iter().map(|o| o.1).sum();
+            let open_centroid = open.iter().map(|o| o.0 * o.1).sum::<DVec3>() / open_weight;
+            let widest = open.iter().map(|o| o.2).fold(0.0, f64::max);
+            let point = open
+                .iter()
+                // Squared distances: half as far is a quarter.
+                .filter(|o| o.2 >= 0.25 * widest)
+                .map(|o| o.0)
+                .min_by(|a, b| {
+                    (*a - open_centroid)
+                        .length_squared()
+                        .total_cmp(&(*b - open_centroid).length_squared())
+                })
+                .expect("at least one exposed sample");
             PatchExposure { fraction, point }
         })
         .collect()

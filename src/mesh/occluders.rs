@@ -295,6 +295,38 @@ impl Occluders {
         out.sort_unstable();
     }
 
+    /// How many of the triangles whose box the segment from `from` to
+    /// `to` meets `crosses` accepts (the parity test of
+    /// [`super::exposure`] passes its exact ray test). `stack` is scratch.
+    pub(crate) fn count_along(
+        &self,
+        from: DVec3,
+        to: DVec3,
+        stack: &mut Vec<usize>,
+        crosses: impl Fn(&[DVec3; 3]) -> bool,
+    ) -> usize {
+        let query = SegmentQuery::new(from, to);
+        let mut count = 0;
+        self.walk(
+            stack,
+            |aabb| query.intersects_aabb(aabb),
+            |patch| {
+                if crosses(&self.triangles[patch as usize]) {
+                    count += 1;
+                }
+                ControlFlow::Continue(())
+            },
+        );
+        count
+    }
+
+    /// True when some triangle's padded box overlaps the box `lo..hi`.
+    pub(crate) fn any_overlapping(&self, lo: DVec3, hi: DVec3, stack: &mut Vec<usize>) -> bool {
+        let overlaps =
+            |aabb: &Aabb<f64, 3>| (0..3).all(|k| aabb.min[k] <= hi[k] && aabb.max[k] >= lo[k]);
+        self.walk(stack, overlaps, |_| ControlFlow::Break(()))
+    }
+
     /// Triangle `index` of the set.
     pub(crate) fn triangle(&self, index: u32) -> [DVec3; 3] {
         self.triangles[index as usize]

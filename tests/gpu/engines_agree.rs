@@ -230,11 +230,12 @@ fn face_to_face_factors_of_the_room_agree() {
             // light hangs 0.1 mm below the ceiling and hides it): the
             // patches under them are hidden now, and a patch that straddles
             // one weighs its exposed area and is sampled at one point of its
-            // exposed part, the one farthest from the footprint, which sees
-            // a little more of the room than the part's average point (the
-            // floor's factors come out 1.2% to 1.4% high). When hemicubes
-            // stood on the centroids, a centroid lay under a footprint or
-            // not, and these factors missed by up to 3.6%.
+            // exposed part, clear of the footprint, which sees a little more
+            // of the room than the part's average point (the floor's factors
+            // come out 0.5% to 1.3% high; 1.2% to 2.8% when that point was
+            // the one farthest from the footprint). When hemicubes stood on
+            // the centroids, a centroid lay under a footprint or not, and
+            // these factors missed by up to 3.6%.
             let walls = ["back-wall", "left-wall", "right-wall"];
             let bound = if walls.contains(&from) {
                 FACE_TO_FACE

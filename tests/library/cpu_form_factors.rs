@@ -722,3 +722,114 @@ fn no_row_of_the_hard_contacts_sums_above_one() {
         "a row sums to {worst}"
     );
 }
+
+/// A room [0,4]^3 facing in with a panel 0.56 x 0.02 x 0.56 whose top lies
+/// 1 mm under the centre of the ceiling, as the contacts scene's panel.
+fn room_with_a_panel_under_the_ceiling() -> Scene {
+    let room = shapes::axis_box("room", DVec3::ZERO, DVec3::splat(4.0), true, material());
+    let panel = shapes::axis_box(
+        "panel",
+        DVec3::new(1.72, 3.979, 1.72),
+        DVec3::new(2.28, 3.999, 2.28),
+        false,
+        material(),
+    );
+    Scene {
+        entities: vec![room, panel],
+        ..Scene::default()
+    }
+}
+
+#[test]
+fn a_panel_under_a_coarse_ceiling_is_found_and_its_rows_close() {
+    let scene = room_with_a_panel_under_the_ceiling();
+    // Every source triangle its own patch: a ceiling patch of area 8, of
+    // whose sixteen sample centroids none lies under the panel.
+    let (mesh, mut engine) = engine(&scene, f64::INFINITY, CpuParams::default());
+    let panel_lo = DVec3::new(1.72, 0.0, 1.72);
+    let panel_hi = DVec3::new(2.28, 0.0, 2.28);
+    let under =
+        |p: DVec3| p.x > panel_lo.x && p.x < panel_hi.x && p.z > panel_lo.z && p.z < panel_hi.z;
+    let ceiling: Vec<usize> = (0..mesh.patch_count())
+        .filter(|&i| {
+            let p = &mesh.patches()[i];
+            p.centroid.y > 3.9999 && p.entity == entity(&mesh, "room")
+        })
+        .collect();
+    assert_eq!(ceiling.len(), 2);
+    let mut hidden_area = 0.0;
+    for &i in &ceiling {
+        let patch = &mesh.patches()[i];
+        let sixteen =
+            rrv::mesh::exposure::pieces(patch.vertices).map(|g| (g[0] + g[1] + g[2]) / 3.0);
+        assert!(
+            !sixteen.iter().any(|&c| under(c)),
+            "a sample centroid lies under the panel"
+        );
+        hidden_area += patch.area - mesh.exposed_area(PatchId(i as u32));
+    }
+    println!("ceiling area hidden under the panel: {hidden_area:.4} (exact 0.3136)");
+    // Resolved to 1/256 of a patch (0.031) along the panel's edges.
+    assert!((hidden_area - 0.3136).abs() < 0.08, "hidden {hidden_area}");
+    // The exposed part of the ceiling sees only front faces of closed
+    // bodies (the panel's top, pressed against the ceiling, is hidden, and
+    // its 1 mm gap is all the ceiling loses): rows close. They summed to
+    // 0.96 when the ceiling's points under the panel were counted exposed.
+    let rows = all_rows(&mut engine);
+    assert_row_invariants(&rows);
+    for &i in &ceiling {
+        let sum = rows[i].sum();
+        println!("ceiling patch {i}: row sum {sum:.6}");
+        assert!((sum - 1.0).abs() < 2e-3, "ceiling patch {i} sums to {sum}");
+    }
+}
+
+#[test]
+fn reference_rows_beside_interpenetrating_bodies_close_within_their_error() {
+    // The contacts scene with every source triangle its own patch: the
+    // bulb's globe pokes out of its barrel shade in a band around its
+    // equator, and the ball stands half sunk in the box. Their patches in
+    // the open see only front faces of closed bodies: rows sum to 1.
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/contacts.xml");
+    let scene = rrv::scene::load_scene(&path).expect("contacts scene loads");
+    let (mesh, engine) = engine(&scene, f64::INFINITY, CpuParams::reference());
+    let names = mesh.entity_names();
+    let bulb = DVec3::new(1.2, 1.2, -1.2);
+    let ball = DVec3::new(-0.8, 0.8, -0.6);
+    let mut receivers = Vec::new();
+    for (i, p) in mesh.patches().iter().enumerate() {
+        let id = PatchId(i as u32);
+        if names[p.entity.0 as usize] != "globe" || mesh.exposure(id).fraction < 1.0 {
+            continue;
+        }
+        let in_band = (p.centroid - bulb).length() < 0.3 && (p.centroid.y - bulb.y).abs() < 0.15;
+        let above_box = (p.centroid - ball).length() < 0.35 && p.centroid.y > ball.y + 0.05;
+        if in_band || above_box {
+            receivers.push(id);
+        }
+    }
+    // Every tenth of the 320, for time: 32 rows at about half a second each.
+    let receivers: Vec<PatchId> = receivers.into_iter().step_by(10).collect();
+    assert!(receivers.len() >= 12, "{} receivers", receivers.len());
+    let rows = engine.estimated_rows(&receivers).expect("rows");
+    let mut worst = 0.0f64;
+    for (id, r) in receivers.iter().zip(&rows) {
+        let sum = r.row.sum();
+        let error = r.error.expect("the reference engine estimates its errors");
+        worst = worst.max((sum - 1.0).abs());
+        // Within its stated error (plus the f32 factors), and within the
+        // closure target. Before far pairs were refined, the band's rows
+        // summed to up to 1.000024 with a stated error of 1e-7, the ball's
+        // to 0.999962.
+        assert!(
+            (sum - 1.0).abs() <= error + 1e-6,
+            "patch {}: sums to {sum:.8} with a stated error of {error:.2e}",
+            id.0
+        );
+        assert!((sum - 1.0).abs() < 1e-5, "patch {}: sums to {sum:.8}", id.0);
+    }
+    println!(
+        "{} rows beside interpenetrating bodies: worst |sum - 1| {worst:.2e}",
+        rows.len()
+    );
+}

@@ -51,7 +51,7 @@ mod shadows;
 
 use super::analytic::{clip_into, point_to_polygon_in_front, point_to_triangle_in_front};
 use super::{FormFactorEngine, FormFactorError, FormFactorRow};
-use crate::mesh::exposure::ExposureTest;
+use crate::mesh::exposure::{ExposureScratch, ExposureTest, PieceExposure};
 use crate::mesh::occluders::{Occluders, PairSpace};
 use crate::mesh::{Mesh, PatchId};
 use glam::DVec3;
@@ -73,16 +73,14 @@ pub const REFERENCE_TOLERANCE: f64 = 1e-7;
 pub struct EstimatedRow {
     /// The row, as [`FormFactorEngine::compute_rows`] gives it.
     pub row: FormFactorRow,
-    /// The sum over the row's refined pairs of the last difference
-    /// between a piece's rule and the rule over its children: an estimate
-    /// (usually an overestimate) of |row - exact row| summed over senders.
-    /// Far visible pairs, integrated by a rule chosen from distance alone,
-    /// are not in it: their smooth integrand leaves rows of an empty cube
-    /// within 1e-6 of closure. Nor is a receiver partly inside another
-    /// body, whose pairs are averaged over its 64 exposed points without
-    /// refinement. `None` unless the engine refines both
-    /// partly hidden and near visible pairs
-    /// ([`CpuParams::estimates_errors`]).
+    /// The sum over the row's pairs of the last difference between a
+    /// piece's rule and the rule over its children: an estimate (usually
+    /// an overestimate) of |row - exact row| summed over senders. Every
+    /// pair is in it, far ones too, but for a receiver partly inside
+    /// another body, whose pairs are averaged over its exposed samples (64
+    /// to 256 of the patch's pieces) without refinement: its error is
+    /// stated as 0. `None` unless the engine refines both partly hidden
+    /// and visible pairs ([`CpuParams::estimates_errors`]).
     pub error: Option<f64>,
 }
 
@@ -149,10 +147,12 @@ pub struct CpuParams {
     /// integral (5.7% off before, `tests/cpu_form_factors.rs`) at several
     /// times the cost where many pairs are partly hidden.
     pub refine_shadows: bool,
-    /// Refine the pieces of visible pairs near enough for the seven-point
-    /// rule against `tolerance`: rows of closed scenes then sum to 1 within
-    /// about 2e-5 rather than 5e-4 (with `refine_shadows`), at many times
-    /// the cost. Off by default.
+    /// Refine every piece of visible pairs against `tolerance`, far ones
+    /// too (a row mixes pairs integrated at different points, so the
+    /// centroid rules' small errors add up over hundreds of senders): rows
+    /// of closed scenes then sum to 1 within about 3e-6 rather than 5e-4
+    /// (with `refine_shadows` and an absolute tolerance), at many times the
+    /// cost. Off by default.
     pub refine_visible: bool,
     /// When to cast visibility rays.
     pub visibility: Visibility,
@@ -215,7 +215,7 @@ impl CpuParams {
 
     /// Whether every pair whose quadrature is uncertain is refined, so
     /// that rows carry an error estimate: partly hidden pairs
-    /// (`refine_shadows`) and near visible pairs (`refine_visible`).
+    /// (`refine_shadows`) and visible pairs (`refine_visible`).
     pub fn estimates_errors(&self) -> bool {
         self.refine_shadows && self.refine_visible
     }
@@ -614,6 +614,18 @@ impl CpuReferenceEngine {
         let mean = match visibility {
             PairVisibility::Hidden => 0.0,
             PairVisibility::Visible => match exposed_part {
+                Some(part) if self.params.refine_visible => {
+                    let (mean, estimate) = refined_over_part(
+                        part,
+                        &thresholds,
+                        self.params.max_refinement,
+                        self.refinement_tolerance(|| kernel(r.centroid)),
+                        &mut distance,
+                        &mut |x| kernel(x),
+                    );
+                    *error += estimate;
+                    mean
+                }
                 Some(part) => mean_over_points(part, &mut |x| kernel(x)),
                 None if !self.params.refine_visible => adaptive_mean(
                     &r.vertices,
@@ -623,16 +635,21 @@ impl CpuReferenceEngine {
                     &mut |x| kernel(x),
                 ),
                 None => {
-                    // Near pairs (those the seven-point rule or splits
-                    // serve) are checked against their children: the
-                    // shared edge's logarithmic kink needs more than the
-                    // distance says. Far pairs are smooth.
+                    // Every piece is checked against its children, far
+                    // ones too: a far pair's integrand is smooth, but a
+                    // row mixes pairs integrated at different points, and
+                    // the centroid rules' errors of a small receiver's
+                    // hundreds of far senders summed to 2.4e-5 over 1 on
+                    // the contacts scene's bulb (each within 1e-7 at the
+                    // point). Near pieces meet the shared edge's
+                    // logarithmic kink, which needs more than the
+                    // distance says.
                     let (mean, estimate) = quadrature::refined_mean(
                         &r.vertices,
                         &thresholds,
                         self.params.max_refinement,
                         self.refinement_tolerance(|| kernel(r.centroid)),
-                        quadrature::Check::NearPieces,
+                        quadrature::Check::EveryPiece,
                         &mut distance,
                         &mut |x| kernel(x),
                     );
@@ -677,6 +694,19 @@ impl CpuReferenceEngine {
                     }
                 };
                 match exposed_part {
+                    Some(part) if refine_shadows => {
+                        let tolerance = self.refinement_tolerance(|| kernel(r.centroid));
+                        let (mean, estimate) = refined_over_part(
+                            part,
+                            &thresholds,
+                            self.params.max_refinement_occluded,
+                            tolerance,
+                            &mut distance,
+                            &mut visible,
+                        );
+                        *error += estimate;
+                        mean
+                    }
                     Some(part) => mean_over_points(part, &mut visible),
                     None if !refine_shadows => adaptive_mean(
                         &r.vertices,
@@ -853,11 +883,80 @@ struct PairScratch {
 /// below the loaders' 1e-2.
 pub const IMPOSSIBLE_ROW_SUM: f64 = 2e-3;
 
-/// The exposed points of a receiving patch partly inside another closed
-/// body (or pressed against a surface): the centroids of those of its 64
-/// equal pieces (three midpoint splits) that are exposed.
+/// The exposed part of a receiving patch partly inside another closed
+/// body (or pressed against a surface), from [`ExposureTest::pieces`]:
+/// the exposed points of the default rule with the shares of the patch
+/// they stand for (the centroids of the patch's 64 pieces, or of 256
+/// where a piece's four are all hidden), and the pieces with all their
+/// samples for the reference settings' refinement.
 struct ExposedPart {
     points: Vec<DVec3>,
+    weights: Vec<f64>,
+    /// The pieces (a sixteenth of the patch each) exposed as a whole.
+    whole: Vec<[DVec3; 3]>,
+    /// The pieces the boundary may cross: sixteen samples each.
+    sampled: Vec<([DVec3; 16], [bool; 16])>,
+}
+
+/// The mean of `f` over the exposed part with an estimate of its error:
+/// each piece exposed as a whole by [`quadrature::refined_mean`] (every
+/// piece checked against its children, two splits fewer than
+/// `max_depth`: the pieces are two splits down), each piece the boundary
+/// crosses by its sixteen samples, its error taken as the difference of
+/// the mean over its exposed samples from the mean over those of the four
+/// at its children's centroids. Every point's factors are those a sample of
+/// [`mean_over_points`] would use, so rows close as they do there.
+fn refined_over_part(
+    part: &ExposedPart,
+    thresholds: &Thresholds,
+    max_depth: u8,
+    tolerance: f64,
+    distance: &mut impl FnMut(DVec3) -> f64,
+    f: &mut impl FnMut(DVec3) -> f64,
+) -> (f64, f64) {
+    let total_weight: f64 = part.weights.iter().sum();
+    if total_weight <= 0.0 {
+        return (0.0, 0.0);
+    }
+    let (mut total, mut error) = (0.0, 0.0);
+    for piece in &part.whole {
+        let (mean, estimate) = quadrature::refined_mean(
+            piece,
+            thresholds,
+            max_depth.saturating_sub(2),
+            tolerance,
+            quadrature::Check::EveryPiece,
+            distance,
+            f,
+        );
+        total += mean / 16.0;
+        error += estimate / 16.0;
+    }
+    for (points, exposed) in &part.sampled {
+        let values: Vec<f64> = points
+            .iter()
+            .zip(exposed)
+            .map(|(&x, &open)| if open { f(x) } else { 0.0 })
+            .collect();
+        let open = exposed.iter().filter(|&&o| o).count();
+        let fine = values.iter().sum::<f64>() / 256.0;
+        total += fine;
+        // The boundary's own uncertainty moves the exposed area, which
+        // every pair of the row shares (closure does not see it); the
+        // pair's error is how far the integrand's mean over the exposed
+        // samples moves between the two resolutions.
+        let coarse_open = exposed.iter().step_by(4).filter(|&&o| o).count();
+        if coarse_open > 0 {
+            let fine_mean = values.iter().sum::<f64>() / open as f64;
+            let coarse_mean = values.iter().step_by(4).sum::<f64>() / coarse_open as f64;
+            error += (fine_mean - coarse_mean).abs() * open as f64 / 256.0;
+        } else {
+            // No child's centroid is exposed: the whole contribution is
+            // unresolved.
+            error += fine;
+        }
+    }
+    (total / total_weight, error / total_weight)
 }
 
 /// The mean of `f` over the exposed points of a partly hidden receiver:
@@ -866,10 +965,16 @@ struct ExposedPart {
 /// it. (Adaptive rules choose one to seven points by distance, and one
 /// point inside or outside a body would count for the whole patch.)
 fn mean_over_points(part: &ExposedPart, f: &mut impl FnMut(DVec3) -> f64) -> f64 {
-    if part.points.is_empty() {
+    let total: f64 = part.weights.iter().sum();
+    if total <= 0.0 {
         0.0
     } else {
-        part.points.iter().map(|&x| f(x)).sum::<f64>() / part.points.len() as f64
+        part.points
+            .iter()
+            .zip(&part.weights)
+            .map(|(&x, &w)| w * f(x))
+            .sum::<f64>()
+            / total
     }
 }
 
@@ -1072,14 +1177,49 @@ impl CpuReferenceEngine {
         }
         let test = self.exposure_test.as_ref()?;
         let patch = &self.mesh.patches()[receiver];
-        let mut stack = Vec::new();
-        let points = crate::mesh::exposure::pieces(patch.vertices)
-            .iter()
-            .flat_map(|piece| crate::mesh::split_triangle(*piece))
-            .map(|g| (g[0] + g[1] + g[2]) / 3.0)
-            .filter(|&p| test.is_exposed(patch, p, &mut stack))
-            .collect();
-        Some(ExposedPart { points })
+        let mut part = ExposedPart {
+            points: Vec::new(),
+            weights: Vec::new(),
+            whole: Vec::new(),
+            sampled: Vec::new(),
+        };
+        for piece in test.pieces(patch, &mut ExposureScratch::default()) {
+            match piece {
+                PieceExposure::Whole { piece, exposed } => {
+                    if exposed {
+                        part.whole.push(piece);
+                        for g in crate::mesh::split_triangle(piece) {
+                            part.points.push((g[0] + g[1] + g[2]) / 3.0);
+                            part.weights.push(1.0 / 64.0);
+                        }
+                    }
+                }
+                PieceExposure::Sampled {
+                    points, exposed, ..
+                } => {
+                    // The default rule takes the four samples at the
+                    // children's centroids (64 points a patch, as many
+                    // as before the boundary was resolved finer: each
+                    // point of a partly hidden pair clips shadows), all
+                    // sixteen only where none of the four is exposed.
+                    let (step, weight) = if [0, 4, 8, 12].iter().any(|&k| exposed[k]) {
+                        (4, 1.0 / 64.0)
+                    } else {
+                        (1, 1.0 / 256.0)
+                    };
+                    for (&point, &open) in points.iter().zip(&exposed).step_by(step) {
+                        if open {
+                            part.points.push(point);
+                            part.weights.push(weight);
+                        }
+                    }
+                    if exposed.iter().any(|&open| open) {
+                        part.sampled.push((*points, exposed));
+                    }
+                }
+            }
+        }
+        Some(part)
     }
 
     /// The space between the receiver (its points `receiver_extent`) and
