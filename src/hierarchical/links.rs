@@ -19,8 +19,17 @@
 //!
 //! The oracle splits a link when its bound times the light it carries into
 //! reflecting surfaces, err * (rho_p B_q + rho_q B_p), exceeds a fraction of
-//! the emitted power; it splits the larger side that has children, and
-//! stops at the mesh's patches or when the link budget is spent.
+//! the emitted power, and always when the bound is infinite (the link has
+//! no estimate); it splits the larger side that has children, and stops at
+//! the mesh's patches or when the link budget is spent. A link the budget
+//! keeps coarse while its bound is infinite carries the sum of its
+//! children's couplings (split further where they meet too), so a budget
+//! coarsens the answer without dropping light. A node marked by the factor
+//! check (the parent module's `mark_loose_leaves`) also has each link split that
+//! misallocates more than the mark's cut to one of its children: the
+//! child's factor through it (point factors at the children's centroids)
+//! less the node's, which the push, giving every child the node's
+//! irradiance, gets wrong.
 
 use super::tree::{Hierarchy, Node, Shape};
 use crate::formfactor::analytic::{
@@ -80,6 +89,10 @@ pub(crate) struct Oracle<'a> {
     pub(crate) b_max: &'a [Rgb],
     /// Split when err * (rho_p B_q + rho_q B_p) exceeds this (a power).
     pub(crate) threshold: f64,
+    /// Per node: split each of its links that misallocates more than this
+    /// to one of its children (as a factor), whatever light it carries
+    /// (infinite: none; see the parent module's `mark_loose_leaves`).
+    pub(crate) cut: &'a [f32],
 }
 
 /// Per-thread buffers.
@@ -196,18 +209,29 @@ impl Linker<'_> {
             return;
         }
         let (a, b) = (&h.nodes[link.p as usize], &h.nodes[link.q as usize]);
-        if !self.wants_split(&link, a, b, oracle) {
+        let forced = |r: u32, o: u32, node: &Node, scratch: &mut Scratch| {
+            let cut = oracle.cut[r as usize];
+            node.child_count > 0
+                && cut.is_finite()
+                && self.misallocation(&link, r, o, &mut scratch.clipped) > cut as f64
+        };
+        let forced_p = forced(link.p, link.q, a, scratch);
+        let forced_q = forced(link.q, link.p, b, scratch);
+        let split_p = if self.wants_split(&link, a, b, oracle) {
+            match (a.child_count > 0, b.child_count > 0) {
+                (false, false) => {
+                    out.push(link);
+                    return;
+                }
+                (true, false) => true,
+                (false, true) => false,
+                (true, true) => a.area >= b.area,
+            }
+        } else if forced_p || forced_q {
+            forced_p && (!forced_q || a.area >= b.area)
+        } else {
             out.push(link);
             return;
-        }
-        let split_p = match (a.child_count > 0, b.child_count > 0) {
-            (false, false) => {
-                out.push(link);
-                return;
-            }
-            (true, false) => true,
-            (false, true) => false,
-            (true, true) => a.area >= b.area,
         };
         let (split, other) = if split_p {
             (link.p, link.q)
@@ -216,6 +240,17 @@ impl Linker<'_> {
         };
         let children = h.children(split);
         if !budget.reserve(children.len() - 1) {
+            // Kept coarse: a link whose bound is infinite (its sides'
+            // spheres meet) has no estimate of its own, so it carries the
+            // sum of its children's, split further where they meet too.
+            let mut link = link;
+            if link.error == f32::MAX {
+                let sum: f64 = children
+                    .iter()
+                    .map(|&c| self.coupling_below(c, other, scratch))
+                    .sum();
+                link.coupling = sum as f32;
+            }
             out.push(link);
             return;
         }
@@ -269,9 +304,38 @@ impl Linker<'_> {
         }
     }
 
+    /// The coupling between `p` and `q` without making links: the link's
+    /// estimate where its bound is finite, else the sum over the larger
+    /// side's children (two elements always have an estimate, so this
+    /// ends). `p` and `q` are never one node nor one above the other.
+    fn coupling_below(&self, p: u32, q: u32, scratch: &mut Scratch) -> f64 {
+        let link = self.link(p, q, scratch);
+        if link.error != f32::MAX {
+            return link.coupling as f64;
+        }
+        let h = self.hierarchy;
+        let (a, b) = (&h.nodes[p as usize], &h.nodes[q as usize]);
+        let split_p = match (a.child_count > 0, b.child_count > 0) {
+            (false, false) => return link.coupling as f64,
+            (true, false) => true,
+            (false, true) => false,
+            (true, true) => a.area >= b.area,
+        };
+        let (split, other) = if split_p { (p, q) } else { (q, p) };
+        h.children(split)
+            .iter()
+            .map(|&c| self.coupling_below(c, other, scratch))
+            .sum()
+    }
+
     /// The oracle: the link's error bound times the light it carries into
-    /// reflecting surfaces, against the threshold.
+    /// reflecting surfaces, against the threshold. A link whose bound is
+    /// infinite (its sides' spheres meet: it has no estimate) is always
+    /// split, whatever it carries.
     fn wants_split(&self, link: &Link, a: &Node, b: &Node, oracle: &Oracle) -> bool {
+        if link.error == f32::MAX {
+            return true;
+        }
         let (bp, bq) = (oracle.b_max[link.p as usize], oracle.b_max[link.q as usize]);
         let carried = (0..3)
             .map(|c| a.reflectivity[c] * bq[c] + b.reflectivity[c] * bp[c])
@@ -424,6 +488,88 @@ impl Linker<'_> {
     }
 }
 
+impl Linker<'_> {
+    /// Per node with children: how much each child's factor through the
+    /// node's own links differs from the node's (what the push, which gives
+    /// every child the node's irradiance, misallocates), signed, from the
+    /// point factors at the children's centroids scaled to the link's
+    /// coupling. Elements only; a cluster's children have no such estimate
+    /// (their entries stay 0; the parent module's `mark_loose_leaves` uses the
+    /// cluster's bounds instead).
+    pub(crate) fn child_deviations(&self, links: &[Link]) -> Vec<[f64; 4]> {
+        let entries: Vec<(u32, [f64; 4])> = links
+            .par_chunks(1024)
+            .flat_map_iter(|chunk| {
+                let mut clipped = Vec::new();
+                let mut part = Vec::new();
+                for l in chunk {
+                    for (r, o) in [(l.p, l.q), (l.q, l.p)] {
+                        if let Some(d) = self.deviation(l, r, o, &mut clipped) {
+                            part.push((r, d));
+                        }
+                    }
+                }
+                part
+            })
+            .collect();
+        let mut dev = vec![[0.0f64; 4]; self.hierarchy.nodes.len()];
+        for (r, d) in entries {
+            for k in 0..4 {
+                dev[r as usize][k] += d[k];
+            }
+        }
+        dev
+    }
+
+    /// What link `l` misallocates to each child of its side `r` (an
+    /// element with children; `o` the other side): the child's factor to
+    /// `o` less `r`'s, from the point factors at the children's centroids
+    /// scaled to the coupling (towards a cluster: cos / d^2 to its centre).
+    fn deviation(&self, l: &Link, r: u32, o: u32, clipped: &mut Vec<DVec3>) -> Option<[f64; 4]> {
+        let h = self.hierarchy;
+        let (rn, on) = (&h.nodes[r as usize], &h.nodes[o as usize]);
+        let Shape::Element { normal, .. } = rn.shape else {
+            return None;
+        };
+        if rn.child_count != 4 || l.coupling <= 0.0 {
+            return None;
+        }
+        let f = match on.shape {
+            Shape::Element {
+                vertices,
+                normal: on_normal,
+            } => point_factors(&rn.samples, normal, &vertices, on_normal, clipped),
+            Shape::Cluster => rn.samples.map(|x| {
+                let d = on.centre - x;
+                let r2 = d.length_squared();
+                if r2 > 0.0 {
+                    normal.dot(d).max(0.0) / (r2 * r2.sqrt())
+                } else {
+                    0.0
+                }
+            }),
+        };
+        let m = mean(&f);
+        (m > 0.0).then(|| {
+            let factor = l.coupling as f64 / rn.area;
+            f.map(|v| factor * (v / m - 1.0))
+        })
+    }
+
+    /// The largest misallocation of link `l` to a child of its side `r`,
+    /// as a factor: from `Self::deviation` at an element, the link's
+    /// bound over the area at a cluster (its children have no estimate).
+    fn misallocation(&self, l: &Link, r: u32, o: u32, clipped: &mut Vec<DVec3>) -> f64 {
+        let rn = &self.hierarchy.nodes[r as usize];
+        if rn.is_element() {
+            self.deviation(l, r, o, clipped)
+                .map_or(0.0, |d| d.iter().fold(0.0, |m, v| m.max(v.abs())))
+        } else {
+            l.error as f64 / rn.area
+        }
+    }
+}
+
 /// The factor from each point of `points` (on a surface with normal `n`)
 /// to the triangle `to` (normal `to_normal`): 0 from behind `to`'s plane;
 /// `to` clipped to the point's front half space where it reaches behind.
@@ -507,9 +653,11 @@ mod tests {
             evaluations: AtomicUsize::new(0),
         };
         let b_max = vec![Rgb::splat(1.0); h.nodes.len()];
+        let cut = vec![f32::INFINITY; h.nodes.len()];
         let oracle = Oracle {
             b_max: &b_max,
             threshold,
+            cut: &cut,
         };
         let initial = linker.all_pairs(&h.roots);
         let budget = Budget {

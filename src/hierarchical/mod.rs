@@ -15,6 +15,15 @@
 //! radiosity is pulled up as area means. Refinement with the current
 //! radiosity and the solve alternate until no link is split.
 //!
+//! Each link within its power bound is not enough for the leaves: a leaf
+//! takes its ancestors' factors as they are, and hundreds of coarse links
+//! above it, each within its bound, can misallocate the same way (10% of a
+//! cube furnace leaf's total). So after each refinement the factor check
+//! adds up, per leaf, what the links above it misallocate to it (signed,
+//! from point factors at the children; a cluster's bounds) and where that
+//! passes [`HierarchicalParams::factor_tolerance`] marks the ancestor that
+//! contributes most, whose worst links the next round splits.
+//!
 //! In a closed scene each leaf's total factor (the sum of its links' and
 //! its ancestors' factors) should be 1; where it is within
 //! [`HierarchicalParams::close_tolerance`] of 1 the gathered light is
@@ -70,6 +79,13 @@ pub struct HierarchicalParams {
     /// Close the leaves' factors of a closed scene whose total is within
     /// this of 1 (`None`: never).
     pub close_tolerance: Option<f64>,
+    /// A leaf's total factor may be off by at most this: where the error
+    /// bounds of the links above a leaf, as factors, add up to more, the
+    /// next round splits the links of the node above it that contributes
+    /// most, whatever light they carry (`None`: the power oracle alone).
+    /// Each link is then within the power bound *and* no leaf's total
+    /// collects more than this from coarse links above it.
+    pub factor_tolerance: Option<f64>,
 }
 
 impl Default for HierarchicalParams {
@@ -83,6 +99,7 @@ impl Default for HierarchicalParams {
             link_budget: None,
             memory_budget_bytes: None,
             close_tolerance: Some(0.05),
+            factor_tolerance: Some(0.04),
         }
     }
 }
@@ -96,6 +113,7 @@ with_setters!(HierarchicalParams {
     with_link_budget => link_budget: Option<usize>,
     with_memory_budget_bytes => memory_budget_bytes: Option<usize>,
     with_close_tolerance => close_tolerance: Option<f64>,
+    with_factor_tolerance => factor_tolerance: Option<f64>,
 });
 
 impl HierarchicalParams {
@@ -121,6 +139,11 @@ impl HierarchicalParams {
         if let Some(t) = self.close_tolerance {
             if !(t.is_finite() && t >= 0.0) {
                 return bad("close tolerance", t, "finite and >= 0");
+            }
+        }
+        if let Some(t) = self.factor_tolerance {
+            if !(t.is_finite() && t > 0.0) {
+                return bad("factor tolerance", t, positive);
             }
         }
         Ok(())
@@ -350,12 +373,15 @@ pub fn solve(
     // The patches of degenerate source triangles have no node: they keep
     // their emission.
     let mut patch_radiosity = system.emission.clone();
+    let mut cut = vec![f32::INFINITY; hierarchy.nodes.len()];
+    let mut marked = 0;
     for round in 0..params.max_rounds {
         let refine_start = Instant::now();
         let before = linker.refinements.load(Ordering::Relaxed);
         let oracle = Oracle {
             b_max: &state.b_max,
             threshold,
+            cut: &cut,
         };
         let refined = linker.refine_all(&links, &oracle, &budget);
         let split = linker.refinements.load(Ordering::Relaxed) - before;
@@ -369,7 +395,20 @@ pub fn solve(
             &adjacency,
             closed.then_some(params.close_tolerance).flatten(),
         );
+        let used_marks = marked;
+        marked = match params.factor_tolerance {
+            Some(t) => {
+                let deviations = linker.child_deviations(&links);
+                mark_loose_leaves(&hierarchy, &links, &deviations, t, &mut cut)
+            }
+            None => 0,
+        };
         info.refine_time += refine_start.elapsed();
+        if round > 0 && split == 0 && marked > 0 && used_marks == 0 {
+            // Only the new factor marks ask for more (the light did not
+            // change): refine again at once, without a solve.
+            continue;
+        }
         info.rounds = round + 1;
         if round > 0 && split == 0 {
             info.settled = true;
@@ -441,6 +480,80 @@ pub fn solve(
         escaped,
         info,
     })
+}
+
+/// Sets in `cut` (infinite first) the misallocation above which the next
+/// round splits a node's links. Per leaf, the misallocation of the coarse links above it: the
+/// signed deviation of its share from each element ancestor's
+/// (`Linker::child_deviations`), plus the bounds (as factors, bound /
+/// area) of each cluster ancestor's links, whose children have no
+/// estimate. Where that passes `tolerance`, the ancestor contributing
+/// most is marked, if its part is at least a tenth of `tolerance`: its
+/// links that misallocate more than an even share of half the tolerance
+/// are split. (The
+/// leaf's own links cannot be split and misallocate nothing.) Returns the
+/// number of nodes marked.
+fn mark_loose_leaves(
+    h: &Hierarchy,
+    links: &[Link],
+    deviations: &[[f64; 4]],
+    tolerance: f64,
+    cut: &mut [f32],
+) -> usize {
+    let n = h.nodes.len();
+    let mut bound = vec![0.0f64; n];
+    let mut count = vec![0u32; n];
+    for l in links {
+        let e = l.error as f64;
+        for r in [l.p, l.q] {
+            count[r as usize] += 1;
+            if !h.nodes[r as usize].is_element() {
+                bound[r as usize] += e / h.nodes[r as usize].area;
+            }
+        }
+    }
+    // Per node: the signed and unsigned misallocation from above, and the
+    // ancestor with the largest part with its part.
+    let mut signed = vec![0.0f64; n];
+    let mut unsigned = vec![0.0f64; n];
+    let mut worst = vec![(u32::MAX, 0.0f64); n];
+    cut.iter_mut().for_each(|c| *c = f32::INFINITY);
+    let mut marked = 0;
+    for &m in &h.preorder {
+        let m = m as usize;
+        let parent = h.parent[m];
+        if parent == u32::MAX {
+            continue;
+        }
+        let p = parent as usize;
+        let (mut s, mut u, mut best) = (signed[p], unsigned[p], worst[p]);
+        let part = if h.nodes[p].is_element() {
+            let k = h.children(parent).iter().position(|&c| c as usize == m);
+            let d = k.map_or(0.0, |k| deviations[p][k]);
+            s += d;
+            d.abs()
+        } else {
+            u += bound[p];
+            bound[p]
+        };
+        if part > best.1 {
+            best = (parent, part);
+        }
+        (signed[m], unsigned[m], worst[m]) = (s, u, best);
+        if h.nodes[m].child_count == 0
+            && s.abs() + u > tolerance
+            && best.0 != u32::MAX
+            && best.1 >= 0.1 * tolerance
+            && cut[best.0 as usize].is_infinite()
+        {
+            // Splitting every link that misallocates more than an even
+            // share of half the tolerance leaves at most half of it here.
+            let links_here = count[best.0 as usize].max(1) as f64;
+            cut[best.0 as usize] = (0.5 * tolerance / links_here) as f32;
+            marked += 1;
+        }
+    }
+    marked
 }
 
 /// The links as directed entries per receiving node: (sender, G / A_receiver).
