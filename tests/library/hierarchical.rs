@@ -36,15 +36,15 @@ fn max_relative_error(radiosity: &[Rgb], exact: impl Fn(usize) -> f64) -> f64 {
 }
 
 #[test]
-#[ignore = "fails: measured 5.0e-2 max error (leaf factor totals up to 10% off, so not closed) \
-            with clustering at epsilon 1e-5; the sphere furnace passes at 2e-10"]
 fn furnace_cube_gives_e_over_one_minus_rho() {
     for clustering in [true, false] {
         let mut params = HierarchicalParams::default();
         params.clustering = clustering;
-        // At the default 1e-4 single leaves' factor totals are 10% to 40%
-        // off (a per-link bound, many links per leaf); 1e-5 brings every
-        // total within the closing tolerance.
+        // The power oracle alone leaves single leaves' totals 10% off here
+        // (each link within its bound, hundreds of coarse links above a
+        // leaf misallocating the same way); the default factor tolerance
+        // (4%) refines those, so every total is within the closing
+        // tolerance without closing doing the work.
         params.refine_epsilon = 1e-5;
         let report = compute_hierarchical(
             &scene_path("furnace-cube.xml"),
@@ -68,6 +68,31 @@ fn furnace_cube_gives_e_over_one_minus_rho() {
         assert!(error < 1e-4, "max relative error {error}");
         assert_eq!(info.closed_leaves, solution.radiosity.len());
         assert!(info.closure_error < 0.05, "{}", info.closure_error);
+        // Without closing, the same links give the leaves' own totals: the
+        // answer is within the totals' error of E / (1 - rho).
+        let mut open = params.clone();
+        open.close_tolerance = None;
+        let unclosed = compute_hierarchical(
+            &scene_path("furnace-cube.xml"),
+            &options(Some(1.0 / 64.0), 1e-9),
+            &open,
+            &mut Silent,
+        )
+        .unwrap();
+        let unclosed_error = max_relative_error(&unclosed.solution.radiosity, |_| 2.0);
+        let t = unclosed.solution.info.closure_error;
+        eprintln!(
+            "cube clustering={clustering} unclosed: closure {t:.2e}, error {unclosed_error:.2e}"
+        );
+        assert_eq!(unclosed.solution.info.closed_leaves, 0);
+        assert!(t < 0.05, "{t}");
+        // B_i - 2 = rho (2 (T_i - 1) + sum_j F_ij (B_j - 2)) at rho 1/2, so
+        // max |B - 2| <= t / (1 - rho (1 + t)) with t = max |T - 1|, and
+        // the error is relative to 2.
+        assert!(
+            unclosed_error <= 0.5 * t / (1.0 - 0.5 * (1.0 + t)) + 1e-6,
+            "unclosed error {unclosed_error}, closure {t}"
+        );
         assert!(info.links > 0 && info.links < 768 * 768 / 2);
         assert!(report.balance.relative_error(0) < 1e-6);
         assert_eq!(info.clusters > 0, clustering);
@@ -226,7 +251,6 @@ fn entity(scene: &Scene, name: &str) -> Entity {
 }
 
 #[test]
-#[ignore = "fails: measured balance error 2.4% (target 1%) at epsilon 1e-5, 220k links"]
 fn a_closed_room_with_occluders_balances_its_energy() {
     let scene = room_with_boxes();
     assert_eq!(entity(&scene, "box1").triangles.len(), 12);
@@ -263,8 +287,6 @@ fn a_closed_room_with_occluders_balances_its_energy() {
 }
 
 #[test]
-#[ignore = "fails: at a tenth of the links the mean radiosity is 1.88 against 4.33 (links \
-            between overlapping clusters carry nothing when kept coarse)"]
 fn a_link_budget_stops_refinement_with_a_coarser_answer() {
     let scene = room_with_boxes();
     let full = compute_hierarchical_scene(
