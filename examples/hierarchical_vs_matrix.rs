@@ -61,42 +61,63 @@ fn compare(scene: Scene, divide: f64, epsilons: &[f64]) -> Result<(), Box<dyn st
     let mut options = Options::default();
     options.divide = Some(divide);
     options.tolerance = 1e-6;
-    let t = Instant::now();
-    let matrix = compute_scene(Path::new("scene"), scene.clone(), &options, &mut Silent)?;
-    let matrix_time = t.elapsed().as_secs_f64();
-    let reference = matrix.solution.radiosity.clone();
-    let area: Vec<f64> = matrix
-        .prepared
-        .mesh
-        .patches()
-        .iter()
-        .map(|p| p.area)
-        .collect();
-    let nnz = matrix
-        .form_factors
-        .matrix()
-        .map(|m| m.nnz())
-        .unwrap_or_default();
-    println!(
-        "{} patches at divide {divide}; matrix engine {}",
-        area.len(),
-        match &matrix.form_factors.origin {
-            rrv::pipeline::Origin::Computed { engine, .. } => engine.clone(),
-            rrv::pipeline::Origin::Loaded(p) => p.display().to_string(),
-        }
-    );
+    // MATRIX_REFERENCE=FILE: the matrix method's radiosity and patch areas
+    // are read from FILE if it exists (else computed and written there), so
+    // that the hierarchical half can be rerun alone.
+    let cached = std::env::var("MATRIX_REFERENCE").ok();
+    let loaded = match &cached {
+        Some(path) if Path::new(path).exists() => Some(read_reference(Path::new(path))?),
+        _ => None,
+    };
     println!(
         "| method | epsilon | links or non-zeros | memory | time | rms error vs matrix | balance |"
     );
-    println!("|---|---|---|---|---|---|---|");
-    println!(
-        "| matrix | — | {nnz} non-zeros | {} | {matrix_time:.2} s | (reference) | {:.2}% |",
-        rrv::pipeline::human_bytes(nnz as f64 * 8.0),
-        100.0
-            * matrix
-                .balance
-                .relative_error(matrix.balance.brightest_channel())
-    );
+    let (reference, area) = if let Some(loaded) = loaded {
+        println!("|---|---|---|---|---|---|---|");
+        println!(
+            "| matrix | — | (loaded from {}) | | | (reference) | |",
+            cached.unwrap_or_default()
+        );
+        loaded
+    } else {
+        let t = Instant::now();
+        let matrix = compute_scene(Path::new("scene"), scene.clone(), &options, &mut Silent)?;
+        let matrix_time = t.elapsed().as_secs_f64();
+        let reference = matrix.solution.radiosity.clone();
+        let area: Vec<f64> = matrix
+            .prepared
+            .mesh
+            .patches()
+            .iter()
+            .map(|p| p.area)
+            .collect();
+        let nnz = matrix
+            .form_factors
+            .matrix()
+            .map(|m| m.nnz())
+            .unwrap_or_default();
+        println!(
+            "{} patches at divide {divide}; matrix engine {}",
+            area.len(),
+            match &matrix.form_factors.origin {
+                rrv::pipeline::Origin::Computed { engine, .. } => engine.clone(),
+                rrv::pipeline::Origin::Loaded(p) => p.display().to_string(),
+            }
+        );
+        println!("|---|---|---|---|---|---|---|");
+        println!(
+            "| matrix | — | {nnz} non-zeros | {} | {matrix_time:.2} s | (reference) | {:.2}% |",
+            rrv::pipeline::human_bytes(nnz as f64 * 8.0),
+            100.0
+                * matrix
+                    .balance
+                    .relative_error(matrix.balance.brightest_channel())
+        );
+        if let Some(path) = &cached {
+            write_reference(Path::new(path), &reference, &area)?;
+        }
+        (reference, area)
+    };
     for &epsilon in epsilons {
         let mut params = HierarchicalParams::default();
         params.refine_epsilon = epsilon;
@@ -122,6 +143,33 @@ fn compare(scene: Scene, divide: f64, epsilons: &[f64]) -> Result<(), Box<dyn st
         );
     }
     Ok(())
+}
+
+/// One line per patch: area and the three channels of B.
+fn write_reference(path: &Path, b: &[Rgb], area: &[f64]) -> std::io::Result<()> {
+    let text: String = b
+        .iter()
+        .zip(area)
+        .map(|(b, a)| format!("{a:e} {:e} {:e} {:e}\n", b[0], b[1], b[2]))
+        .collect();
+    std::fs::write(path, text)
+}
+
+/// What [`write_reference`] wrote.
+fn read_reference(path: &Path) -> Result<(Vec<Rgb>, Vec<f64>), Box<dyn std::error::Error>> {
+    let (mut b, mut area) = (Vec::new(), Vec::new());
+    for line in std::fs::read_to_string(path)?.lines() {
+        let v: Vec<f64> = line
+            .split_whitespace()
+            .map(str::parse)
+            .collect::<Result<_, _>>()?;
+        if v.len() != 4 {
+            return Err(format!("{}: expected 4 numbers a line", path.display()).into());
+        }
+        area.push(v[0]);
+        b.push(Rgb::new(v[1], v[2], v[3]));
+    }
+    Ok((b, area))
 }
 
 /// Area-weighted rms of B - reference over every patch and channel,
