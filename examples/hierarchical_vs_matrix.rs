@@ -11,7 +11,9 @@
 //! triangles each; N = 24 gives 207,360 globe triangles) and solves it
 //! hierarchically only (its matrix would hold ~4e10 factors): links,
 //! memory and time. Every run ends with the process's peak resident
-//! memory (VmHWM).
+//! memory (VmHWM). Environment: `EPSILONS=1e-4,1e-3` (the epsilons),
+//! `MATRIX_REFERENCE=FILE` (the matrix answer read from FILE, or written
+//! there), `FACTOR_TOLERANCE=T` or `none` (the factor check's tolerance).
 
 use glam::DVec3;
 use rrv::hierarchical::HierarchicalParams;
@@ -121,6 +123,7 @@ fn compare(scene: Scene, divide: f64, epsilons: &[f64]) -> Result<(), Box<dyn st
     for &epsilon in epsilons {
         let mut params = HierarchicalParams::default();
         params.refine_epsilon = epsilon;
+        params.factor_tolerance = factor_tolerance()?;
         let t = Instant::now();
         let h = compute_hierarchical_scene(
             Path::new("scene"),
@@ -143,6 +146,16 @@ fn compare(scene: Scene, divide: f64, epsilons: &[f64]) -> Result<(), Box<dyn st
         );
     }
     Ok(())
+}
+
+/// FACTOR_TOLERANCE=T (or `none`): the hierarchical method's factor
+/// tolerance, else its default.
+fn factor_tolerance() -> Result<Option<f64>, Box<dyn std::error::Error>> {
+    Ok(match std::env::var("FACTOR_TOLERANCE") {
+        Ok(v) if v == "none" => None,
+        Ok(v) => Some(v.parse()?),
+        Err(_) => HierarchicalParams::default().factor_tolerance,
+    })
 }
 
 /// One line per patch: area and the three channels of B.
@@ -242,6 +255,7 @@ fn large(n: usize, epsilons: &[f64]) -> Result<(), Box<dyn std::error::Error>> {
     for &epsilon in epsilons {
         let mut params = HierarchicalParams::default();
         params.refine_epsilon = epsilon;
+        params.factor_tolerance = factor_tolerance()?;
         let t = Instant::now();
         let h = compute_hierarchical_scene(
             Path::new("large"),
