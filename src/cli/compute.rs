@@ -84,6 +84,15 @@ pub struct ComputeArgs {
     /// of source triangles is linked first).
     #[arg(long)]
     no_clustering: bool,
+    /// Hierarchical: split the links above a leaf while what they
+    /// misallocate to it passes this fraction of its total factor
+    /// (default 0.04).
+    #[arg(long, value_name = "T", conflicts_with = "no_factor_check")]
+    factor_tolerance: Option<f64>,
+    /// Hierarchical: the power oracle alone, no factor check (fewer links,
+    /// leaves' totals less exact).
+    #[arg(long)]
+    no_factor_check: bool,
     /// Stop when max_i |E_i + rho_i sum_j F_ij B_j - B_i| / max_i |E_i| is at most this.
     #[arg(long, default_value_t = 1e-6, value_parser = parse_tolerance, allow_negative_numbers = true)]
     tolerance: f64,
@@ -705,6 +714,11 @@ fn run_hierarchical(args: &ComputeArgs, start: Instant) -> Result<(), Failure> {
     params.link_budget = args.link_budget;
     params.memory_budget_bytes = args.memory_budget.map(|m| m.saturating_mul(1 << 20));
     params.clustering = !args.no_clustering;
+    if args.no_factor_check {
+        params.factor_tolerance = None;
+    } else if let Some(t) = args.factor_tolerance {
+        params.factor_tolerance = Some(t);
+    }
     params
         .validate()
         .map_err(rrv::pipeline::PipelineError::Hierarchical)?;
