@@ -79,12 +79,13 @@ pub struct HierarchicalParams {
     /// Close the leaves' factors of a closed scene whose total is within
     /// this of 1 (`None`: never).
     pub close_tolerance: Option<f64>,
-    /// A leaf's total factor may be off by at most this: where the error
-    /// bounds of the links above a leaf, as factors, add up to more, the
-    /// next round splits the links of the node above it that contributes
-    /// most, whatever light they carry (`None`: the power oracle alone).
-    /// Each link is then within the power bound *and* no leaf's total
-    /// collects more than this from coarse links above it.
+    /// The factor check: where what the coarse links above a leaf
+    /// misallocate to its total factor (estimated one level down: point
+    /// factors at each linked node's children; a cluster's link bounds)
+    /// adds up to more than this, the next round splits the worst links of
+    /// the ancestor that contributes most, whatever light they carry
+    /// (`None`: the power oracle alone, fewer links). An estimate, not a
+    /// bound: the cube furnace's worst leaf total ends 3.8% off at 0.04.
     pub factor_tolerance: Option<f64>,
 }
 
