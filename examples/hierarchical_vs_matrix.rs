@@ -11,7 +11,9 @@
 //! triangles each; N = 24 gives 207,360 globe triangles) and solves it
 //! hierarchically only (its matrix would hold ~4e10 factors): links,
 //! memory and time. Every run ends with the process's peak resident
-//! memory (VmHWM).
+//! memory (VmHWM). Environment: `EPSILONS=1e-4,1e-3` (the epsilons),
+//! `MATRIX_REFERENCE=FILE` (the matrix answer read from FILE, or written
+//! there), `FACTOR_TOLERANCE=T` or `none` (the factor check's tolerance).
 
 use glam::DVec3;
 use rrv::hierarchical::HierarchicalParams;
@@ -61,45 +63,67 @@ fn compare(scene: Scene, divide: f64, epsilons: &[f64]) -> Result<(), Box<dyn st
     let mut options = Options::default();
     options.divide = Some(divide);
     options.tolerance = 1e-6;
-    let t = Instant::now();
-    let matrix = compute_scene(Path::new("scene"), scene.clone(), &options, &mut Silent)?;
-    let matrix_time = t.elapsed().as_secs_f64();
-    let reference = matrix.solution.radiosity.clone();
-    let area: Vec<f64> = matrix
-        .prepared
-        .mesh
-        .patches()
-        .iter()
-        .map(|p| p.area)
-        .collect();
-    let nnz = matrix
-        .form_factors
-        .matrix()
-        .map(|m| m.nnz())
-        .unwrap_or_default();
-    println!(
-        "{} patches at divide {divide}; matrix engine {}",
-        area.len(),
-        match &matrix.form_factors.origin {
-            rrv::pipeline::Origin::Computed { engine, .. } => engine.clone(),
-            rrv::pipeline::Origin::Loaded(p) => p.display().to_string(),
-        }
-    );
+    // MATRIX_REFERENCE=FILE: the matrix method's radiosity and patch areas
+    // are read from FILE if it exists (else computed and written there), so
+    // that the hierarchical half can be rerun alone.
+    let cached = std::env::var("MATRIX_REFERENCE").ok();
+    let loaded = match &cached {
+        Some(path) if Path::new(path).exists() => Some(read_reference(Path::new(path))?),
+        _ => None,
+    };
     println!(
         "| method | epsilon | links or non-zeros | memory | time | rms error vs matrix | balance |"
     );
-    println!("|---|---|---|---|---|---|---|");
-    println!(
-        "| matrix | — | {nnz} non-zeros | {} | {matrix_time:.2} s | (reference) | {:.2}% |",
-        rrv::pipeline::human_bytes(nnz as f64 * 8.0),
-        100.0
-            * matrix
-                .balance
-                .relative_error(matrix.balance.brightest_channel())
-    );
+    let (reference, area) = if let Some(loaded) = loaded {
+        println!("|---|---|---|---|---|---|---|");
+        println!(
+            "| matrix | — | (loaded from {}) | | | (reference) | |",
+            cached.unwrap_or_default()
+        );
+        loaded
+    } else {
+        let t = Instant::now();
+        let matrix = compute_scene(Path::new("scene"), scene.clone(), &options, &mut Silent)?;
+        let matrix_time = t.elapsed().as_secs_f64();
+        let reference = matrix.solution.radiosity.clone();
+        let area: Vec<f64> = matrix
+            .prepared
+            .mesh
+            .patches()
+            .iter()
+            .map(|p| p.area)
+            .collect();
+        let nnz = matrix
+            .form_factors
+            .matrix()
+            .map(|m| m.nnz())
+            .unwrap_or_default();
+        println!(
+            "{} patches at divide {divide}; matrix engine {}",
+            area.len(),
+            match &matrix.form_factors.origin {
+                rrv::pipeline::Origin::Computed { engine, .. } => engine.clone(),
+                rrv::pipeline::Origin::Loaded(p) => p.display().to_string(),
+            }
+        );
+        println!("|---|---|---|---|---|---|---|");
+        println!(
+            "| matrix | — | {nnz} non-zeros | {} | {matrix_time:.2} s | (reference) | {:.2}% |",
+            rrv::pipeline::human_bytes(nnz as f64 * 8.0),
+            100.0
+                * matrix
+                    .balance
+                    .relative_error(matrix.balance.brightest_channel())
+        );
+        if let Some(path) = &cached {
+            write_reference(Path::new(path), &reference, &area)?;
+        }
+        (reference, area)
+    };
     for &epsilon in epsilons {
         let mut params = HierarchicalParams::default();
         params.refine_epsilon = epsilon;
+        params.factor_tolerance = factor_tolerance()?;
         let t = Instant::now();
         let h = compute_hierarchical_scene(
             Path::new("scene"),
@@ -122,6 +146,43 @@ fn compare(scene: Scene, divide: f64, epsilons: &[f64]) -> Result<(), Box<dyn st
         );
     }
     Ok(())
+}
+
+/// FACTOR_TOLERANCE=T (or `none`): the hierarchical method's factor
+/// tolerance, else its default.
+fn factor_tolerance() -> Result<Option<f64>, Box<dyn std::error::Error>> {
+    Ok(match std::env::var("FACTOR_TOLERANCE") {
+        Ok(v) if v == "none" => None,
+        Ok(v) => Some(v.parse()?),
+        Err(_) => HierarchicalParams::default().factor_tolerance,
+    })
+}
+
+/// One line per patch: area and the three channels of B.
+fn write_reference(path: &Path, b: &[Rgb], area: &[f64]) -> std::io::Result<()> {
+    let text: String = b
+        .iter()
+        .zip(area)
+        .map(|(b, a)| format!("{a:e} {:e} {:e} {:e}\n", b[0], b[1], b[2]))
+        .collect();
+    std::fs::write(path, text)
+}
+
+/// What [`write_reference`] wrote.
+fn read_reference(path: &Path) -> Result<(Vec<Rgb>, Vec<f64>), Box<dyn std::error::Error>> {
+    let (mut b, mut area) = (Vec::new(), Vec::new());
+    for line in std::fs::read_to_string(path)?.lines() {
+        let v: Vec<f64> = line
+            .split_whitespace()
+            .map(str::parse)
+            .collect::<Result<_, _>>()?;
+        if v.len() != 4 {
+            return Err(format!("{}: expected 4 numbers a line", path.display()).into());
+        }
+        area.push(v[0]);
+        b.push(Rgb::new(v[1], v[2], v[3]));
+    }
+    Ok((b, area))
 }
 
 /// Area-weighted rms of B - reference over every patch and channel,
@@ -194,6 +255,7 @@ fn large(n: usize, epsilons: &[f64]) -> Result<(), Box<dyn std::error::Error>> {
     for &epsilon in epsilons {
         let mut params = HierarchicalParams::default();
         params.refine_epsilon = epsilon;
+        params.factor_tolerance = factor_tolerance()?;
         let t = Instant::now();
         let h = compute_hierarchical_scene(
             Path::new("large"),
