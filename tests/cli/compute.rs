@@ -1286,3 +1286,47 @@ fn the_hierarchical_method_writes_a_balanced_answer_and_its_snapshots() {
         &text_of_snapshot[..200]
     );
 }
+
+/// The hierarchical factor check's flags: `--no-factor-check` and
+/// `--factor-tolerance` together, or a tolerance that is not positive, are
+/// refused with exit 2 and the flag named; `--no-factor-check` makes fewer
+/// links than the default check on the same scene.
+#[test]
+fn the_factor_check_flags_are_validated_and_change_the_links() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("lit.xml");
+    let scene = repo("scenes/furnace-cube.xml");
+    let base = ["--method", "hierarchical", "--divide", "0.05"];
+    let with = |extra: &[&str]| {
+        let args: Vec<&str> = base.iter().chain(extra).copied().collect();
+        compute(&scene, &out, &args)
+    };
+    let both = with(&["--no-factor-check", "--factor-tolerance", "0.1"]);
+    assert_eq!(both.status.code(), Some(2), "{}", text(&both));
+    assert!(
+        text(&both).contains("--factor-tolerance"),
+        "{}",
+        text(&both)
+    );
+    let zero = with(&["--factor-tolerance", "0"]);
+    assert_eq!(zero.status.code(), Some(2), "{}", text(&zero));
+    assert!(text(&zero).contains("factor tolerance"), "{}", text(&zero));
+    let links = |output: &std::process::Output| -> u64 {
+        let said = text(output);
+        assert!(output.status.success(), "{said}");
+        let line = said
+            .lines()
+            .find(|l| l.contains(" links"))
+            .unwrap_or_else(|| panic!("no links line in {said}"));
+        line.split_whitespace()
+            .map(|w| w.replace(',', ""))
+            .find_map(|w| w.parse().ok())
+            .unwrap_or_else(|| panic!("no count in {line}"))
+    };
+    let checked = links(&with(&[]));
+    let unchecked = links(&with(&["--no-factor-check"]));
+    assert!(
+        unchecked < checked,
+        "{unchecked} links unchecked, {checked} checked"
+    );
+}
