@@ -468,11 +468,11 @@ fn summary(
             let computed = stats.distinct_rows;
             let _ = writeln!(
                 out,
-                "rows         {} computed, {} skipped (no reflectivity: B = E; or hidden), {:.3} s, {:.0} per second",
+                "rows         {} computed, {} skipped (no reflectivity: B = E; or hidden), {:.3} s, {} per second",
                 computed,
                 stats.skipped_rows,
                 seconds,
-                computed as f64 / seconds.max(1e-9)
+                super::progress::rate(computed as f64 / seconds.max(1e-9))
             );
             let _ = writeln!(
                 out,

@@ -89,7 +89,10 @@ impl Observer for RowsWatch {
         });
         let rate = done as f64 / self.started.elapsed().as_secs_f64().max(1e-9);
         // Rows, not hemicubes: the CPU engine reports here too.
-        bar.update(done as u64, &format!("{rate:.0} rows/s"));
+        bar.update(
+            done as u64,
+            &format!("{} rows/s", super::progress::rate(rate)),
+        );
         if done == total {
             bar.finish();
         }
@@ -184,9 +187,9 @@ pub fn run(args: &FormFactorArgs) -> Result<(), Failure> {
     }
     let _ = writeln!(
         out,
-        "time        {:.3} s, {:.0} rows per second ({:.3} ms per row)",
+        "time        {:.3} s, {} rows per second ({:.3} ms per row)",
         seconds,
-        computed as f64 / seconds.max(1e-9),
+        super::progress::rate(computed as f64 / seconds.max(1e-9)),
         1e3 * seconds / computed.max(1) as f64
     );
     if let Some(path) = &ff.saved {

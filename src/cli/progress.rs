@@ -122,13 +122,15 @@ pub fn cache_reporter() -> Box<dyn FnMut(&CacheProgress) + Send> {
                     )
                 };
                 format!(
-                    "rows: {}/{} computed ({row_rate:.0}/s, {} recomputed), pass {} at row {}, \
-                     {request_rate:.0} rows/s served, {memory} in memory, {disk} on disk, ETA {eta}",
+                    "rows: {}/{} computed ({}/s, {} recomputed), pass {} at row {}, \
+                     {} rows/s served, {memory} in memory, {disk} on disk, ETA {eta}",
                     s.distinct_rows,
                     p.needed_rows,
+                    rate(row_rate),
                     s.recomputed_rows,
                     s.passes,
-                    p.position
+                    p.position,
+                    rate(request_rate)
                 )
             }
         };
@@ -136,4 +138,30 @@ pub fn cache_reporter() -> Box<dyn FnMut(&CacheProgress) + Send> {
         last_line = Some(p.elapsed);
         last = (p.elapsed, s.misses, s.requests);
     })
+}
+
+/// A rate for a progress line or summary: two significant figures below
+/// 10 (the CPU reference engine makes about one row a second, which
+/// printed as "0 rows/s" and "1 rows per second"), whole numbers above.
+pub(super) fn rate(per_second: f64) -> String {
+    if per_second >= 10.0 || per_second == 0.0 {
+        format!("{per_second:.0}")
+    } else if per_second >= 1.0 {
+        format!("{per_second:.1}")
+    } else {
+        format!("{per_second:.2}")
+    }
+}
+
+#[cfg(test)]
+mod rate_tests {
+    use super::rate;
+
+    #[test]
+    fn slow_rates_keep_two_significant_figures() {
+        assert_eq!(rate(0.0), "0");
+        assert_eq!(rate(0.4237), "0.42");
+        assert_eq!(rate(2.345), "2.3");
+        assert_eq!(rate(725.4), "725");
+    }
 }
