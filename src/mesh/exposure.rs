@@ -565,9 +565,11 @@ impl ExposureTest {
     /// than the patch's own source triangle reaches into the slab of
     /// [`CONTACT_GAP`] in front of it (the piece shrunk a tenth towards its
     /// centroid, so that a wall standing on its edge does not count).
-    /// Conservative: a false answer proves every point of the piece
-    /// answers [`ExposureTest::is_exposed`] as its centroid does, but for
-    /// bodies wholly containing the piece.
+    /// Conservative for the points that stand for the piece (its
+    /// children's and grand-children's centroids, all inside the shrunk
+    /// piece): after a false answer each of them answers
+    /// [`ExposureTest::is_exposed`] as the centroid does, since no body's
+    /// boundary and no contact surface lies between them.
     fn may_be_hidden(
         &self,
         patch: &Patch,

@@ -782,6 +782,25 @@ fn a_panel_under_a_coarse_ceiling_is_found_and_its_rows_close() {
         println!("ceiling patch {i}: row sum {sum:.6}");
         assert!((sum - 1.0).abs() < 2e-3, "ceiling patch {i} sums to {sum}");
     }
+    // The reference settings integrate the exposed part piece by piece
+    // (all sixteen samples where the boundary runs, where the default
+    // takes four): the rows close as well, and state an error.
+    let reference = CpuReferenceEngine::new(mesh.clone(), CpuParams::reference());
+    let ids: Vec<PatchId> = ceiling.iter().map(|&i| PatchId(i as u32)).collect();
+    for (id, r) in ids.iter().zip(reference.estimated_rows(&ids).unwrap()) {
+        let sum = r.row.sum();
+        let error = r.error.expect("the reference states its error");
+        println!(
+            "ceiling patch {}: reference row sum {sum:.6}, stated error {error:.1e}",
+            id.0
+        );
+        assert!(
+            (sum - 1.0).abs() < 2e-3,
+            "ceiling patch {} sums to {sum}",
+            id.0
+        );
+        assert!(error > 0.0);
+    }
 }
 
 #[test]

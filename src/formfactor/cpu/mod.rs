@@ -914,7 +914,14 @@ fn refined_over_part(
     distance: &mut impl FnMut(DVec3) -> f64,
     f: &mut impl FnMut(DVec3) -> f64,
 ) -> (f64, f64) {
-    let total_weight: f64 = part.weights.iter().sum();
+    // The share of the patch these points stand for: not the default
+    // rule's, which takes a boundary piece's four coarse samples.
+    let open_samples: usize = part
+        .sampled
+        .iter()
+        .map(|(_, exposed)| exposed.iter().filter(|&&o| o).count())
+        .sum();
+    let total_weight = part.whole.len() as f64 / 16.0 + open_samples as f64 / 256.0;
     if total_weight <= 0.0 {
         return (0.0, 0.0);
     }
@@ -1262,6 +1269,31 @@ mod tests {
     use crate::mesh::divide;
     use crate::scene::shapes::{parallel_squares, quad};
     use crate::scene::{Entity, Material, Scene, Triangle};
+
+    #[test]
+    fn the_refined_exposed_part_weighs_the_samples_it_integrates() {
+        // One piece exposed whole, one the boundary crosses: its four
+        // coarse samples exposed (the default rule weighs them 1/64 each)
+        // but only half of its sixteen (the refinement's 1/256 each). A
+        // constant integrand must come out as itself either way.
+        let piece = [DVec3::ZERO, DVec3::X, DVec3::Y];
+        let points = crate::mesh::exposure::pieces(piece).map(|g| (g[0] + g[1] + g[2]) / 3.0);
+        let exposed: [bool; 16] = std::array::from_fn(|k| k % 4 == 0 || k % 4 == 1);
+        assert_eq!(exposed.iter().filter(|&&o| o).count(), 8);
+        let part = ExposedPart {
+            points: vec![DVec3::ZERO; 8],
+            weights: vec![1.0 / 64.0; 8],
+            whole: vec![piece],
+            sampled: vec![(points, exposed)],
+        };
+        let thresholds = CpuParams::default().thresholds();
+        let mut distance = |_: DVec3| 1e3;
+        let (mean, error) =
+            refined_over_part(&part, &thresholds, 4, 1e-7, &mut distance, &mut |_| 0.25);
+        assert!((mean - 0.25).abs() < 1e-15, "mean {mean}");
+        assert!(error.abs() < 1e-15, "error {error}");
+        assert!((mean_over_points(&part, &mut |_| 0.25) - 0.25).abs() < 1e-15);
+    }
 
     fn centroid_params(visibility: Visibility) -> CpuParams {
         CpuParams {
