@@ -46,13 +46,16 @@ fn furnace_cube_gives_e_over_one_minus_rho() {
         // (4%) refines those, so every total is within the closing
         // tolerance without closing doing the work.
         params.refine_epsilon = 1e-5;
-        let report = compute_hierarchical(
-            &scene_path("furnace-cube.xml"),
-            &options(Some(1.0 / 64.0), 1e-9),
-            &params,
-            &mut Silent,
-        )
-        .unwrap();
+        let solve = |params: &HierarchicalParams| {
+            compute_hierarchical(
+                &scene_path("furnace-cube.xml"),
+                &options(Some(1.0 / 64.0), 1e-9),
+                params,
+                &mut Silent,
+            )
+            .unwrap()
+        };
+        let report = solve(&params);
         let solution = &report.solution;
         let info = &solution.info;
         assert!(report.prepared.closed);
@@ -72,13 +75,7 @@ fn furnace_cube_gives_e_over_one_minus_rho() {
         // answer is within the totals' error of E / (1 - rho).
         let mut open = params.clone();
         open.close_tolerance = None;
-        let unclosed = compute_hierarchical(
-            &scene_path("furnace-cube.xml"),
-            &options(Some(1.0 / 64.0), 1e-9),
-            &open,
-            &mut Silent,
-        )
-        .unwrap();
+        let unclosed = solve(&open);
         let unclosed_error = max_relative_error(&unclosed.solution.radiosity, |_| 2.0);
         let t = unclosed.solution.info.closure_error;
         eprintln!(
