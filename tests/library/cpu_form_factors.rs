@@ -773,8 +773,9 @@ fn a_panel_under_a_coarse_ceiling_is_found_and_its_rows_close() {
     assert!((hidden_area - 0.3136).abs() < 0.08, "hidden {hidden_area}");
     // The exposed part of the ceiling sees only front faces of closed
     // bodies (the panel's top, pressed against the ceiling, is hidden, and
-    // its 1 mm gap is all the ceiling loses): rows close. They summed to
-    // 0.96 when the ceiling's points under the panel were counted exposed.
+    // its 1 mm gap is all the ceiling loses): rows close. When the
+    // ceiling's points under the panel (2% of each patch) were counted
+    // exposed, they were averaged in, seeing nothing.
     let rows = all_rows(&mut engine);
     assert_row_invariants(&rows);
     for &i in &ceiling {
