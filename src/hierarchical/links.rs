@@ -218,14 +218,12 @@ impl Linker<'_> {
         let forced_p = forced(link.p, link.q, a, scratch);
         let forced_q = forced(link.q, link.p, b, scratch);
         let split_p = if self.wants_split(&link, a, b, oracle) {
-            match (a.child_count > 0, b.child_count > 0) {
-                (false, false) => {
+            match split_first(a, b) {
+                None => {
                     out.push(link);
                     return;
                 }
-                (true, false) => true,
-                (false, true) => false,
-                (true, true) => a.area >= b.area,
+                Some(split_p) => split_p,
             }
         } else if forced_p || forced_q {
             forced_p && (!forced_q || a.area >= b.area)
@@ -315,11 +313,8 @@ impl Linker<'_> {
         }
         let h = self.hierarchy;
         let (a, b) = (&h.nodes[p as usize], &h.nodes[q as usize]);
-        let split_p = match (a.child_count > 0, b.child_count > 0) {
-            (false, false) => return link.coupling as f64,
-            (true, false) => true,
-            (false, true) => false,
-            (true, true) => a.area >= b.area,
+        let Some(split_p) = split_first(a, b) else {
+            return link.coupling as f64;
         };
         let (split, other) = if split_p { (p, q) } else { (q, p) };
         h.children(split)
@@ -622,6 +617,17 @@ fn spread(values: &[f64; 4]) -> f64 {
             (lo.min(v), hi.max(v))
         });
     hi - lo
+}
+
+/// Which side of a link between `a` and `b` splits: the larger that has
+/// children (`Some(true)`: `a`), or `None` when neither has.
+fn split_first(a: &Node, b: &Node) -> Option<bool> {
+    match (a.child_count > 0, b.child_count > 0) {
+        (false, false) => None,
+        (true, false) => Some(true),
+        (false, true) => Some(false),
+        (true, true) => Some(a.area >= b.area),
+    }
 }
 
 #[cfg(test)]

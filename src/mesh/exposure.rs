@@ -50,23 +50,6 @@ use std::collections::HashMap;
 /// a few pixels at their rims.
 pub const CONTACT_GAP: f64 = 1e-2;
 
-/// Whether some surface may lie within `contact` in front of part of the
-/// patch: a segment along the normal from each corner (pulled a tenth of
-/// the way towards the centroid) meets one.
-fn patch_may_touch(
-    surfaces: &Occluders,
-    patch: &Patch,
-    contact: f64,
-    lift: f64,
-    stack: &mut Vec<usize>,
-) -> bool {
-    let n = patch.normal;
-    patch.vertices.iter().any(|&v| {
-        let p = v + (patch.centroid - v) * 0.1 + n * lift;
-        surfaces.blocked(p, p + n * contact, patch.source.0, patch.source.0, stack)
-    })
-}
-
 /// How much of a patch is exposed (outside every other closed body), and
 /// where a receiver's hemicube stands.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -616,30 +599,14 @@ impl ExposureTest {
         })
     }
 
-    /// Whether some part of `patch` may be hidden (see
-    /// [`ExposureTest::may_be_hidden`]; also true when a surface lies
-    /// within the contact gap in front of its centroid). False: the patch
-    /// is hidden or exposed as a whole, as its centroid is.
+    /// Whether some part of `patch` may be hidden
+    /// ([`ExposureTest::may_be_hidden`] of the whole patch, whose slab
+    /// also holds the segments along the normal from its centroid and its
+    /// corners pulled a tenth inwards, which were tested apart before).
+    /// False: the patch is hidden or exposed as a whole, as its centroid
+    /// is.
     pub fn patch_may_be_partly_hidden(&self, patch: &Patch, scratch: &mut ExposureScratch) -> bool {
-        let n = patch.normal;
-        let contact = CONTACT_GAP * patch.area.sqrt();
-        let centroid = patch.centroid;
-        let own_source = patch.source.0;
         self.may_be_hidden(patch, &patch.vertices, scratch)
-            || self.surfaces.blocked(
-                centroid + n * self.lift,
-                centroid + n * (self.lift + contact),
-                own_source,
-                own_source,
-                &mut scratch.stack,
-            )
-            || patch_may_touch(
-                &self.surfaces,
-                patch,
-                contact,
-                self.lift,
-                &mut scratch.stack,
-            )
     }
 
     /// How each of the sixteen pieces of two midpoint splits ([`pieces`])
