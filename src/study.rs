@@ -212,6 +212,9 @@ fn axis_range(values: impl Iterator<Item = f64>, log: bool) -> (f64, f64) {
     }
 }
 
+/// Series of at most this many points have them marked.
+const MARKED_POINTS: usize = 20;
+
 fn draw_panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, plotters::coord::Shift>,
     panel: &Panel,
@@ -255,6 +258,13 @@ fn draw_panel<DB: DrawingBackend>(
                     .legend(move |(x, y)| {
                         PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
                     });
+                // A series of a few points (one per run) is drawn with its
+                // points marked, so that a single point shows too.
+                if pts.len() <= MARKED_POINTS {
+                    chart
+                        .draw_series(pts.iter().map(|&p| Circle::new(p, 4, colour.filled())))
+                        .map_err(|e| PlotError::Draw(e.to_string()))?;
+                }
             }
             chart
                 .configure_series_labels()

@@ -33,56 +33,73 @@ pub enum ReferenceChoice {
 #[derive(Debug, Args)]
 pub struct CompareArgs {
     /// The scene file: RRV XML, OBJ, glTF or PLY (by extension, or --format).
-    scene: PathBuf,
+    pub(super) scene: PathBuf,
     #[command(flatten)]
-    cut: super::CutArgs,
+    pub(super) cut: super::CutArgs,
     /// Solvers to compare, comma-separated (jacobi, gauss-seidel, sor, cg,
-    /// progressive, direct).
-    #[arg(
-        long,
-        value_delimiter = ',',
-        default_value = "jacobi,gauss-seidel,sor,cg,progressive"
-    )]
-    solvers: Vec<String>,
+    /// progressive, direct; default all but direct). With --methods: the
+    /// one solver of the matrix method (default gauss-seidel).
+    #[arg(long, value_delimiter = ',')]
+    pub(super) solvers: Option<Vec<String>>,
     /// Reference solution: `direct` (default up to 4000 patches) or `tight`.
-    #[arg(long, value_enum)]
+    #[arg(long, value_enum, conflicts_with = "methods")]
     reference: Option<ReferenceChoice>,
+    /// Compare discretizations instead of solvers, comma-separated:
+    /// `matrix` (form factors and a solver) and `hierarchical` (once per
+    /// --epsilons): time, links against non-zeros, memory, balance and
+    /// area-weighted error against one reference.
+    #[arg(long, alias = "method", value_enum, value_delimiter = ',')]
+    pub(super) methods: Vec<super::compare_methods::MethodName>,
+    /// With --methods: the hierarchical method's epsilons, one run each
+    /// (comma-separated).
+    #[arg(long, value_delimiter = ',', default_value = "1e-3,1e-4",
+          value_parser = super::compare_methods::parse_epsilon, requires = "methods")]
+    pub(super) epsilons: Vec<f64>,
+    /// With --methods: measure the errors against this computed file of the
+    /// same patches (for example `rrv compute --engine cpu --cpu-reference`)
+    /// instead of the matrix method's answer.
+    #[arg(long, requires = "methods")]
+    pub(super) reference_file: Option<PathBuf>,
     /// Write the histories here (CSV: solver,iteration,elapsed_s,residual,error_rms,error_max).
     #[arg(long)]
-    csv: Option<PathBuf>,
+    pub(super) csv: Option<PathBuf>,
     /// Draw error against time and against iterations here (.svg or .png).
     #[arg(long)]
-    plot: Option<PathBuf>,
+    pub(super) plot: Option<PathBuf>,
     /// Load the form factors from this Matrix Market file (as written by
     /// `rrv form-factors -o` or `compute --save-matrix`, with its patch
     /// table F.patches.xml beside it) instead of computing them.
     #[arg(long)]
-    matrix: Option<PathBuf>,
+    pub(super) matrix: Option<PathBuf>,
     /// Stop each solver at this relative residual.
     #[arg(long, default_value_t = 1e-6, value_parser = parse_tolerance)]
-    tolerance: f64,
+    pub(super) tolerance: f64,
     /// Give up after this many iterations.
     #[arg(long, default_value_t = 10_000, value_parser = clap::value_parser!(u64).range(1..))]
-    max_iterations: u64,
+    pub(super) max_iterations: u64,
     /// Keep the rows as computed instead of making them reciprocal (and,
     /// in a closed scene, closed) as `rrv compute` does (CG and progressive
     /// then converge to their own, reciprocal, system).
     #[arg(long)]
-    raw_rows: bool,
+    pub(super) raw_rows: bool,
     #[command(flatten)]
-    engine: EngineArgs,
+    pub(super) engine: EngineArgs,
     /// No progress bar or engine message.
     #[arg(short, long)]
-    quiet: bool,
+    pub(super) quiet: bool,
     #[command(flatten)]
-    overwrite: OverwriteArgs,
+    pub(super) overwrite: OverwriteArgs,
 }
 
 /// Runs `rrv compare`.
 pub fn run(args: &CompareArgs) -> Result<(), Failure> {
+    if !args.methods.is_empty() {
+        return super::compare_methods::run(args);
+    }
     // Every argument is checked before any work.
     let mut solvers: Vec<Box<dyn Solver>> = Vec::new();
-    for name in &args.solvers {
+    let default_solvers = ["jacobi", "gauss-seidel", "sor", "cg", "progressive"].map(String::from);
+    for name in args.solvers.as_deref().unwrap_or(&default_solvers) {
         solvers.push(solver_by_name(name.trim())?);
     }
     if solvers.is_empty() {

@@ -424,7 +424,7 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
 /// input was wrong).
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]
-struct NotConverged(String);
+pub(super) struct NotConverged(pub(super) String);
 
 /// The summary `rrv compute` prints.
 fn summary(

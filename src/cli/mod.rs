@@ -3,6 +3,7 @@
 //! here; each command module loads, calls the library, and reports.
 
 mod compare;
+mod compare_methods;
 mod compute;
 mod divide;
 mod engine;
@@ -60,7 +61,8 @@ enum Command {
     /// Look at a scene or computed file in a window (keys: see --help).
     View(view::ViewArgs),
     /// Run several solvers on the same system and compare their residuals
-    /// and errors per iteration: a table, a CSV and a plot.
+    /// and errors per iteration (or, with --methods, the matrix and
+    /// hierarchical methods' time against error): a table, a CSV and a plot.
     Compare(compare::CompareArgs),
 }
 

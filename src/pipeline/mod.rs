@@ -16,11 +16,15 @@ mod balance;
 mod engine;
 pub mod error_estimate;
 mod hierarchical;
+mod methods;
 
 pub use balance::{energy_balance, EnergyBalance};
 pub use engine::{default_resolution, make_engine, EngineChoice, EngineOptions};
 pub use hierarchical::{
     compute_hierarchical, compute_hierarchical_scene, Algorithm, HierarchicalReport,
+};
+pub use methods::{
+    compare_methods, MethodComparison, MethodRecord, MethodRun, MethodSpec, ReferenceSource,
 };
 
 use crate::error::{HasKind, Kind};
@@ -92,6 +96,29 @@ pub enum Method {
 }
 
 impl Method {
+    /// The method a solver name of [`crate::solve::SOLVER_NAMES`] gives,
+    /// with the solvers' default parameters (`rrv compare --methods`).
+    pub fn from_name(name: &str) -> Result<Method, PipelineError> {
+        Ok(match name {
+            "jacobi" => Method::Jacobi { steps: None },
+            "gauss-seidel" | "gs" => Method::GaussSeidel,
+            "sor" => Method::Sor {
+                omega: Sor::default().omega,
+            },
+            "cg" => Method::Cg,
+            "progressive" => Method::Progressive {
+                overshoot: Progressive::default().overshoot,
+            },
+            "direct" => Method::Direct,
+            other => {
+                return Err(PipelineError::Option(format!(
+                    "unknown solver {other:?} (expected one of {})",
+                    crate::solve::SOLVER_NAMES.join(", ")
+                )))
+            }
+        })
+    }
+
     /// The solver, its parameters checked.
     pub fn solver(self) -> Result<Box<dyn Solver>, PipelineError> {
         Ok(match self {

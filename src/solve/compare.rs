@@ -105,6 +105,44 @@ pub fn relative_errors(b: &[Rgb], reference: &[Rgb]) -> (f64, f64) {
     (rms, worst)
 }
 
+/// The area-weighted relative rms and maximum errors of `b` against
+/// `reference`, over the channels in which `reference` is not zero
+/// everywhere: sqrt(sum_i A_i |B_i - R_i|^2 / sum_i A_i |R_i|^2) and
+/// max |B_i - R_i| / max R over patches of positive area (a hidden patch,
+/// area 0, counts in neither). For meshes whose patches differ in size, where
+/// the unweighted [`relative_errors`] would let the many small patches
+/// outvote the large ones.
+pub fn area_weighted_errors(b: &[Rgb], reference: &[Rgb], area: &[f64]) -> (f64, f64) {
+    let mut max_ref = [0.0f64; 3];
+    for (r, &a) in reference.iter().zip(area) {
+        if a > 0.0 {
+            for c in 0..3 {
+                max_ref[c] = max_ref[c].max(r[c].abs());
+            }
+        }
+    }
+    let (mut sum_sq, mut sum_sq_ref, mut worst) = (0.0, 0.0, 0.0f64);
+    for ((x, r), &a) in b.iter().zip(reference).zip(area) {
+        if a <= 0.0 {
+            continue;
+        }
+        for c in 0..3 {
+            if max_ref[c] > 0.0 {
+                let d = x[c] - r[c];
+                sum_sq += a * d * d;
+                sum_sq_ref += a * r[c] * r[c];
+                worst = worst.max(d.abs() / max_ref[c]);
+            }
+        }
+    }
+    let rms = if sum_sq_ref > 0.0 {
+        (sum_sq / sum_sq_ref).sqrt()
+    } else {
+        0.0
+    };
+    (rms, worst)
+}
+
 /// One iteration of a compared solve.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CompareRecord {
@@ -287,6 +325,24 @@ mod tests {
         // The blue channel is zero in the reference and not counted.
         assert!((max - 0.1).abs() < 1e-12);
         assert!((rms - (0.04f64 / 10.0).sqrt()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn area_weighted_errors_weigh_by_area_and_skip_hidden_patches() {
+        let reference = vec![Rgb([2.0, 1.0, 0.0]), Rgb([1.0, 1.0, 0.0]), Rgb([9.0; 3])];
+        let b = vec![Rgb([2.2, 1.0, 5.0]), Rgb([1.0, 1.5, 5.0]), Rgb([0.0; 3])];
+        // Patch 2 is hidden (area 0): neither its error nor its 9 counts.
+        let area = [3.0, 1.0, 0.0];
+        let (rms, max) = area_weighted_errors(&b, &reference, &area);
+        let expected = ((3.0 * 0.04 + 1.0 * 0.25) / (3.0 * 5.0 + 1.0 * 2.0) as f64).sqrt();
+        assert!((rms - expected).abs() < 1e-12, "{rms} {expected}");
+        // max |d| / max R per channel: green 0.5 / 1.
+        assert!((max - 0.5).abs() < 1e-12, "{max}");
+        // Equal areas give the unweighted measure.
+        let lit = &[Rgb([2.0, 1.0, 0.0]), Rgb([1.0, 1.0, 0.0])];
+        let guess = &[Rgb([2.2, 1.0, 5.0]), Rgb([1.0, 1.5, 5.0])];
+        let weighted = area_weighted_errors(guess, lit, &[2.0, 2.0]);
+        assert!((weighted.0 - relative_errors(guess, lit).0).abs() < 1e-12);
     }
 
     #[test]

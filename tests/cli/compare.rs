@@ -2,7 +2,9 @@
 //! reaching 1e-6 in fewer iterations than Jacobi, every solver's error
 //! falling to the tolerance on the Cornell box and on the closed furnace
 //! cube, valid SVG and PNG plots, reuse of a saved matrix, and the bad
-//! arguments that exit 2 with a message naming the problem.
+//! arguments that exit 2 with a message naming the problem; and
+//! `--methods`: the matrix and hierarchical methods agreeing on the furnace,
+//! their histories, a reference file, and their bad arguments.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -262,6 +264,226 @@ fn bad_arguments_exit_2_naming_the_problem() {
             "nonexistent-rrv-dir",
         ),
         (&["--tolerance", "0"], "tolerance"),
+    ];
+    for (extra, needle) in cases {
+        let mut args = vec!["compare", cube.as_str()];
+        args.extend_from_slice(extra);
+        let out = rrv(&args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{extra:?}: {stderr}");
+        assert!(stderr.contains(needle), "{extra:?}: {stderr}");
+    }
+}
+
+/// One run's rows of a `compare --methods` CSV.
+struct MethodRows {
+    entries: u64,
+    rows: Vec<Row>,
+}
+
+/// Runs `compare --methods` with `extra`, checks the CSV's header and
+/// returns stdout and the rows per method.
+fn compare_methods(extra: &[&str], dir: &Path) -> (String, BTreeMap<String, MethodRows>) {
+    let csv = dir.join("methods.csv");
+    let mut args = vec!["compare", "--csv", csv.to_str().unwrap(), "-q"];
+    args.extend_from_slice(extra);
+    let out = rrv(&args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(
+        lines.next().unwrap(),
+        "method,entries,memory_bytes,iteration,elapsed_s,residual,error_rms,error_max"
+    );
+    let mut runs: BTreeMap<String, MethodRows> = BTreeMap::new();
+    for line in lines {
+        let f: Vec<&str> = line.split(',').collect();
+        assert_eq!(f.len(), 8, "{line}");
+        let run = runs.entry(f[0].to_owned()).or_insert(MethodRows {
+            entries: f[1].parse().unwrap(),
+            rows: Vec::new(),
+        });
+        run.rows.push(Row {
+            iteration: f[3].parse().unwrap(),
+            elapsed: f[4].parse().unwrap(),
+            residual: f[5].parse().unwrap(),
+            error_rms: f[6].parse().unwrap(),
+            error_max: f[7].parse().unwrap(),
+        });
+    }
+    (String::from_utf8_lossy(&out.stdout).into_owned(), runs)
+}
+
+/// The furnace cube (closed, E = 1, rho = 0.5 everywhere: B = 2 exactly):
+/// the matrix method's rows are closed to sum 1 and the hierarchical
+/// leaves' factor totals closed, so both methods give the exact answer and
+/// agree with each other to far below the hierarchical error bound; every
+/// history runs forward in time and ends at the answer.
+#[test]
+fn the_methods_agree_on_the_furnace_and_their_histories_run_forward() {
+    let dir = tempfile::tempdir().unwrap();
+    let cube = scene("furnace-cube.xml");
+    let (stdout, runs) = compare_methods(
+        &[
+            &cube,
+            "--divide",
+            "0.2",
+            "--engine",
+            "cpu",
+            "--methods",
+            "matrix,hierarchical",
+            "--epsilons",
+            "1e-2,1e-3",
+        ],
+        dir.path(),
+    );
+    assert!(
+        stdout.contains("reference   the matrix method's answer"),
+        "{stdout}"
+    );
+    assert_eq!(
+        runs.keys().cloned().collect::<Vec<_>>(),
+        ["hierarchical 1e-2", "hierarchical 1e-3", "matrix"]
+    );
+    for (name, run) in &runs {
+        assert!(!run.rows.is_empty(), "{name}");
+        for pair in run.rows.windows(2) {
+            assert!(pair[1].elapsed >= pair[0].elapsed, "{name}");
+            assert!(pair[1].iteration >= pair[0].iteration, "{name}");
+        }
+        let last = run.rows.last().unwrap();
+        assert!(last.residual.is_finite(), "{name}");
+        if name == "matrix" {
+            // Its answer is the reference.
+            assert_eq!((last.error_rms, last.error_max), (0.0, 0.0));
+        } else {
+            assert!(last.error_rms < 1e-4, "{name}: {}", last.error_rms);
+            assert!(last.error_max < 1e-4, "{name}: {}", last.error_max);
+            // The first sweep starts from B = E, half the answer.
+            assert!(
+                run.rows[0].error_rms > 0.1,
+                "{name}: {}",
+                run.rows[0].error_rms
+            );
+        }
+    }
+    // The matrix's first iteration comes after its form factors, which
+    // take longer than its sweeps.
+    let matrix = &runs["matrix"].rows;
+    assert!(matrix[0].elapsed > 0.0);
+    assert!(stdout.contains("reference"), "{stdout}");
+}
+
+/// On the Cornell box the hierarchical method stores fewer links than the
+/// matrix non-zeros, its error falls with epsilon, and a computed file as
+/// the reference gives the same errors as the matrix run it holds; a
+/// reference of other patches is refused, naming the file.
+#[test]
+fn the_methods_on_the_cornell_box_against_a_reference_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let cornell = scene("cornell-box.xml");
+    let reference = dir.path().join("matrix.xml");
+    let out = rrv(&[
+        "compute",
+        &cornell,
+        "--patches",
+        "400",
+        "--engine",
+        "cpu",
+        "-o",
+        reference.to_str().unwrap(),
+        "-q",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let common = [
+        cornell.as_str(),
+        "--patches",
+        "400",
+        "--engine",
+        "cpu",
+        "--epsilons",
+        "1e-2,1e-4",
+    ];
+    let mut by_run = common.to_vec();
+    by_run.extend(["--methods", "matrix,hierarchical"]);
+    let (_, against_run) = compare_methods(&by_run, dir.path());
+    let mut by_file = common.to_vec();
+    by_file.extend([
+        "--methods",
+        "hierarchical",
+        "--reference-file",
+        reference.to_str().unwrap(),
+    ]);
+    let (stdout, against_file) = compare_methods(&by_file, dir.path());
+    assert!(stdout.contains("matrix.xml (same patches)"), "{stdout}");
+    assert!(!against_file.contains_key("matrix"));
+    let matrix_entries = against_run["matrix"].entries;
+    let coarse = against_run["hierarchical 1e-2"].rows.last().unwrap();
+    let fine = against_run["hierarchical 1e-4"].rows.last().unwrap();
+    assert!(
+        fine.error_rms < coarse.error_rms,
+        "{} {}",
+        fine.error_rms,
+        coarse.error_rms
+    );
+    assert!(
+        fine.error_rms > 0.0 && fine.error_rms < 0.05,
+        "{}",
+        fine.error_rms
+    );
+    for name in ["hierarchical 1e-2", "hierarchical 1e-4"] {
+        assert!(against_run[name].entries < matrix_entries, "{name}");
+        let a = against_run[name].rows.last().unwrap().error_rms;
+        let b = against_file[name].rows.last().unwrap().error_rms;
+        // The file holds the matrix's answer to the written precision.
+        assert!((a - b).abs() <= 1e-5 * a.max(1e-3), "{name}: {a} {b}");
+    }
+    let other = [
+        "compare",
+        cornell.as_str(),
+        "--patches",
+        "100",
+        "--engine",
+        "cpu",
+        "--methods",
+        "hierarchical",
+        "--reference-file",
+        reference.to_str().unwrap(),
+    ];
+    let refused = rrv(&other);
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert_eq!(refused.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("matrix.xml") && stderr.contains("patches"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn bad_method_arguments_exit_2_naming_the_problem() {
+    let cube = scene("furnace-cube.xml");
+    let cases: [(&[&str], &str); 7] = [
+        (&["--methods", "hierarchical"], "reference"),
+        (&["--methods", "matrix,radiosity"], "radiosity"),
+        (&["--methods", "matrix,matrix"], "twice"),
+        (
+            &["--methods", "matrix", "--solvers", "jacobi,cg"],
+            "one solver",
+        ),
+        (&["--methods", "matrix", "--epsilons", "0"], "epsilon"),
+        (
+            &["--methods", "matrix", "--reference", "tight"],
+            "--reference",
+        ),
+        (&["--epsilons", "1e-3"], "--methods"),
     ];
     for (extra, needle) in cases {
         let mut args = vec!["compare", cube.as_str()];
