@@ -334,7 +334,7 @@ mod tests {
         // Patch 2 is hidden (area 0): neither its error nor its 9 counts.
         let area = [3.0, 1.0, 0.0];
         let (rms, max) = area_weighted_errors(&b, &reference, &area);
-        let expected = ((3.0 * 0.04 + 1.0 * 0.25) / (3.0 * 5.0 + 1.0 * 2.0) as f64).sqrt();
+        let expected = ((3.0 * 0.04 + 1.0 * 0.25) / (3.0f64 * 5.0 + 1.0 * 2.0)).sqrt();
         assert!((rms - expected).abs() < 1e-12, "{rms} {expected}");
         // max |d| / max R per channel: green 0.5 / 1.
         assert!((max - 0.5).abs() < 1e-12, "{max}");
