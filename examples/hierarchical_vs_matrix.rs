@@ -10,7 +10,8 @@
 //! `large` builds a closed room holding an N x N grid of globes (360
 //! triangles each; N = 24 gives 207,360 globe triangles) and solves it
 //! hierarchically only (its matrix would hold ~4e10 factors): links,
-//! memory and time. Every run ends with the process's peak resident
+//! memory and time, and each epsilon's answer against the last (give the
+//! finest last). Every run ends with the process's peak resident
 //! memory (VmHWM). Environment: `EPSILONS=1e-4,1e-3` (the epsilons),
 //! `MATRIX_REFERENCE=FILE` (the matrix answer read from FILE, or written
 //! there), `FACTOR_TOLERANCE=T` or `none` (the factor check's tolerance).
@@ -252,6 +253,10 @@ fn large(n: usize, epsilons: &[f64]) -> Result<(), Box<dyn std::error::Error>> {
     let mut options = Options::default();
     options.divide = Some(4.0);
     options.tolerance = 1e-4;
+    // Each answer is kept, to be measured against the last (the finest
+    // epsilon comes last): the large room has no matrix reference.
+    let mut answers: Vec<(f64, Vec<Rgb>, f64)> = Vec::new();
+    let mut area = Vec::new();
     for &epsilon in epsilons {
         let mut params = HierarchicalParams::default();
         params.refine_epsilon = epsilon;
@@ -288,6 +293,22 @@ fn large(n: usize, epsilons: &[f64]) -> Result<(), Box<dyn std::error::Error>> {
                 .map(|s| format!("; {s}"))
                 .unwrap_or_default()
         );
+        area.clone_from(&h.prepared.system.area);
+        answers.push((
+            epsilon,
+            h.solution.radiosity.clone(),
+            t.elapsed().as_secs_f64(),
+        ));
+    }
+    if let Some((finest, reference, _)) = answers.last() {
+        println!("| epsilon | time | area-weighted rms vs epsilon {finest:.0e} |");
+        println!("|---|---|---|");
+        for (epsilon, b, time) in &answers {
+            println!(
+                "| {epsilon:.0e} | {time:.1} s | {:.3}% |",
+                100.0 * rms_error(b, reference, &area)
+            );
+        }
     }
     Ok(())
 }
