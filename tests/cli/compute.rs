@@ -1287,6 +1287,65 @@ fn the_hierarchical_method_writes_a_balanced_answer_and_its_snapshots() {
     );
 }
 
+/// The hierarchical method's resume story, like the matrix method's: a run
+/// resumed from one of its snapshots starts from that radiosity (its
+/// refinement too, so its links may differ a little), needs fewer sweeps,
+/// and ends at the same answer within the method's own error (0.045%
+/// area-weighted measured on this scene; the bound asserted is 0.5%).
+#[test]
+fn a_hierarchical_run_resumes_from_its_snapshot_in_fewer_sweeps() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = repo("scenes/cornell-box.xml");
+    let (full, resumed) = (dir.path().join("full.xml"), dir.path().join("resumed.xml"));
+    let common = ["--method", "hierarchical", "--divide", "5000"];
+    let sweeps = |output: &Output| -> usize {
+        let said = text(output);
+        assert!(output.status.success(), "{said}");
+        let line = said.lines().find(|l| l.starts_with("solve")).unwrap();
+        line.split(" sweeps")
+            .next()
+            .unwrap()
+            .rsplit(' ')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    let mut first = common.to_vec();
+    first.extend(["--snapshot-every", "20"]);
+    let from_scratch = sweeps(&compute(&scene, &full, &first));
+    let snapshot = dir.path().join("full.snapshot-000020.xml");
+    assert!(snapshot.exists());
+    let mut again = common.to_vec();
+    again.extend(["--resume", snapshot.to_str().unwrap()]);
+    let from_snapshot = sweeps(&compute(&scene, &resumed, &again));
+    assert!(
+        from_snapshot < from_scratch,
+        "{from_snapshot} sweeps resumed, {from_scratch} from scratch"
+    );
+    let lit = |path: &Path| -> Vec<(f64, [f64; 3])> {
+        load_scene(path)
+            .unwrap()
+            .triangles()
+            .map(|t| {
+                let [a, b, c] = t.vertices;
+                (0.5 * (b - a).cross(c - a).length(), t.material.radiosity.0)
+            })
+            .collect()
+    };
+    let (a, b) = (lit(&resumed), lit(&full));
+    assert_eq!(a.len(), b.len());
+    let (mut diff, mut norm) = (0.0, 0.0);
+    for ((area, x), (_, y)) in a.iter().zip(&b) {
+        for c in 0..3 {
+            diff += area * (x[c] - y[c]).powi(2);
+            norm += area * y[c] * y[c];
+        }
+    }
+    let rms = (diff / norm).sqrt();
+    assert!(rms < 5e-3, "{rms}");
+}
+
 /// The hierarchical factor check's flags: `--no-factor-check` and
 /// `--factor-tolerance` together, or a tolerance that is not positive, are
 /// refused with exit 2 and the flag named; `--no-factor-check` makes fewer
