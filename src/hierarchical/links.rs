@@ -11,7 +11,16 @@
 //! Its error bound is the disagreement of the two sides' estimates plus the
 //! spread of the point values over each side, plus the whole unoccluded
 //! coupling where the rays disagree (an eighth of it where they agree but a
-//! triangle may come between). A link with a cluster uses the far-field
+//! triangle may come between). The points are a node's samples with their
+//! weights (the shares of its exposed area, [`super::tree`]), so a partly
+//! hidden side is sampled on its exposed part; a hidden one (area 0) is
+//! never linked. A factor is taken *to* the other side's whole triangle, so
+//! the estimate from the side facing a partly hidden partner counts the
+//! hidden part as seen (the rays, between exposed points, miss the body
+//! that hides it): where one side is partly hidden its own estimate is the
+//! coupling (A_exposed times the mean over its exposed part), where both
+//! are, the smaller of the two, and the two sides' disagreement is left out
+//! of the bound. A link with a cluster uses the far-field
 //! kernel between the bounding spheres' centres, a cluster counting a
 //! quarter of its area as projected area (the mean of max(0, cos) over
 //! directions); its bound is the kernel with every cosine 1 at the spheres'
@@ -126,7 +135,7 @@ impl Linker<'_> {
             &self.hierarchy.nodes[q as usize],
         );
         let (coupling, error) = if a.is_element() && b.is_element() {
-            self.element_pair(a, b, scratch)
+            self.element_pair(p, q, scratch)
         } else {
             self.cluster_pair(a, b, scratch)
         };
@@ -340,7 +349,11 @@ impl Linker<'_> {
 
     /// Two elements: point-to-polygon factors at four points of each side,
     /// rays for visibility.
-    fn element_pair(&self, a: &Node, b: &Node, scratch: &mut Scratch) -> (f64, f64) {
+    fn element_pair(&self, p: u32, q: u32, scratch: &mut Scratch) -> (f64, f64) {
+        let (a, b) = (
+            &self.hierarchy.nodes[p as usize],
+            &self.hierarchy.nodes[q as usize],
+        );
         let (
             Shape::Element {
                 vertices: av,
@@ -355,6 +368,10 @@ impl Linker<'_> {
             unreachable!("element_pair takes two elements")
         };
         let tol = self.tolerance;
+        // A hidden side takes no part.
+        if a.area <= 0.0 || b.area <= 0.0 {
+            return (0.0, 0.0);
+        }
         // Each must reach in front of the other's plane.
         if bv.iter().all(|&v| an.dot(v - av[0]) <= tol)
             || av.iter().all(|&v| bn.dot(v - bv[0]) <= tol)
@@ -363,17 +380,20 @@ impl Linker<'_> {
         }
         let fa = point_factors(&a.samples, an, &bv, bn, &mut scratch.clipped);
         let fb = point_factors(&b.samples, bn, &av, an, &mut scratch.clipped);
-        let (mut ga, mut gb) = (a.area * mean(&fa), b.area * mean(&fb));
+        let (mut ga, mut gb) = (
+            a.area * weighted_mean(&fa, &a.weights),
+            b.area * weighted_mean(&fb, &b.weights),
+        );
+        let (sa, sb) = (spread(&fa, &a.weights), spread(&fb, &b.weights));
         // Near pairs (a shared edge's logarithmic kink): the four points
         // disagree strongly, so the means take sixteen points a side (the
         // bound keeps the four points' spread).
-        let near = |f: &[f64; 4]| spread(f) > 0.25 * mean(f);
-        if near(&fa) || near(&fb) {
-            ga = a.area * sixteen_point_mean(&av, an, &bv, bn, &mut scratch.clipped);
-            gb = b.area * sixteen_point_mean(&bv, bn, &av, an, &mut scratch.clipped);
+        if sa > 0.25 * ga / a.area || sb > 0.25 * gb / b.area {
+            ga = a.area * self.fine_mean(p, an, &bv, bn, scratch);
+            gb = b.area * self.fine_mean(q, bn, &av, an, scratch);
         }
-        let unoccluded = 0.5 * (ga + gb);
-        let mut error = (ga - gb).abs() + 0.5 * (a.area * spread(&fa) + b.area * spread(&fb));
+        let (unoccluded, disagreement) = one_coupling(a.partial, b.partial, ga, gb);
+        let mut error = disagreement + 0.5 * (a.area * sa + b.area * sb);
         let mut coupling = unoccluded;
         if unoccluded > 0.0 {
             if let Some(occluders) = &self.occluders {
@@ -392,18 +412,13 @@ impl Linker<'_> {
                 };
                 if occluders.may_block(&space, &mut scratch.stack) {
                     let (mut passed, mut blocked) = (0u32, 0u32);
+                    let (pa, pb) = (ray_ends(a), ray_ends(b));
                     for k in 0..4 {
-                        let (x, y) = (a.samples[k], b.samples[k]);
+                        let ((x, xs), (y, ys)) = (pa[k], pb[k]);
                         if an.dot(y - x) <= 0.0 || bn.dot(x - y) <= 0.0 {
                             continue;
                         }
-                        if occluders.blocked(
-                            x,
-                            y,
-                            a.sample_sources[k],
-                            b.sample_sources[k],
-                            &mut scratch.stack,
-                        ) {
+                        if occluders.blocked(x, y, xs, ys, &mut scratch.stack) {
                             blocked += 1;
                         } else {
                             passed += 1;
@@ -424,9 +439,27 @@ impl Linker<'_> {
         (coupling, error)
     }
 
+    /// The mean factor from sixteen points of element `from` (with their
+    /// weights: [`Hierarchy::fine_points`]) to the triangle `to`.
+    fn fine_mean(
+        &self,
+        from: u32,
+        n: DVec3,
+        to: &[DVec3; 3],
+        to_normal: DVec3,
+        scratch: &mut Scratch,
+    ) -> f64 {
+        let (points, weights) = self.hierarchy.fine_points(from);
+        let f = point_factors(&points, n, to, to_normal, &mut scratch.clipped);
+        weighted_mean(&f, &weights)
+    }
+
     /// A link with a cluster on one side at least: the far-field kernel
     /// between the centres, bounded at the spheres' gap.
     fn cluster_pair(&self, a: &Node, b: &Node, scratch: &mut Scratch) -> (f64, f64) {
+        if a.area <= 0.0 || b.area <= 0.0 {
+            return (0.0, 0.0);
+        }
         let d = b.centre - a.centre;
         let r = d.length();
         let gap = r - a.radius - b.radius;
@@ -454,8 +487,9 @@ impl Linker<'_> {
         if estimate > 0.0 {
             if let Some(occluders) = &self.occluders {
                 let (mut passed, mut tested) = (0u32, 0u32);
+                let (pa, pb) = (ray_ends(a), ray_ends(b));
                 for k in 0..4 {
-                    let (x, y) = (a.samples[k], b.samples[k]);
+                    let ((x, xs), (y, ys)) = (pa[k], pb[k]);
                     let faces = |node: &Node, from: DVec3, to: DVec3| match node.shape {
                         Shape::Element { normal, .. } => normal.dot(to - from) > 0.0,
                         Shape::Cluster => true,
@@ -464,13 +498,7 @@ impl Linker<'_> {
                         continue;
                     }
                     tested += 1;
-                    if !occluders.blocked(
-                        x,
-                        y,
-                        a.sample_sources[k],
-                        b.sample_sources[k],
-                        &mut scratch.stack,
-                    ) {
+                    if !occluders.blocked(x, y, xs, ys, &mut scratch.stack) {
                         passed += 1;
                     }
                 }
@@ -544,10 +572,17 @@ impl Linker<'_> {
                 }
             }),
         };
-        let m = mean(&f);
+        let m = weighted_mean(&f, &rn.weights);
         (m > 0.0).then(|| {
             let factor = l.coupling as f64 / rn.area;
-            f.map(|v| factor * (v / m - 1.0))
+            // A hidden child is given nothing: it misallocates nothing.
+            std::array::from_fn(|k| {
+                if rn.weights[k] > 0.0 {
+                    factor * (f[k] / m - 1.0)
+                } else {
+                    0.0
+                }
+            })
         })
     }
 
@@ -568,13 +603,13 @@ impl Linker<'_> {
 /// The factor from each point of `points` (on a surface with normal `n`)
 /// to the triangle `to` (normal `to_normal`): 0 from behind `to`'s plane;
 /// `to` clipped to the point's front half space where it reaches behind.
-fn point_factors(
-    points: &[DVec3; 4],
+fn point_factors<const N: usize>(
+    points: &[DVec3; N],
     n: DVec3,
     to: &[DVec3; 3],
     to_normal: DVec3,
     clipped: &mut Vec<DVec3>,
-) -> [f64; 4] {
+) -> [f64; N] {
     points.map(|x| {
         if to_normal.dot(x - to[0]) <= 0.0 {
             0.0
@@ -587,36 +622,62 @@ fn point_factors(
     })
 }
 
-/// The mean factor from the sixteen grandchild centroids of `from` (equal
-/// areas) to `to`.
-fn sixteen_point_mean(
-    from: &[DVec3; 3],
-    n: DVec3,
-    to: &[DVec3; 3],
-    to_normal: DVec3,
-    clipped: &mut Vec<DVec3>,
-) -> f64 {
-    let mut sum = 0.0;
-    for child in crate::mesh::split_triangle(*from) {
-        let points = super::tree::child_centroids(&child);
-        sum += point_factors(&points, n, to, to_normal, clipped)
-            .iter()
-            .sum::<f64>();
-    }
-    sum / 16.0
+/// The mean of `values` with `weights` (which sum to 1, or are all 0: a
+/// hidden side, mean 0).
+fn weighted_mean<const N: usize>(values: &[f64; N], weights: &[f64; N]) -> f64 {
+    values.iter().zip(weights).map(|(v, w)| v * w).sum()
 }
 
-fn mean(values: &[f64; 4]) -> f64 {
-    values.iter().sum::<f64>() / 4.0
-}
-
-fn spread(values: &[f64; 4]) -> f64 {
+/// max - min of the values that stand for some area.
+fn spread<const N: usize>(values: &[f64; N], weights: &[f64; N]) -> f64 {
     let (lo, hi) = values
         .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
+        .zip(weights)
+        .filter(|(_, &w)| w > 0.0)
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), (&v, _)| {
             (lo.min(v), hi.max(v))
         });
-    hi - lo
+    if hi >= lo {
+        hi - lo
+    } else {
+        0.0
+    }
+}
+
+/// The coupling of two elements from the two sides' estimates G_a =
+/// A_a mean F_a->b and G_b, with what their disagreement adds to the
+/// bound. A factor is taken *to* the other side's whole triangle, so the
+/// estimate from a side whose partner is partly hidden counts the hidden
+/// part as seen (the rays, between exposed points, do not see the body
+/// that hides it): where one side is partly hidden its own estimate is
+/// the coupling, where both are the smaller (both count too much); where
+/// neither is, the mean, and the disagreement bounds the error.
+fn one_coupling(a_partial: bool, b_partial: bool, ga: f64, gb: f64) -> (f64, f64) {
+    match (a_partial, b_partial) {
+        (false, false) => (0.5 * (ga + gb), (ga - gb).abs()),
+        (true, false) => (ga, 0.0),
+        (false, true) => (gb, 0.0),
+        (true, true) => (ga.min(gb), 0.0),
+    }
+}
+
+/// Four ends of rays on `node`: its samples that stand for some area
+/// (repeated in turn where fewer than four do), with their source
+/// triangles.
+fn ray_ends(node: &Node) -> [(DVec3, u32); 4] {
+    let mut ends = [(node.samples[0], node.sample_sources[0]); 4];
+    let usable: Vec<usize> = (0..4).filter(|&k| node.weights[k] > 0.0).collect();
+    if usable.len() == 4 || usable.is_empty() {
+        for (k, end) in ends.iter_mut().enumerate() {
+            *end = (node.samples[k], node.sample_sources[k]);
+        }
+    } else {
+        for (k, end) in ends.iter_mut().enumerate() {
+            let j = usable[k % usable.len()];
+            *end = (node.samples[j], node.sample_sources[j]);
+        }
+    }
+    ends
 }
 
 /// Which side of a link between `a` and `b` splits: the larger that has

@@ -15,6 +15,12 @@
 //! radiosity is pulled up as area means. Refinement with the current
 //! radiosity and the solve alternate until no link is split.
 //!
+//! Exposure is honoured as in the matrix method: a leaf's area (for its
+//! couplings, its gathering and the means pulled up) is its exposed area
+//! (`RadiositySystem::area`), a node's the sum of its leaves', a partly
+//! hidden leaf is sampled on its exposed part, and a hidden leaf takes no
+//! part (no links, B = 0).
+//!
 //! Each link within its power bound is not enough for the leaves: a leaf
 //! takes its ancestors' factors as they are, and hundreds of coarse links
 //! above it, each within its bound, can misallocate the same way (10% of a
@@ -542,6 +548,7 @@ fn mark_loose_leaves(
         }
         (signed[m], unsigned[m], worst[m]) = (s, u, best);
         if h.nodes[m].child_count == 0
+            && h.nodes[m].area > 0.0
             && s.abs() + u > tolerance
             && best.0 != u32::MAX
             && best.1 >= 0.1 * tolerance
@@ -666,7 +673,7 @@ impl State {
                 self.total_factor[parent as usize]
             };
             self.total_factor[n] = above + own[n];
-            if h.nodes[n].child_count == 0 {
+            if h.nodes[n].child_count == 0 && h.nodes[n].area > 0.0 {
                 let total = self.total_factor[n];
                 self.closure_error = self.closure_error.max((1.0 - total).abs());
                 self.divisor[n] = match tolerance {
@@ -738,7 +745,12 @@ impl State {
                 sum = sum + self.b[c as usize] * child.area;
                 max = max.max(self.b_max[c as usize]);
             }
-            self.b[n] = sum * (1.0 / node.area);
+            // Wholly hidden below: no light, and no area to divide by.
+            self.b[n] = if node.area > 0.0 {
+                sum * (1.0 / node.area)
+            } else {
+                Rgb::BLACK
+            };
             self.b_max[n] = max;
         }
     }

@@ -8,9 +8,22 @@
 //!
 //! Every node keeps what the link oracle and the transport need: area,
 //! a bounding sphere, four sample points (with the source triangle each lies
-//! on, for the rays), and the largest reflectivity below it.
+//! on, for the rays) and the share of the area each stands for, and the
+//! largest reflectivity below it.
+//!
+//! The hierarchy honours the mesh's exposure ([`crate::mesh::exposure`]) as
+//! the matrix method does: a hidden leaf has area 0 and takes no part, a
+//! partly hidden leaf's area is its exposed area and its four samples (and
+//! the sixteen of [`Hierarchy::fine_points`]) lie on its exposed part (the
+//! exposed points of [`ExposureTest::samples`], computed once per leaf,
+//! cut in four or sixteen runs of equal weight, each standing at its point
+//! nearest the run's mean). Above them an element's or a cluster's area is
+//! the sum of its children's, an element's sample weights are its
+//! children's shares of it, and a partly hidden child's sample is one of
+//! that child's own. Nothing changes where no patch is hidden.
 
-use crate::mesh::Mesh;
+use crate::mesh::exposure::{ExposureScratch, ExposureTest};
+use crate::mesh::{Mesh, PatchId};
 use crate::scene::Rgb;
 use glam::DVec3;
 
@@ -50,9 +63,18 @@ pub(crate) struct Node {
     pub(crate) emission: Rgb,
     /// Reflectivity (elements); the largest per channel below (clusters).
     pub(crate) reflectivity: Rgb,
-    /// Four points on the node's surface and the source triangle of each.
+    /// Four points on the node's exposed surface and the source triangle
+    /// of each.
     pub(crate) samples: [DVec3; 4],
     pub(crate) sample_sources: [u32; 4],
+    /// The share of the node's (exposed) area each sample stands for (sum
+    /// 1; a quarter each where nothing below is hidden, 0 for a hidden
+    /// child's).
+    pub(crate) weights: [f64; 4],
+    /// Part of the element's triangle (or of a cluster's) is hidden: its
+    /// area is less than its geometric area, so a factor *to* its triangle
+    /// counts the hidden part as if it could be seen.
+    pub(crate) partial: bool,
 }
 
 impl Node {
@@ -74,6 +96,11 @@ pub(crate) struct Hierarchy {
     pub(crate) cluster_count: usize,
     /// For every node, its parent (`u32::MAX` for a root).
     pub(crate) parent: Vec<u32>,
+    /// Sixteen points (and weights) on the exposed part of each partly
+    /// hidden leaf, in the order of `partial_leaves`.
+    pub(crate) fine: Vec<[(DVec3, f64); 16]>,
+    /// The partly hidden leaves' node ids, sorted (index into `fine`).
+    pub(crate) partial_leaves: Vec<u32>,
     /// Every node, parents before children.
     pub(crate) preorder: Vec<u32>,
 }
@@ -124,7 +151,150 @@ impl Hierarchy {
                 stack.push(c);
             }
         }
+        h.apply_exposure(mesh);
         h
+    }
+
+    /// Honours the mesh's exposure ([`Mesh::exposure`]): a hidden leaf's
+    /// area becomes 0 (it takes no part: no links), a partly hidden leaf's
+    /// its exposed area, with its four samples (and sixteen fine ones) on
+    /// its exposed part, from [`ExposureTest::samples`] once per leaf;
+    /// above them every node's area is the sum of its children's, its
+    /// samples' weights their exposed shares, and a partly hidden child's
+    /// sample one of that child's own. Nothing changes where no patch is
+    /// hidden.
+    fn apply_exposure(&mut self, mesh: &Mesh) {
+        if mesh.hidden_and_partial_counts() == (0, 0) {
+            return;
+        }
+        let test = (mesh.hidden_and_partial_counts().1 > 0).then(|| ExposureTest::new(mesh));
+        let mut scratch = ExposureScratch::default();
+        for n in 0..self.nodes.len() {
+            let node = &mut self.nodes[n];
+            if node.patch == NO_PATCH {
+                continue;
+            }
+            let id = PatchId(node.patch);
+            let exposure = mesh.exposure(id);
+            if exposure.fraction >= 1.0 {
+                continue;
+            }
+            node.partial = true;
+            if exposure.is_hidden() {
+                node.area = 0.0;
+                node.weights = [0.0; 4];
+                continue;
+            }
+            node.area = mesh.exposed_area(id);
+            let patch = &mesh.patches()[node.patch as usize];
+            let samples = match &test {
+                Some(test) => test.samples(patch, &mut scratch),
+                None => Vec::new(),
+            };
+            let open: Vec<(DVec3, f64)> = samples
+                .iter()
+                .filter(|s| s.exposed)
+                .map(|s| (s.point, s.weight))
+                .collect();
+            if open.is_empty() {
+                // The samples disagree with the fraction (never expected):
+                // keep the centroid's rule on the exposure's point.
+                node.samples = [exposure.point; 4];
+                node.weights = [0.25; 4];
+            } else {
+                let (points, weights) = groups::<4>(&open);
+                node.samples = points;
+                node.weights = weights;
+                let fine = groups::<16>(&open);
+                self.fine
+                    .push(std::array::from_fn(|k| (fine.0[k], fine.1[k])));
+                self.partial_leaves.push(n as u32);
+            }
+        }
+        // Children before parents.
+        for i in (0..self.preorder.len()).rev() {
+            let n = self.preorder[i];
+            let node = self.nodes[n as usize];
+            if node.child_count == 0 {
+                continue;
+            }
+            let children: Vec<Node> = self
+                .children(n)
+                .iter()
+                .map(|&c| self.nodes[c as usize])
+                .collect();
+            if !children.iter().any(|c| c.partial) {
+                continue;
+            }
+            let area: f64 = children.iter().map(|c| c.area).sum();
+            let node = &mut self.nodes[n as usize];
+            node.partial = true;
+            node.area = area;
+            if node.is_element() {
+                for (k, c) in children.iter().enumerate() {
+                    node.weights[k] = if area > 0.0 { c.area / area } else { 0.0 };
+                    if c.partial && c.area > 0.0 {
+                        node.samples[k] = representative(c);
+                    }
+                }
+            } else {
+                // Two samples from each child that has an exposed part
+                // (all four from one where the other has none).
+                let usable: Vec<&Node> = children.iter().filter(|c| c.area > 0.0).collect();
+                let picks: Vec<(DVec3, u32)> = match usable.as_slice() {
+                    [] => Vec::new(),
+                    [one] => exposed_samples(one).take(4).collect(),
+                    [l, r, ..] => exposed_samples(l)
+                        .take(2)
+                        .chain(exposed_samples(r).take(2))
+                        .collect(),
+                };
+                if !picks.is_empty() {
+                    for k in 0..4 {
+                        let (x, s) = picks[k % picks.len()];
+                        node.samples[k] = x;
+                        node.sample_sources[k] = s;
+                    }
+                }
+                node.weights = if area > 0.0 { [0.25; 4] } else { [0.0; 4] };
+            }
+        }
+        self.partial_leaves.shrink_to_fit();
+    }
+
+    /// Sixteen points on node `n` (an element) with the share of its area
+    /// each stands for: its children's samples (weights times the
+    /// children's), a leaf's grand-children's centroids, or a partly
+    /// hidden leaf's points on its exposed part.
+    pub(crate) fn fine_points(&self, n: u32) -> ([DVec3; 16], [f64; 16]) {
+        let node = &self.nodes[n as usize];
+        let mut points = [DVec3::ZERO; 16];
+        let mut weights = [0.0; 16];
+        if node.child_count == 4 {
+            for (k, &c) in self.children(n).iter().enumerate() {
+                let child = &self.nodes[c as usize];
+                for j in 0..4 {
+                    points[4 * k + j] = child.samples[j];
+                    weights[4 * k + j] = node.weights[k] * child.weights[j];
+                }
+            }
+        } else if let Ok(i) = self.partial_leaves.binary_search(&n) {
+            for (k, &(x, w)) in self.fine[i].iter().enumerate() {
+                points[k] = x;
+                weights[k] = w;
+            }
+        } else if let Shape::Element { vertices, .. } = node.shape {
+            for (k, child) in crate::mesh::split_triangle(vertices).iter().enumerate() {
+                let centroids = child_centroids(child);
+                for j in 0..4 {
+                    points[4 * k + j] = centroids[j];
+                    weights[4 * k + j] = node.weights[0] / 4.0;
+                }
+            }
+            // A hidden leaf's weights are 0; an exposed one's a quarter
+            // each, so each of the sixteen points is a sixteenth.
+        }
+        (points, weights)
     }
 
     /// The children of node `n`.
@@ -198,6 +368,8 @@ impl Hierarchy {
             reflectivity: source.material.reflectivity,
             samples: child_centroids(&vertices),
             sample_sources: [s; 4],
+            weights: [0.25; 4],
+            partial: false,
         });
         id
     }
@@ -257,6 +429,8 @@ impl Hierarchy {
                 r.sample_sources[0],
                 r.sample_sources[2],
             ],
+            weights: [0.25; 4],
+            partial: false,
         });
         id
     }
@@ -277,4 +451,74 @@ impl Hierarchy {
         self.nodes.capacity() * std::mem::size_of::<Node>()
             + (self.child_list.capacity() + self.parent.capacity() + self.preorder.capacity()) * 4
     }
+}
+
+/// The samples of `node` that stand for some of its area, with their
+/// source triangles.
+fn exposed_samples(node: &Node) -> impl Iterator<Item = (DVec3, u32)> + '_ {
+    (0..4)
+        .filter(|&k| node.weights[k] > 0.0)
+        .map(|k| (node.samples[k], node.sample_sources[k]))
+}
+
+/// One point of a partly hidden element's exposed part: its sample nearest
+/// the weighted mean of its samples (a sample, so on the exposed part).
+fn representative(node: &Node) -> DVec3 {
+    let mean: DVec3 = (0..4).map(|k| node.samples[k] * node.weights[k]).sum();
+    exposed_samples(node)
+        .map(|(x, _)| x)
+        .min_by(|x, y| {
+            (*x - mean)
+                .length_squared()
+                .total_cmp(&(*y - mean).length_squared())
+        })
+        .unwrap_or(node.samples[0])
+}
+
+/// `open` (exposed points with weights, in the order of
+/// [`ExposureTest::samples`], whose runs are compact pieces) cut into `N`
+/// runs of equal weight: per run, the point nearest its weighted mean and
+/// the run's share of the whole. A run that gets no point (one exposed
+/// sample, taken by another run) has weight 0 and the first run's point.
+fn groups<const N: usize>(open: &[(DVec3, f64)]) -> ([DVec3; N], [f64; N]) {
+    let total: f64 = open.iter().map(|o| o.1).sum();
+    let mut sums = [(DVec3::ZERO, 0.0f64); N];
+    let mut members: Vec<usize> = Vec::with_capacity(open.len());
+    let mut before = 0.0;
+    for &(x, w) in open {
+        let g = ((N as f64 * (before + 0.5 * w) / total) as usize).min(N - 1);
+        sums[g].0 += x * w;
+        sums[g].1 += w;
+        members.push(g);
+        before += w;
+    }
+    let mut points = [DVec3::ZERO; N];
+    let mut weights = [0.0; N];
+    let mut first = None;
+    for g in 0..N {
+        if sums[g].1 <= 0.0 {
+            continue;
+        }
+        let mean = sums[g].0 / sums[g].1;
+        let nearest = open
+            .iter()
+            .zip(&members)
+            .filter(|(_, &m)| m == g)
+            .map(|(o, _)| o.0)
+            .min_by(|x, y| {
+                (*x - mean)
+                    .length_squared()
+                    .total_cmp(&(*y - mean).length_squared())
+            })
+            .unwrap_or(mean);
+        points[g] = nearest;
+        weights[g] = sums[g].1 / total;
+        first.get_or_insert(nearest);
+    }
+    for g in 0..N {
+        if weights[g] == 0.0 {
+            points[g] = first.unwrap_or(DVec3::ZERO);
+        }
+    }
+    (points, weights)
 }
