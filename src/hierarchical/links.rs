@@ -30,7 +30,9 @@
 //! reflecting surfaces, err * (rho_p B_q + rho_q B_p), exceeds a fraction of
 //! the emitted power, and always when the bound is infinite (the link has
 //! no estimate); it splits the larger side that has children, and stops at
-//! the mesh's patches or when the link budget is spent. A link the budget
+//! the mesh's patches or when the link budget is spent. A link between two
+//! leaves that the oracle would split cannot be: it is estimated once more
+//! at sixteen points a side with sixteen rays, and kept as final. A link the budget
 //! keeps coarse while its bound is infinite carries the sum of its
 //! children's couplings (split further where they meet too), so a budget
 //! coarsens the answer without dropping light. A node marked by the factor
@@ -53,7 +55,9 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 /// One link: nodes `p` and `q`, their coupling G = A_p F_pq = A_q F_qp,
 /// and the bound on its error. `p == q` is a self-link (only ever
-/// transient: it is expanded into its children's links).
+/// transient: it is expanded into its children's links). A negative error
+/// marks a link between two leaves estimated at sixteen points a side
+/// (its magnitude: how far that moved the coupling): it is final.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) struct Link {
     pub(crate) p: u32,
@@ -229,7 +233,15 @@ impl Linker<'_> {
         let split_p = if self.wants_split(&link, a, b, oracle) {
             match split_first(a, b) {
                 None => {
-                    out.push(link);
+                    // Two leaves: the mesh ends here, so the link takes
+                    // sixteen points and rays a side instead of a split,
+                    // once (its bound then the change, marked final).
+                    let (coupling, change) = self.element_pair_fine(&link, scratch);
+                    out.push(Link {
+                        coupling: coupling as f32,
+                        error: -(change as f32),
+                        ..link
+                    });
                     return;
                 }
                 Some(split_p) => split_p,
@@ -339,6 +351,10 @@ impl Linker<'_> {
     fn wants_split(&self, link: &Link, a: &Node, b: &Node, oracle: &Oracle) -> bool {
         if link.error == f32::MAX {
             return true;
+        }
+        if link.error < 0.0 {
+            // Two leaves already estimated at sixteen points a side.
+            return false;
         }
         let (bp, bq) = (oracle.b_max[link.p as usize], oracle.b_max[link.q as usize]);
         let carried = (0..3)
@@ -452,6 +468,82 @@ impl Linker<'_> {
         let (points, weights) = self.hierarchy.fine_points(from);
         let f = point_factors(&points, n, to, to_normal, &mut scratch.clipped);
         weighted_mean(&f, &weights)
+    }
+
+    /// Two leaves whose link the oracle would split: sixteen points a side
+    /// ([`super::tree::Hierarchy::fine_points`]) for the factors, sixteen
+    /// rays between them; returns the coupling and how far it moved from
+    /// the link's.
+    fn element_pair_fine(&self, link: &Link, scratch: &mut Scratch) -> (f64, f64) {
+        self.evaluations.fetch_add(1, Ordering::Relaxed);
+        let (p, q) = (link.p, link.q);
+        let h = self.hierarchy;
+        let (a, b) = (&h.nodes[p as usize], &h.nodes[q as usize]);
+        let (
+            Shape::Element {
+                vertices: av,
+                normal: an,
+            },
+            Shape::Element {
+                vertices: bv,
+                normal: bn,
+            },
+        ) = (a.shape, b.shape)
+        else {
+            return (0.0, 0.0);
+        };
+        let (pa, wa) = h.fine_points(p);
+        let (pb, wb) = h.fine_points(q);
+        let fa = point_factors(&pa, an, &bv, bn, &mut scratch.clipped);
+        let fb = point_factors(&pb, bn, &av, an, &mut scratch.clipped);
+        let ga = a.area * weighted_mean(&fa, &wa);
+        let gb = b.area * weighted_mean(&fb, &wb);
+        let (unoccluded, _) = one_coupling(a.partial, b.partial, ga, gb);
+        let mut coupling = unoccluded;
+        if unoccluded > 0.0 {
+            if let Some(occluders) = &self.occluders {
+                let (lo, hi) = av
+                    .iter()
+                    .chain(&bv)
+                    .fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), &v| {
+                        (lo.min(v), hi.max(v))
+                    });
+                let space = PairSpace {
+                    lo,
+                    hi,
+                    planes: [(an, av[0]), (bn, bv[0])],
+                    pair: [a.sample_sources[0], b.sample_sources[0]],
+                    tol: self.tolerance,
+                };
+                if occluders.may_block(&space, &mut scratch.stack) {
+                    let ua: Vec<usize> = (0..16).filter(|&k| wa[k] > 0.0).collect();
+                    let ub: Vec<usize> = (0..16).filter(|&k| wb[k] > 0.0).collect();
+                    let (mut passed, mut tested) = (0u32, 0u32);
+                    if !ua.is_empty() && !ub.is_empty() {
+                        for k in 0..16 {
+                            let (x, y) = (pa[ua[k % ua.len()]], pb[ub[(5 * k) % ub.len()]]);
+                            if an.dot(y - x) <= 0.0 || bn.dot(x - y) <= 0.0 {
+                                continue;
+                            }
+                            tested += 1;
+                            if !occluders.blocked(
+                                x,
+                                y,
+                                a.sample_sources[0],
+                                b.sample_sources[0],
+                                &mut scratch.stack,
+                            ) {
+                                passed += 1;
+                            }
+                        }
+                    }
+                    if tested > 0 {
+                        coupling = unoccluded * passed as f64 / tested as f64;
+                    }
+                }
+            }
+        }
+        (coupling, (coupling - link.coupling as f64).abs())
     }
 
     /// A link with a cluster on one side at least: the far-field kernel
