@@ -1,8 +1,9 @@
 //! Hierarchical radiosity against what is known exactly: furnaces (closed,
 //! uniform E and rho: B = E / (1 - rho)), the inside of a sphere with
 //! uneven emission (F_ij = A_j / A_total, so B_i = E_i + rho/(1-rho) *
-//! mean_area(E)), the energy balance of a closed room with occluders, and
-//! the link budget stopping refinement with a coarser, finite answer.
+//! mean_area(E)), the energy balance of a closed room with occluders, the
+//! link budget stopping refinement with a coarser, finite answer, and the
+//! patches partly under a block against the matrix method.
 
 use glam::DVec3;
 use rrv::hierarchical::{HierarchicalError, HierarchicalParams};
@@ -382,4 +383,114 @@ fn bad_parameters_are_refused_by_name() {
         "close tolerance"
     );
     assert!(defaults.validate().is_ok());
+}
+
+/// A closed 2 x 2 x 2 room lit from its ceiling with a block standing on
+/// its floor, the block's edges off the floor's patch grid, so that the
+/// floor patches along its foot are partly under it.
+fn room_with_a_block() -> Scene {
+    let wall = Material {
+        reflectivity: Rgb::new(0.7, 0.5, 0.3),
+        ..Material::default()
+    };
+    let light = Material {
+        emission: Rgb::splat(10.0),
+        reflectivity: Rgb::splat(0.2),
+        ..Material::default()
+    };
+    let block = Material {
+        reflectivity: Rgb::splat(0.8),
+        ..Material::default()
+    };
+    let mut room = shapes::axis_box("room", DVec3::ZERO, DVec3::splat(2.0), true, wall);
+    for t in &mut room.triangles {
+        if t.vertices.iter().all(|v| v.y == 2.0) {
+            t.material = light;
+        }
+    }
+    Scene {
+        entities: vec![
+            room,
+            shapes::axis_box(
+                "block",
+                DVec3::new(0.3, 0.0, 0.35),
+                DVec3::new(0.9, 0.6, 0.95),
+                false,
+                block,
+            ),
+        ],
+        ..Scene::default()
+    }
+}
+
+#[test]
+fn partly_hidden_patches_match_the_matrix_method() {
+    // The matrix method counts a patch partly under the block with its
+    // exposed area and samples it on its exposed part; the hierarchical
+    // method must do the same (before, its samples on the hidden part saw
+    // nothing: those patches came out up to 98.5% dark).
+    let mut options = options(Some(0.04), 1e-8);
+    let report = compute_hierarchical_scene(
+        Path::new("room with a block"),
+        room_with_a_block(),
+        &options,
+        &HierarchicalParams::default(),
+        &mut Silent,
+    )
+    .unwrap();
+    options.engine.choice = EngineChoice::Cpu;
+    let matrix = compute_scene(
+        Path::new("room with a block"),
+        room_with_a_block(),
+        &options,
+        &mut Silent,
+    )
+    .unwrap();
+    let mesh = &report.prepared.mesh;
+    let (b, m) = (&report.solution.radiosity, &matrix.solution.radiosity);
+    assert_eq!(b.len(), m.len());
+    let (mut partial, mut hidden) = (0, 0);
+    let (mut w, mut s2, mut worst) = (0.0, 0.0, 0.0f64);
+    for i in 0..mesh.patch_count() {
+        let id = rrv::mesh::PatchId(i as u32);
+        let e = mesh.exposure(id);
+        if e.is_hidden() {
+            hidden += 1;
+            assert_eq!(b[i], Rgb::BLACK, "hidden patch {i}");
+            continue;
+        }
+        if !e.is_partial() {
+            continue;
+        }
+        partial += 1;
+        let area = mesh.exposed_area(id);
+        for c in 0..3 {
+            let d = b[i][c] / m[i][c] - 1.0;
+            w += area;
+            s2 += area * d * d;
+            worst = worst.max(d.abs());
+        }
+        eprintln!(
+            "partly hidden patch {i}: exposed {:.4}, B {:.4} against the matrix's {:.4}",
+            e.fraction, b[i][0], m[i][0]
+        );
+    }
+    let rms = (s2 / w).sqrt();
+    eprintln!(
+        "room with a block: {partial} patches partly hidden, {hidden} hidden; rms {rms:.4}, \
+         worst {worst:.4} against the matrix; balance {:.2e}",
+        report.balance.relative_error(0)
+    );
+    // Measured: rms 0.079, worst 0.39 (a floor patch 7% exposed, 35% dark
+    // in red); before exposure was honoured, rms 0.52 and worst 0.985.
+    assert!(
+        partial >= 8 && hidden > 0,
+        "{partial} partly, {hidden} hidden"
+    );
+    assert!(
+        rms < 0.15,
+        "rms relative difference {rms} on the partly hidden patches"
+    );
+    assert!(worst < 0.6, "worst relative difference {worst}");
+    assert!(report.balance.relative_error(0) < 0.01);
 }
