@@ -128,7 +128,7 @@ impl Linker<'_> {
         let (coupling, error) = if a.is_element() && b.is_element() {
             self.element_pair(a, b, scratch)
         } else {
-            self.cluster_pair(a, b, scratch)
+            self.cluster_pair(p, q, scratch)
         };
         Link {
             p,
@@ -424,32 +424,75 @@ impl Linker<'_> {
         (coupling, error)
     }
 
-    /// A link with a cluster on one side at least: the far-field kernel
-    /// between the centres, bounded at the spheres' gap.
-    fn cluster_pair(&self, a: &Node, b: &Node, scratch: &mut Scratch) -> (f64, f64) {
+    /// The unoccluded far-field kernel between nodes `p` and `q`:
+    /// G = P_p(u) P_q(-u) / (pi r^2) between the spheres' centres (u the
+    /// direction from p's to q's, P a node's projected area,
+    /// [`Hierarchy::projected`]), and bounds on the exact
+    /// integral of cos cos / (pi d^2) over the two: the projected areas'
+    /// bounds widened by A sin(alpha) for the directions alpha off u that
+    /// join the spheres, over the spheres' nearest and farthest distances.
+    /// `None` where the spheres meet (no estimate). One expression for
+    /// (p, q) and (q, p): symmetric.
+    pub(crate) fn far_field(&self, p: u32, q: u32) -> Option<FarField> {
+        let h = self.hierarchy;
+        let (a, b) = (&h.nodes[p as usize], &h.nodes[q as usize]);
         let d = b.centre - a.centre;
         let r = d.length();
         let gap = r - a.radius - b.radius;
         if gap <= 0.0 || r <= 0.0 {
-            return (0.0, f64::MAX);
+            return None;
         }
         let u = d / r;
-        let reach = (a.radius + b.radius) / r;
-        // (estimate, bound) of the cosine on each side.
-        let cosines = |node: &Node, towards: DVec3| match node.shape {
+        let reach = ((a.radius + b.radius) / r).min(1.0);
+        // (estimate, lower, upper) of the projected area over the cone.
+        let side = |n: u32, node: &Node, towards: DVec3| match node.shape {
             Shape::Element { normal, .. } => {
                 let c = normal.dot(towards);
-                (c.max(0.0), (c + reach).clamp(0.0, 1.0))
+                (
+                    node.area * c.max(0.0),
+                    node.area * (c - reach).max(0.0),
+                    node.area * (c + reach).clamp(0.0, 1.0),
+                )
             }
-            Shape::Cluster => (0.25, 1.0),
+            Shape::Cluster => {
+                let pr = h.projected(n, towards);
+                (
+                    pr.estimate,
+                    (pr.lower - node.area * reach).max(0.0),
+                    (pr.upper + node.area * reach).min(node.area),
+                )
+            }
         };
-        let (ka, bound_a) = cosines(a, u);
-        let (kb, bound_b) = cosines(b, -u);
-        if bound_a == 0.0 || bound_b == 0.0 {
+        let (ea, la, ua) = side(p, a, u);
+        let (eb, lb, ub) = side(q, b, -u);
+        let far = r + a.radius + b.radius;
+        // The estimate's distance, softened by each side's flat extent:
+        // between coaxial discs of radii R1, R2 cos cos / (pi d^2)
+        // averages close to 1 / (pi (r^2 + R1^2 + R2^2)) (a point facing a
+        // disc: exactly), while an isotropic cluster (a sphere) seen from
+        // a point is exactly its centre's far field.
+        let soft = r * r + h.flat_extent_squared(p) + h.flat_extent_squared(q);
+        Some(FarField {
+            estimate: ea * eb / (PI * soft),
+            lower: la * lb / (PI * far * far),
+            upper: ua * ub / (PI * gap * gap),
+        })
+    }
+
+    /// A link with a cluster on one side at least: the far-field kernel
+    /// ([`Self::far_field`]) times the rays' share; its bound the distance
+    /// from the coupling to the kernel's farther bound (down to 0 where
+    /// something may come between).
+    fn cluster_pair(&self, p: u32, q: u32, scratch: &mut Scratch) -> (f64, f64) {
+        let h = self.hierarchy;
+        let (a, b) = (&h.nodes[p as usize], &h.nodes[q as usize]);
+        let Some(far) = self.far_field(p, q) else {
+            return (0.0, f64::MAX);
+        };
+        if far.upper == 0.0 {
             return (0.0, 0.0);
         }
-        let estimate = a.area * b.area * ka * kb / (PI * r * r);
-        let bound = a.area * b.area * bound_a * bound_b / (PI * gap * gap);
+        let estimate = far.estimate;
         let mut coupling = estimate;
         if estimate > 0.0 {
             if let Some(occluders) = &self.occluders {
@@ -479,54 +522,97 @@ impl Linker<'_> {
                 }
             }
         }
-        (coupling, (bound - coupling).max(coupling))
+        let lower = if self.occluders.is_some() {
+            0.0
+        } else {
+            far.lower
+        };
+        (coupling, (far.upper - coupling).max(coupling - lower))
     }
+}
+
+/// The far-field kernel's estimate and bounds (`Linker::far_field`).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct FarField {
+    pub(crate) estimate: f64,
+    pub(crate) lower: f64,
+    pub(crate) upper: f64,
 }
 
 impl Linker<'_> {
     /// Per node with children: how much each child's factor through the
     /// node's own links differs from the node's (what the push, which gives
-    /// every child the node's irradiance, misallocates), signed, from the
-    /// point factors at the children's centroids scaled to the link's
-    /// coupling. Elements only; a cluster's children have no such estimate
-    /// (their entries stay 0; the parent module's `mark_loose_leaves` uses the
-    /// cluster's bounds instead).
-    pub(crate) fn child_deviations(&self, links: &[Link]) -> Vec<[f64; 4]> {
-        let entries: Vec<(u32, [f64; 4])> = links
+    /// every child the node's irradiance, misallocates), signed
+    /// (`Self::deviation`), and per node the part without such an
+    /// estimate: the bounds over the area of its links whose children's
+    /// spheres meet the other side's.
+    pub(crate) fn child_deviations(&self, links: &[Link]) -> Deviations {
+        let entries: Vec<(u32, Result<[f64; 4], f64>)> = links
             .par_chunks(1024)
             .flat_map_iter(|chunk| {
                 let mut clipped = Vec::new();
                 let mut part = Vec::new();
                 for l in chunk {
                     for (r, o) in [(l.p, l.q), (l.q, l.p)] {
-                        if let Some(d) = self.deviation(l, r, o, &mut clipped) {
-                            part.push((r, d));
+                        match self.deviation(l, r, o, &mut clipped) {
+                            Some(d) => part.push((r, Ok(d))),
+                            None if !self.hierarchy.nodes[r as usize].is_element() => {
+                                let area = self.hierarchy.nodes[r as usize].area;
+                                part.push((r, Err(l.error as f64 / area)));
+                            }
+                            None => {}
                         }
                     }
                 }
                 part
             })
             .collect();
-        let mut dev = vec![[0.0f64; 4]; self.hierarchy.nodes.len()];
+        let n = self.hierarchy.nodes.len();
+        let mut out = Deviations {
+            signed: vec![[0.0f64; 4]; n],
+            unsigned: vec![0.0; n],
+        };
         for (r, d) in entries {
-            for k in 0..4 {
-                dev[r as usize][k] += d[k];
+            match d {
+                Ok(d) => {
+                    for k in 0..4 {
+                        out.signed[r as usize][k] += d[k];
+                    }
+                }
+                Err(bound) => out.unsigned[r as usize] += bound,
             }
         }
-        dev
+        out
     }
 
-    /// What link `l` misallocates to each child of its side `r` (an
-    /// element with children; `o` the other side): the child's factor to
-    /// `o` less `r`'s, from the point factors at the children's centroids
-    /// scaled to the coupling (towards a cluster: cos / d^2 to its centre).
+    /// What link `l` misallocates to each child of its side `r` (`o` the
+    /// other side): the child's factor to `o` less `r`'s. At an element,
+    /// from the point factors at the children's centroids scaled to the
+    /// coupling (towards a cluster: cos / d^2 times the cluster's
+    /// projected area towards the point); at a cluster, each child's own
+    /// far-field factor (times the link's share of rays that pass) less the
+    /// link's factor, `None` where a child's sphere meets `o`'s.
     fn deviation(&self, l: &Link, r: u32, o: u32, clipped: &mut Vec<DVec3>) -> Option<[f64; 4]> {
         let h = self.hierarchy;
         let (rn, on) = (&h.nodes[r as usize], &h.nodes[o as usize]);
-        let Shape::Element { normal, .. } = rn.shape else {
+        if rn.child_count == 0 || l.coupling <= 0.0 || l.error == f32::MAX {
             return None;
+        }
+        let Shape::Element { normal, .. } = rn.shape else {
+            let parent = self.far_field(r, o)?;
+            if parent.estimate <= 0.0 {
+                return None;
+            }
+            let share = l.coupling as f64 / parent.estimate;
+            let own = l.coupling as f64 / rn.area;
+            let mut d = [0.0; 4];
+            for (k, &c) in h.children(r).iter().take(4).enumerate() {
+                let child = self.far_field(c, o)?;
+                d[k] = share * child.estimate / h.nodes[c as usize].area - own;
+            }
+            return Some(d);
         };
-        if rn.child_count != 4 || l.coupling <= 0.0 {
+        if rn.child_count != 4 {
             return None;
         }
         let f = match on.shape {
@@ -538,7 +624,8 @@ impl Linker<'_> {
                 let d = on.centre - x;
                 let r2 = d.length_squared();
                 if r2 > 0.0 {
-                    normal.dot(d).max(0.0) / (r2 * r2.sqrt())
+                    let u = d / r2.sqrt();
+                    normal.dot(u).max(0.0) * h.projected(o, -u).estimate / r2
                 } else {
                     0.0
                 }
@@ -552,17 +639,25 @@ impl Linker<'_> {
     }
 
     /// The largest misallocation of link `l` to a child of its side `r`,
-    /// as a factor: from `Self::deviation` at an element, the link's
-    /// bound over the area at a cluster (its children have no estimate).
+    /// as a factor: from `Self::deviation`, else (a cluster whose
+    /// children's spheres meet the other side) the link's bound over the
+    /// area.
     fn misallocation(&self, l: &Link, r: u32, o: u32, clipped: &mut Vec<DVec3>) -> f64 {
         let rn = &self.hierarchy.nodes[r as usize];
-        if rn.is_element() {
-            self.deviation(l, r, o, clipped)
-                .map_or(0.0, |d| d.iter().fold(0.0, |m, v| m.max(v.abs())))
-        } else {
-            l.error as f64 / rn.area
+        match self.deviation(l, r, o, clipped) {
+            Some(d) => d.iter().fold(0.0, |m, v| m.max(v.abs())),
+            None if rn.is_element() => 0.0,
+            None => l.error as f64 / rn.area,
         }
     }
+}
+
+/// What the factor check reads (`Linker::child_deviations`): per node,
+/// each child's signed misallocation, and the unsigned part (bounds as
+/// factors) of the cluster links whose children have no estimate.
+pub(crate) struct Deviations {
+    pub(crate) signed: Vec<[f64; 4]>,
+    pub(crate) unsigned: Vec<f64>,
 }
 
 /// The factor from each point of `points` (on a surface with normal `n`)

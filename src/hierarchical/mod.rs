@@ -46,7 +46,7 @@ use crate::mesh::occluders::Occluders;
 use crate::mesh::Mesh;
 use crate::scene::Rgb;
 use crate::solve::RadiositySystem;
-use links::{Budget, Link, Linker, Oracle, BYTES_PER_LINK};
+use links::{Budget, Deviations, Link, Linker, Oracle, BYTES_PER_LINK};
 use rayon::prelude::*;
 use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -497,20 +497,15 @@ pub fn solve(
 fn mark_loose_leaves(
     h: &Hierarchy,
     links: &[Link],
-    deviations: &[[f64; 4]],
+    deviations: &Deviations,
     tolerance: f64,
     cut: &mut [f32],
 ) -> usize {
     let n = h.nodes.len();
-    let mut bound = vec![0.0f64; n];
     let mut count = vec![0u32; n];
     for l in links {
-        let e = l.error as f64;
         for r in [l.p, l.q] {
             count[r as usize] += 1;
-            if !h.nodes[r as usize].is_element() {
-                bound[r as usize] += e / h.nodes[r as usize].area;
-            }
         }
     }
     // Per node: the signed and unsigned misallocation from above, and the
@@ -528,15 +523,11 @@ fn mark_loose_leaves(
         }
         let p = parent as usize;
         let (mut s, mut u, mut best) = (signed[p], unsigned[p], worst[p]);
-        let part = if h.nodes[p].is_element() {
-            let k = h.children(parent).iter().position(|&c| c as usize == m);
-            let d = k.map_or(0.0, |k| deviations[p][k]);
-            s += d;
-            d.abs()
-        } else {
-            u += bound[p];
-            bound[p]
-        };
+        let k = h.children(parent).iter().position(|&c| c as usize == m);
+        let d = k.map_or(0.0, |k| deviations.signed[p][k]);
+        s += d;
+        u += deviations.unsigned[p];
+        let part = d.abs() + deviations.unsigned[p];
         if part > best.1 {
             best = (parent, part);
         }

@@ -9,6 +9,16 @@
 //! Every node keeps what the link oracle and the transport need: area,
 //! a bounding sphere, four sample points (with the source triangle each lies
 //! on, for the rays), and the largest reflectivity below it.
+//!
+//! For the cluster kernel every node also keeps its six axis projected
+//! areas P(±e_k) = sum A max(0, ±n_k) over its pieces (bottom-up, once).
+//! They give a cluster's projected area towards any direction d
+//! ([`Hierarchy::projected`]) as an estimate between two bounds: at least
+//! max(0, S·d) with S = sum A n (the members facing away only take away
+//! what they cover of S·d), at most min((S·d + A) / 2, sum |d_k| P(sign(d_k)
+//! e_k)); the estimate sum d_k² P(sign(d_k) e_k) clamped into them, exact
+//! for a planar cluster in every direction, for an isotropic one (A/4) and
+//! for axis-aligned members.
 
 use crate::mesh::Mesh;
 use crate::scene::Rgb;
@@ -76,6 +86,58 @@ pub(crate) struct Hierarchy {
     pub(crate) parent: Vec<u32>,
     /// Every node, parents before children.
     pub(crate) preorder: Vec<u32>,
+    /// Per node: its projected areas along +x, -x, +y, -y, +z, -z.
+    pub(crate) projections: Vec<[f64; 6]>,
+}
+
+/// A node's projected area towards a direction: the estimate and bounds
+/// on the exact sum A max(0, n·d) over its pieces.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Projection {
+    pub(crate) lower: f64,
+    pub(crate) estimate: f64,
+    pub(crate) upper: f64,
+}
+
+/// The projected area towards the unit direction `d` of pieces of total
+/// area `area` whose axis projections are `p` (+x, -x, +y, -y, +z, -z):
+/// bounds and an estimate (see the module docs).
+pub(crate) fn project(p: &[f64; 6], area: f64, d: DVec3) -> Projection {
+    if area <= 0.0 {
+        return Projection {
+            lower: 0.0,
+            estimate: 0.0,
+            upper: 0.0,
+        };
+    }
+    let (mut sum, mut facing, mut l1) = (DVec3::ZERO, 0.0, 0.0);
+    let (mut axis, mut outer) = (0.0, 0.0);
+    for k in 0..3 {
+        sum[k] = p[2 * k] - p[2 * k + 1];
+        facing += sum[k] * d[k];
+        l1 += p[2 * k] + p[2 * k + 1];
+        let towards = if d[k] >= 0.0 { p[2 * k] } else { p[2 * k + 1] };
+        axis += d[k] * d[k] * towards;
+        outer += d[k].abs() * towards;
+    }
+    let lower = facing.max(0.0);
+    // Members whose normals n_i stray from the mean direction s = S / |S|
+    // by beta_i: |n_i·d| <= |cos beta_i| |s·d| + sin beta_i, and the area
+    // means of 1 - cos beta and of sin beta are at most 1 - w and
+    // sqrt(2 (1 - w)) with w = |S| / A (one normal: w = 1, exact).
+    let straying = (1.0 - sum.length() / area).max(0.0);
+    let planar = lower + 0.5 * area * (straying + (2.0 * straying).sqrt());
+    let upper = (0.5 * (facing + area)).min(outer).min(planar).max(lower);
+    // sum |n_k| over the members is A when they are axis-aligned (then
+    // `outer` is exact) and 1.5 A on average over all directions (then
+    // `axis` is: an isotropic cluster's A/4).
+    let isotropy = ((l1 / area - 1.0) / 0.5).clamp(0.0, 1.0);
+    let estimate = (1.0 - isotropy) * outer + isotropy * axis;
+    Projection {
+        lower,
+        estimate: estimate.clamp(lower, upper),
+        upper,
+    }
 }
 
 /// The centroids of the four midpoint children of a triangle (equal areas,
@@ -124,7 +186,58 @@ impl Hierarchy {
                 stack.push(c);
             }
         }
+        h.projections = vec![[0.0; 6]; h.nodes.len()];
+        for &n in h.preorder.iter().rev() {
+            let node = h.nodes[n as usize];
+            let p = match node.shape {
+                Shape::Element { normal, .. } => {
+                    let mut p = [0.0; 6];
+                    for k in 0..3 {
+                        p[2 * k] = node.area * normal[k].max(0.0);
+                        p[2 * k + 1] = node.area * (-normal[k]).max(0.0);
+                    }
+                    p
+                }
+                Shape::Cluster => h.children(n).iter().fold([0.0; 6], |mut p, &c| {
+                    for (sum, v) in p.iter_mut().zip(h.projections[c as usize]) {
+                        *sum += v;
+                    }
+                    p
+                }),
+            };
+            h.projections[n as usize] = p;
+        }
         h
+    }
+
+    /// The projected area of node `n` towards the unit direction `d`: an
+    /// element's exact A max(0, n·d); a cluster's estimate from its axis
+    /// projections between the bounds the module docs give.
+    pub(crate) fn projected(&self, n: u32, d: DVec3) -> Projection {
+        let node = &self.nodes[n as usize];
+        if let Shape::Element { normal, .. } = node.shape {
+            let exact = node.area * normal.dot(d).max(0.0);
+            return Projection {
+                lower: exact,
+                estimate: exact,
+                upper: exact,
+            };
+        }
+        project(&self.projections[n as usize], node.area, d)
+    }
+
+    /// The squared radius of the disc of node `n`'s area, times the
+    /// square of its flatness |S| / A (1: one normal; 0: facing every way
+    /// alike), at most its sphere's radius squared.
+    pub(crate) fn flat_extent_squared(&self, n: u32) -> f64 {
+        let node = &self.nodes[n as usize];
+        if node.area <= 0.0 {
+            return 0.0;
+        }
+        let p = &self.projections[n as usize];
+        let sum = DVec3::new(p[0] - p[1], p[2] - p[3], p[4] - p[5]);
+        let flatness = (sum.length() / node.area).min(1.0);
+        (flatness * flatness * node.area / std::f64::consts::PI).min(node.radius * node.radius)
     }
 
     /// The children of node `n`.
@@ -276,5 +389,79 @@ impl Hierarchy {
     pub(crate) fn bytes(&self) -> usize {
         self.nodes.capacity() * std::mem::size_of::<Node>()
             + (self.child_list.capacity() + self.parent.capacity() + self.preorder.capacity()) * 4
+            + self.projections.capacity() * std::mem::size_of::<[f64; 6]>()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Axis projections and the exact projected area towards `d` of
+    /// members (area, normal).
+    fn members(list: &[(f64, DVec3)]) -> ([f64; 6], f64, impl Fn(DVec3) -> f64 + '_) {
+        let mut p = [0.0; 6];
+        let mut area = 0.0;
+        for &(a, n) in list {
+            area += a;
+            for k in 0..3 {
+                p[2 * k] += a * n[k].max(0.0);
+                p[2 * k + 1] += a * (-n[k]).max(0.0);
+            }
+        }
+        let exact = move |d: DVec3| list.iter().map(|&(a, n)| a * n.dot(d).max(0.0)).sum();
+        (p, area, exact)
+    }
+
+    fn directions() -> Vec<DVec3> {
+        // A spiral of 200 directions over the sphere.
+        (0..200)
+            .map(|i| {
+                let z = 1.0 - (i as f64 + 0.5) / 100.0;
+                let phi = i as f64 * 2.399963;
+                let s = (1.0 - z * z).sqrt();
+                DVec3::new(s * phi.cos(), s * phi.sin(), z)
+            })
+            .collect()
+    }
+
+    /// The largest error of the estimate over `directions`, relative to
+    /// `scale`; panics where the exact value leaves the bounds.
+    fn worst(list: &[(f64, DVec3)], scale: f64) -> f64 {
+        let (p, area, exact) = members(list);
+        directions().into_iter().fold(0.0, |worst, d| {
+            let got = project(&p, area, d);
+            let e = exact(d);
+            assert!(
+                got.lower <= e + 1e-9 && e <= got.upper + 1e-9,
+                "{e} outside [{}, {}] towards {d}",
+                got.lower,
+                got.upper
+            );
+            f64::max(worst, (got.estimate - e).abs() / scale)
+        })
+    }
+
+    #[test]
+    fn projected_areas_are_bounded_and_exact_where_promised() {
+        let tilted = DVec3::new(0.3, -0.5, 0.8).normalize();
+        let plane = worst(&[(2.0, tilted)], 2.0);
+        assert!(plane < 1e-6, "a plane: {plane}");
+        let sphere: Vec<(f64, DVec3)> = directions().into_iter().map(|n| (0.01, n)).collect();
+        let s = worst(&sphere, 2.0);
+        assert!(s < 0.02, "a sphere: {s}");
+        let corner = [(1.0, DVec3::X), (2.0, DVec3::Z), (0.5, DVec3::NEG_Y)];
+        let axis = worst(&corner, 3.5);
+        assert!(axis < 1e-6, "axis-aligned members: {axis}");
+        let signs = [1.0, -1.0];
+        let cube: Vec<(f64, DVec3)> = [DVec3::X, DVec3::Y, DVec3::Z]
+            .iter()
+            .flat_map(|&a| signs.map(|s| (1.0, a * s)))
+            .collect();
+        let c = worst(&cube, 6.0);
+        let wedge = [(1.0, tilted), (1.0, DVec3::new(-0.6, 0.2, 0.3).normalize())];
+        let w = worst(&wedge, 2.0);
+        eprintln!("plane {plane:.1e}, axis-aligned {axis:.1e}, sphere {s:.3}, cube {c:.3}, wedge {w:.3} (of the area)");
+        assert!(c < 0.01 && w < 0.25);
     }
 }

@@ -2,14 +2,18 @@
 //! uniform E and rho: B = E / (1 - rho)), the inside of a sphere with
 //! uneven emission (F_ij = A_j / A_total, so B_i = E_i + rho/(1-rho) *
 //! mean_area(E)), the energy balance of a closed room with occluders, and
-//! the link budget stopping refinement with a coarser, finite answer.
+//! the link budget stopping refinement with a coarser, finite answer, and
+//! a closed room lit by a floating globe, whose walls are large planar
+//! clusters (the cluster kernel's projected areas).
 
 use glam::DVec3;
 use rrv::hierarchical::{HierarchicalError, HierarchicalParams};
 use rrv::pipeline::{
     compute_hierarchical, compute_hierarchical_scene, compute_scene, EngineChoice, Options, Silent,
 };
-use rrv::scene::{load_scene, shapes, Entity, Material, Rgb, Scene};
+use rrv::scene::builder::Primitive;
+use rrv::scene::transform::Transform;
+use rrv::scene::{load_scene, shapes, Entity, Material, Rgb, Scene, SceneBuilder};
 use std::path::{Path, PathBuf};
 
 fn scene_path(name: &str) -> PathBuf {
@@ -281,6 +285,75 @@ fn a_closed_room_with_occluders_balances_its_energy() {
         .radiosity
         .iter()
         .all(|b| b.0.iter().all(|v| v.is_finite())));
+}
+
+/// A closed room (6 x 4 x 6, rho 0.9) lit by an emitting globe of
+/// diameter 1 floating in it, touching nothing: every surface sees the
+/// globe and the walls whole, so the leaves' totals measure the clusters'
+/// couplings (the empty room3's problem without its interpenetrations).
+fn room_with_a_globe() -> Scene {
+    let wall = Material {
+        reflectivity: Rgb::splat(0.9),
+        ..Material::default()
+    };
+    let globe = Material {
+        emission: Rgb::splat(10.0),
+        reflectivity: Rgb::splat(0.5),
+        ..Material::default()
+    };
+    let mut builder = SceneBuilder::new();
+    builder
+        .define_primitive("globe", Primitive::Globe, globe)
+        .unwrap();
+    builder.push(Transform::Translate(DVec3::new(2.2, 2.3, 3.1)));
+    builder.instance("globe").unwrap();
+    builder.pop().unwrap();
+    builder.add_entity(shapes::axis_box(
+        "room",
+        DVec3::ZERO,
+        DVec3::new(6.0, 4.0, 6.0),
+        true,
+        wall,
+    ));
+    builder.build().unwrap()
+}
+
+#[test]
+fn a_globe_lit_room_keeps_its_light_with_clustering() {
+    // Measured (3432 patches): with a cluster counting a quarter of its
+    // area whatever its orientation, the largest leaf |1 - total| was
+    // 0.174, 0.18% of the light escaped and the balance missed by 0.47%
+    // (175,341 links); with the oriented couplings 0.054, 0.02% and 0.11%
+    // (263,413 links).
+    let mut params = HierarchicalParams::default();
+    params.refine_epsilon = 1e-2;
+    let report = compute_hierarchical_scene(
+        Path::new("globe room"),
+        room_with_a_globe(),
+        &options(Some(0.1), 1e-6),
+        &params,
+        &mut Silent,
+    )
+    .unwrap();
+    let info = &report.solution.info;
+    assert!(report.prepared.closed);
+    let c = report.balance.brightest_channel();
+    let escaped = report.balance.escaped[c] / report.balance.emitted[c];
+    let balance = report.balance.relative_error(c);
+    eprintln!(
+        "globe room: {} patches, {} links, closure {:.3} ({} closed), escaped {:.2}%, \
+         balance {:.2}%",
+        report.prepared.mesh.patch_count(),
+        info.links,
+        info.closure_error,
+        info.closed_leaves,
+        100.0 * escaped,
+        100.0 * balance
+    );
+    assert!(info.closure_error < 0.1, "closure {}", info.closure_error);
+    assert!(balance < 2.5e-3, "balance misses by {balance}");
+    assert!(escaped < 1e-3, "{escaped} of the light escaped");
+    assert!(info.links < 400_000, "{} links", info.links);
 }
 
 #[test]
