@@ -12,10 +12,15 @@
 //! spread of the point values over each side, plus the whole unoccluded
 //! coupling where the rays disagree (an eighth of it where they agree but a
 //! triangle may come between). A link with a cluster uses the far-field
-//! kernel between the bounding spheres' centres, a cluster counting a
-//! quarter of its area as projected area (the mean of max(0, cos) over
-//! directions); its bound is the kernel with every cosine 1 at the spheres'
-//! gap, which is infinite when the spheres meet.
+//! kernel between the bounding spheres' centres, P_p(u) P_q(-u) / (pi r^2)
+//! with each side's projected area towards the other (an element's exact
+//! A max(0, n·u), a cluster's estimate from its axis projections,
+//! `Hierarchy::projected`) and r^2 softened by each side's flat extent;
+//! its bound is the distance from the coupling to the farther of the
+//! kernel's bounds (the projected areas' bounds widened over the cone of
+//! directions that join the spheres, at the spheres' gap and farthest
+//! distance; down to 0 where something may come between), infinite when
+//! the spheres meet.
 //!
 //! The oracle splits a link when its bound times the light it carries into
 //! reflecting surfaces, err * (rho_p B_q + rho_q B_p), exceeds a fraction of
@@ -27,9 +32,9 @@
 //! coarsens the answer without dropping light. A node marked by the factor
 //! check (the parent module's `mark_loose_leaves`) also has each link split that
 //! misallocates more than the mark's cut to one of its children: the
-//! child's factor through it (point factors at the children's centroids)
-//! less the node's, which the push, giving every child the node's
-//! irradiance, gets wrong.
+//! child's factor through it (point factors at the children's centroids;
+//! a cluster's children's own far-field couplings) less the node's, which
+//! the push, giving every child the node's irradiance, gets wrong.
 
 use super::tree::{Hierarchy, Node, Shape};
 use crate::formfactor::analytic::{

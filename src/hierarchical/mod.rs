@@ -20,7 +20,8 @@
 //! above it, each within its bound, can misallocate the same way (10% of a
 //! cube furnace leaf's total). So after each refinement the factor check
 //! adds up, per leaf, what the links above it misallocate to it (signed,
-//! from point factors at the children; a cluster's bounds) and where that
+//! from point factors at an element's children, the children's own
+//! far-field couplings at a cluster's) and where that
 //! passes [`HierarchicalParams::factor_tolerance`] marks the ancestor that
 //! contributes most, whose worst links the next round splits.
 //!
@@ -81,7 +82,8 @@ pub struct HierarchicalParams {
     pub close_tolerance: Option<f64>,
     /// The factor check: where what the coarse links above a leaf
     /// misallocate to its total factor (estimated one level down: point
-    /// factors at each linked node's children; a cluster's link bounds)
+    /// factors at an element's children, a cluster's children's own
+    /// far-field couplings)
     /// adds up to more than this, the next round splits the worst links of
     /// the ancestor that contributes most, whatever light they carry
     /// (`None`: the power oracle alone, fewer links). An estimate, not a
@@ -484,11 +486,12 @@ pub fn solve(
 }
 
 /// Sets in `cut` (infinite first) the misallocation above which the next
-/// round splits a node's links. Per leaf, the misallocation of the coarse links above it: the
-/// signed deviation of its share from each element ancestor's
-/// (`Linker::child_deviations`), plus the bounds (as factors, bound /
-/// area) of each cluster ancestor's links, whose children have no
-/// estimate. Where that passes `tolerance`, the ancestor contributing
+/// round splits a node's links. Per leaf, the misallocation of the coarse
+/// links above it: the signed deviation of its share from each ancestor's
+/// (`Linker::child_deviations`: point factors below an element, the
+/// children's own far-field couplings below a cluster), plus the bounds
+/// (as factors, bound / area) of the cluster links whose children have no
+/// estimate (their spheres meet the other side's). Where that passes `tolerance`, the ancestor contributing
 /// most is marked, if its part is at least a tenth of `tolerance`: its
 /// links that misallocate more than an even share of half the tolerance
 /// are split. (The
