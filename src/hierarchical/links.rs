@@ -552,42 +552,49 @@ impl Linker<'_> {
     /// estimate: the bounds over the area of its links whose children's
     /// spheres meet the other side's.
     pub(crate) fn child_deviations(&self, links: &[Link]) -> Deviations {
-        let entries: Vec<(u32, Result<[f64; 4], f64>)> = links
-            .par_chunks(1024)
-            .flat_map_iter(|chunk| {
-                let mut clipped = Vec::new();
-                let mut part = Vec::new();
-                for l in chunk {
-                    for (r, o) in [(l.p, l.q), (l.q, l.p)] {
-                        match self.deviation(l, r, o, &mut clipped) {
-                            Some(d) => part.push((r, Ok(d))),
-                            None if !self.hierarchy.nodes[r as usize].is_element() => {
-                                let area = self.hierarchy.nodes[r as usize].area;
-                                part.push((r, Err(l.error as f64 / area)));
-                            }
-                            None => {}
-                        }
-                    }
-                }
-                part
-            })
-            .collect();
-        let n = self.hierarchy.nodes.len();
-        let mut out = Deviations {
+        let h = self.hierarchy;
+        let n = h.nodes.len();
+        let zero = || Deviations {
             signed: vec![[0.0f64; 4]; n],
             unsigned: vec![0.0; n],
         };
-        for (r, d) in entries {
-            match d {
-                Ok(d) => {
+        // Per thread dense sums (a list of entries would take two per link).
+        links
+            .par_chunks(1024)
+            .fold(
+                || (zero(), Vec::new()),
+                |(mut out, mut clipped), chunk| {
+                    for l in chunk {
+                        for (r, o) in [(l.p, l.q), (l.q, l.p)] {
+                            let node = &h.nodes[r as usize];
+                            match self.deviation(l, r, o, &mut clipped) {
+                                Some(d) => {
+                                    for (sum, v) in out.signed[r as usize].iter_mut().zip(d) {
+                                        *sum += v;
+                                    }
+                                }
+                                None if !node.is_element() => {
+                                    out.unsigned[r as usize] += l.error as f64 / node.area;
+                                }
+                                None => {}
+                            }
+                        }
+                    }
+                    (out, clipped)
+                },
+            )
+            .map(|(out, _)| out)
+            .reduce(zero, |mut a, b| {
+                for (x, y) in a.signed.iter_mut().zip(&b.signed) {
                     for k in 0..4 {
-                        out.signed[r as usize][k] += d[k];
+                        x[k] += y[k];
                     }
                 }
-                Err(bound) => out.unsigned[r as usize] += bound,
-            }
-        }
-        out
+                for (x, y) in a.unsigned.iter_mut().zip(&b.unsigned) {
+                    *x += y;
+                }
+                a
+            })
     }
 
     /// What link `l` misallocates to each child of its side `r` (`o` the
