@@ -26,7 +26,8 @@
 //! above it, each within its bound, can misallocate the same way (10% of a
 //! cube furnace leaf's total). So after each refinement the factor check
 //! adds up, per leaf, what the links above it misallocate to it (signed,
-//! from point factors at the children; a cluster's bounds) and where that
+//! from point factors at an element's children, the children's own
+//! far-field couplings at a cluster's) and where that
 //! passes [`HierarchicalParams::factor_tolerance`] marks the ancestor that
 //! contributes most, whose worst links the next round splits.
 //!
@@ -52,7 +53,7 @@ use crate::mesh::occluders::Occluders;
 use crate::mesh::Mesh;
 use crate::scene::Rgb;
 use crate::solve::RadiositySystem;
-use links::{Budget, Link, Linker, Oracle, BYTES_PER_LINK};
+use links::{Budget, Deviations, Link, Linker, Oracle, BYTES_PER_LINK};
 use rayon::prelude::*;
 use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -87,7 +88,8 @@ pub struct HierarchicalParams {
     pub close_tolerance: Option<f64>,
     /// The factor check: where what the coarse links above a leaf
     /// misallocate to its total factor (estimated one level down: point
-    /// factors at each linked node's children; a cluster's link bounds)
+    /// factors at an element's children, a cluster's children's own
+    /// far-field couplings)
     /// adds up to more than this, the next round splits the worst links of
     /// the ancestor that contributes most, whatever light they carry
     /// (`None`: the power oracle alone, fewer links). An estimate, not a
@@ -490,11 +492,12 @@ pub fn solve(
 }
 
 /// Sets in `cut` (infinite first) the misallocation above which the next
-/// round splits a node's links. Per leaf, the misallocation of the coarse links above it: the
-/// signed deviation of its share from each element ancestor's
-/// (`Linker::child_deviations`), plus the bounds (as factors, bound /
-/// area) of each cluster ancestor's links, whose children have no
-/// estimate. Where that passes `tolerance`, the ancestor contributing
+/// round splits a node's links. Per leaf, the misallocation of the coarse
+/// links above it: the signed deviation of its share from each ancestor's
+/// (`Linker::child_deviations`: point factors below an element, the
+/// children's own far-field couplings below a cluster), plus the bounds
+/// (as factors, bound / area) of the cluster links whose children have no
+/// estimate (their spheres meet the other side's). Where that passes `tolerance`, the ancestor contributing
 /// most is marked, if its part is at least a tenth of `tolerance`: its
 /// links that misallocate more than an even share of half the tolerance
 /// are split. (The
@@ -503,20 +506,15 @@ pub fn solve(
 fn mark_loose_leaves(
     h: &Hierarchy,
     links: &[Link],
-    deviations: &[[f64; 4]],
+    deviations: &Deviations,
     tolerance: f64,
     cut: &mut [f32],
 ) -> usize {
     let n = h.nodes.len();
-    let mut bound = vec![0.0f64; n];
     let mut count = vec![0u32; n];
     for l in links {
-        let e = l.error as f64;
         for r in [l.p, l.q] {
             count[r as usize] += 1;
-            if !h.nodes[r as usize].is_element() {
-                bound[r as usize] += e / h.nodes[r as usize].area;
-            }
         }
     }
     // Per node: the signed and unsigned misallocation from above, and the
@@ -534,15 +532,11 @@ fn mark_loose_leaves(
         }
         let p = parent as usize;
         let (mut s, mut u, mut best) = (signed[p], unsigned[p], worst[p]);
-        let part = if h.nodes[p].is_element() {
-            let k = h.children(parent).iter().position(|&c| c as usize == m);
-            let d = k.map_or(0.0, |k| deviations[p][k]);
-            s += d;
-            d.abs()
-        } else {
-            u += bound[p];
-            bound[p]
-        };
+        let k = h.children(parent).iter().position(|&c| c as usize == m);
+        let d = k.map_or(0.0, |k| deviations.signed[p][k]);
+        s += d;
+        u += deviations.unsigned[p];
+        let part = d.abs() + deviations.unsigned[p];
         if part > best.1 {
             best = (parent, part);
         }
