@@ -63,9 +63,10 @@ pub struct ComputeArgs {
     output: PathBuf,
     #[command(flatten)]
     cut: super::CutArgs,
-    /// Solution method.
-    #[arg(long, value_enum, default_value_t = SolverChoice::GaussSeidel)]
-    solver: SolverChoice,
+    /// Solution method (default gauss-seidel; `--method hierarchical`
+    /// sweeps its links by Jacobi only).
+    #[arg(long, value_enum)]
+    solver: Option<SolverChoice>,
     /// Discretization: the form-factor matrix, or hierarchical radiosity.
     #[arg(long, value_enum, default_value_t = MethodChoice::Matrix)]
     method: MethodChoice,
@@ -163,10 +164,11 @@ pub struct ComputeArgs {
 impl ComputeArgs {
     /// The library's options for these arguments.
     fn options(&self) -> Result<Options, Failure> {
-        if self.steps.is_some() && self.solver != SolverChoice::Jacobi {
+        let solver = self.solver.unwrap_or(SolverChoice::GaussSeidel);
+        if self.steps.is_some() && solver != SolverChoice::Jacobi {
             refuse!("--steps applies to --solver jacobi only");
         }
-        let method = match self.solver {
+        let method = match solver {
             SolverChoice::Jacobi => Method::Jacobi { steps: self.steps },
             SolverChoice::GaussSeidel => Method::GaussSeidel,
             SolverChoice::Sor => Method::Sor { omega: self.omega },
@@ -706,6 +708,15 @@ fn run_hierarchical(args: &ComputeArgs, start: Instant) -> Result<(), Failure> {
         refuse!(
             "--matrix, --save-matrix, --threshold and --estimate-error apply to --method matrix \
              only"
+        );
+    }
+    if let Some(solver) = args.solver.filter(|&s| s != SolverChoice::Jacobi) {
+        refuse!(
+            "--method hierarchical sweeps its links by Jacobi with push-pull; --solver {} \
+             applies to --method matrix (give --solver jacobi, or none)",
+            solver
+                .to_possible_value()
+                .map_or_else(|| format!("{solver:?}"), |v| v.get_name().to_owned())
         );
     }
     let options = args.options()?;

@@ -849,14 +849,17 @@ fn spread<const N: usize>(values: &[f64; N], weights: &[f64; N]) -> f64 {
 /// bound. A factor is taken *to* the other side's whole triangle, so the
 /// estimate from a side whose partner is partly hidden counts the hidden
 /// part as seen (the rays, between exposed points, do not see the body
-/// that hides it): where one side is partly hidden its own estimate is
-/// the coupling, where both are the smaller (both count too much); where
+/// that hides it): the other side's estimate is then too large, never too
+/// small, so where one side is partly hidden the coupling is the smaller
+/// of the two (its own, unless its four points overshoot, as beside a
+/// contact where they stand under a small partner: then the other's, and
+/// the overshoot is in the bound), where both are, the smaller too; where
 /// neither is, the mean, and the disagreement bounds the error.
 fn one_coupling(a_partial: bool, b_partial: bool, ga: f64, gb: f64) -> (f64, f64) {
     match (a_partial, b_partial) {
         (false, false) => (0.5 * (ga + gb), (ga - gb).abs()),
-        (true, false) => (ga, 0.0),
-        (false, true) => (gb, 0.0),
+        (true, false) => (ga.min(gb), (ga - gb).max(0.0)),
+        (false, true) => (ga.min(gb), (gb - ga).max(0.0)),
         (true, true) => (ga.min(gb), 0.0),
     }
 }

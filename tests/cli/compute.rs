@@ -1370,6 +1370,21 @@ fn the_factor_check_flags_are_validated_and_change_the_links() {
     let zero = with(&["--factor-tolerance", "0"]);
     assert_eq!(zero.status.code(), Some(2), "{}", text(&zero));
     assert!(text(&zero).contains("factor tolerance"), "{}", text(&zero));
+    // The hierarchical solve is Jacobi: another --solver is refused, not
+    // ignored, and nothing is written.
+    let gauss_seidel = with(&["--solver", "gauss-seidel"]);
+    assert_eq!(
+        gauss_seidel.status.code(),
+        Some(2),
+        "{}",
+        text(&gauss_seidel)
+    );
+    assert!(
+        text(&gauss_seidel).contains("--solver gauss-seidel applies to --method matrix"),
+        "{}",
+        text(&gauss_seidel)
+    );
+    assert!(!out.exists());
     let links = |output: &std::process::Output| -> u64 {
         let said = text(output);
         assert!(output.status.success(), "{said}");
@@ -1383,7 +1398,7 @@ fn the_factor_check_flags_are_validated_and_change_the_links() {
             .unwrap_or_else(|| panic!("no count in {line}"))
     };
     let checked = links(&with(&[]));
-    let unchecked = links(&with(&["--no-factor-check"]));
+    let unchecked = links(&with(&["--no-factor-check", "--solver", "jacobi"]));
     assert!(
         unchecked < checked,
         "{unchecked} links unchecked, {checked} checked"

@@ -357,6 +357,78 @@ fn a_globe_lit_room_keeps_its_light_with_clustering() {
     assert!(info.links < 400_000, "{} links", info.links);
 }
 
+/// A closed room (6 x 3 x 6, its ceiling the light) with a globe resting
+/// on the floor: the floor patch under it touches the globe's lowest
+/// triangles, so it is partly hidden, and its four points stand right under
+/// small triangles a few hundredths above it.
+fn room_with_a_resting_globe() -> Scene {
+    let wall = Material {
+        reflectivity: Rgb::new(0.7, 0.7, 0.6),
+        ..Material::default()
+    };
+    let light = Material {
+        emission: Rgb::splat(5.0),
+        reflectivity: Rgb::splat(0.3),
+        ..Material::default()
+    };
+    let globe = Material {
+        reflectivity: Rgb::new(0.8, 0.4, 0.3),
+        ..Material::default()
+    };
+    let mut builder = SceneBuilder::new();
+    builder
+        .define_primitive("globe", Primitive::Globe, globe)
+        .unwrap();
+    builder.push(Transform::Translate(DVec3::new(3.0, 0.5, 3.0)));
+    builder.instance("globe").unwrap();
+    builder.pop().unwrap();
+    let mut room = shapes::axis_box("room", DVec3::ZERO, DVec3::new(6.0, 3.0, 6.0), true, wall);
+    for t in &mut room.triangles {
+        if t.vertices.iter().all(|v| v.y == 3.0) {
+            t.material = light;
+        }
+    }
+    builder.add_entity(room);
+    builder.build().unwrap()
+}
+
+#[test]
+fn a_globe_resting_on_the_floor_keeps_its_leaves_totals_near_one() {
+    // Measured: when a partly hidden side's own four-point estimate was the
+    // coupling, the floor's points under the globe's lowest triangles gave
+    // them totals up to 6.5 (largest |1 - total| 5.51, balance 0.38%); the
+    // smaller of the two sides' estimates (the other side's is never too
+    // small) gives 0.83 and 0.36%. In the 8 x 8 globe room the same rule
+    // took the largest |1 - total| from 33.7 to 0.98 and the balance from
+    // 1.75% to 0.47%.
+    let mut params = HierarchicalParams::default();
+    params.refine_epsilon = 1e-3;
+    let report = compute_hierarchical_scene(
+        Path::new("resting globe"),
+        room_with_a_resting_globe(),
+        &options(Some(4.0), 1e-4),
+        &params,
+        &mut Silent,
+    )
+    .unwrap();
+    let info = &report.solution.info;
+    assert!(report.prepared.closed);
+    let (hidden, partial) = report.prepared.mesh.hidden_and_partial_counts();
+    assert!(partial > 0, "{hidden} hidden, {partial} partly hidden");
+    let c = report.balance.brightest_channel();
+    let balance = report.balance.relative_error(c);
+    eprintln!(
+        "resting globe: {} patches ({hidden} hidden, {partial} partly), {} links, closure {:.3}, \
+         balance {:.3}%",
+        report.prepared.mesh.patch_count(),
+        info.links,
+        info.closure_error,
+        100.0 * balance
+    );
+    assert!(info.closure_error < 1.5, "closure {}", info.closure_error);
+    assert!(balance < 1e-2, "balance misses by {balance}");
+}
+
 #[test]
 fn a_link_budget_stops_refinement_with_a_coarser_answer() {
     let scene = room_with_boxes();
