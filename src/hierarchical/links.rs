@@ -17,10 +17,10 @@
 //! never linked. A factor is taken *to* the other side's whole triangle, so
 //! the estimate from the side facing a partly hidden partner counts the
 //! hidden part as seen (the rays, between exposed points, miss the body
-//! that hides it): where one side is partly hidden its own estimate is the
-//! coupling (A_exposed times the mean over its exposed part), where both
-//! are, the smaller of the two, and the two sides' disagreement is left out
-//! of the bound. A link with a cluster uses the far-field
+//! that hides it), too large but never too small: where a side is partly
+//! hidden the coupling is the smaller of the two sides' estimates (its own,
+//! A_exposed times the mean over its exposed part, unless its points
+//! overshoot, which then goes into the bound). A link with a cluster uses the far-field
 //! kernel between the bounding spheres' centres, P_p(u) P_q(-u) / (pi r^2)
 //! with each side's projected area towards the other (an element's exact
 //! A max(0, n·u), a cluster's estimate from its axis projections,
