@@ -567,6 +567,76 @@ impl Hierarchy {
     }
 }
 
+/// The samples of `node` that stand for some of its area, with their
+/// source triangles.
+fn exposed_samples(node: &Node) -> impl Iterator<Item = (DVec3, u32)> + '_ {
+    (0..4)
+        .filter(|&k| node.weights[k] > 0.0)
+        .map(|k| (node.samples[k], node.sample_sources[k]))
+}
+
+/// One point of a partly hidden element's exposed part: its sample nearest
+/// the weighted mean of its samples (a sample, so on the exposed part).
+fn representative(node: &Node) -> DVec3 {
+    let mean: DVec3 = (0..4).map(|k| node.samples[k] * node.weights[k]).sum();
+    exposed_samples(node)
+        .map(|(x, _)| x)
+        .min_by(|x, y| {
+            (*x - mean)
+                .length_squared()
+                .total_cmp(&(*y - mean).length_squared())
+        })
+        .unwrap_or(node.samples[0])
+}
+
+/// `open` (exposed points with weights, in the order of
+/// [`ExposureTest::samples`], whose runs are compact pieces) cut into `N`
+/// runs of equal weight: per run, the point nearest its weighted mean and
+/// the run's share of the whole. A run that gets no point (one exposed
+/// sample, taken by another run) has weight 0 and the first run's point.
+fn groups<const N: usize>(open: &[(DVec3, f64)]) -> ([DVec3; N], [f64; N]) {
+    let total: f64 = open.iter().map(|o| o.1).sum();
+    let mut sums = [(DVec3::ZERO, 0.0f64); N];
+    let mut members: Vec<usize> = Vec::with_capacity(open.len());
+    let mut before = 0.0;
+    for &(x, w) in open {
+        let g = ((N as f64 * (before + 0.5 * w) / total) as usize).min(N - 1);
+        sums[g].0 += x * w;
+        sums[g].1 += w;
+        members.push(g);
+        before += w;
+    }
+    let mut points = [DVec3::ZERO; N];
+    let mut weights = [0.0; N];
+    let mut first = None;
+    for g in 0..N {
+        if sums[g].1 <= 0.0 {
+            continue;
+        }
+        let mean = sums[g].0 / sums[g].1;
+        let nearest = open
+            .iter()
+            .zip(&members)
+            .filter(|(_, &m)| m == g)
+            .map(|(o, _)| o.0)
+            .min_by(|x, y| {
+                (*x - mean)
+                    .length_squared()
+                    .total_cmp(&(*y - mean).length_squared())
+            })
+            .unwrap_or(mean);
+        points[g] = nearest;
+        weights[g] = sums[g].1 / total;
+        first.get_or_insert(nearest);
+    }
+    for g in 0..N {
+        if weights[g] == 0.0 {
+            points[g] = first.unwrap_or(DVec3::ZERO);
+        }
+    }
+    (points, weights)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -638,74 +708,4 @@ mod tests {
         eprintln!("plane {plane:.1e}, axis-aligned {axis:.1e}, sphere {s:.3}, cube {c:.3}, wedge {w:.3} (of the area)");
         assert!(c < 0.01 && w < 0.25);
     }
-}
-
-/// The samples of `node` that stand for some of its area, with their
-/// source triangles.
-fn exposed_samples(node: &Node) -> impl Iterator<Item = (DVec3, u32)> + '_ {
-    (0..4)
-        .filter(|&k| node.weights[k] > 0.0)
-        .map(|k| (node.samples[k], node.sample_sources[k]))
-}
-
-/// One point of a partly hidden element's exposed part: its sample nearest
-/// the weighted mean of its samples (a sample, so on the exposed part).
-fn representative(node: &Node) -> DVec3 {
-    let mean: DVec3 = (0..4).map(|k| node.samples[k] * node.weights[k]).sum();
-    exposed_samples(node)
-        .map(|(x, _)| x)
-        .min_by(|x, y| {
-            (*x - mean)
-                .length_squared()
-                .total_cmp(&(*y - mean).length_squared())
-        })
-        .unwrap_or(node.samples[0])
-}
-
-/// `open` (exposed points with weights, in the order of
-/// [`ExposureTest::samples`], whose runs are compact pieces) cut into `N`
-/// runs of equal weight: per run, the point nearest its weighted mean and
-/// the run's share of the whole. A run that gets no point (one exposed
-/// sample, taken by another run) has weight 0 and the first run's point.
-fn groups<const N: usize>(open: &[(DVec3, f64)]) -> ([DVec3; N], [f64; N]) {
-    let total: f64 = open.iter().map(|o| o.1).sum();
-    let mut sums = [(DVec3::ZERO, 0.0f64); N];
-    let mut members: Vec<usize> = Vec::with_capacity(open.len());
-    let mut before = 0.0;
-    for &(x, w) in open {
-        let g = ((N as f64 * (before + 0.5 * w) / total) as usize).min(N - 1);
-        sums[g].0 += x * w;
-        sums[g].1 += w;
-        members.push(g);
-        before += w;
-    }
-    let mut points = [DVec3::ZERO; N];
-    let mut weights = [0.0; N];
-    let mut first = None;
-    for g in 0..N {
-        if sums[g].1 <= 0.0 {
-            continue;
-        }
-        let mean = sums[g].0 / sums[g].1;
-        let nearest = open
-            .iter()
-            .zip(&members)
-            .filter(|(_, &m)| m == g)
-            .map(|(o, _)| o.0)
-            .min_by(|x, y| {
-                (*x - mean)
-                    .length_squared()
-                    .total_cmp(&(*y - mean).length_squared())
-            })
-            .unwrap_or(mean);
-        points[g] = nearest;
-        weights[g] = sums[g].1 / total;
-        first.get_or_insert(nearest);
-    }
-    for g in 0..N {
-        if weights[g] == 0.0 {
-            points[g] = first.unwrap_or(DVec3::ZERO);
-        }
-    }
-    (points, weights)
 }
