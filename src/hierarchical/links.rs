@@ -418,19 +418,7 @@ impl Linker<'_> {
         let mut coupling = unoccluded;
         if unoccluded > 0.0 {
             if let Some(occluders) = &self.occluders {
-                let (lo, hi) = av
-                    .iter()
-                    .chain(&bv)
-                    .fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), &v| {
-                        (lo.min(v), hi.max(v))
-                    });
-                let space = PairSpace {
-                    lo,
-                    hi,
-                    planes: [(an, av[0]), (bn, bv[0])],
-                    pair: [a.sample_sources[0], b.sample_sources[0]],
-                    tol,
-                };
+                let space = pair_space(a, b, (&av, an), (&bv, bn), tol);
                 if occluders.may_block(&space, &mut scratch.stack) {
                     let (mut passed, mut blocked) = (0u32, 0u32);
                     let (pa, pb) = (ray_ends(a), ray_ends(b));
@@ -507,19 +495,7 @@ impl Linker<'_> {
         let mut coupling = unoccluded;
         if unoccluded > 0.0 {
             if let Some(occluders) = &self.occluders {
-                let (lo, hi) = av
-                    .iter()
-                    .chain(&bv)
-                    .fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), &v| {
-                        (lo.min(v), hi.max(v))
-                    });
-                let space = PairSpace {
-                    lo,
-                    hi,
-                    planes: [(an, av[0]), (bn, bv[0])],
-                    pair: [a.sample_sources[0], b.sample_sources[0]],
-                    tol: self.tolerance,
-                };
+                let space = pair_space(a, b, (&av, an), (&bv, bn), self.tolerance);
                 if occluders.may_block(&space, &mut scratch.stack) {
                     let ua: Vec<usize> = (0..16).filter(|&k| wa[k] > 0.0).collect();
                     let ub: Vec<usize> = (0..16).filter(|&k| wb[k] > 0.0).collect();
@@ -861,6 +837,30 @@ fn one_coupling(a_partial: bool, b_partial: bool, ga: f64, gb: f64) -> (f64, f64
         (true, false) => (ga.min(gb), (ga - gb).max(0.0)),
         (false, true) => (ga.min(gb), (gb - ga).max(0.0)),
         (true, true) => (ga.min(gb), 0.0),
+    }
+}
+
+/// The space between two elements that an occluder must reach to block a
+/// ray between them: their joint box, in front of both planes.
+fn pair_space(
+    a: &Node,
+    b: &Node,
+    (av, an): (&[DVec3; 3], DVec3),
+    (bv, bn): (&[DVec3; 3], DVec3),
+    tol: f64,
+) -> PairSpace {
+    let (lo, hi) = av
+        .iter()
+        .chain(bv)
+        .fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), &v| {
+            (lo.min(v), hi.max(v))
+        });
+    PairSpace {
+        lo,
+        hi,
+        planes: [(an, av[0]), (bn, bv[0])],
+        pair: [a.sample_sources[0], b.sample_sources[0]],
+        tol,
     }
 }
 

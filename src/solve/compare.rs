@@ -78,31 +78,7 @@ pub fn reference_solution(
 /// The relative rms and maximum errors of `b` against `reference`, over the
 /// channels in which `reference` is not zero everywhere: (rms, max).
 pub fn relative_errors(b: &[Rgb], reference: &[Rgb]) -> (f64, f64) {
-    let mut max_ref = [0.0f64; 3];
-    let mut sum_sq_ref = 0.0;
-    for r in reference {
-        for c in 0..3 {
-            max_ref[c] = max_ref[c].max(r[c].abs());
-        }
-    }
-    let mut sum_sq = 0.0;
-    let mut worst = 0.0f64;
-    for (x, r) in b.iter().zip(reference) {
-        for c in 0..3 {
-            if max_ref[c] > 0.0 {
-                let d = x[c] - r[c];
-                sum_sq += d * d;
-                sum_sq_ref += r[c] * r[c];
-                worst = worst.max(d.abs() / max_ref[c]);
-            }
-        }
-    }
-    let rms = if sum_sq_ref > 0.0 {
-        (sum_sq / sum_sq_ref).sqrt()
-    } else {
-        0.0
-    };
-    (rms, worst)
+    weighted_errors(b, reference, |_| 1.0)
 }
 
 /// The area-weighted relative rms and maximum errors of `b` against
@@ -113,24 +89,32 @@ pub fn relative_errors(b: &[Rgb], reference: &[Rgb]) -> (f64, f64) {
 /// the unweighted [`relative_errors`] would let the many small patches
 /// outvote the large ones.
 pub fn area_weighted_errors(b: &[Rgb], reference: &[Rgb], area: &[f64]) -> (f64, f64) {
+    weighted_errors(&b[..b.len().min(area.len())], reference, |i| area[i])
+}
+
+/// [`relative_errors`] with patch i weighted by `weight(i)`; patches of
+/// weight 0 count in neither sum nor maximum.
+fn weighted_errors(b: &[Rgb], reference: &[Rgb], weight: impl Fn(usize) -> f64) -> (f64, f64) {
+    let n = b.len().min(reference.len());
     let mut max_ref = [0.0f64; 3];
-    for (r, &a) in reference.iter().zip(area) {
-        if a > 0.0 {
+    for (i, r) in reference[..n].iter().enumerate() {
+        if weight(i) > 0.0 {
             for c in 0..3 {
                 max_ref[c] = max_ref[c].max(r[c].abs());
             }
         }
     }
     let (mut sum_sq, mut sum_sq_ref, mut worst) = (0.0, 0.0, 0.0f64);
-    for ((x, r), &a) in b.iter().zip(reference).zip(area) {
-        if a <= 0.0 {
+    for (i, (x, r)) in b[..n].iter().zip(reference).enumerate() {
+        let w = weight(i);
+        if w <= 0.0 {
             continue;
         }
         for c in 0..3 {
             if max_ref[c] > 0.0 {
                 let d = x[c] - r[c];
-                sum_sq += a * d * d;
-                sum_sq_ref += a * r[c] * r[c];
+                sum_sq += w * d * d;
+                sum_sq_ref += w * r[c] * r[c];
                 worst = worst.max(d.abs() / max_ref[c]);
             }
         }

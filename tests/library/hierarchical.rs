@@ -302,20 +302,40 @@ fn room_with_a_globe() -> Scene {
         reflectivity: Rgb::splat(0.5),
         ..Material::default()
     };
+    globe_in_a_box(
+        DVec3::new(6.0, 4.0, 6.0),
+        DVec3::new(2.2, 2.3, 3.1),
+        wall,
+        globe,
+        None,
+    )
+}
+
+/// A closed axis box of `size` (walls `wall`, its ceiling `ceiling` where
+/// given) with a unit globe of `globe` centred at `at`.
+fn globe_in_a_box(
+    size: DVec3,
+    at: DVec3,
+    wall: Material,
+    globe: Material,
+    ceiling: Option<Material>,
+) -> Scene {
     let mut builder = SceneBuilder::new();
     builder
         .define_primitive("globe", Primitive::Globe, globe)
         .unwrap();
-    builder.push(Transform::Translate(DVec3::new(2.2, 2.3, 3.1)));
+    builder.push(Transform::Translate(at));
     builder.instance("globe").unwrap();
     builder.pop().unwrap();
-    builder.add_entity(shapes::axis_box(
-        "room",
-        DVec3::ZERO,
-        DVec3::new(6.0, 4.0, 6.0),
-        true,
-        wall,
-    ));
+    let mut room = shapes::axis_box("room", DVec3::ZERO, size, true, wall);
+    if let Some(ceiling) = ceiling {
+        for t in &mut room.triangles {
+            if t.vertices.iter().all(|v| v.y == size.y) {
+                t.material = ceiling;
+            }
+        }
+    }
+    builder.add_entity(room);
     builder.build().unwrap()
 }
 
@@ -375,21 +395,13 @@ fn room_with_a_resting_globe() -> Scene {
         reflectivity: Rgb::new(0.8, 0.4, 0.3),
         ..Material::default()
     };
-    let mut builder = SceneBuilder::new();
-    builder
-        .define_primitive("globe", Primitive::Globe, globe)
-        .unwrap();
-    builder.push(Transform::Translate(DVec3::new(3.0, 0.5, 3.0)));
-    builder.instance("globe").unwrap();
-    builder.pop().unwrap();
-    let mut room = shapes::axis_box("room", DVec3::ZERO, DVec3::new(6.0, 3.0, 6.0), true, wall);
-    for t in &mut room.triangles {
-        if t.vertices.iter().all(|v| v.y == 3.0) {
-            t.material = light;
-        }
-    }
-    builder.add_entity(room);
-    builder.build().unwrap()
+    globe_in_a_box(
+        DVec3::new(6.0, 3.0, 6.0),
+        DVec3::new(3.0, 0.5, 3.0),
+        wall,
+        globe,
+        Some(light),
+    )
 }
 
 #[test]
