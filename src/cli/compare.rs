@@ -91,6 +91,33 @@ pub struct CompareArgs {
     pub(super) overwrite: OverwriteArgs,
 }
 
+impl CompareArgs {
+    /// Checks the plot's format and every output path before any work, and
+    /// that no output would replace an input (the scene, `--matrix`,
+    /// `--reference-file`).
+    pub(super) fn check_outputs(&self) -> Result<(), Failure> {
+        if let Some(plot) = &self.plot {
+            PlotFormat::from_path(plot)?;
+        }
+        let outputs: Vec<&Path> = [self.plot.as_deref(), self.csv.as_deref()]
+            .into_iter()
+            .flatten()
+            .collect();
+        for output in &outputs {
+            check_output_path(output)?;
+        }
+        let inputs: Vec<&Path> = [
+            Some(self.scene.as_path()),
+            self.matrix.as_deref(),
+            self.reference_file.as_deref(),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        refuse_inputs_as_outputs(&outputs, &inputs, self.overwrite)
+    }
+}
+
 /// Runs `rrv compare`.
 pub fn run(args: &CompareArgs) -> Result<(), Failure> {
     if !args.methods.is_empty() {
@@ -105,21 +132,7 @@ pub fn run(args: &CompareArgs) -> Result<(), Failure> {
     if solvers.is_empty() {
         refuse!("--solvers names no solver");
     }
-    if let Some(plot) = &args.plot {
-        PlotFormat::from_path(plot)?;
-    }
-    let outputs: Vec<&Path> = [args.plot.as_deref(), args.csv.as_deref()]
-        .into_iter()
-        .flatten()
-        .collect();
-    for output in &outputs {
-        check_output_path(output)?;
-    }
-    let inputs: Vec<&Path> = [Some(args.scene.as_path()), args.matrix.as_deref()]
-        .into_iter()
-        .flatten()
-        .collect();
-    refuse_inputs_as_outputs(&outputs, &inputs, args.overwrite)?;
+    args.check_outputs()?;
 
     // The system `rrv compute` solves for the same options.
     let mut options = Options::default();
@@ -202,7 +215,7 @@ pub fn run(args: &CompareArgs) -> Result<(), Failure> {
         }
     }
     if let Some(path) = &args.csv {
-        write_csv(path, &runs)?;
+        write_text(path, &csv_text(&runs))?;
         let _ = writeln!(out, "csv         {}", written(path));
     }
     if let Some(path) = &args.plot {
@@ -276,10 +289,9 @@ fn csv_text(runs: &[SolverRun]) -> String {
     text
 }
 
-/// Writes the CSV through the atomic writer (a link followed, a device
-/// written through).
-fn write_csv(path: &Path, runs: &[SolverRun]) -> anyhow::Result<()> {
-    let text = csv_text(runs);
+/// Writes a CSV's text through the atomic writer (a link followed, a
+/// device written through).
+pub(super) fn write_text(path: &Path, text: &str) -> anyhow::Result<()> {
     rrv::atomic_file::write_atomically(path, |out| out.write_all(text.as_bytes()))
         .map_err(|e| anyhow::Error::new(e).context(format!("writing {}", path.display())))
 }

@@ -8,16 +8,15 @@
 
 use super::compare::CompareArgs;
 use super::form_factors::RowsWatch;
-use super::{check_output_path, print_stdout, refuse, refuse_inputs_as_outputs, written, Failure};
+use super::{print_stdout, refuse, written, Failure};
 use clap::ValueEnum;
 use rrv::hierarchical::HierarchicalParams;
 use rrv::pipeline::{
     compare_methods, human_bytes, Method, MethodComparison, MethodRun, MethodSpec, Options,
     ReferenceSource,
 };
-use rrv::study::{write_panels, Panel, PlotFormat, Series};
+use rrv::study::{write_panels, Panel, Series};
 use std::fmt::Write as _;
-use std::path::Path;
 
 /// A discretization `--methods` names.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -88,25 +87,7 @@ pub fn run(args: &CompareArgs) -> Result<(), Failure> {
              reference) or give --reference-file"
         );
     }
-    if let Some(plot) = &args.plot {
-        PlotFormat::from_path(plot)?;
-    }
-    let outputs: Vec<&Path> = [args.plot.as_deref(), args.csv.as_deref()]
-        .into_iter()
-        .flatten()
-        .collect();
-    for output in &outputs {
-        check_output_path(output)?;
-    }
-    let inputs: Vec<&Path> = [
-        Some(args.scene.as_path()),
-        args.matrix.as_deref(),
-        args.reference_file.as_deref(),
-    ]
-    .into_iter()
-    .flatten()
-    .collect();
-    refuse_inputs_as_outputs(&outputs, &inputs, args.overwrite)?;
+    args.check_outputs()?;
 
     let mut watch = RowsWatch::new(args.quiet);
     let comparison = compare_methods(
@@ -140,9 +121,7 @@ pub fn run(args: &CompareArgs) -> Result<(), Failure> {
         }
     }
     if let Some(path) = &args.csv {
-        let text = csv_text(&comparison.runs);
-        rrv::atomic_file::write_atomically(path, |f| f.write_all(text.as_bytes()))
-            .map_err(|e| anyhow::Error::new(e).context(format!("writing {}", path.display())))?;
+        super::compare::write_text(path, &csv_text(&comparison.runs))?;
         let _ = writeln!(out, "csv         {}", written(path));
     }
     if let Some(path) = &args.plot {

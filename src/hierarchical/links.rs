@@ -375,17 +375,7 @@ impl Linker<'_> {
             &self.hierarchy.nodes[p as usize],
             &self.hierarchy.nodes[q as usize],
         );
-        let (
-            Shape::Element {
-                vertices: av,
-                normal: an,
-            },
-            Shape::Element {
-                vertices: bv,
-                normal: bn,
-            },
-        ) = (a.shape, b.shape)
-        else {
+        let (Some((av, an)), Some((bv, bn))) = (a.triangle(), b.triangle()) else {
             unreachable!("element_pair takes two elements")
         };
         let tol = self.tolerance;
@@ -472,17 +462,7 @@ impl Linker<'_> {
         let (p, q) = (link.p, link.q);
         let h = self.hierarchy;
         let (a, b) = (&h.nodes[p as usize], &h.nodes[q as usize]);
-        let (
-            Shape::Element {
-                vertices: av,
-                normal: an,
-            },
-            Shape::Element {
-                vertices: bv,
-                normal: bn,
-            },
-        ) = (a.shape, b.shape)
-        else {
+        let (Some((av, an)), Some((bv, bn))) = (a.triangle(), b.triangle()) else {
             return (0.0, 0.0);
         };
         let (pa, wa) = h.fine_points(p);

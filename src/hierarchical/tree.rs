@@ -91,6 +91,14 @@ impl Node {
     pub(crate) fn is_element(&self) -> bool {
         matches!(self.shape, Shape::Element { .. })
     }
+
+    /// An element's triangle and normal; `None` for a cluster.
+    pub(crate) fn triangle(&self) -> Option<([DVec3; 3], DVec3)> {
+        match self.shape {
+            Shape::Element { vertices, normal } => Some((vertices, normal)),
+            Shape::Cluster => None,
+        }
+    }
 }
 
 /// Elements and clusters, children listed per node, and the roots.

@@ -253,6 +253,19 @@ fn a_saved_matrix_is_reused_and_a_wrong_sized_one_refused() {
     assert!(String::from_utf8_lossy(&wrong.stderr).contains("patches"));
 }
 
+/// `rrv compare SCENE EXTRA...` exits 2 with NEEDLE in its message, for
+/// each (EXTRA, NEEDLE).
+fn assert_refused(scene: &str, cases: &[(&[&str], &str)]) {
+    for (extra, needle) in cases {
+        let mut args = vec!["compare", scene];
+        args.extend_from_slice(extra);
+        let out = rrv(&args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{extra:?}: {stderr}");
+        assert!(stderr.contains(needle), "{extra:?}: {stderr}");
+    }
+}
+
 #[test]
 fn bad_arguments_exit_2_naming_the_problem() {
     let cube = scene("furnace-cube.xml");
@@ -265,14 +278,7 @@ fn bad_arguments_exit_2_naming_the_problem() {
         ),
         (&["--tolerance", "0"], "tolerance"),
     ];
-    for (extra, needle) in cases {
-        let mut args = vec!["compare", cube.as_str()];
-        args.extend_from_slice(extra);
-        let out = rrv(&args);
-        let stderr = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{extra:?}: {stderr}");
-        assert!(stderr.contains(needle), "{extra:?}: {stderr}");
-    }
+    assert_refused(&cube, &cases);
 }
 
 /// One run's rows of a `compare --methods` CSV.
@@ -470,8 +476,12 @@ fn the_methods_on_the_cornell_box_against_a_reference_file() {
 #[test]
 fn bad_method_arguments_exit_2_naming_the_problem() {
     let cube = scene("furnace-cube.xml");
-    let cases: [(&[&str], &str); 7] = [
+    let cases: [(&[&str], &str); 8] = [
         (&["--methods", "hierarchical"], "reference"),
+        (
+            &["--methods", "matrix", "--csv", "/nonexistent-rrv-dir/x.csv"],
+            "nonexistent-rrv-dir",
+        ),
         (&["--methods", "matrix,radiosity"], "radiosity"),
         (&["--methods", "matrix,matrix"], "twice"),
         (
@@ -485,12 +495,5 @@ fn bad_method_arguments_exit_2_naming_the_problem() {
         ),
         (&["--epsilons", "1e-3"], "--methods"),
     ];
-    for (extra, needle) in cases {
-        let mut args = vec!["compare", cube.as_str()];
-        args.extend_from_slice(extra);
-        let out = rrv(&args);
-        let stderr = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{extra:?}: {stderr}");
-        assert!(stderr.contains(needle), "{extra:?}: {stderr}");
-    }
+    assert_refused(&cube, &cases);
 }

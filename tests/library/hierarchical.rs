@@ -339,6 +339,33 @@ fn globe_in_a_box(
     builder.build().unwrap()
 }
 
+/// The hierarchical method on a closed `scene` cut at `divide`: the report
+/// (its scene asserted closed), the balance's relative error and the share
+/// of the emitted light that escaped, brightest channel.
+fn solve_closed_room(
+    name: &str,
+    scene: Scene,
+    divide: f64,
+    tolerance: f64,
+    epsilon: f64,
+) -> (rrv::pipeline::HierarchicalReport, f64, f64) {
+    let mut params = HierarchicalParams::default();
+    params.refine_epsilon = epsilon;
+    let report = compute_hierarchical_scene(
+        Path::new(name),
+        scene,
+        &options(Some(divide), tolerance),
+        &params,
+        &mut Silent,
+    )
+    .unwrap();
+    assert!(report.prepared.closed, "{name} is not closed");
+    let c = report.balance.brightest_channel();
+    let escaped = report.balance.escaped[c] / report.balance.emitted[c];
+    let balance = report.balance.relative_error(c);
+    (report, balance, escaped)
+}
+
 #[test]
 fn a_globe_lit_room_keeps_its_light_with_clustering() {
     // Measured (3432 patches): with a cluster counting a quarter of its
@@ -346,21 +373,9 @@ fn a_globe_lit_room_keeps_its_light_with_clustering() {
     // 0.174, 0.18% of the light escaped and the balance missed by 0.47%
     // (175,341 links); with the oriented couplings 0.054, 0.02% and 0.11%
     // (263,413 links).
-    let mut params = HierarchicalParams::default();
-    params.refine_epsilon = 1e-2;
-    let report = compute_hierarchical_scene(
-        Path::new("globe room"),
-        room_with_a_globe(),
-        &options(Some(0.1), 1e-6),
-        &params,
-        &mut Silent,
-    )
-    .unwrap();
+    let (report, balance, escaped) =
+        solve_closed_room("globe room", room_with_a_globe(), 0.1, 1e-6, 1e-2);
     let info = &report.solution.info;
-    assert!(report.prepared.closed);
-    let c = report.balance.brightest_channel();
-    let escaped = report.balance.escaped[c] / report.balance.emitted[c];
-    let balance = report.balance.relative_error(c);
     eprintln!(
         "globe room: {} patches, {} links, closure {:.3} ({} closed), escaped {:.2}%, \
          balance {:.2}%",
@@ -413,22 +428,16 @@ fn a_globe_resting_on_the_floor_keeps_its_leaves_totals_near_one() {
     // small) gives 0.83 and 0.36%. In the 8 x 8 globe room the same rule
     // took the largest |1 - total| from 33.7 to 0.98 and the balance from
     // 1.75% to 0.47%.
-    let mut params = HierarchicalParams::default();
-    params.refine_epsilon = 1e-3;
-    let report = compute_hierarchical_scene(
-        Path::new("resting globe"),
+    let (report, balance, _) = solve_closed_room(
+        "resting globe",
         room_with_a_resting_globe(),
-        &options(Some(4.0), 1e-4),
-        &params,
-        &mut Silent,
-    )
-    .unwrap();
+        4.0,
+        1e-4,
+        1e-3,
+    );
     let info = &report.solution.info;
-    assert!(report.prepared.closed);
     let (hidden, partial) = report.prepared.mesh.hidden_and_partial_counts();
     assert!(partial > 0, "{hidden} hidden, {partial} partly hidden");
-    let c = report.balance.brightest_channel();
-    let balance = report.balance.relative_error(c);
     eprintln!(
         "resting globe: {} patches ({hidden} hidden, {partial} partly), {} links, closure {:.3}, \
          balance {:.3}%",
