@@ -159,6 +159,13 @@ impl CompactCsr {
         (&self.offsets, &self.columns, &self.values)
     }
 
+    /// The parts taken out, without a copy: offsets, columns, values and
+    /// row scales (see [`CompactCsr::parts`]); the way to rework a matrix
+    /// in place and check it again with [`CompactCsr::try_from_parts`].
+    pub fn into_parts(self) -> (Vec<usize>, Vec<u32>, Vec<f32>, Vec<f64>) {
+        (self.offsets, self.columns, self.values, self.row_scale)
+    }
+
     /// The per-row scale factors.
     pub fn row_scales(&self) -> &[f64] {
         &self.row_scale

@@ -10,19 +10,27 @@
 //! them a furnace is exact only when the matrix is reciprocal AND closed; near
 //! rho = 1 any column-sum error is amplified by 1/(1 - rho).
 //!
-//! How ([`make_reciprocal`]): first the area-weighted coupling is averaged,
-//! S = (A F + (A F)^T) / 2, on the union of the two sparsity patterns (rows
-//! merged in sorted order). S is symmetric, but its row sums are no longer
-//! exactly A_i. For a closed scene it is then balanced symmetrically: a
+//! How ([`into_reciprocal`], in the matrix's own storage): the
+//! area-weighted coupling is averaged, S = (A F + (A F)^T) / 2, on the
+//! union of the two sparsity patterns. Nothing the size of the matrix is
+//! allocated beside it: the entries missing on one side are inserted in
+//! place (the arrays grow by their count), products with S are taken from
+//! the engine's factors as they stand, and the final factors are written
+//! over them pair by pair. Every pass over the factors is in row order and
+//! finds a transposed entry (j, i) with a cursor per row that only moves
+//! forward ([`BlockCursor`]), a block of rows at a time so that the cursors
+//! stay in cache: O(non-zeros), never a search per factor. S is symmetric,
+//! but its row sums are no longer exactly A_i. For a closed scene it is then balanced symmetrically: a
 //! positive diagonal D is found such that every row of D S D sums to A_i,
 //! by Newton's method on x_i (S x)_i = A_i (the symmetric form of Knight and
 //! Ruiz, 2013: with the step written as x dz the Newton system
 //! (diag(x S x) + X S X) dz = A - x S x is symmetric positive semi-definite
 //! and is solved by diagonally preconditioned conjugate gradients), in f64,
 //! to a relative row-sum error of 1e-12. The result is
-//! F'_ij = d_i S_ij d_j / A_i, stored in f32 with an f64 row scale that puts
-//! each closed row sum back to exactly 1 (so f32 rounding, about 6e-8 per
-//! factor, is the only reciprocity error left).
+//! F'_ij = d_i S_ij d_j / A_i (S in f64, from the f32 factors), stored in
+//! f32 with an f64 row scale that puts each closed row sum back to exactly
+//! 1 (so f32 rounding, about 6e-8 per factor, is the only reciprocity error
+//! left).
 //!
 //! Rows that do not exist (patches without reflectivity get no row) stay
 //! empty: nothing can be averaged with them. A factor F_ij towards such a
@@ -167,52 +175,19 @@ pub enum ReciprocityError {
 /// The area-weighted relative reciprocity error of `f` (row scales
 /// applied): sum |A_i F_ij - A_j F_ji| / sum (A_i F_ij + A_j F_ji) over the
 /// pairs whose two rows both exist (an empty row is one never computed).
-/// 0 for a matrix without such pairs.
+/// 0 for a matrix without such pairs. One pass over the factors in row
+/// order ([`BlockCursor`]), on every core.
 pub fn reciprocity_error(f: &CompactCsr, areas: &[f64]) -> Result<f64, ReciprocityError> {
     check_areas(f, areas)?;
-    Ok(reciprocity_error_unchecked(f, areas))
-}
-
-fn reciprocity_error_unchecked(f: &CompactCsr, areas: &[f64]) -> f64 {
-    let n = f.patch_count();
-    let has_row: Vec<bool> = (0..n).map(|i| !f.row_view(i).senders.is_empty()).collect();
-    let factor = |i: usize, j: usize| -> f64 {
-        let v = f.row_view(i);
-        v.senders
-            .binary_search(&(j as u32))
-            .map(|k| v.factors[k] as f64 * v.scale)
-            .unwrap_or(0.0)
+    let (offsets, columns, values) = f.parts();
+    let parts = Parts {
+        offsets,
+        columns,
+        values,
+        scales: f.row_scales(),
+        areas,
     };
-    let (diff, total) = (0..n)
-        .into_par_iter()
-        .with_min_len(64)
-        .map(|i| {
-            let v = f.row_view(i);
-            let (mut diff, mut total) = (0.0, 0.0);
-            for (&j, &fij) in v.senders.iter().zip(v.factors) {
-                let j = j as usize;
-                if !has_row[j] {
-                    continue;
-                }
-                let gij = areas[i] * fij as f64 * v.scale;
-                if j > i {
-                    let gji = areas[j] * factor(j, i);
-                    diff += (gij - gji).abs();
-                    total += gij + gji;
-                } else if j < i && factor(j, i) == 0.0 {
-                    // Seen only from i's side: counted here, once.
-                    diff += gij;
-                    total += gij;
-                }
-            }
-            (diff, total)
-        })
-        .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
-    if total > 0.0 {
-        diff / total
-    } else {
-        0.0
-    }
+    Ok(parts.walk_pairs().error())
 }
 
 fn check_areas(f: &CompactCsr, areas: &[f64]) -> Result<(), ReciprocityError> {
@@ -232,108 +207,326 @@ fn check_areas(f: &CompactCsr, areas: &[f64]) -> Result<(), ReciprocityError> {
     Ok(())
 }
 
-/// The symmetric coupling S in CSR form, f32 values (exactly symmetric:
-/// both halves are rounded from the same f64 average).
-struct Coupling {
-    offsets: Vec<usize>,
-    columns: Vec<u32>,
-    values: Vec<f32>,
+/// Finds the transposed entries (j, i) of a CSR pattern's entries (i, j)
+/// without a transpose, for the rows j of one block: a pass visits rows i
+/// in increasing order and, in each, the entries whose column falls in
+/// the block ([`Segments`]), so every query into row j asks for
+/// column i and one position per row that only moves forward finds them
+/// all: each row of the block is read once, front to back (a merge of
+/// sorted columns). A block is [`BLOCK_ROWS`] rows, so that the lines its
+/// positions point at stay in a core's cache while the pass streams every
+/// other row past them; one position per matrix row instead made each
+/// look-up a cache miss (150 ns a factor on room2's 76 million).
+struct BlockCursor<'a> {
+    offsets: &'a [usize],
+    columns: &'a [u32],
+    first: usize,
+    next: Vec<usize>,
 }
 
-impl Coupling {
-    /// out_i = sum_j S_ij v_j for every row (rayon).
-    fn multiply(&self, v: &[f64], out: &mut [f64]) {
-        out.par_iter_mut()
-            .enumerate()
-            .with_min_len(64)
-            .for_each(|(i, o)| {
-                let mut acc = 0.0;
-                for k in self.offsets[i]..self.offsets[i + 1] {
-                    acc += self.values[k] as f64 * v[self.columns[k] as usize];
-                }
-                *o = acc;
-            });
-    }
+/// Rows per block of [`BlockCursor`].
+const BLOCK_ROWS: usize = 1024;
 
-    fn diagonal(&self, i: usize) -> f64 {
-        let cols = &self.columns[self.offsets[i]..self.offsets[i + 1]];
-        cols.binary_search(&(i as u32))
-            .map(|k| self.values[self.offsets[i] + k] as f64)
-            .unwrap_or(0.0)
-    }
-}
-
-/// S = (A F + (A F)^T) / 2 on the union pattern, averaged only where both
-/// rows exist; rows without factors stay empty.
-fn average(f: &CompactCsr, areas: &[f64], has_row: &[bool]) -> Coupling {
-    let n = f.patch_count();
-    let (f_off, f_col, f_val) = f.parts();
-    let scales = f.row_scales();
-    // The transpose of F's pattern, pointing back at F's entries.
-    let mut t_off = vec![0usize; n + 1];
-    for &j in f_col {
-        t_off[j as usize + 1] += 1;
-    }
-    for i in 0..n {
-        t_off[i + 1] += t_off[i];
-    }
-    let mut fill = t_off.clone();
-    let mut t_row = vec![0u32; f_col.len()];
-    let mut t_entry = vec![0usize; f_col.len()];
-    for i in 0..n {
-        for k in f_off[i]..f_off[i + 1] {
-            let j = f_col[k] as usize;
-            t_row[fill[j]] = i as u32;
-            t_entry[fill[j]] = k;
-            fill[j] += 1;
+impl<'a> BlockCursor<'a> {
+    /// Cursors at the start of rows `block.0..block.1`.
+    fn new(offsets: &'a [usize], columns: &'a [u32], block: (usize, usize)) -> Self {
+        BlockCursor {
+            offsets,
+            columns,
+            first: block.0,
+            next: offsets[block.0..block.1].to_vec(),
         }
+    }
+
+    /// The position of entry (j, i) in row j (in the block), if stored.
+    /// Queries into one row must come with non-decreasing `i`.
+    #[inline]
+    fn find(&mut self, j: usize, i: usize) -> Option<usize> {
+        let end = self.offsets[j + 1];
+        let slot = &mut self.next[j - self.first];
+        let mut k = *slot;
+        while k < end && (self.columns[k] as usize) < i {
+            k += 1;
+        }
+        *slot = k;
+        (k < end && self.columns[k] as usize == i).then_some(k)
+    }
+}
+
+/// The blocks of [`BLOCK_ROWS`] rows of an `n`-row matrix, numbered.
+fn blocks(n: usize) -> Vec<(usize, (usize, usize))> {
+    (0..n)
+        .step_by(BLOCK_ROWS)
+        .map(|lo| (lo, (lo + BLOCK_ROWS).min(n)))
+        .enumerate()
+        .collect()
+}
+
+/// Where each row's entries of each block of columns start: one streaming
+/// pass over the columns, so that a pass by blocks finds a row's segment
+/// without a search (a binary search per row and block cost 15% of the
+/// averaging in cache misses).
+struct Segments {
+    stride: usize,
+    starts: Vec<u32>,
+}
+
+impl Segments {
+    fn new(offsets: &[usize], columns: &[u32]) -> Segments {
+        let n = offsets.len() - 1;
+        let stride = n.div_ceil(BLOCK_ROWS) + 1;
+        let mut starts = vec![0u32; n * stride];
+        starts
+            .par_chunks_mut(stride.max(1))
+            .enumerate()
+            .for_each(|(i, out)| {
+                let row = &columns[offsets[i]..offsets[i + 1]];
+                let mut k = 0;
+                for (b, start) in out.iter_mut().enumerate() {
+                    let first_column = b * BLOCK_ROWS;
+                    while k < row.len() && (row[k] as usize) < first_column {
+                        k += 1;
+                    }
+                    *start = k as u32;
+                }
+            });
+        Segments { stride, starts }
+    }
+
+    /// The positions of row i's entries whose column lies in block `b`.
+    #[inline]
+    fn of(&self, offsets: &[usize], i: usize, b: usize) -> std::ops::Range<usize> {
+        let at = i * self.stride + b;
+        offsets[i] + self.starts[at] as usize..offsets[i] + self.starts[at + 1] as usize
+    }
+}
+
+/// Splits rows `0..n` into about `pieces` ranges of similar factor counts.
+fn row_chunks(offsets: &[usize], pieces: usize) -> Vec<(usize, usize)> {
+    let n = offsets.len() - 1;
+    let nnz = offsets[n];
+    let pieces = pieces.max(1);
+    let mut bounds = vec![0usize];
+    for p in 1..pieces {
+        let target = nnz / pieces * p;
+        let row = offsets.partition_point(|&o| o < target).min(n);
+        if row > *bounds.last().unwrap_or(&0) {
+            bounds.push(row);
+        }
+    }
+    if *bounds.last().unwrap_or(&0) < n || n == 0 {
+        bounds.push(n);
+    }
+    bounds.windows(2).map(|w| (w[0], w[1])).collect()
+}
+
+/// A matrix's parts and the patch areas, borrowed for one pass.
+struct Parts<'a> {
+    offsets: &'a [usize],
+    columns: &'a [u32],
+    values: &'a [f32],
+    scales: &'a [f64],
+    areas: &'a [f64],
+}
+
+/// What one pass over every pair found: the reciprocity error's sums and
+/// the entries (j, i) missing where (i, j) is stored and row j exists.
+#[derive(Default)]
+struct PairWalk {
+    diff: f64,
+    total: f64,
+    /// (row j, column i), in increasing column order.
+    missing: Vec<(u32, u32)>,
+}
+
+impl PairWalk {
+    fn error(&self) -> f64 {
+        if self.total > 0.0 {
+            self.diff / self.total
+        } else {
+            0.0
+        }
+    }
+}
+
+impl Parts<'_> {
+    fn has_row(&self, i: usize) -> bool {
+        self.offsets[i + 1] > self.offsets[i]
+    }
+
+    /// A_i F_ij of entry k of row i, row scale applied.
+    #[inline]
+    fn coupling(&self, i: usize, k: usize) -> f64 {
+        self.areas[i] * self.scales[i] * self.values[k] as f64
+    }
+
+    /// Every pair once, a block of rows j at a time on every core
+    /// ([`BlockCursor`]): the reciprocity error's sums over the pairs whose
+    /// two rows exist (a pair seen from one side only counts its one
+    /// coupling) and the entries missing on one side.
+    fn walk_pairs(&self) -> PairWalk {
+        let n = self.offsets.len() - 1;
+        let has_row: Vec<bool> = (0..n).map(|i| self.has_row(i)).collect();
+        let segments = Segments::new(self.offsets, self.columns);
+        let walks: Vec<PairWalk> = blocks(n)
+            .into_par_iter()
+            .map(|(b, block)| {
+                let mut cursor = BlockCursor::new(self.offsets, self.columns, block);
+                let mut walk = PairWalk::default();
+                for i in 0..n {
+                    for k in segments.of(self.offsets, i, b) {
+                        let j = self.columns[k] as usize;
+                        if j == i || !has_row[j] {
+                            continue;
+                        }
+                        let gij = self.coupling(i, k);
+                        match cursor.find(j, i) {
+                            Some(q) if j > i => {
+                                let gji = self.coupling(j, q);
+                                walk.diff += (gij - gji).abs();
+                                walk.total += gij + gji;
+                            }
+                            // Counted from row j's side.
+                            Some(_) => {}
+                            None => {
+                                walk.diff += gij;
+                                walk.total += gij;
+                                walk.missing.push((j as u32, i as u32));
+                            }
+                        }
+                    }
+                }
+                walk
+            })
+            .collect();
+        let mut out = PairWalk::default();
+        for w in walks {
+            out.diff += w.diff;
+            out.total += w.total;
+            out.missing.extend(w.missing);
+        }
+        out
+    }
+}
+
+/// Inserts the `missing` entries (row, column; in increasing column order)
+/// into the CSR parts as zeros, in place: the arrays grow by exactly their
+/// count and every row is moved back once, merged from its end, so the
+/// memory is the union pattern's and nothing more.
+fn insert_missing(
+    offsets: &mut [usize],
+    columns: &mut Vec<u32>,
+    values: &mut Vec<f32>,
+    missing: &[(u32, u32)],
+) {
+    if missing.is_empty() {
+        return;
+    }
+    let n = offsets.len() - 1;
+    // The missing entries grouped by row (stable: columns stay increasing).
+    let mut extra_offsets = vec![0usize; n + 1];
+    for &(j, _) in missing {
+        extra_offsets[j as usize + 1] += 1;
+    }
+    for i in 0..n {
+        extra_offsets[i + 1] += extra_offsets[i];
+    }
+    let mut fill = extra_offsets.clone();
+    let mut extra_columns = vec![0u32; missing.len()];
+    for &(j, i) in missing {
+        extra_columns[fill[j as usize]] = i;
+        fill[j as usize] += 1;
     }
     drop(fill);
-    let g = |i: usize, k: usize| areas[i] * scales[i] * f_val[k] as f64;
-    let mut offsets = Vec::with_capacity(n + 1);
-    let mut columns = Vec::with_capacity(f_col.len());
-    let mut values = Vec::with_capacity(f_col.len());
-    offsets.push(0);
-    for i in 0..n {
-        if has_row[i] {
-            let (mut a, a_end) = (f_off[i], f_off[i + 1]);
-            let (mut b, b_end) = (t_off[i], t_off[i + 1]);
-            while a < a_end || b < b_end {
-                let ca = if a < a_end { f_col[a] } else { u32::MAX };
-                let cb = if b < b_end { t_row[b] } else { u32::MAX };
-                let j = ca.min(cb);
-                let gij = if ca == j { g(i, a) } else { 0.0 };
-                let gji = if cb == j {
-                    g(j as usize, t_entry[b])
-                } else {
-                    0.0
-                };
-                if ca == j {
-                    a += 1;
-                }
-                if cb == j {
-                    b += 1;
-                }
-                // Row j exists whenever gji came from it; an empty row j
-                // leaves A_i F_ij unaveraged.
-                let s = if has_row[j as usize] {
-                    0.5 * (gij + gji)
-                } else {
-                    gij
-                };
-                let s = s as f32;
-                if s > 0.0 {
-                    columns.push(j);
-                    values.push(s);
-                }
+    let old_len = columns.len();
+    columns.reserve_exact(missing.len());
+    values.reserve_exact(missing.len());
+    columns.resize(old_len + missing.len(), 0);
+    values.resize(old_len + missing.len(), 0.0);
+    // Row i moves from offsets[i] to offsets[i] + extra_offsets[i]; from the
+    // last row down, each written from its end, no unread entry is
+    // overwritten (a write position is never below the read position).
+    for i in (0..n).rev() {
+        let (start, end) = (offsets[i], offsets[i + 1]);
+        let extras = &extra_columns[extra_offsets[i]..extra_offsets[i + 1]];
+        let mut write = end + extra_offsets[i + 1];
+        let mut read = end;
+        let mut e = extras.len();
+        while read > start || e > 0 {
+            write -= 1;
+            let take_old = e == 0 || (read > start && columns[read - 1] > extras[e - 1]);
+            if take_old {
+                read -= 1;
+                columns[write] = columns[read];
+                values[write] = values[read];
+            } else {
+                e -= 1;
+                columns[write] = extras[e];
+                values[write] = 0.0;
             }
         }
-        offsets.push(columns.len());
     }
-    Coupling {
-        offsets,
-        columns,
-        values,
+    for i in 0..=n {
+        offsets[i] += extra_offsets[i];
+    }
+}
+
+/// The symmetric coupling S = (A F + (A F)^T) / 2, applied without being
+/// stored: the engine's factors stay in place (their union pattern) until
+/// the balancing is done, so that what changed can still be measured.
+/// Entry (a, b) gives half its coupling to S_ab and half to S_ba; one
+/// towards a patch without a row (b) stays whole in S_ab.
+struct Coupling<'a> {
+    parts: Parts<'a>,
+    chunks: Vec<(usize, usize)>,
+}
+
+impl Coupling<'_> {
+    /// out = S v, on every core (each row range scatters into its own
+    /// vector; the vectors are then summed).
+    fn multiply(&self, v: &[f64], out: &mut [f64]) {
+        let n = out.len();
+        let p = &self.parts;
+        let partial = self
+            .chunks
+            .par_iter()
+            .fold(
+                || vec![0.0f64; n],
+                |mut acc, &(lo, hi)| {
+                    for a in lo..hi {
+                        let mut own = 0.0;
+                        for k in p.offsets[a]..p.offsets[a + 1] {
+                            let b = p.columns[k] as usize;
+                            let g = p.coupling(a, k);
+                            if p.has_row(b) {
+                                own += 0.5 * g * v[b];
+                                acc[b] += 0.5 * g * v[a];
+                            } else {
+                                own += g * v[b];
+                            }
+                        }
+                        acc[a] += own;
+                    }
+                    acc
+                },
+            )
+            .reduce_with(|mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                a
+            });
+        match partial {
+            Some(sum) => out.copy_from_slice(&sum),
+            None => out.iter_mut().for_each(|x| *x = 0.0),
+        }
+    }
+
+    /// S_ii.
+    fn diagonal(&self, i: usize) -> f64 {
+        let p = &self.parts;
+        let cols = &p.columns[p.offsets[i]..p.offsets[i + 1]];
+        cols.binary_search(&(i as u32))
+            .map(|k| p.coupling(i, p.offsets[i] + k))
+            .unwrap_or(0.0)
     }
 }
 
@@ -486,14 +679,27 @@ fn balance(s: &Coupling, areas: &[f64], free: &[bool], options: &ReciprocityOpti
 /// sum is within that tolerance of 1 to sum exactly 1 (f64, kept through
 /// the row scale), otherwise D = I. Empty rows stay empty, and factors
 /// towards their patches keep the engine's value up to d_i (see the module
-/// notes). Memory: the transpose pattern (8 bytes per factor) and the union
-/// pattern (8 bytes per factor of the result, up to twice the input's).
+/// notes). `f` is copied first; [`into_reciprocal`] works in its place.
 pub fn make_reciprocal(
     f: &CompactCsr,
     areas: &[f64],
     options: &ReciprocityOptions,
 ) -> Result<ReciprocalMatrix, ReciprocityError> {
     check_areas(f, areas)?;
+    into_reciprocal(f.clone(), areas, options)
+}
+
+/// [`make_reciprocal`] in the matrix's own storage: the arrays grow by the
+/// entries missing on one side (the union pattern) and nothing else of the
+/// matrix's size is allocated, so a matrix that fits a memory budget stays
+/// within it. Time: a few passes over the factors in row order, and one
+/// product with S per balancing step.
+pub fn into_reciprocal(
+    f: CompactCsr,
+    areas: &[f64],
+    options: &ReciprocityOptions,
+) -> Result<ReciprocalMatrix, ReciprocityError> {
+    check_areas(&f, areas)?;
     if let Some(t) = options.close_tolerance {
         if !t.is_finite() || t < 0.0 {
             return Err(ReciprocityError::InvalidOption(format!(
@@ -508,8 +714,10 @@ pub fn make_reciprocal(
         )));
     }
     let n = f.patch_count();
-    let has_row: Vec<bool> = (0..n).map(|i| !f.row_view(i).senders.is_empty()).collect();
     let row_sums = f.row_sums();
+    let nnz_before = f.nnz();
+    let (mut offsets, mut columns, mut values, scales) = f.into_parts();
+    let has_row: Vec<bool> = (0..n).map(|i| offsets[i + 1] > offsets[i]).collect();
     let free: Vec<bool> = (0..n)
         .map(|i| {
             has_row[i]
@@ -518,11 +726,19 @@ pub fn make_reciprocal(
                     .is_some_and(|t| row_sums[i] > 0.0 && (row_sums[i] - 1.0).abs() <= t)
         })
         .collect();
+    let walk = Parts {
+        offsets: &offsets,
+        columns: &columns,
+        values: &values,
+        scales: &scales,
+        areas,
+    }
+    .walk_pairs();
     let mut report = ReciprocityReport {
         rows: has_row.iter().filter(|&&h| h).count(),
         closed_rows: free.iter().filter(|&&c| c).count(),
-        nnz_before: f.nnz(),
-        reciprocity_error_before: reciprocity_error_unchecked(f, areas),
+        nnz_before,
+        reciprocity_error_before: walk.error(),
         max_row_sum_error_before: (0..n)
             .filter(|&i| free[i])
             .map(|i| (row_sums[i] - 1.0).abs())
@@ -531,10 +747,21 @@ pub fn make_reciprocal(
     };
     report.empty_rows = n - report.rows;
     report.open_rows = report.rows - report.closed_rows;
+    insert_missing(&mut offsets, &mut columns, &mut values, &walk.missing);
+    drop(walk);
 
-    let s = average(f, areas, &has_row);
+    let coupling = Coupling {
+        parts: Parts {
+            offsets: &offsets,
+            columns: &columns,
+            values: &values,
+            scales: &scales,
+            areas,
+        },
+        chunks: row_chunks(&offsets, 4 * rayon::current_num_threads()),
+    };
     let balanced = if report.closed_rows > 0 {
-        balance(&s, areas, &free, options)
+        balance(&coupling, areas, &free, options)
     } else {
         Balance {
             d: vec![1.0; n],
@@ -544,125 +771,142 @@ pub fn make_reciprocal(
             converged: true,
         }
     };
+    drop(coupling);
     report.newton_steps = balanced.newton_steps;
     report.inner_steps = balanced.inner_steps;
     report.balance_residual = balanced.residual;
     report.converged = balanced.converged;
     let d = balanced.d;
 
-    // F'_ij = d_i S_ij d_j / A_i, in place over S's values; the row scale
-    // puts the f32 row sum back to its f64 value (exactly 1 when closed).
-    let Coupling {
-        offsets,
-        columns,
-        mut values,
-    } = s;
-    let mut scales = vec![1.0f64; n];
-    let mut row_values: Vec<&mut [f32]> = Vec::with_capacity(n);
-    let mut rest = &mut values[..];
-    for i in 0..n {
-        let (row, tail) = rest.split_at_mut(offsets[i + 1] - offsets[i]);
-        row_values.push(row);
-        rest = tail;
+    // F'_ij = d_i S_ij d_j / A_i, written over the engine's factors pair by
+    // pair (both halves of a pair at once), with what changed measured on
+    // the way; the row scale then puts each f32 row sum back to its f64
+    // value (exactly 1 when closed).
+    let mut change = Change::default();
+    let mut exact = vec![0.0f64; n];
+    let mut stored = vec![0.0f64; n];
+    let segments = Segments::new(&offsets, &columns);
+    for (b, block) in blocks(n) {
+        let mut cursor = BlockCursor::new(&offsets, &columns, block);
+        for i in 0..n {
+            for k in segments.of(&offsets, i, b) {
+                let j = columns[k] as usize;
+                let old_ij = values[k] as f64 * scales[i];
+                let gij = areas[i] * old_ij;
+                if j < i && has_row[j] {
+                    // Written from row j's side.
+                    continue;
+                }
+                if j > i && has_row[j] {
+                    let q = cursor
+                        .find(j, i)
+                        .expect("the union pattern holds (j, i) wherever it holds (i, j)");
+                    let old_ji = values[q] as f64 * scales[j];
+                    let s = 0.5 * (gij + areas[j] * old_ji);
+                    let (new_ij, new_ji) = (d[i] * s * d[j] / areas[i], d[i] * s * d[j] / areas[j]);
+                    change.add(areas[i], old_ij, new_ij);
+                    change.add(areas[j], old_ji, new_ji);
+                    values[k] = new_ij as f32;
+                    values[q] = new_ji as f32;
+                    exact[i] += new_ij;
+                    exact[j] += new_ji;
+                    stored[i] += values[k] as f64;
+                    stored[j] += values[q] as f64;
+                } else {
+                    // The diagonal, or a factor towards a patch without a
+                    // row (d_j = 1: it keeps the engine's value up to d_i).
+                    let new_ij = d[i] * gij * d[j] / areas[i];
+                    change.add(areas[i], old_ij, new_ij);
+                    values[k] = new_ij as f32;
+                    exact[i] += new_ij;
+                    stored[i] += values[k] as f64;
+                }
+            }
+        }
     }
-    row_values
-        .into_par_iter()
-        .zip(scales.par_iter_mut())
-        .enumerate()
-        .with_min_len(64)
-        .for_each(|(i, (row, scale))| {
-            if row.is_empty() {
-                return;
-            }
-            let start = offsets[i];
-            let mut exact = 0.0f64;
-            let mut stored = 0.0f64;
-            for (k, value) in row.iter_mut().enumerate() {
-                let j = columns[start + k] as usize;
-                let fij = d[i] * *value as f64 * d[j] / areas[i];
-                *value = fij as f32;
-                exact += fij;
-                stored += *value as f64;
-            }
-            let target = if free[i] { 1.0 } else { exact };
-            if stored > 0.0 && target > 0.0 {
-                *scale = target / stored;
-            }
-        });
-    // Drop factors that rounded to zero.
-    let mut out_offsets = Vec::with_capacity(n + 1);
-    let mut out_columns = Vec::with_capacity(columns.len());
-    out_offsets.push(0);
-    let mut kept = 0usize;
+    drop(segments);
+    let mut out_scales = vec![1.0f64; n];
     for i in 0..n {
-        for k in offsets[i]..offsets[i + 1] {
+        let target = if free[i] { 1.0 } else { exact[i] };
+        if stored[i] > 0.0 && target > 0.0 {
+            out_scales[i] = target / stored[i];
+        }
+    }
+    // Drop factors that rounded to zero.
+    let mut kept = 0usize;
+    let mut start = 0usize;
+    for i in 0..n {
+        let end = offsets[i + 1];
+        for k in start..end {
             if values[k] > 0.0 {
                 values[kept] = values[k];
-                out_columns.push(columns[k]);
+                columns[kept] = columns[k];
                 kept += 1;
             }
         }
-        out_offsets.push(kept);
+        start = end;
+        offsets[i + 1] = kept;
     }
     values.truncate(kept);
-    drop(columns);
-    let mut matrix = CompactCsr::try_from_parts(n, out_offsets, out_columns, values)?;
-    matrix.set_row_scales(scales)?;
+    columns.truncate(kept);
+    let mut matrix = CompactCsr::try_from_parts(n, offsets, columns, values)?;
+    matrix.set_row_scales(out_scales)?;
 
-    // What changed.
-    let (mut max_change, mut sum_sq, mut changed) = (0.0f64, 0.0f64, 0usize);
-    let (mut moved, mut total) = (0.0f64, 0.0f64);
-    for i in 0..n {
-        let old = f.row_view(i);
-        let new = matrix.row_view(i);
-        let (mut a, mut b) = (0, 0);
-        while a < old.senders.len() || b < new.senders.len() {
-            let ca = old.senders.get(a).copied().unwrap_or(u32::MAX);
-            let cb = new.senders.get(b).copied().unwrap_or(u32::MAX);
-            let j = ca.min(cb);
-            let fo = if ca == j {
-                old.factors[a] as f64 * old.scale
-            } else {
-                0.0
-            };
-            let fnew = if cb == j {
-                new.factors[b] as f64 * new.scale
-            } else {
-                0.0
-            };
-            if ca == j {
-                a += 1;
-            }
-            if cb == j {
-                b += 1;
-            }
-            if fo > 0.0 {
-                let rel = (fnew - fo).abs() / fo;
-                max_change = max_change.max(rel);
-                sum_sq += rel * rel;
-                changed += 1;
-            } else if fnew > 0.0 {
-                report.added_entries += 1;
-            }
-            moved += areas[i] * (fnew - fo).abs();
-            total += areas[i] * fo;
-        }
-    }
+    report.added_entries = change.added;
     report.nnz_after = matrix.nnz();
-    report.max_relative_change = max_change;
-    report.rms_relative_change = if changed > 0 {
-        (sum_sq / changed as f64).sqrt()
+    report.max_relative_change = change.max;
+    report.rms_relative_change = if change.changed > 0 {
+        (change.sum_sq / change.changed as f64).sqrt()
     } else {
         0.0
     };
-    report.moved_mass = if total > 0.0 { moved / total } else { 0.0 };
-    report.reciprocity_error_after = reciprocity_error_unchecked(&matrix, areas);
+    report.moved_mass = if change.total > 0.0 {
+        change.moved / change.total
+    } else {
+        0.0
+    };
+    let (o, c, v) = matrix.parts();
+    report.reciprocity_error_after = Parts {
+        offsets: o,
+        columns: c,
+        values: v,
+        scales: matrix.row_scales(),
+        areas,
+    }
+    .walk_pairs()
+    .error();
     let sums_after = matrix.row_sums();
     report.max_row_sum_error_after = (0..n)
         .filter(|&i| free[i])
         .map(|i| (sums_after[i] - 1.0).abs())
         .fold(0.0, f64::max);
     Ok(ReciprocalMatrix { matrix, report })
+}
+
+/// What moved between the factors as computed and the reciprocal ones.
+#[derive(Default)]
+struct Change {
+    max: f64,
+    sum_sq: f64,
+    changed: usize,
+    added: usize,
+    moved: f64,
+    total: f64,
+}
+
+impl Change {
+    fn add(&mut self, area: f64, old: f64, new: f64) {
+        if old > 0.0 {
+            let rel = (new - old).abs() / old;
+            self.max = self.max.max(rel);
+            self.sum_sq += rel * rel;
+            self.changed += 1;
+        } else if new as f32 > 0.0 {
+            self.added += 1;
+        }
+        self.moved += area * (new - old).abs();
+        self.total += area * old;
+    }
 }
 
 #[cfg(test)]
@@ -910,5 +1154,74 @@ mod tests {
         };
         let e = make_reciprocal(&f, &[1.0, 1.0], &bad).unwrap_err();
         assert!(e.to_string().contains("balance tolerance"), "{e}");
+    }
+
+    /// A non-reciprocal matrix with factors missing on either side, an
+    /// empty row and diagonal entries, against S = (A F + (A F)^T) / 2 and
+    /// the reciprocity error summed pair by pair over a dense copy; more
+    /// than two blocks of rows ([`BLOCK_ROWS`]), so that pairs across
+    /// blocks are found too.
+    #[test]
+    fn the_passes_in_row_order_match_a_dense_computation() {
+        let n = 2 * BLOCK_ROWS + 52;
+        let mut rng = SplitMix64(42);
+        let mut dense_f = vec![vec![0.0f32; n]; n];
+        for (i, row) in dense_f.iter_mut().enumerate() {
+            if i == 17 {
+                continue; // no row
+            }
+            for (j, v) in row.iter_mut().enumerate() {
+                if rng.next_f64() < 0.01 && (j != i || i % 7 == 0) {
+                    *v = rng.uniform(0.001, 0.05) as f32;
+                }
+            }
+        }
+        let rows: Vec<&[f32]> = dense_f.iter().map(|r| &r[..]).collect();
+        let f = dense(&rows);
+        let areas: Vec<f64> = (0..n).map(|_| rng.uniform(0.5, 2.0)).collect();
+        let has_row = |i: usize| i != 17;
+        let g = |i: usize, j: usize| areas[i] * dense_f[i][j] as f64;
+        let (mut diff, mut total) = (0.0, 0.0);
+        for i in 0..n {
+            for j in i + 1..n {
+                if has_row(i) && has_row(j) {
+                    diff += (g(i, j) - g(j, i)).abs();
+                    total += g(i, j) + g(j, i);
+                }
+            }
+        }
+        let error = reciprocity_error(&f, &areas).unwrap();
+        assert!(
+            (error - diff / total).abs() < 1e-12,
+            "{error} vs {}",
+            diff / total
+        );
+        let out = make_reciprocal(&f, &areas, &ReciprocityOptions::default()).unwrap();
+        let mut added = 0;
+        for i in 0..n {
+            for j in 0..n {
+                let s = if !has_row(i) {
+                    0.0
+                } else if has_row(j) {
+                    0.5 * (g(i, j) + g(j, i))
+                } else {
+                    g(i, j)
+                };
+                let got = effective(&out.matrix, i, j);
+                assert!(
+                    (got - s / areas[i]).abs() < 1e-7,
+                    "F'_{i}{j} = {got}, expected {}",
+                    s / areas[i]
+                );
+                if s > 0.0 && dense_f[i][j] == 0.0 {
+                    added += 1;
+                }
+            }
+        }
+        assert!(added > 0);
+        assert_eq!(out.report.added_entries, added);
+        assert_eq!(out.report.nnz_after, f.nnz() + added);
+        assert!((out.report.reciprocity_error_before - diff / total).abs() < 1e-12);
+        assert!(out.report.reciprocity_error_after < 1e-7);
     }
 }

@@ -30,7 +30,7 @@ pub use methods::{
 use crate::error::{HasKind, Kind};
 use crate::formfactor::FormFactorError;
 use crate::matrix::reciprocal_rows::{AveragingStats, RawRows, ReciprocalRowsEngine};
-use crate::matrix::reciprocity::{make_reciprocal, ReciprocityOptions, ReciprocityReport};
+use crate::matrix::reciprocity::{into_reciprocal, ReciprocityOptions, ReciprocityReport};
 use crate::matrix::{
     load_matrix_market, needed_rows, save_matrix_market, CacheConfig, CacheReporter, CacheStats,
     CompactCsr, IntoCsrError, MatrixError, PatchCache, RowEncoding, RowSource, RowUse,
@@ -59,7 +59,8 @@ pub const CLOSE_TOLERANCE: f64 = 1e-2;
 pub enum Rows {
     /// The one rule every command follows: the rows are made reciprocal
     /// (A_i F_ij averaged with A_j F_ji) and, in a closed scene, balanced
-    /// so that every row sums to 1 ([`make_reciprocal`]). Every solver then
+    /// so that every row sums to 1 ([`into_reciprocal`], in the matrix's own
+    /// storage). Every solver then
     /// converges to the same answer. When the rows do not fit the cache
     /// budget they stay as computed (the report says so).
     #[default]
@@ -708,8 +709,11 @@ pub struct FormFactors {
     pub out_of_core: Option<OutOfCoreAveraging>,
     /// Where the rows as computed were saved.
     pub saved: Option<PathBuf>,
-    /// Time to compute or load them.
+    /// Time to compute or load them, made reciprocal.
     pub elapsed: Duration,
+    /// The part of `elapsed` spent making the rows reciprocal in memory
+    /// ([`into_reciprocal`]; zero when they stayed as computed).
+    pub averaging: Duration,
 }
 
 enum Storage {
@@ -876,13 +880,14 @@ pub fn form_factors(
         save_matrix(path, csr, &prepared.mesh)?;
         saved = Some(path.clone());
     }
+    let averaging_start = Instant::now();
     let (storage, reciprocity) = match storage {
         Storage::Matrix(csr) if reciprocal => {
             let close = ReciprocityOptions {
                 close_tolerance: prepared.closed.then_some(CLOSE_TOLERANCE),
                 ..ReciprocityOptions::default()
             };
-            let out = make_reciprocal(&csr, &system.area, &close).map_err(|e| match e {
+            let out = into_reciprocal(csr, &system.area, &close).map_err(|e| match e {
                 crate::matrix::reciprocity::ReciprocityError::Matrix(e) => PipelineError::Matrix(e),
                 other => PipelineError::Option(other.to_string()),
             })?;
@@ -890,6 +895,7 @@ pub fn form_factors(
         }
         other => (other, None),
     };
+    let averaging = averaging_start.elapsed();
     Ok(FormFactors {
         storage,
         origin,
@@ -898,6 +904,7 @@ pub fn form_factors(
         out_of_core,
         saved,
         elapsed: start.elapsed(),
+        averaging,
     })
 }
 
