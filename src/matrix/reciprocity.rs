@@ -329,14 +329,14 @@ struct Parts<'a> {
     areas: &'a [f64],
 }
 
-/// What one pass over every pair found: the reciprocity error's sums and
-/// the entries (j, i) missing where (i, j) is stored and row j exists.
+/// What one pass over every pair found: the reciprocity error's sums and,
+/// per row j, how many entries (j, i) are missing where (i, j) is stored
+/// and row j exists.
 #[derive(Default)]
 struct PairWalk {
     diff: f64,
     total: f64,
-    /// (row j, column i), in increasing column order.
-    missing: Vec<(u32, u32)>,
+    missing: Vec<usize>,
 }
 
 impl PairWalk {
@@ -360,115 +360,175 @@ impl Parts<'_> {
         self.areas[i] * self.scales[i] * self.values[k] as f64
     }
 
-    /// Every pair once, a block of rows j at a time on every core
-    /// ([`BlockCursor`]): the reciprocity error's sums over the pairs whose
-    /// two rows exist (a pair seen from one side only counts its one
-    /// coupling) and the entries missing on one side.
-    fn walk_pairs(&self) -> PairWalk {
+    /// Visits every stored entry k = (i, j) with j != i whose row j exists,
+    /// with the position of (j, i) when it is stored: a block of rows j at
+    /// a time ([`BlockCursor`]), the blocks on every core, each with its
+    /// own state (one per block of [`blocks`], in order).
+    fn for_each_pair<S: Send>(
+        &self,
+        states: Vec<S>,
+        visit: impl Fn(&mut S, usize, usize, usize, Option<usize>) + Sync,
+    ) -> Vec<S> {
         let n = self.offsets.len() - 1;
         let has_row: Vec<bool> = (0..n).map(|i| self.has_row(i)).collect();
         let segments = Segments::new(self.offsets, self.columns);
-        let walks: Vec<PairWalk> = blocks(n)
+        blocks(n)
             .into_par_iter()
-            .map(|(b, block)| {
+            .zip(states)
+            .map(|((b, block), mut state)| {
                 let mut cursor = BlockCursor::new(self.offsets, self.columns, block);
-                let mut walk = PairWalk::default();
                 for i in 0..n {
                     for k in segments.of(self.offsets, i, b) {
                         let j = self.columns[k] as usize;
-                        if j == i || !has_row[j] {
-                            continue;
-                        }
-                        let gij = self.coupling(i, k);
-                        match cursor.find(j, i) {
-                            Some(q) if j > i => {
-                                let gji = self.coupling(j, q);
-                                walk.diff += (gij - gji).abs();
-                                walk.total += gij + gji;
-                            }
-                            // Counted from row j's side.
-                            Some(_) => {}
-                            None => {
-                                walk.diff += gij;
-                                walk.total += gij;
-                                walk.missing.push((j as u32, i as u32));
-                            }
+                        if j != i && has_row[j] {
+                            visit(&mut state, i, k, j, cursor.find(j, i));
                         }
                     }
                 }
-                walk
+                state
             })
-            .collect();
-        let mut out = PairWalk::default();
-        for w in walks {
+            .collect()
+    }
+
+    /// Every pair once: the reciprocity error's sums over the pairs whose
+    /// two rows exist (a pair seen from one side only counts its one
+    /// coupling) and the entries missing on one side, counted per row.
+    fn walk_pairs(&self) -> PairWalk {
+        let n = self.offsets.len() - 1;
+        let states = blocks(n).iter().map(|_| PairWalk::default()).collect();
+        let walks = self.for_each_pair(states, |walk: &mut PairWalk, i, k, j, partner| {
+            let gij = self.coupling(i, k);
+            match partner {
+                Some(q) if j > i => {
+                    let gji = self.coupling(j, q);
+                    walk.diff += (gij - gji).abs();
+                    walk.total += gij + gji;
+                }
+                // Counted from row j's side.
+                Some(_) => {}
+                None => {
+                    walk.diff += gij;
+                    walk.total += gij;
+                    let first = j - j % BLOCK_ROWS;
+                    if walk.missing.is_empty() {
+                        walk.missing = vec![0; BLOCK_ROWS.min(n - first)];
+                    }
+                    walk.missing[j - first] += 1;
+                }
+            }
+        });
+        let mut out = PairWalk {
+            missing: vec![0; n],
+            ..PairWalk::default()
+        };
+        for ((_, block), w) in blocks(n).into_iter().zip(walks) {
             out.diff += w.diff;
             out.total += w.total;
-            out.missing.extend(w.missing);
+            if !w.missing.is_empty() {
+                out.missing[block.0..block.1].copy_from_slice(&w.missing);
+            }
         }
         out
     }
 }
 
-/// Inserts the `missing` entries (row, column; in increasing column order)
-/// into the CSR parts as zeros, in place: the arrays grow by exactly their
-/// count and every row is moved back once, merged from its end, so the
-/// memory is the union pattern's and nothing more.
+/// Inserts the entries (j, i) missing where (i, j) is stored and row j
+/// exists (`counts[j]` of them in row j, [`PairWalk`]) as zeros, in place:
+/// the arrays grow by exactly their count and every row is moved back
+/// once, merged from its end. The rows are taken a group of blocks at a
+/// time from the last: the group's missing columns are found by a pass
+/// over every row (the rows after the group already moved), then its rows
+/// are merged, so only one group's missing columns are held at once (all
+/// of room2's, 30 million, took the peak past 1 GiB).
 fn insert_missing(
-    offsets: &mut [usize],
+    offsets: &mut Vec<usize>,
     columns: &mut Vec<u32>,
     values: &mut Vec<f32>,
-    missing: &[(u32, u32)],
+    counts: &[usize],
 ) {
-    if missing.is_empty() {
+    let n = counts.len();
+    let mut extra_offsets = vec![0usize; n + 1];
+    for i in 0..n {
+        extra_offsets[i + 1] = extra_offsets[i] + counts[i];
+    }
+    let added = extra_offsets[n];
+    if added == 0 {
         return;
     }
-    let n = offsets.len() - 1;
-    // The missing entries grouped by row (stable: columns stay increasing).
-    let mut extra_offsets = vec![0usize; n + 1];
-    for &(j, _) in missing {
-        extra_offsets[j as usize + 1] += 1;
-    }
-    for i in 0..n {
-        extra_offsets[i + 1] += extra_offsets[i];
-    }
-    let mut fill = extra_offsets.clone();
-    let mut extra_columns = vec![0u32; missing.len()];
-    for &(j, i) in missing {
-        extra_columns[fill[j as usize]] = i;
-        fill[j as usize] += 1;
-    }
-    drop(fill);
+    let has_row: Vec<bool> = (0..n).map(|i| offsets[i + 1] > offsets[i]).collect();
     let old_len = columns.len();
-    columns.reserve_exact(missing.len());
-    values.reserve_exact(missing.len());
-    columns.resize(old_len + missing.len(), 0);
-    values.resize(old_len + missing.len(), 0.0);
-    // Row i moves from offsets[i] to offsets[i] + extra_offsets[i]; from the
-    // last row down, each written from its end, no unread entry is
-    // overwritten (a write position is never below the read position).
-    for i in (0..n).rev() {
-        let (start, end) = (offsets[i], offsets[i + 1]);
-        let extras = &extra_columns[extra_offsets[i]..extra_offsets[i + 1]];
-        let mut write = end + extra_offsets[i + 1];
-        let mut read = end;
-        let mut e = extras.len();
-        while read > start || e > 0 {
-            write -= 1;
-            let take_old = e == 0 || (read > start && columns[read - 1] > extras[e - 1]);
-            if take_old {
-                read -= 1;
-                columns[write] = columns[read];
-                values[write] = values[read];
-            } else {
-                e -= 1;
-                columns[write] = extras[e];
-                values[write] = 0.0;
+    columns.reserve_exact(added);
+    values.reserve_exact(added);
+    columns.resize(old_len + added, 0);
+    values.resize(old_len + added, 0.0);
+    let new_offsets: Vec<usize> = (0..=n).map(|i| offsets[i] + extra_offsets[i]).collect();
+    let all = blocks(n);
+    let group = rayon::current_num_threads().max(1);
+    let mut moved_from = n;
+    for chunk in all.rchunks(group) {
+        // The group's missing columns, per block, grouped by row.
+        let found: Vec<Vec<u32>> = {
+            let (old, new, cols) = (&*offsets, &new_offsets, &*columns);
+            let (extra, has_row) = (&extra_offsets, &has_row);
+            chunk
+                .par_iter()
+                .map(|&(_, block)| {
+                    let mut out = vec![0u32; extra[block.1] - extra[block.0]];
+                    let mut fill: Vec<usize> = (block.0..block.1)
+                        .map(|j| extra[j] - extra[block.0])
+                        .collect();
+                    let mut cursor = BlockCursor::new(old, cols, block);
+                    for i in 0..n {
+                        let row = if i >= moved_from {
+                            &cols[new[i]..new[i + 1]]
+                        } else {
+                            &cols[old[i]..old[i + 1]]
+                        };
+                        let start = row.partition_point(|&c| (c as usize) < block.0);
+                        for &c in &row[start..] {
+                            let j = c as usize;
+                            if j >= block.1 {
+                                break;
+                            }
+                            if j != i && has_row[j] && cursor.find(j, i).is_none() {
+                                out[fill[j - block.0]] = i as u32;
+                                fill[j - block.0] += 1;
+                            }
+                        }
+                    }
+                    out
+                })
+                .collect()
+        };
+        // Row r moves from offsets[r] to new_offsets[r]; from the last row
+        // down, each written from its end, no unread entry is overwritten
+        // (a write position is never below the read position).
+        for (&(_, block), extras) in chunk.iter().zip(&found).rev() {
+            let base = extra_offsets[block.0];
+            for r in (block.0..block.1).rev() {
+                let (start, end) = (offsets[r], offsets[r + 1]);
+                let extras = &extras[extra_offsets[r] - base..extra_offsets[r + 1] - base];
+                let mut write = new_offsets[r + 1];
+                let mut read = end;
+                let mut e = extras.len();
+                while read > start || e > 0 {
+                    write -= 1;
+                    let take_old = e == 0 || (read > start && columns[read - 1] > extras[e - 1]);
+                    if take_old {
+                        read -= 1;
+                        columns[write] = columns[read];
+                        values[write] = values[read];
+                    } else {
+                        e -= 1;
+                        columns[write] = extras[e];
+                        values[write] = 0.0;
+                    }
+                }
             }
         }
+        moved_from = chunk[0].1 .0;
     }
-    for i in 0..=n {
-        offsets[i] += extra_offsets[i];
-    }
+    *offsets = new_offsets;
 }
 
 /// The symmetric coupling S = (A F + (A F)^T) / 2, applied without being
