@@ -351,7 +351,7 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
     let mut watch = Watch {
         args,
         lit: None,
-        rows: RowsWatch::new(args.quiet),
+        rows: RowsWatch::bar_only(args.quiet),
         solve: None,
         snapshots: 0,
         snapshot_error: None,
@@ -366,7 +366,10 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
     let mut report = computed?;
     // The output was checked before any work: failing now is the
     // environment's doing (a full disk, /dev/full).
+    let writing = Instant::now();
     report.write(&args.output)?;
+    let writing = writing.elapsed();
+    let estimating = Instant::now();
     let estimate = args.estimate_error.map(|count| {
         if !args.quiet {
             eprintln!("rrv: estimating the error from {count} CPU reference rows");
@@ -402,12 +405,17 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
         )
         .map_err(|e| rrv::error::chain(&e))
     });
+    let phases = Phases {
+        writing,
+        estimating: estimating.elapsed(),
+        start,
+    };
     print_stdout(&summary(
         args,
         &report,
         estimate.as_ref(),
         watch.snapshots,
-        start,
+        &phases,
     ))?;
     let info = &report.solution.info;
     if !info.converged && args.steps.is_none() {
@@ -428,13 +436,23 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
 #[error("{0}")]
 pub(super) struct NotConverged(pub(super) String);
 
+/// The phases of a run the pipeline's report does not time.
+struct Phases {
+    /// Writing the lit scene.
+    writing: std::time::Duration,
+    /// The error estimate (zero without `--estimate-error`).
+    estimating: std::time::Duration,
+    /// When the run started.
+    start: Instant,
+}
+
 /// The summary `rrv compute` prints.
 fn summary(
     args: &ComputeArgs,
     report: &Report,
     estimate: Option<&Result<ErrorEstimate, String>>,
     snapshots: usize,
-    start: Instant,
+    phases: &Phases,
 ) -> String {
     let mesh = &report.prepared.mesh;
     let ff = &report.form_factors;
@@ -682,12 +700,33 @@ fn summary(
         }
         None => {}
     }
+    let t = &report.timings;
+    let rows = t.form_factors.saturating_sub(ff.averaging);
+    let mut line = format!(
+        "time         {:.3} s loading and cutting, {:.3} s {}, {:.3} s averaging, {:.3} s solve, \
+         {:.3} s writing",
+        t.prepare.as_secs_f64(),
+        rows.as_secs_f64(),
+        if matches!(ff.origin, Origin::Loaded(_)) {
+            "loading the matrix"
+        } else {
+            "rows"
+        },
+        ff.averaging.as_secs_f64(),
+        t.solve.as_secs_f64(),
+        phases.writing.as_secs_f64(),
+    );
+    if estimate.is_some() {
+        let _ = write!(
+            line,
+            ", {:.3} s error estimate",
+            phases.estimating.as_secs_f64()
+        );
+    }
     let _ = writeln!(
         out,
-        "time         {:.3} s form factors, {:.3} s solve, {:.3} s in all",
-        report.timings.form_factors.as_secs_f64(),
-        info.elapsed.as_secs_f64(),
-        start.elapsed().as_secs_f64()
+        "{line}, {:.3} s in all",
+        phases.start.elapsed().as_secs_f64()
     );
     written_lines(&mut out, args, snapshots);
     out

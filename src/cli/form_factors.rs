@@ -50,6 +50,10 @@ pub fn parse_threshold(s: &str) -> Result<f32, String> {
 /// form-factor phase, shared by `form-factors`, `compute` and `compare`.
 pub struct RowsWatch {
     quiet: bool,
+    /// Plain progress lines without a terminal; off where the patch
+    /// cache's reporter writes the rows' lines (`compute`), so that one
+    /// format is printed, not two interleaved.
+    plain_lines: bool,
     bar: Option<super::progress::Progress>,
     started: std::time::Instant,
 }
@@ -59,8 +63,18 @@ impl RowsWatch {
     pub fn new(quiet: bool) -> RowsWatch {
         RowsWatch {
             quiet,
+            plain_lines: true,
             bar: None,
             started: std::time::Instant::now(),
+        }
+    }
+
+    /// The same, with a bar on a terminal only: the cache's reporter
+    /// writes the plain lines.
+    pub fn bar_only(quiet: bool) -> RowsWatch {
+        RowsWatch {
+            plain_lines: false,
+            ..RowsWatch::new(quiet)
         }
     }
 
@@ -78,14 +92,18 @@ impl Observer for RowsWatch {
     }
 
     fn rows(&mut self, done: usize, total: usize) {
-        let quiet = self.quiet;
+        let (quiet, plain_lines) = (self.quiet, self.plain_lines);
         let bar = self.bar.get_or_insert_with(|| {
-            super::progress::Progress::new(
+            let mut bar = super::progress::Progress::new(
                 "form factors",
                 total as u64,
                 quiet,
                 "{prefix} [{bar:30}] {pos}/{len} rows {msg} ({eta} left)",
-            )
+            );
+            if !plain_lines {
+                bar.without_plain_lines();
+            }
+            bar
         });
         let rate = done as f64 / self.started.elapsed().as_secs_f64().max(1e-9);
         // Rows, not hemicubes: the CPU engine reports here too.

@@ -42,6 +42,11 @@ impl Progress {
         }
     }
 
+    /// No plain lines without a terminal (another reporter writes them).
+    pub fn without_plain_lines(&mut self) {
+        self.plain = false;
+    }
+
     /// Sets the position and a message (e.g. a residual).
     pub fn update(&mut self, position: u64, message: &str) {
         if let Some(bar) = &self.bar {
@@ -83,6 +88,10 @@ fn human_duration(seconds: f64) -> String {
     }
 }
 
+/// How long a phase runs before its first progress line, unless 1% of it
+/// is done sooner.
+const FIRST_LINE_AFTER: Duration = Duration::from_secs(2);
+
 /// A patch-cache reporter that writes a line at least every 5 s while the
 /// cache works, when stderr is not a terminal (a terminal has the bars):
 /// the phase, rows computed and their rate, the position in the current
@@ -94,6 +103,14 @@ pub fn cache_reporter() -> Box<dyn FnMut(&CacheProgress) + Send> {
     let mut last = (Duration::ZERO, 0u64, 0u64); // elapsed, misses, requests
     Box::new(move |p: &CacheProgress| {
         if !plain || last_line.is_some_and(|t| p.elapsed < t + Duration::from_secs(5)) {
+            return;
+        }
+        // The first line (and its ETA) only once there is a rate to tell:
+        // 2 s in, or 1% of the rows done; one row's rate is no estimate.
+        if last_line.is_none()
+            && p.elapsed < FIRST_LINE_AFTER
+            && p.stats.distinct_rows * 100 < p.needed_rows
+        {
             return;
         }
         let s = &p.stats;
