@@ -34,6 +34,14 @@
 //! body's solid by the parity of the crossings of three rays in fixed
 //! generic directions (majority vote), counted in a BVH of the body's
 //! triangles. Patches never test against the body they belong to.
+//!
+//! A point or a piece is tested only against the bodies that can answer:
+//! the bodies' boxes stand in a bounding volume hierarchy, and a body
+//! facing outwards is tried when its box holds the point (or meets the
+//! piece's box), so that a scene of many bodies costs a handful of bodies
+//! a query rather than all of them (32,000 cuboids took 30 s, nearly all
+//! of it here). A body facing inwards holds everything outside its box:
+//! those (a scene has few) are tried for every point.
 
 use super::occluders::Occluders;
 use super::{split_triangle, Mesh, Patch};
@@ -124,6 +132,123 @@ impl Body {
         lo.cmple(self.hi).all()
             && hi.cmpge(self.lo).all()
             && self.triangles.any_overlapping(lo, hi, stack)
+    }
+}
+
+/// Axis-aligned boxes (the closed bodies' boxes) in a bounding volume
+/// hierarchy, split at the median of the boxes' centres along the widest
+/// axis of those centres, down to leaves of a few boxes. A query walks
+/// only into the nodes whose box it accepts; with the bodies of a scene
+/// spread out (32,000 cuboids on a grid), a point or a patch's box meets
+/// a handful of boxes rather than all.
+struct BoxTree {
+    nodes: Vec<BoxNode>,
+    /// The boxes' indices, each leaf's a run.
+    order: Vec<usize>,
+    boxes: Vec<(DVec3, DVec3)>,
+}
+
+/// A node of [`BoxTree`]: the union of its boxes, and either its two
+/// children or its run of `order`.
+struct BoxNode {
+    lo: DVec3,
+    hi: DVec3,
+    kind: BoxNodeKind,
+}
+
+enum BoxNodeKind {
+    Inner(usize, usize),
+    Leaf(usize, usize),
+}
+
+/// Boxes in a leaf of [`BoxTree`].
+const BOXES_PER_LEAF: usize = 4;
+
+impl BoxTree {
+    fn new(boxes: Vec<(DVec3, DVec3)>) -> BoxTree {
+        let mut tree = BoxTree {
+            nodes: Vec::new(),
+            order: (0..boxes.len()).collect(),
+            boxes,
+        };
+        if !tree.boxes.is_empty() {
+            tree.build(0, tree.order.len());
+        }
+        tree
+    }
+
+    /// Builds the node over `order[start..end]`; returns its index.
+    fn build(&mut self, start: usize, end: usize) -> usize {
+        let (mut lo, mut hi) = (DVec3::INFINITY, DVec3::NEG_INFINITY);
+        let (mut clo, mut chi) = (DVec3::INFINITY, DVec3::NEG_INFINITY);
+        for &b in &self.order[start..end] {
+            let (blo, bhi) = self.boxes[b];
+            lo = lo.min(blo);
+            hi = hi.max(bhi);
+            let centre = (blo + bhi) * 0.5;
+            clo = clo.min(centre);
+            chi = chi.max(centre);
+        }
+        let index = self.nodes.len();
+        self.nodes.push(BoxNode {
+            lo,
+            hi,
+            kind: BoxNodeKind::Leaf(start, end),
+        });
+        if end - start > BOXES_PER_LEAF {
+            let spread = chi - clo;
+            let axis = if spread.x >= spread.y && spread.x >= spread.z {
+                0
+            } else if spread.y >= spread.z {
+                1
+            } else {
+                2
+            };
+            let mid = start + (end - start) / 2;
+            let boxes = &self.boxes;
+            let centre = |b: usize| boxes[b].0[axis] + boxes[b].1[axis];
+            self.order[start..end]
+                .select_nth_unstable_by(mid - start, |&a, &b| centre(a).total_cmp(&centre(b)));
+            let left = self.build(start, mid);
+            let right = self.build(mid, end);
+            self.nodes[index].kind = BoxNodeKind::Inner(left, right);
+        }
+        index
+    }
+
+    /// True when `found` accepts some box that `meets` accepts (`meets`
+    /// must accept every box inside one it accepts: a node's box holds its
+    /// children's). Boxes whose node's box `meets` refuses are skipped.
+    fn any(
+        &self,
+        meets: impl Fn(DVec3, DVec3) -> bool,
+        mut found: impl FnMut(usize) -> bool,
+    ) -> bool {
+        if self.nodes.is_empty() {
+            return false;
+        }
+        self.any_under(0, &meets, &mut found)
+    }
+
+    fn any_under(
+        &self,
+        node: usize,
+        meets: &impl Fn(DVec3, DVec3) -> bool,
+        found: &mut impl FnMut(usize) -> bool,
+    ) -> bool {
+        let n = &self.nodes[node];
+        if !meets(n.lo, n.hi) {
+            return false;
+        }
+        match n.kind {
+            BoxNodeKind::Inner(left, right) => {
+                self.any_under(left, meets, found) || self.any_under(right, meets, found)
+            }
+            BoxNodeKind::Leaf(start, end) => self.order[start..end].iter().any(|&b| {
+                let (lo, hi) = self.boxes[b];
+                meets(lo, hi) && found(b)
+            }),
+        }
     }
 }
 
@@ -491,7 +616,17 @@ pub struct ExposureSample {
 /// the samples of the patches that are partly hidden.
 pub struct ExposureTest {
     bodies: Vec<Body>,
+    /// Every body's box, for the queries that only a body whose box holds
+    /// the point or meets the box can answer.
+    boxes: BoxTree,
+    /// The bodies whose faces point inwards: their solid is outside their
+    /// box, so every point is tested against each.
+    inward: Vec<usize>,
     body_of: Vec<usize>,
+    /// Test every point and box against every body, as before the tree
+    /// of boxes: the reference the tree's answers must equal.
+    #[cfg(test)]
+    every_body: bool,
     surfaces: Occluders,
     lift: f64,
 }
@@ -513,12 +648,36 @@ impl ExposureTest {
             mesh.bounding_box()
         };
         let extent = (hi - lo).max_element().max(f64::MIN_POSITIVE);
+        let boxes = BoxTree::new(bodies.iter().map(|b| (b.lo, b.hi)).collect());
+        let inward = (0..bodies.len()).filter(|&b| bodies[b].inward).collect();
         ExposureTest {
             bodies,
+            boxes,
+            inward,
             body_of,
+            #[cfg(test)]
+            every_body: false,
             surfaces: Occluders::new(mesh.sources.iter().map(|s| s.vertices).collect(), extent),
             lift: 1e-7 * extent,
         }
+    }
+
+    /// Whether `p` lies in the solid of a closed body other than `own`:
+    /// one facing outwards whose box holds `p` (found in the tree of
+    /// boxes; outside its box a body facing outwards holds nothing), or
+    /// one facing inwards (whose solid reaches everywhere outside its box).
+    fn in_other_body(&self, own: usize, p: DVec3, stack: &mut Vec<usize>) -> bool {
+        #[cfg(test)]
+        if self.every_body {
+            return (0..self.bodies.len()).any(|b| b != own && self.bodies[b].contains(p, stack));
+        }
+        self.boxes.any(
+            |lo, hi| p.cmpge(lo).all() && p.cmple(hi).all(),
+            |b| b != own && !self.bodies[b].inward && self.bodies[b].contains(p, stack),
+        ) || self
+            .inward
+            .iter()
+            .any(|&b| b != own && self.bodies[b].contains(p, stack))
     }
 
     /// Whether the point `p` of `patch` (on its plane) is exposed: a hair
@@ -530,10 +689,7 @@ impl ExposureTest {
         let n = patch.normal;
         let lifted = p + n * self.lift;
         let contact = CONTACT_GAP * patch.area.sqrt();
-        self.bodies
-            .iter()
-            .enumerate()
-            .all(|(b, body)| b == own || !body.contains(lifted, stack))
+        !self.in_other_body(own, lifted, stack)
             && !self.surfaces.blocked(
                 lifted,
                 lifted + n * contact,
@@ -563,14 +719,24 @@ impl ExposureTest {
         let margin = DVec3::splat(2.0 * self.lift);
         let lo = piece[0].min(piece[1]).min(piece[2]) - margin;
         let hi = piece[0].max(piece[1]).max(piece[2]) + margin;
-        let crossing = self
-            .bodies
-            .iter()
-            .enumerate()
-            .any(|(b, body)| b != own && body.surface_meets_box(lo, hi, &mut scratch.stack));
-        if crossing {
-            return true;
+        let stack = &mut scratch.stack;
+        #[cfg(test)]
+        if self.every_body {
+            return (0..self.bodies.len())
+                .any(|b| b != own && self.bodies[b].surface_meets_box(lo, hi, stack))
+                || self.in_contact(patch, piece, scratch);
         }
+        let crossing = self.boxes.any(
+            |blo, bhi| lo.cmple(bhi).all() && hi.cmpge(blo).all(),
+            |b| b != own && self.bodies[b].surface_meets_box(lo, hi, stack),
+        );
+        crossing || self.in_contact(patch, piece, scratch)
+    }
+
+    /// Whether some surface other than `patch`'s own source triangle
+    /// reaches into the slab of [`CONTACT_GAP`] in front of `piece` (see
+    /// [`ExposureTest::may_be_hidden`]).
+    fn in_contact(&self, patch: &Patch, piece: &[DVec3; 3], scratch: &mut ExposureScratch) -> bool {
         let n = patch.normal;
         let contact = CONTACT_GAP * patch.area.sqrt();
         let centre = (piece[0] + piece[1] + piece[2]) / 3.0;
@@ -701,7 +867,11 @@ pub enum PieceExposure {
 
 /// The exposure of every patch of `mesh` (see the module documentation).
 pub fn exposure(mesh: &Mesh) -> Vec<PatchExposure> {
-    let test = ExposureTest::new(mesh);
+    exposure_by(mesh, &ExposureTest::new(mesh))
+}
+
+/// The exposure of every patch of `mesh`, by `test`.
+fn exposure_by(mesh: &Mesh, test: &ExposureTest) -> Vec<PatchExposure> {
     mesh.patches
         .par_iter()
         .map_init(ExposureScratch::default, |scratch, patch| {
@@ -979,6 +1149,88 @@ mod tests {
         assert!(mesh.entity_patch_ranges[1]
             .clone()
             .all(|p| exposure[p as usize].fraction == 1.0));
+    }
+
+    /// The exposure by the tree of boxes and by every body, which must
+    /// be equal; and how many patches are hidden and partly hidden.
+    fn tree_against_every_body(s: &Scene, size: f64) -> (usize, usize) {
+        let mesh = divide(s, size).unwrap();
+        let mut test = ExposureTest::new(&mesh);
+        let by_tree = exposure_by(&mesh, &test);
+        test.every_body = true;
+        let by_every_body = exposure_by(&mesh, &test);
+        for (k, (a, b)) in by_tree.iter().zip(&by_every_body).enumerate() {
+            assert_eq!(a, b, "patch {k} at {:?}", mesh.patches[k].centroid);
+        }
+        (
+            by_tree.iter().filter(|e| e.is_hidden()).count(),
+            by_tree.iter().filter(|e| e.is_partial()).count(),
+        )
+    }
+
+    /// A room [0,12]^3 facing in; on its floor a grid of boxes of varied
+    /// sizes, some overlapping their neighbours, some stacked; boxes
+    /// floating in the room, one inside another, one through a wall.
+    fn many_bodies() -> Vec<(DVec3, DVec3, bool)> {
+        let mut boxes = vec![(DVec3::ZERO, DVec3::splat(12.0), true)];
+        let mut seed = 12_345_u64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for i in 0..6 {
+            for j in 0..6 {
+                let (x, z) = (0.7 + 1.8 * i as f64, 0.6 + 1.8 * j as f64);
+                let (w, h, d) = (0.5 + next(), 0.3 + next(), 0.5 + next());
+                boxes.push((DVec3::new(x, 0.0, z), DVec3::new(x + w, h, z + d), false));
+                if (i + j) % 3 == 0 {
+                    // Stacked on it, overhanging.
+                    boxes.push((
+                        DVec3::new(x + 0.2, h, z - 0.1),
+                        DVec3::new(x + w + 0.2, h + 0.4, z + d * 0.5),
+                        false,
+                    ));
+                }
+            }
+        }
+        // Floating, a box inside a box, a box through the back wall.
+        boxes.push((DVec3::splat(5.0), DVec3::splat(7.0), false));
+        boxes.push((DVec3::splat(5.5), DVec3::splat(6.2), false));
+        boxes.push((
+            DVec3::new(3.3, 8.0, 11.2),
+            DVec3::new(4.4, 9.1, 12.7),
+            false,
+        ));
+        boxes
+    }
+
+    #[test]
+    fn the_tree_of_boxes_answers_as_every_body_does() {
+        let boxes = many_bodies();
+        let (hidden, partial) = tree_against_every_body(&scene(&boxes), 0.35);
+        assert!(
+            hidden > 100 && partial > 100,
+            "{hidden} hidden, {partial} partly"
+        );
+        // An inside-out box in the room (its solid is everything outside
+        // it), and a second room beside the first, facing in (whose solid
+        // holds the first room): nearly everything is hidden.
+        let mut inside_out = boxes.clone();
+        inside_out.push((DVec3::new(8.0, 2.0, 2.0), DVec3::new(9.0, 3.5, 3.0), true));
+        // A bar through its wall: exposed inside it, hidden outside.
+        inside_out.push((DVec3::new(8.5, 2.5, 2.3), DVec3::new(9.6, 2.9, 2.7), false));
+        let (hidden, partial) = tree_against_every_body(&scene(&inside_out), 0.35);
+        assert!(
+            hidden > 1000 && partial > 0,
+            "{hidden} hidden, {partial} partly"
+        );
+        let mut two_rooms = boxes;
+        two_rooms.push((DVec3::new(13.0, 0.0, 0.0), DVec3::splat(15.0), true));
+        two_rooms.push((DVec3::new(13.5, 0.0, 1.0), DVec3::splat(14.0), false));
+        let (hidden, _) = tree_against_every_body(&scene(&two_rooms), 0.35);
+        assert!(hidden > 1000, "{hidden} hidden");
     }
 
     #[test]
