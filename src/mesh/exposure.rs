@@ -329,13 +329,6 @@ fn closed_bodies(mesh: &Mesh) -> (Vec<Body>, Vec<usize>) {
         })
         .collect();
     split_at_t_junctions(&mut tri_edges, &position, cell);
-    // Directed edges, and the triangles that own them.
-    let mut edges: HashMap<(u32, u32), Vec<usize>> = HashMap::new();
-    for (t, list) in tri_edges.iter().enumerate() {
-        for &e in list {
-            edges.entry(e).or_default().push(t);
-        }
-    }
     // Union-find over triangles sharing an edge (either direction).
     let mut parent: Vec<usize> = (0..sources.len()).collect();
     fn root(parent: &mut [usize], mut x: usize) -> usize {
@@ -345,13 +338,30 @@ fn closed_bodies(mesh: &Mesh) -> (Vec<Body>, Vec<usize>) {
         }
         x
     }
-    for (&(a, b), owners) in &edges {
-        let others = edges.get(&(b, a)).into_iter().flatten();
-        for &u in owners.iter().skip(1).chain(others) {
-            let (ra, rb) = (root(&mut parent, owners[0]), root(&mut parent, u));
-            if ra != rb {
-                parent[ra] = rb;
+    fn join(parent: &mut [usize], a: usize, b: usize) {
+        let (ra, rb) = (root(parent, a), root(parent, b));
+        if ra != rb {
+            parent[ra] = rb;
+        }
+    }
+    // Directed edges: the first triangle that owns each and how many do,
+    // every later owner joined to the first (a map of vectors of owners
+    // cost an allocation an edge, a fifth of the bodies' time on 32,000
+    // cuboids).
+    let edge_count: usize = tri_edges.iter().map(Vec::len).sum();
+    let mut edges: HashMap<(u32, u32), (usize, usize)> = HashMap::with_capacity(edge_count);
+    for (t, list) in tri_edges.iter().enumerate() {
+        for &e in list {
+            let owners = edges.entry(e).or_insert((t, 0));
+            owners.1 += 1;
+            if owners.0 != t {
+                join(&mut parent, owners.0, t);
             }
+        }
+    }
+    for (&(a, b), &(first, _)) in &edges {
+        if let Some(&(other, _)) = edges.get(&(b, a)) {
+            join(&mut parent, first, other);
         }
     }
     let mut members: HashMap<usize, Vec<usize>> = HashMap::new();
@@ -363,7 +373,7 @@ fn closed_bodies(mesh: &Mesh) -> (Vec<Body>, Vec<usize>) {
     let mut groups: Vec<Vec<usize>> = members.into_values().collect();
     groups.sort_unstable_by_key(|g| g[0]);
     for group in groups {
-        let count = |a: u32, b: u32| edges.get(&(a, b)).map_or(0, Vec::len);
+        let count = |a: u32, b: u32| edges.get(&(a, b)).map_or(0, |o| o.1);
         let manifold = group.len() >= 2
             && group.iter().all(|&t| {
                 tri_edges[t]
