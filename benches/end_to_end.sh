@@ -20,6 +20,9 @@
 #   --scenes "a b"          a subset of: room3 room2 cornell lounge
 #   --shared DIR            where the 2007 program's scenes are
 #                           (default ../shared/scenes/rrv beside the checkout)
+#   --timeout S             a run longer than S seconds is stopped and
+#                           reported as such (default 1800; lounge took
+#                           hours before the near field had a budget)
 # Prints one row per run: scene, binary, wall seconds, peak MiB, the time
 # line of rrv's summary and the error estimate.
 set -euo pipefail
@@ -31,6 +34,7 @@ estimate=100
 repeat=1
 scenes="room3 room2 cornell lounge"
 shared="../shared/scenes/rrv"
+limit=1800
 while [ $# -gt 0 ]; do
     case "$1" in
         --old) old="$2"; shift 2 ;;
@@ -39,6 +43,7 @@ while [ $# -gt 0 ]; do
         --repeat) repeat="$2"; shift 2 ;;
         --scenes) scenes="$2"; shift 2 ;;
         --shared) shared="$2"; shift 2 ;;
+        --timeout) limit="$2"; shift 2 ;;
         *) echo "end_to_end.sh: unknown option $1" >&2; exit 2 ;;
     esac
 done
@@ -76,9 +81,14 @@ for scene in $scenes; do
             extra=()
             [ "$estimate" -gt 0 ] && extra=(--estimate-error "$estimate")
             # shellcheck disable=SC2086
-            if ! /usr/bin/time -f '%e %M' -o "$work/time" "$bin" compute $args \
-                -o "$work/out.xml" "${extra[@]}" >"$work/log" 2>&1; then
-                echo "$scene $label: rrv failed:" >&2
+            status=0
+            timeout "$limit" /usr/bin/time -f '%e %M' -o "$work/time" "$bin" compute $args \
+                -o "$work/out.xml" "${extra[@]}" >"$work/log" 2>&1 || status=$?
+            if [ "$status" -eq 124 ]; then
+                printf '%-8s %-5s %9s\n' "$scene" "$label" ">${limit}"
+                continue
+            elif [ "$status" -ne 0 ]; then
+                echo "$scene $label: rrv failed (exit $status):" >&2
                 tail -n 5 "$work/log" >&2
                 continue
             fi

@@ -190,7 +190,10 @@ impl CompactCsr {
 
     /// The f64 sum of every stored row, scale applied.
     pub fn row_sums(&self) -> Vec<f64> {
+        use rayon::prelude::*;
         (0..self.patch_count)
+            .into_par_iter()
+            .with_min_len(64)
             .map(|i| self.row_view(i).sum())
             .collect()
     }

@@ -892,10 +892,11 @@ pub fn into_reciprocal(
             out_scales[i] = target / stored[i];
         }
     }
-    // Drop factors that rounded to zero.
+    // Drop factors that rounded to zero (a pass only when there are any).
     let mut kept = 0usize;
     let mut start = 0usize;
-    for i in 0..n {
+    let has_zeros = values.par_iter().any(|&v| v <= 0.0);
+    for i in (0..n).filter(|_| has_zeros) {
         let end = offsets[i + 1];
         for k in start..end {
             if values[k] > 0.0 {
@@ -907,8 +908,10 @@ pub fn into_reciprocal(
         start = end;
         offsets[i + 1] = kept;
     }
-    values.truncate(kept);
-    columns.truncate(kept);
+    if has_zeros {
+        values.truncate(kept);
+        columns.truncate(kept);
+    }
     let mut matrix = CompactCsr::try_from_parts(n, offsets, columns, values)?;
     matrix.set_row_scales(out_scales)?;
 
