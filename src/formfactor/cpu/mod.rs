@@ -418,12 +418,61 @@ impl CpuReferenceEngine {
     /// ([`super::near_field`]) asks for the few senders near a receiver.
     /// Senders that are out of range or the receiver itself give 0.
     pub fn factors(&self, receiver: PatchId, senders: &[u32]) -> Vec<f64> {
+        self.factors_with(receiver, senders, false)
+    }
+
+    /// F_ij for `receiver` and each of `senders` as [`Self::factors`]
+    /// computes them, but with every pair taken as wholly visible: the
+    /// same quadrature over the receiver of the unoccluded point factor,
+    /// no occluder collected and no shadow clipped. The near-field
+    /// correction asks for it where the receiver's hemicube saw the sender
+    /// whole from its point ([`super::near_field`]).
+    pub fn unoccluded_factors(&self, receiver: PatchId, senders: &[u32]) -> Vec<f64> {
+        self.factors_with(receiver, senders, true)
+    }
+
+    /// F_ij for `receiver` and each of `senders` as [`Self::factors`]
+    /// computes them, except that a pair between which more than
+    /// `max_occluders` triangles may come gives `None` instead of its
+    /// shadows clipped against all of them: what a pair costs grows with
+    /// them, and the near-field correction bounds it.
+    pub fn factors_within(
+        &self,
+        receiver: PatchId,
+        senders: &[u32],
+        max_occluders: usize,
+    ) -> Vec<Option<f64>> {
+        let index = receiver.index();
+        if index >= self.geometry.len() || !self.geometry[index].usable {
+            return vec![Some(0.0); senders.len()];
+        }
+        let mut scratch = PairScratch {
+            exposed_part: self.exposed_part(index),
+            max_occluders,
+            ..PairScratch::default()
+        };
+        senders
+            .iter()
+            .map(|&j| {
+                let j = j as usize;
+                if j >= self.geometry.len() {
+                    return Some(0.0);
+                }
+                scratch.too_many_occluders = false;
+                let f = self.pair_factor(index, j, &mut scratch);
+                (!scratch.too_many_occluders).then_some(f)
+            })
+            .collect()
+    }
+
+    fn factors_with(&self, receiver: PatchId, senders: &[u32], assume_visible: bool) -> Vec<f64> {
         let receiver = receiver.index();
         if receiver >= self.geometry.len() || !self.geometry[receiver].usable {
             return vec![0.0; senders.len()];
         }
         let mut scratch = PairScratch {
             exposed_part: self.exposed_part(receiver),
+            assume_visible,
             ..PairScratch::default()
         };
         senders
@@ -515,6 +564,9 @@ impl CpuReferenceEngine {
         let PairScratch {
             exposed_part,
             refine_shadows: _,
+            assume_visible,
+            max_occluders,
+            too_many_occluders,
             error,
             clipped,
             stack,
@@ -576,6 +628,7 @@ impl CpuReferenceEngine {
         // decide first (see `EXACT_WITHOUT_PROBES`).
         let visibility = match &self.occluders {
             None => PairVisibility::Visible,
+            Some(_) if *assume_visible => PairVisibility::Visible,
             Some(occluders) => {
                 occluders.collect_between(
                     &self.pair_space(receiver, sender, &r.vertices),
@@ -584,6 +637,9 @@ impl CpuReferenceEngine {
                 );
                 if candidates.is_empty() {
                     PairVisibility::Visible
+                } else if candidates.len() > *max_occluders {
+                    *too_many_occluders = true;
+                    return 0.0;
                 } else if candidates.len() <= EXACT_WITHOUT_PROBES
                     || exposed_part.is_some()
                     || refine_shadows
@@ -863,18 +919,42 @@ impl CpuReferenceEngine {
 
 /// What [`CpuReferenceEngine::pair_factor`] keeps between the pairs of one
 /// receiver: its exposed part and buffers.
-#[derive(Default)]
 struct PairScratch {
     exposed_part: Option<ExposedPart>,
     /// Refine partly hidden pairs whatever `CpuParams::refine_shadows`
     /// says (set for a row whose sum came out impossible).
     refine_shadows: bool,
+    /// Take every pair as wholly visible (no occluders collected):
+    /// [`CpuReferenceEngine::unoccluded_factors`].
+    assume_visible: bool,
+    /// A pair with more occluder candidates than this is not integrated:
+    /// `too_many_occluders` is set and it gives 0
+    /// ([`CpuReferenceEngine::factors_within`]).
+    max_occluders: usize,
+    too_many_occluders: bool,
     /// The sum of the refined pairs' error estimates so far.
     error: f64,
     clipped: Vec<DVec3>,
     stack: Vec<usize>,
     candidates: Vec<u32>,
     shadows: shadows::ShadowScratch,
+}
+
+impl Default for PairScratch {
+    fn default() -> PairScratch {
+        PairScratch {
+            exposed_part: None,
+            refine_shadows: false,
+            assume_visible: false,
+            max_occluders: usize::MAX,
+            too_many_occluders: false,
+            error: 0.0,
+            clipped: Vec::new(),
+            stack: Vec::new(),
+            candidates: Vec::new(),
+            shadows: shadows::ShadowScratch::default(),
+        }
+    }
 }
 
 /// How far above 1 a row may sum before it is taken as impossible and
