@@ -290,6 +290,13 @@ pub trait FormFactorEngine: Send {
     /// The mesh whose rows this engine computes.
     fn mesh(&self) -> &Mesh;
 
+    /// The near-field correction of this engine's rows, when it has one
+    /// ([`near_field::NearFieldEngine`]): what it has done is read from
+    /// it ([`near_field::NearField::info`]) once the rows are computed.
+    fn near_field_correction(&self) -> Option<std::sync::Arc<near_field::NearField>> {
+        None
+    }
+
     /// Computes the rows of the receiving patches `receivers`, in that order.
     fn compute_rows(
         &mut self,

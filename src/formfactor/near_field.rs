@@ -8,28 +8,54 @@
 //!
 //! For each receiver i, the senders whose triangle comes nearer to i's
 //! centroid than `reach` times i's radius (centroid to farthest corner),
-//! and those whose own reach takes in i's triangle (so that a pair is
-//! exact in both rows or in neither before the rows are made reciprocal),
-//! are found in BVHs of all patches and of their reaches, and their hemicube factors are
-//! replaced by the CPU reference engine's area-integrated ones, with its
-//! visibility ([`CpuReferenceEngine::factors`]): exact where the hemicube
-//! is worst, at a cost of a few pairs per row. Every emitting patch is
-//! treated as near too, however far, and its own row is exact whole,
-//! while the scene has at most [`DEFAULT_MAX_EXACT_EMITTERS`] of them: direct light dominates most
-//! patches' radiosity, a small light aliases across a hemicube's pixels,
-//! and a shadow edge crossing a receiver decides what its one point sees.
-//! The rest of the row (the far
-//! senders, and the part of the hemisphere that sees nothing) is then
-//! rescaled so that it covers what the near senders leave:
-//! `far' = far * (1 - N_cpu) / (1 - N_hemicube)`, with N the near senders'
-//! sum. A row of a closed scene, whose hemicube sum is 1, stays closed;
-//! in an open one the sky's share is rescaled with the far senders.
+//! and those whose own reach takes in i's triangle, are found in BVHs of
+//! all patches and of their reaches. Of those, a pair is corrected when
+//! its priority reaches [`NearFieldParams::min_priority`]: the larger over
+//! its two rows of F(c_i -> j) (r_i / d_ij)^2, the unoccluded factor from
+//! the receiver's centroid times the square of its radius over the
+//! distance to the sender, which estimates the hemicube's absolute error
+//! on the factor. It is computed from the pair alone, so a pair is exact
+//! in both rows or in neither before the rows are made reciprocal (an
+//! exact factor averaged with a hemicube one would keep half the
+//! hemicube's error), and faint pairs are not worth a CPU pair.
+//!
+//! Each row's near pairs cost at most [`NearFieldParams::budget`]: a pair
+//! the hemicube saw whole (its factor at least [`SEEN_WHOLE`] of the
+//! unoccluded one from the hemicube's eye) costs 1 and is integrated over
+//! the receiver unoccluded ([`CpuReferenceEngine::unoccluded_factors`]);
+//! one it saw partly or wholly hidden costs [`CLIPPED_PAIR_COST`] and has
+//! its shadows clipped ([`CpuReferenceEngine::factors_within`]) where at
+//! most [`MAX_CLIPPED_OCCLUDERS`] triangles may come between the two, its
+//! unoccluded factor scaled by the fraction the hemicube saw where more
+//! may. A row whose pairs would cost more keeps those of highest priority
+//! that fit and counts the rest as dropped ([`NearFieldInfo::dropped`]):
+//! only there is the selection one-sided. A scene of big patches (a
+//! lounge whose walls are two triangles each, so that every pair of the
+//! room is within the reach) thus costs a bounded number of CPU pairs a
+//! row instead of every pair of the room, shadow-clipped against a teapot.
+//!
+//! Every emitting patch is treated as near too, however far, outside the
+//! budget, with its shadows clipped, and its own row is exact whole,
+//! while the scene has at most [`DEFAULT_MAX_EXACT_EMITTERS`] of them:
+//! direct light dominates most patches' radiosity, a small light aliases
+//! across a hemicube's pixels, and a shadow edge crossing a receiver
+//! decides what its one point sees. The rest of the row (the far
+//! senders, the near pairs left as hemicube factors, and the part of the
+//! hemisphere that sees nothing) is then rescaled so that it covers what
+//! the corrected senders leave: `far' = far * (1 - N_cpu) / (1 -
+//! N_hemicube)`, with N the corrected senders' sum. A row of a closed
+//! scene, whose hemicube sum is 1, stays closed; in an open one the sky's
+//! share is rescaled with the far senders.
 //!
 //! [`NearFieldEngine`] wraps any engine (the GPU hemicube engine in
 //! practice) and corrects its rows on worker threads while the wrapped
-//! engine streams the next ones. docs/accuracy-engines.md measures what it
-//! buys on room3 and the Cornell box, against time.
+//! engine streams the next ones; [`NearField::info`] says how many pairs
+//! it corrected, clipped, scaled and dropped, and the seconds it took.
+//! docs/accuracy-engines.md measures what it buys on room3 and the
+//! Cornell box, against time; docs/performance.md ("Eleventh day") what
+//! the budget costs.
 
+use super::analytic::point_to_polygon;
 use super::cpu::{centroid_and_radius, point_triangle_distance, CpuParams, CpuReferenceEngine};
 use super::{FormFactorEngine, FormFactorError, FormFactorRow};
 use crate::mesh::occluders::Occluders;
@@ -40,6 +66,7 @@ use std::collections::BTreeMap;
 use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
+use std::time::Instant;
 
 /// Settings of the near-field correction.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -60,9 +87,50 @@ pub struct NearFieldParams {
     /// is 8 patches (rows 1.15x the hemicube's time, error halved); room3's
     /// three globes are 1020 (20x the time for 5.79% -> 5.36%).
     pub max_exact_emitters: usize,
+    /// A pair within the reach is corrected only when its priority (see
+    /// [`NearField::priority`]: the larger over its two rows of the
+    /// unoccluded centroid factor times (radius / distance)^2, an estimate
+    /// of the hemicube's absolute error on the factor) is at least this:
+    /// pairs whose factor is too small for their error to matter are not
+    /// worth a CPU pair. 0 takes every pair within the reach; must be
+    /// finite and not negative.
+    pub min_priority: f64,
+    /// The most a row's near pairs may cost, in pairs the hemicube saw
+    /// whole (each [`CLIPPED_PAIR_COST`] where it did not, since those get
+    /// shadow clipping). A row whose selected pairs cost more keeps those
+    /// of highest priority that fit; the rest stay hemicube factors
+    /// ([`NearFieldInfo::dropped`]). Emitters are outside the budget.
+    /// Must be at least 1.
+    pub budget: usize,
     /// The CPU engine that computes the near factors.
     pub cpu: CpuParams,
 }
+
+/// What a near pair the hemicube did not see whole costs in the budget
+/// ([`NearFieldParams::budget`]), against 1 for one it saw whole: its
+/// factor is integrated with shadow clipping against the occluders
+/// between the two, the unoccluded one without.
+pub const CLIPPED_PAIR_COST: usize = 4;
+
+/// A near pair the hemicube did not see whole has its shadows clipped
+/// while at most this many triangles may come between the two (each
+/// sample point on the receiver clips the sender against every one);
+/// past it, the pair's unoccluded factor is scaled by the fraction of it
+/// the hemicube saw. Emitters are clipped whatever lies between.
+pub const MAX_CLIPPED_OCCLUDERS: usize = 32;
+
+/// The default [`NearFieldParams::min_priority`].
+pub const DEFAULT_MIN_PRIORITY: f64 = 1e-3;
+
+/// The default [`NearFieldParams::budget`].
+pub const DEFAULT_BUDGET: usize = 96;
+
+/// The hemicube saw a near sender whole when its factor is at least this
+/// fraction of the unoccluded point factor from the hemicube's eye: then
+/// the pair's area-integrated factor is taken unoccluded. Below it, the
+/// hemicube saw the sender partly or wholly hidden and the pair's shadows
+/// are clipped.
+pub const SEEN_WHOLE: f64 = 0.9;
 
 /// The most emitting patches whose factors are all exact by default.
 pub const DEFAULT_MAX_EXACT_EMITTERS: usize = 64;
@@ -85,6 +153,8 @@ impl Default for NearFieldParams {
             reach: DEFAULT_REACH,
             emitters: true,
             max_exact_emitters: DEFAULT_MAX_EXACT_EMITTERS,
+            min_priority: DEFAULT_MIN_PRIORITY,
+            budget: DEFAULT_BUDGET,
             cpu: CpuParams::default(),
         }
     }
@@ -94,6 +164,8 @@ with_setters!(NearFieldParams {
     with_reach => reach: f64,
     with_emitters => emitters: bool,
     with_max_exact_emitters => max_exact_emitters: usize,
+    with_min_priority => min_priority: f64,
+    with_budget => budget: usize,
     with_cpu => cpu: CpuParams,
 });
 
@@ -107,6 +179,20 @@ impl NearFieldParams {
                 expected: "finite and not negative",
             });
         }
+        if !(self.min_priority.is_finite() && self.min_priority >= 0.0) {
+            return Err(FormFactorError::InvalidParameter {
+                name: "near-field min_priority",
+                value: self.min_priority,
+                expected: "finite and not negative",
+            });
+        }
+        if self.budget == 0 {
+            return Err(FormFactorError::InvalidParameter {
+                name: "near-field budget",
+                value: 0.0,
+                expected: "at least 1",
+            });
+        }
         self.cpu.validate()
     }
 }
@@ -117,8 +203,23 @@ impl NearFieldParams {
 pub struct NearFieldInfo {
     /// Rows corrected.
     pub rows: u64,
-    /// Near pairs whose factor the CPU engine computed.
+    /// Pairs whose factor the CPU engine computed (near pairs and
+    /// emitters).
     pub pairs: u64,
+    /// Of those, the pairs integrated with shadow clipping (the hemicube
+    /// did not see the sender whole, and every emitter); the others were
+    /// integrated unoccluded.
+    pub clipped: u64,
+    /// Near pairs the hemicube did not see whole with more than
+    /// [`MAX_CLIPPED_OCCLUDERS`] triangles between the two: their
+    /// unoccluded factor scaled by the fraction the hemicube saw.
+    pub scaled: u64,
+    /// Near pairs above the priority threshold that a row's budget left
+    /// as hemicube factors.
+    pub dropped: u64,
+    /// Seconds the corrections took, summed over the threads that ran
+    /// them (wall time of each correction: CPU time on an idle machine).
+    pub seconds: f64,
     /// Sum over rows of |N_cpu - N_hemicube|: how much of the hemisphere
     /// the correction moved, in total.
     pub moved: f64,
@@ -134,13 +235,41 @@ pub struct NearField {
     /// `reach` times its radius: the patches whose reach can take in a
     /// receiver (see [`NearField::near_senders`]).
     reaches: Occluders,
+    /// Every patch's centroid and radius (centroid to farthest corner).
+    spheres: Vec<(DVec3, f64)>,
     reach: f64,
+    min_priority: f64,
+    budget: usize,
     /// The emitting patches whose factors are always exact, sorted.
     emitters: Vec<u32>,
     rows: AtomicU64,
     pairs: AtomicU64,
+    clipped: AtomicU64,
+    scaled: AtomicU64,
+    dropped: AtomicU64,
+    nanos: AtomicU64,
     /// `moved` in units of 1e-9, summed without a lock.
     moved_nanos: AtomicU64,
+}
+
+/// Which near senders of one row get the CPU engine's factor, and how
+/// ([`NearField::plan`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+struct Plan {
+    /// Integrated unoccluded: the hemicube saw them whole (sorted).
+    open: Vec<u32>,
+    /// Integrated with shadow clipping (sorted): the near senders the
+    /// hemicube did not see whole, each with the fraction of its
+    /// unoccluded point factor the hemicube saw (what the pair's
+    /// unoccluded factor is scaled by where more than
+    /// [`MAX_CLIPPED_OCCLUDERS`] triangles may come between the two).
+    clipped: Vec<(u32, f64)>,
+    /// The exact emitters, clipped whatever lies between (sorted).
+    emitters: Vec<u32>,
+    /// Near pairs over the priority threshold the budget left out.
+    dropped: usize,
+    /// What the near pairs kept cost (emitters not counted).
+    cost: usize,
 }
 
 impl NearField {
@@ -150,11 +279,15 @@ impl NearField {
         let (lo, hi) = mesh.bounding_box();
         let extent = (hi - lo).max_element().max(f64::MIN_POSITIVE);
         let patches = Occluders::new(mesh.patches().iter().map(|p| p.vertices).collect(), extent);
+        let spheres: Vec<(DVec3, f64)> = mesh
+            .patches()
+            .iter()
+            .map(|p| centroid_and_radius(&p.vertices))
+            .collect();
         let reaches = Occluders::new(
-            mesh.patches()
+            spheres
                 .iter()
-                .map(|p| {
-                    let (centroid, radius) = centroid_and_radius(&p.vertices);
+                .map(|&(centroid, radius)| {
                     let half = DVec3::splat(params.reach * radius);
                     // A degenerate "triangle" whose box is the reach box.
                     [centroid - half, centroid + half, centroid - half]
@@ -181,10 +314,17 @@ impl NearField {
             cpu,
             patches,
             reaches,
+            spheres,
             reach: params.reach,
+            min_priority: params.min_priority,
+            budget: params.budget,
             emitters,
             rows: AtomicU64::new(0),
             pairs: AtomicU64::new(0),
+            clipped: AtomicU64::new(0),
+            scaled: AtomicU64::new(0),
+            dropped: AtomicU64::new(0),
+            nanos: AtomicU64::new(0),
             moved_nanos: AtomicU64::new(0),
         })
     }
@@ -192,6 +332,11 @@ impl NearField {
     /// The reach it was built with.
     pub fn reach(&self) -> f64 {
         self.reach
+    }
+
+    /// The budget of a row's near pairs it was built with.
+    pub fn budget(&self) -> usize {
+        self.budget
     }
 
     /// The number of emitting patches whose factors are always exact.
@@ -204,6 +349,10 @@ impl NearField {
         NearFieldInfo {
             rows: self.rows.load(Ordering::Relaxed),
             pairs: self.pairs.load(Ordering::Relaxed),
+            clipped: self.clipped.load(Ordering::Relaxed),
+            scaled: self.scaled.load(Ordering::Relaxed),
+            dropped: self.dropped.load(Ordering::Relaxed),
+            seconds: self.nanos.load(Ordering::Relaxed) as f64 * 1e-9,
             moved: self.moved_nanos.load(Ordering::Relaxed) as f64 * 1e-9,
         }
     }
@@ -231,7 +380,7 @@ impl NearField {
             if j == receiver.0 {
                 return false;
             }
-            let (centroid, radius) = centroid_and_radius(&self.mesh.patches()[j as usize].vertices);
+            let (centroid, radius) = self.spheres[j as usize];
             point_triangle_distance(centroid, &vertices) < self.reach * radius
         });
         out.extend(reverse);
@@ -246,8 +395,7 @@ impl NearField {
         if self.reach <= 0.0 || receiver.index() >= self.mesh.patch_count() {
             return out;
         }
-        let vertices = self.mesh.patches()[receiver.index()].vertices;
-        let (centroid, radius) = centroid_and_radius(&vertices);
+        let (centroid, radius) = self.spheres[receiver.index()];
         let within = self.reach * radius;
         let mut stack = Vec::new();
         self.patches.overlapping(
@@ -264,11 +412,51 @@ impl NearField {
         out
     }
 
-    /// `row`, the hemicube row of `receiver`, with its near senders'
-    /// factors replaced by the CPU engine's and the rest rescaled (see the
-    /// module's documentation).
-    pub fn correct(&self, receiver: PatchId, row: FormFactorRow) -> FormFactorRow {
-        let mut near = self.near_senders(receiver);
+    /// The unoccluded point factor from `x` on patch `from`'s plane to
+    /// patch `to` (0 where `x` sees `to`'s back).
+    fn point_factor(&self, x: DVec3, from: usize, to: usize) -> f64 {
+        let patches = self.mesh.patches();
+        let (from, to) = (&patches[from], &patches[to]);
+        if to.normal.dot(x - to.vertices[0]) <= 0.0 {
+            return 0.0;
+        }
+        point_to_polygon(x, from.normal, &to.vertices)
+    }
+
+    /// How much correcting the pair (i, j) is worth, from the pair alone
+    /// (so the same in both rows): the larger of the two directions'
+    /// F(c_i -> j) (r_i / d_ij)^2, with F the unoccluded factor from the
+    /// receiver's centroid to the sender, r the receiver's radius and d
+    /// the distance from its centroid to the sender's triangle. A point
+    /// factor's relative error against the mean over the receiver grows
+    /// like (r / d)^2, so this estimates the hemicube's absolute error on
+    /// the factor, up to a constant.
+    fn priority(&self, i: usize, j: usize) -> f64 {
+        let one_way = |from: usize, to: usize| {
+            let (centroid, radius) = self.spheres[from];
+            let factor = self.point_factor(centroid, from, to);
+            if factor <= 0.0 {
+                return 0.0;
+            }
+            let distance = point_triangle_distance(centroid, &self.mesh.patches()[to].vertices);
+            factor * (radius / distance.max(1e-12 * radius)).powi(2)
+        };
+        one_way(i, j).max(one_way(j, i))
+    }
+
+    /// Which senders of `receiver`'s hemicube row `row` get the CPU
+    /// engine's factor: an exact emitter's own row whole; otherwise the
+    /// emitters, and the near senders ([`NearField::near_senders`]) whose
+    /// priority reaches the threshold, those of highest priority first
+    /// while they fit the budget. A near sender the hemicube saw whole
+    /// (its factor at least [`SEEN_WHOLE`] of the unoccluded one from the
+    /// hemicube's eye) is integrated unoccluded at a cost of 1, another
+    /// with shadow clipping at [`CLIPPED_PAIR_COST`].
+    fn plan(&self, receiver: PatchId, row: &FormFactorRow) -> Plan {
+        let i = receiver.index();
+        if i >= self.mesh.patch_count() || self.mesh.is_hidden(receiver) {
+            return Plan::default();
+        }
         if self.emitters.binary_search(&receiver.0).is_ok() {
             // An exact emitter's own row is exact too: the rows are later
             // made reciprocal (A_i F_ij averaged with A_j F_ji), and an
@@ -276,26 +464,138 @@ impl NearField {
             // patch i would bring back half the aliasing the exact
             // factor removed (measured on the Cornell box in
             // docs/accuracy-engines.md).
-            near = (0..self.mesh.patch_count() as u32)
-                .filter(|&j| j != receiver.0 && !self.mesh.is_hidden(PatchId(j)))
-                .collect();
-        } else if !self.emitters.is_empty() {
-            near.extend(self.emitters.iter().filter(|&&e| e != receiver.0));
-            near.sort_unstable();
-            near.dedup();
+            return Plan {
+                emitters: (0..self.mesh.patch_count() as u32)
+                    .filter(|&j| j != receiver.0 && !self.mesh.is_hidden(PatchId(j)))
+                    .collect(),
+                ..Plan::default()
+            };
         }
-        if near.is_empty() || self.mesh.is_hidden(receiver) {
+        let eye = self.mesh.exposure(receiver).point;
+        // (priority, sender, the fraction the hemicube saw) of every near
+        // sender over the threshold.
+        let mut chosen: Vec<(f64, u32, f64)> = self
+            .near_senders(receiver)
+            .into_iter()
+            .filter(|j| self.emitters.binary_search(j).is_err())
+            .filter_map(|j| {
+                let priority = self.priority(i, j as usize);
+                if priority < self.min_priority || priority <= 0.0 {
+                    return None;
+                }
+                let seen = match row.senders.binary_search(&j) {
+                    Ok(k) => row.factors[k] as f64,
+                    Err(_) => 0.0,
+                };
+                let unoccluded = self.point_factor(eye, i, j as usize);
+                let fraction = if unoccluded > 0.0 {
+                    (seen / unoccluded).min(1.0)
+                } else {
+                    0.0
+                };
+                Some((priority, j, fraction))
+            })
+            .collect();
+        let cost_of = |c: &(f64, u32, f64)| {
+            if c.2 >= SEEN_WHOLE {
+                1
+            } else {
+                CLIPPED_PAIR_COST
+            }
+        };
+        let mut cost: usize = chosen.iter().map(cost_of).sum();
+        let mut dropped = 0;
+        if cost > self.budget {
+            // Highest priority first (ties by sender, so a row does not
+            // depend on the order its candidates came in).
+            chosen.sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+            let mut kept = Vec::with_capacity(chosen.len());
+            cost = 0;
+            for c in chosen {
+                if cost + cost_of(&c) <= self.budget {
+                    cost += cost_of(&c);
+                    kept.push(c);
+                } else {
+                    dropped += 1;
+                }
+            }
+            chosen = kept;
+        }
+        let mut plan = Plan {
+            dropped,
+            cost,
+            ..Plan::default()
+        };
+        for (_, j, fraction) in chosen {
+            if fraction >= SEEN_WHOLE {
+                plan.open.push(j);
+            } else {
+                plan.clipped.push((j, fraction));
+            }
+        }
+        plan.emitters = self
+            .emitters
+            .iter()
+            .copied()
+            .filter(|&e| e != receiver.0)
+            .collect();
+        plan.open.sort_unstable();
+        plan.clipped.sort_unstable_by_key(|c| c.0);
+        plan
+    }
+
+    /// `row`, the hemicube row of `receiver`, with its near senders'
+    /// factors replaced by the CPU engine's and the rest rescaled (see the
+    /// module's documentation).
+    pub fn correct(&self, receiver: PatchId, row: FormFactorRow) -> FormFactorRow {
+        let start = Instant::now();
+        let plan = self.plan(receiver, &row);
+        if plan.open.is_empty() && plan.clipped.is_empty() && plan.emitters.is_empty() {
             return row;
         }
-        let exact = self.cpu.factors(receiver, &near);
+        let open = self.cpu.unoccluded_factors(receiver, &plan.open);
+        let emitters = self.cpu.factors(receiver, &plan.emitters);
+        let clipped_senders: Vec<u32> = plan.clipped.iter().map(|c| c.0).collect();
+        let mut clipped =
+            self.cpu
+                .factors_within(receiver, &clipped_senders, MAX_CLIPPED_OCCLUDERS);
+        // Too much between the two to clip every shadow: the unoccluded
+        // factor times the fraction the hemicube saw.
+        let crowded: Vec<u32> = clipped_senders
+            .iter()
+            .zip(&clipped)
+            .filter(|(_, f)| f.is_none())
+            .map(|(&j, _)| j)
+            .collect();
+        let mut scaled = self.cpu.unoccluded_factors(receiver, &crowded).into_iter();
+        for (f, &(_, fraction)) in clipped.iter_mut().zip(&plan.clipped) {
+            if f.is_none() {
+                *f = Some(scaled.next().unwrap_or(0.0) * fraction);
+            }
+        }
+        let mut exact: Vec<(u32, f64)> = plan
+            .open
+            .iter()
+            .copied()
+            .zip(open)
+            .chain(
+                clipped_senders
+                    .iter()
+                    .copied()
+                    .zip(clipped.into_iter().flatten()),
+            )
+            .chain(plan.emitters.iter().copied().zip(emitters))
+            .collect();
+        exact.sort_unstable_by_key(|p| p.0);
+        let is_near = |s: &u32| exact.binary_search_by_key(s, |p| p.0).is_ok();
         let near_hemicube: f64 = row
             .senders
             .iter()
             .zip(&row.factors)
-            .filter(|(s, _)| near.binary_search(s).is_ok())
+            .filter(|(s, _)| is_near(s))
             .map(|(_, &f)| f as f64)
             .sum();
-        let near_exact: f64 = exact.iter().sum();
+        let near_exact: f64 = exact.iter().map(|p| p.1).sum();
         // The far part covers what the near senders leave of the
         // hemisphere; when the near senders fill it at the hemicube's
         // point (a patch in a narrow slot), the far part is kept as it is.
@@ -308,21 +608,31 @@ impl NearField {
             .senders
             .iter()
             .zip(&row.factors)
-            .filter(|(s, _)| near.binary_search(s).is_err())
+            .filter(|(s, _)| !is_near(s))
             .map(|(&s, &f)| (s, (f as f64 * scale) as f32))
             .collect();
         pairs.extend(
-            near.iter()
-                .zip(&exact)
-                .filter(|(_, &f)| f > 0.0 && f.is_finite())
-                .map(|(&s, &f)| (s, f as f32)),
+            exact
+                .iter()
+                .filter(|(_, f)| *f > 0.0 && f.is_finite())
+                .map(|&(s, f)| (s, f as f32)),
         );
         self.rows.fetch_add(1, Ordering::Relaxed);
-        self.pairs.fetch_add(near.len() as u64, Ordering::Relaxed);
+        self.pairs.fetch_add(exact.len() as u64, Ordering::Relaxed);
+        self.clipped.fetch_add(
+            (plan.clipped.len() - crowded.len() + plan.emitters.len()) as u64,
+            Ordering::Relaxed,
+        );
+        self.scaled
+            .fetch_add(crowded.len() as u64, Ordering::Relaxed);
+        self.dropped
+            .fetch_add(plan.dropped as u64, Ordering::Relaxed);
         self.moved_nanos.fetch_add(
             ((near_exact - near_hemicube).abs() * 1e9) as u64,
             Ordering::Relaxed,
         );
+        self.nanos
+            .fetch_add(start.elapsed().as_nanos() as u64, Ordering::Relaxed);
         FormFactorRow::from_pairs(pairs)
     }
 }
@@ -373,6 +683,10 @@ impl FormFactorEngine for NearFieldEngine {
 
     fn mesh(&self) -> &Mesh {
         self.inner.mesh()
+    }
+
+    fn near_field_correction(&self) -> Option<Arc<NearField>> {
+        Some(self.near.clone())
     }
 
     fn compute_rows(
@@ -534,9 +848,13 @@ mod tests {
         // its centroid is off the mean over it, the correction takes the
         // area-integrated value (the CPU engine's own rows are checked
         // against the closed forms in tests/cpu_form_factors.rs). Measured:
-        // worst patch-to-face difference 4.2e-3 raw, 1.6e-3 at reach 3,
-        // 1.1e-4 at reach 6 (and 8.8e-3 at reach 1.5, where a face is cut
-        // into a corrected and an uncorrected part close to the receiver).
+        // worst patch-to-face difference 4.2e-3 raw, 1.3e-3 at reach 3
+        // (2.3e-3 at the default priority threshold, 1.6e-3 at 5e-4:
+        // the faint pairs left out are many, and a face's factor sums
+        // their small errors),
+        // 1.1e-4 at reach 6 (and 8.8e-3 at reach 1.5 before the threshold,
+        // where a face is cut into a corrected and an uncorrected part
+        // close to the receiver).
         let mesh = Arc::new(divide(&unit_cube_inward(Material::default()), 1.0 / 16.0).unwrap());
         let ids = all_patches(&mesh);
         let exact = CpuReferenceEngine::new(mesh.clone(), CpuParams::default())
@@ -545,13 +863,20 @@ mod tests {
         let raw = centroid_engine(&mesh).compute_rows(&ids).unwrap();
         let raw_error = worst_patch_to_face(&mesh, &raw, &exact);
         assert!(raw_error > 3e-3, "centroid sampling is off: {raw_error}");
-        for (reach, gain) in [(DEFAULT_REACH, 2.0), (6.0, 20.0)] {
-            let mut engine = NearFieldEngine::new(
-                centroid_engine(&mesh),
-                mesh.clone(),
-                NearFieldParams::default().with_reach(reach),
-            )
-            .unwrap();
+        // The default's priority threshold leaves out the pairs too
+        // faint to matter one by one; with it off and no budget, every
+        // pair within the reach is corrected.
+        let every_pair = NearFieldParams::default()
+            .with_min_priority(0.0)
+            .with_budget(usize::MAX / 2);
+        for (params, gain) in [
+            (NearFieldParams::default(), 1.7),
+            (every_pair, 3.0),
+            (every_pair.with_reach(6.0), 20.0),
+        ] {
+            let reach = params.reach;
+            let mut engine =
+                NearFieldEngine::new(centroid_engine(&mesh), mesh.clone(), params).unwrap();
             let corrected = engine.compute_rows(&ids).unwrap();
             let error = worst_patch_to_face(&mesh, &corrected, &exact);
             assert!(
@@ -733,5 +1058,225 @@ mod tests {
             NearFieldParams::default()
         )
         .is_err());
+    }
+
+    /// A room of big patches (each face of the unit cube two triangles)
+    /// with a box of small ones hanging in its middle (each of its 12
+    /// triangles cut in 16): every wall patch's reach takes in the whole
+    /// room, and the box hides part of each wall from the others.
+    fn big_room_with_a_box() -> Arc<Mesh> {
+        let mut scene = unit_cube_inward(Material::default());
+        let mut occluder = crate::scene::shapes::axis_box(
+            "box",
+            DVec3::new(0.3, 0.35, 0.3),
+            DVec3::new(0.7, 0.6, 0.7),
+            false,
+            Material::default(),
+        );
+        for _ in 0..2 {
+            occluder.triangles = occluder
+                .triangles
+                .iter()
+                .flat_map(|t| {
+                    let [a, b, c] = t.vertices;
+                    let (ab, bc, ca) = ((a + b) / 2.0, (b + c) / 2.0, (c + a) / 2.0);
+                    [[a, ab, ca], [ab, b, bc], [ca, bc, c], [ab, bc, ca]].map(|vertices| {
+                        crate::scene::Triangle {
+                            vertices,
+                            material: t.material,
+                        }
+                    })
+                })
+                .collect();
+        }
+        scene.entities.push(occluder);
+        let mesh = Arc::new(divide(&scene, 1.0).unwrap());
+        assert_eq!(mesh.patch_count(), 12 + 12 * 16);
+        mesh
+    }
+
+    /// Every row's plan, from the centroid engine's rows.
+    fn plans(near: &NearField, mesh: &Arc<Mesh>) -> Vec<Plan> {
+        let ids = all_patches(mesh);
+        let rows = centroid_engine(mesh).compute_rows(&ids).unwrap();
+        ids.iter()
+            .zip(&rows)
+            .map(|(&id, row)| near.plan(id, row))
+            .collect()
+    }
+
+    #[test]
+    fn no_row_costs_more_than_its_budget_and_the_budget_keeps_the_highest_priorities() {
+        let mesh = big_room_with_a_box();
+        let budget = 12;
+        let params = NearFieldParams::default()
+            .with_min_priority(0.0)
+            .with_budget(budget);
+        let near = NearField::new(mesh.clone(), params).unwrap();
+        let mut dropped = 0;
+        for (i, plan) in plans(&near, &mesh).iter().enumerate() {
+            let cost = plan.open.len() + CLIPPED_PAIR_COST * plan.clipped.len();
+            assert_eq!(cost, plan.cost, "row {i}");
+            assert!(cost <= budget, "row {i} costs {cost}");
+            dropped += plan.dropped;
+            let candidates = near.near_senders(PatchId(i as u32)).len();
+            let worth = near
+                .near_senders(PatchId(i as u32))
+                .into_iter()
+                .filter(|&j| near.priority(i, j as usize) > 0.0)
+                .count();
+            assert!(worth <= candidates && plan.emitters.is_empty());
+            assert_eq!(
+                plan.open.len() + plan.clipped.len() + plan.dropped,
+                worth,
+                "row {i}: every near pair that can matter is kept or dropped"
+            );
+            if plan.dropped > 0 {
+                // What was kept is what the budget allowed at the top of
+                // the priorities: the highest-priority pair is kept.
+                let best = near
+                    .near_senders(PatchId(i as u32))
+                    .into_iter()
+                    .max_by(|&a, &b| {
+                        near.priority(i, a as usize)
+                            .total_cmp(&near.priority(i, b as usize))
+                    })
+                    .unwrap();
+                assert!(
+                    plan.open.contains(&best) || plan.clipped.iter().any(|c| c.0 == best),
+                    "row {i} drops its best pair {best}"
+                );
+            }
+        }
+        assert!(
+            dropped > 1000,
+            "the budget must act on the walls: {dropped}"
+        );
+        // The engine counts what the plans did.
+        let mut engine =
+            NearFieldEngine::new(centroid_engine(&mesh), mesh.clone(), params).unwrap();
+        engine.compute_rows(&all_patches(&mesh)).unwrap();
+        let info = engine.near_field().info();
+        assert_eq!(info.dropped, dropped as u64);
+        // The box's 192 triangles lie between many pairs: those are
+        // scaled by what the hemicube saw, not clipped.
+        assert!(
+            info.scaled > 0 && info.clipped + info.scaled < info.pairs,
+            "{info:?}"
+        );
+        assert!(info.seconds > 0.0);
+    }
+
+    #[test]
+    fn the_selection_is_symmetric_where_no_budget_caps_it() {
+        let mesh = big_room_with_a_box();
+        let params = NearFieldParams::default().with_budget(usize::MAX / 2);
+        let near = NearField::new(mesh.clone(), params).unwrap();
+        let plans = plans(&near, &mesh);
+        let chosen = |i: usize, j: u32| {
+            plans[i].open.binary_search(&j).is_ok()
+                || plans[i].clipped.binary_search_by_key(&j, |c| c.0).is_ok()
+        };
+        let (mut pairs, mut below) = (0, 0);
+        for (i, plan) in plans.iter().enumerate() {
+            assert_eq!(plan.dropped, 0);
+            let candidates = near.near_senders(PatchId(i as u32));
+            below += candidates.len() - plan.open.len() - plan.clipped.len();
+            for j in 0..mesh.patch_count() as u32 {
+                pairs += usize::from(chosen(i, j));
+                assert_eq!(chosen(i, j), chosen(j as usize, i as u32), "{i} and {j}");
+            }
+        }
+        assert!(pairs > 0, "some pairs are corrected");
+        assert!(
+            below > 0,
+            "the priority threshold leaves some near pairs out"
+        );
+    }
+
+    #[test]
+    fn capped_rows_of_closed_rooms_still_close() {
+        // The convex cube: its centroid rows sum to 1, and so must the
+        // corrected ones, the budget acting or not.
+        let cube = Arc::new(divide(&unit_cube_inward(Material::default()), 1.0 / 16.0).unwrap());
+        for budget in [4, DEFAULT_BUDGET] {
+            let params = NearFieldParams::default().with_budget(budget);
+            let mut engine =
+                NearFieldEngine::new(centroid_engine(&cube), cube.clone(), params).unwrap();
+            let rows = engine.compute_rows(&all_patches(&cube)).unwrap();
+            for (i, row) in rows.iter().enumerate() {
+                assert!(
+                    (row.sum() - 1.0).abs() < 1e-5,
+                    "budget {budget}, row {i}: {}",
+                    row.sum()
+                );
+            }
+            let info = engine.near_field().info();
+            assert!(info.pairs > 0);
+            assert_eq!(info.clipped, 0, "nothing in the cube is occluded");
+            if budget == 4 {
+                assert!(info.dropped > 0, "{info:?}");
+            }
+        }
+        // The room with a box: the correction leaves a row no farther
+        // from closed than its hemicube (here centroid) row, plus the CPU
+        // engine's own closure error.
+        let mesh = big_room_with_a_box();
+        let ids = all_patches(&mesh);
+        let raw = centroid_engine(&mesh).compute_rows(&ids).unwrap();
+        let params = NearFieldParams::default().with_budget(12);
+        let mut engine =
+            NearFieldEngine::new(centroid_engine(&mesh), mesh.clone(), params).unwrap();
+        let rows = engine.compute_rows(&ids).unwrap();
+        for (i, (row, raw)) in rows.iter().zip(&raw).enumerate() {
+            if mesh.is_hidden(PatchId(i as u32)) {
+                continue;
+            }
+            let (got, was) = ((row.sum() - 1.0).abs(), (raw.sum() - 1.0).abs());
+            assert!(
+                got <= was + 2e-3,
+                "row {i}: {} against {}",
+                row.sum(),
+                raw.sum()
+            );
+        }
+    }
+
+    #[test]
+    fn a_pair_seen_whole_is_integrated_unoccluded_and_a_shadowed_one_clipped() {
+        let mesh = big_room_with_a_box();
+        let cpu = CpuReferenceEngine::new(mesh.clone(), CpuParams::default());
+        assert!(cpu.casts_rays());
+        // A floor patch and a ceiling patch: the box hides part of each
+        // from the other.
+        let floor = mesh.entity_patch_ranges()[2].start;
+        let ceiling = mesh.entity_patch_ranges()[3].clone();
+        assert_eq!(mesh.entity_names()[2], "y0");
+        let ceiling: Vec<u32> = ceiling.collect();
+        let open = cpu.unoccluded_factors(PatchId(floor), &ceiling);
+        let clipped = cpu.factors(PatchId(floor), &ceiling);
+        for (o, c) in open.iter().zip(&clipped) {
+            assert!(*o > *c + 1e-3, "unoccluded {o}, clipped {c}");
+        }
+        // In the convex cube the two are the same.
+        let cube = Arc::new(divide(&unit_cube_inward(Material::default()), 1.0 / 4.0).unwrap());
+        let cpu = CpuReferenceEngine::new(cube.clone(), CpuParams::default());
+        let senders: Vec<u32> = (1..cube.patch_count() as u32).collect();
+        assert_eq!(
+            cpu.unoccluded_factors(PatchId(0), &senders),
+            cpu.factors(PatchId(0), &senders)
+        );
+        // The floor's row: the ceiling, seen partly hidden by its hemicube,
+        // is clipped; the walls, seen whole, are not.
+        let near = NearField::new(mesh.clone(), NearFieldParams::default()).unwrap();
+        let plan = &plans(&near, &mesh)[floor as usize];
+        for c in &ceiling {
+            let seen = plan.clipped.iter().find(|p| p.0 == *c);
+            assert!(
+                seen.is_some_and(|p| p.1 < SEEN_WHOLE),
+                "ceiling patch {c}: {plan:?}"
+            );
+        }
+        assert!(!plan.open.is_empty(), "{plan:?}");
     }
 }
