@@ -467,6 +467,19 @@ fn summary(
         } => {
             let seconds = ff.elapsed.as_secs_f64();
             let _ = writeln!(out, "engine       {engine}");
+            if let Some(near) = ff.near_field.as_ref().map(|n| n.info()) {
+                let _ = writeln!(
+                    out,
+                    "near field   {} pairs corrected in {} rows ({} shadow-clipped, {} scaled by what the hemicube saw; {} dropped by the budget of {} a row), {:.1} s of CPU",
+                    near.pairs,
+                    near.rows,
+                    near.clipped,
+                    near.scaled,
+                    near.dropped,
+                    ff.near_field.as_ref().map_or(0, |n| n.budget()),
+                    near.seconds
+                );
+            }
             let computed = stats.distinct_rows;
             let _ = writeln!(
                 out,

@@ -710,6 +710,10 @@ pub struct FormFactors {
     pub saved: Option<PathBuf>,
     /// Time to compute or load them.
     pub elapsed: Duration,
+    /// The near-field correction of the computed rows, if any: what it
+    /// did, rows recomputed later included
+    /// ([`crate::formfactor::near_field::NearField::info`]).
+    pub near_field: Option<Arc<crate::formfactor::near_field::NearField>>,
 }
 
 enum Storage {
@@ -773,6 +777,7 @@ pub fn form_factors(
     let needed = needed_rows(&system.emission, &system.reflectivity, row_use);
     let reciprocal = options.rows == Rows::Reciprocal;
     let mut out_of_core = None;
+    let mut near_field = None;
     let (storage, origin) = if let Some(path) = &options.matrix {
         if options.threshold > 0.0 {
             return Err(PipelineError::Option(
@@ -801,6 +806,7 @@ pub fn form_factors(
         (Storage::Matrix(csr), Origin::Loaded(path.clone()))
     } else {
         let engine = make_engine(prepared.mesh.clone(), &options.engine, observer)?;
+        near_field = engine.near_field_correction();
         let engine_name = engine.describe();
         let config = CacheConfig {
             budget_bytes: options.cache_bytes,
@@ -898,6 +904,7 @@ pub fn form_factors(
         out_of_core,
         saved,
         elapsed: start.elapsed(),
+        near_field,
     })
 }
 
