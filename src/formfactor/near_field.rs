@@ -119,10 +119,16 @@ pub const CLIPPED_PAIR_COST: usize = 4;
 /// the hemicube saw. Emitters are clipped whatever lies between.
 pub const MAX_CLIPPED_OCCLUDERS: usize = 32;
 
-/// The default [`NearFieldParams::min_priority`].
+/// The default [`NearFieldParams::min_priority`]. On room3 at divide 1,
+/// estimated from 150 patches: 2e-3 corrects 85k pairs for 1.41% rms, 1e-3
+/// 123k for 1.41%, 5e-4 179k for 1.38%, 1e-2 29k for 5.07%; the Cornell
+/// box is at 0.26% from 1e-3 down (0.28% at 2e-3). docs/performance.md,
+/// "Eleventh day".
 pub const DEFAULT_MIN_PRIORITY: f64 = 1e-3;
 
-/// The default [`NearFieldParams::budget`].
+/// The default [`NearFieldParams::budget`]: the Cornell box's rows fit it
+/// (1 pair dropped in 2827 rows), room3's nearly (4604 of 128k dropped);
+/// the lounge's wall rows, with the whole room within their reach, do not.
 pub const DEFAULT_BUDGET: usize = 96;
 
 /// The hemicube saw a near sender whole when its factor is at least this
