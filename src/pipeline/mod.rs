@@ -714,6 +714,10 @@ pub struct FormFactors {
     /// The part of `elapsed` spent making the rows reciprocal in memory
     /// ([`into_reciprocal`]; zero when they stayed as computed).
     pub averaging: Duration,
+    /// The near-field correction of the computed rows, if any: what it
+    /// did, rows recomputed later included
+    /// ([`crate::formfactor::near_field::NearField::info`]).
+    pub near_field: Option<Arc<crate::formfactor::near_field::NearField>>,
 }
 
 enum Storage {
@@ -777,6 +781,7 @@ pub fn form_factors(
     let needed = needed_rows(&system.emission, &system.reflectivity, row_use);
     let reciprocal = options.rows == Rows::Reciprocal;
     let mut out_of_core = None;
+    let mut near_field = None;
     let (storage, origin) = if let Some(path) = &options.matrix {
         if options.threshold > 0.0 {
             return Err(PipelineError::Option(
@@ -805,6 +810,7 @@ pub fn form_factors(
         (Storage::Matrix(csr), Origin::Loaded(path.clone()))
     } else {
         let engine = make_engine(prepared.mesh.clone(), &options.engine, observer)?;
+        near_field = engine.near_field_correction();
         let engine_name = engine.describe();
         let config = CacheConfig {
             budget_bytes: options.cache_bytes,
@@ -905,6 +911,7 @@ pub fn form_factors(
         saved,
         elapsed: start.elapsed(),
         averaging,
+        near_field,
     })
 }
 
