@@ -488,7 +488,7 @@ fn summary(
             if let Some(near) = ff.near_field.as_ref().map(|n| n.info()) {
                 let _ = writeln!(
                     out,
-                    "near field   {} pairs corrected in {} rows ({} shadow-clipped, {} scaled by what the hemicube saw; {} dropped by the budget of {} a row), {:.1} s of CPU",
+                    "near field   {} pairs corrected in {} rows ({} shadow-clipped; {} left to the hemicube, too much between; {} dropped by the budget of {} a row), {:.1} s on its worker threads",
                     near.pairs,
                     near.rows,
                     near.clipped,

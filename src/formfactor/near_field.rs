@@ -19,20 +19,27 @@
 //! exact factor averaged with a hemicube one would keep half the
 //! hemicube's error), and faint pairs are not worth a CPU pair.
 //!
-//! Each row's near pairs cost at most [`NearFieldParams::budget`]: a pair
-//! the hemicube saw whole (its factor at least [`SEEN_WHOLE`] of the
-//! unoccluded one from the hemicube's eye) costs 1 and is integrated over
-//! the receiver unoccluded ([`CpuReferenceEngine::unoccluded_factors`]);
-//! one it saw partly or wholly hidden costs [`CLIPPED_PAIR_COST`] and has
-//! its shadows clipped ([`CpuReferenceEngine::factors_within`]) where at
-//! most [`MAX_CLIPPED_OCCLUDERS`] triangles may come between the two, its
-//! unoccluded factor scaled by the fraction the hemicube saw where more
-//! may. A row whose pairs would cost more keeps those of highest priority
-//! that fit and counts the rest as dropped ([`NearFieldInfo::dropped`]):
-//! only there is the selection one-sided. A scene of big patches (a
-//! lounge whose walls are two triangles each, so that every pair of the
-//! room is within the reach) thus costs a bounded number of CPU pairs a
-//! row instead of every pair of the room, shadow-clipped against a teapot.
+//! A sender within one radius of the receiver's centroid (or the receiver
+//! within one of the sender's) is exact whatever it costs, outside the
+//! threshold and the budget, with its shadows clipped
+//! ([`CpuReferenceEngine::factors`]): there a point factor is no estimate
+//! of the mean over the receiver at all. Patches sharing an edge are such
+//! pairs; on a scene of big patches (a lounge whose walls are two
+//! triangles each) most of the room is, and its rows cost what the CPU
+//! engine's do (lounge: 56 s of rows, 1.49% estimated; without the rule
+//! 3.4 s and 35%).
+//!
+//! The other near pairs of a row cost at most [`NearFieldParams::budget`]:
+//! a pair the hemicube saw whole (its factor at least [`SEEN_WHOLE`] of
+//! the unoccluded one from the hemicube's eye) costs 1, one it saw partly
+//! or wholly hidden [`CLIPPED_PAIR_COST`]. Each has its shadows clipped
+//! ([`CpuReferenceEngine::factors_within`]) where at most
+//! [`MAX_CLIPPED_OCCLUDERS`] triangles may come between the two, and keeps
+//! the hemicube's factor where more may (never worse than without the
+//! correction; integrating a pair the eye saw whole as unoccluded made a
+//! large receiver's row sum past 1). A row whose pairs would cost more
+//! keeps those of highest priority that fit and counts the rest as dropped
+//! ([`NearFieldInfo::dropped`]): only there is the selection one-sided.
 //!
 //! Every emitting patch is treated as near too, however far, outside the
 //! budget, with its shadows clipped, and its own row is exact whole,
@@ -216,9 +223,9 @@ pub struct NearFieldInfo {
     /// did not see the sender whole, and every emitter); the others were
     /// integrated unoccluded.
     pub clipped: u64,
-    /// Near pairs the hemicube did not see whole with more than
-    /// [`MAX_CLIPPED_OCCLUDERS`] triangles between the two: their
-    /// unoccluded factor scaled by the fraction the hemicube saw.
+    /// Near pairs (not within one radius) with more than
+    /// [`MAX_CLIPPED_OCCLUDERS`] triangles between the two: left as the
+    /// hemicube computed them.
     pub scaled: u64,
     /// Near pairs above the priority threshold that a row's budget left
     /// as hemicube factors.
@@ -272,6 +279,12 @@ struct Plan {
     clipped: Vec<(u32, f64)>,
     /// The exact emitters, clipped whatever lies between (sorted).
     emitters: Vec<u32>,
+    /// Senders within one radius of the receiver (or the receiver within
+    /// one of theirs): outside the threshold and the budget, clipped
+    /// whatever lies between (sorted). There a point factor is no estimate
+    /// of the mean over the receiver at all: lounge's walls, two patches
+    /// each, came out 35% off with only the rest of the rules.
+    adjacent: Vec<u32>,
     /// Near pairs over the priority threshold the budget left out.
     dropped: usize,
     /// What the near pairs kept cost (emitters not counted).
@@ -450,6 +463,16 @@ impl NearField {
         one_way(i, j).max(one_way(j, i))
     }
 
+    /// Whether sender j comes within receiver i's radius of its centroid,
+    /// or i within j's (symmetric, as the near set is).
+    fn within_one_radius(&self, i: usize, j: usize) -> bool {
+        let patches = self.mesh.patches();
+        let (ci, ri) = self.spheres[i];
+        let (cj, rj) = self.spheres[j];
+        point_triangle_distance(ci, &patches[j].vertices) < ri
+            || point_triangle_distance(cj, &patches[i].vertices) < rj
+    }
+
     /// Which senders of `receiver`'s hemicube row `row` get the CPU
     /// engine's factor: an exact emitter's own row whole; otherwise the
     /// emitters, and the near senders ([`NearField::near_senders`]) whose
@@ -480,10 +503,13 @@ impl NearField {
         let eye = self.mesh.exposure(receiver).point;
         // (priority, sender, the fraction the hemicube saw) of every near
         // sender over the threshold.
-        let mut chosen: Vec<(f64, u32, f64)> = self
+        let (adjacent, near): (Vec<u32>, Vec<u32>) = self
             .near_senders(receiver)
             .into_iter()
             .filter(|j| self.emitters.binary_search(j).is_err())
+            .partition(|&j| self.within_one_radius(i, j as usize));
+        let mut chosen: Vec<(f64, u32, f64)> = near
+            .into_iter()
             .filter_map(|j| {
                 let priority = self.priority(i, j as usize);
                 if priority < self.min_priority || priority <= 0.0 {
@@ -530,6 +556,7 @@ impl NearField {
         let mut plan = Plan {
             dropped,
             cost,
+            adjacent,
             ..Plan::default()
         };
         for (_, j, fraction) in chosen {
@@ -556,41 +583,39 @@ impl NearField {
     pub fn correct(&self, receiver: PatchId, row: FormFactorRow) -> FormFactorRow {
         let start = Instant::now();
         let plan = self.plan(receiver, &row);
-        if plan.open.is_empty() && plan.clipped.is_empty() && plan.emitters.is_empty() {
+        if plan.open.is_empty()
+            && plan.clipped.is_empty()
+            && plan.emitters.is_empty()
+            && plan.adjacent.is_empty()
+        {
             return row;
         }
-        let open = self.cpu.unoccluded_factors(receiver, &plan.open);
+        let adjacent = self.cpu.factors(receiver, &plan.adjacent);
+        // Every near pair's visibility is found exactly where at most
+        // MAX_CLIPPED_OCCLUDERS triangles lie between the two; the
+        // hemicube's eye seeing a sender whole says nothing of the rest of
+        // a large receiver (lounge's walls, integrated unoccluded, summed
+        // to more than 1 and came out 260% bright). Where more lie between,
+        // the pair keeps the hemicube's factor: never worse than without
+        // the correction.
         let emitters = self.cpu.factors(receiver, &plan.emitters);
-        let clipped_senders: Vec<u32> = plan.clipped.iter().map(|c| c.0).collect();
-        let mut clipped =
-            self.cpu
-                .factors_within(receiver, &clipped_senders, MAX_CLIPPED_OCCLUDERS);
-        // Too much between the two to clip every shadow: the unoccluded
-        // factor times the fraction the hemicube saw.
-        let crowded: Vec<u32> = clipped_senders
-            .iter()
-            .zip(&clipped)
-            .filter(|(_, f)| f.is_none())
-            .map(|(&j, _)| j)
-            .collect();
-        let mut scaled = self.cpu.unoccluded_factors(receiver, &crowded).into_iter();
-        for (f, &(_, fraction)) in clipped.iter_mut().zip(&plan.clipped) {
-            if f.is_none() {
-                *f = Some(scaled.next().unwrap_or(0.0) * fraction);
-            }
-        }
-        let mut exact: Vec<(u32, f64)> = plan
+        let mut senders: Vec<u32> = plan
             .open
             .iter()
             .copied()
-            .zip(open)
-            .chain(
-                clipped_senders
-                    .iter()
-                    .copied()
-                    .zip(clipped.into_iter().flatten()),
-            )
+            .chain(plan.clipped.iter().map(|c| c.0))
+            .collect();
+        senders.sort_unstable();
+        let within = self
+            .cpu
+            .factors_within(receiver, &senders, MAX_CLIPPED_OCCLUDERS);
+        let crowded = within.iter().filter(|f| f.is_none()).count();
+        let mut exact: Vec<(u32, f64)> = senders
+            .iter()
+            .zip(within)
+            .filter_map(|(&j, f)| f.map(|f| (j, f)))
             .chain(plan.emitters.iter().copied().zip(emitters))
+            .chain(plan.adjacent.iter().copied().zip(adjacent))
             .collect();
         exact.sort_unstable_by_key(|p| p.0);
         let is_near = |s: &u32| exact.binary_search_by_key(s, |p| p.0).is_ok();
@@ -626,11 +651,10 @@ impl NearField {
         self.rows.fetch_add(1, Ordering::Relaxed);
         self.pairs.fetch_add(exact.len() as u64, Ordering::Relaxed);
         self.clipped.fetch_add(
-            (plan.clipped.len() - crowded.len() + plan.emitters.len()) as u64,
+            (plan.clipped.len() + plan.emitters.len()).saturating_sub(crowded) as u64,
             Ordering::Relaxed,
         );
-        self.scaled
-            .fetch_add(crowded.len() as u64, Ordering::Relaxed);
+        self.scaled.fetch_add(crowded as u64, Ordering::Relaxed);
         self.dropped
             .fetch_add(plan.dropped as u64, Ordering::Relaxed);
         self.moved_nanos.fetch_add(
@@ -1126,12 +1150,22 @@ mod tests {
             assert!(cost <= budget, "row {i} costs {cost}");
             dropped += plan.dropped;
             let candidates = near.near_senders(PatchId(i as u32)).len();
-            let worth = near
+            // Pairs within one radius are outside the budget.
+            let budgeted: Vec<u32> = near
                 .near_senders(PatchId(i as u32))
                 .into_iter()
-                .filter(|&j| near.priority(i, j as usize) > 0.0)
+                .filter(|&j| !near.within_one_radius(i, j as usize))
+                .collect();
+            let worth = budgeted
+                .iter()
+                .filter(|&&j| near.priority(i, j as usize) > 0.0)
                 .count();
             assert!(worth <= candidates && plan.emitters.is_empty());
+            assert_eq!(
+                plan.adjacent.len(),
+                candidates - budgeted.len(),
+                "row {i}: every pair within one radius is exact"
+            );
             assert_eq!(
                 plan.open.len() + plan.clipped.len() + plan.dropped,
                 worth,
@@ -1140,8 +1174,7 @@ mod tests {
             if plan.dropped > 0 {
                 // What was kept is what the budget allowed at the top of
                 // the priorities: the highest-priority pair is kept.
-                let best = near
-                    .near_senders(PatchId(i as u32))
+                let best = budgeted
                     .into_iter()
                     .max_by(|&a, &b| {
                         near.priority(i, a as usize)
@@ -1154,10 +1187,8 @@ mod tests {
                 );
             }
         }
-        assert!(
-            dropped > 1000,
-            "the budget must act on the walls: {dropped}"
-        );
+        // (Pairs within one radius, most of this room's, are outside it.)
+        assert!(dropped > 10, "the budget must act on the walls: {dropped}");
         // The engine counts what the plans did.
         let mut engine =
             NearFieldEngine::new(centroid_engine(&mesh), mesh.clone(), params).unwrap();
@@ -1238,9 +1269,13 @@ mod tests {
             if mesh.is_hidden(PatchId(i as u32)) {
                 continue;
             }
+            // The rows as computed sum to up to 1.025 here; the far part
+            // keeps its share of that excess, scaled to what the exact near
+            // senders leave (pairs within one radius exact whatever lies
+            // between: row 2 moves from 1.0247 to 1.0270).
             let (got, was) = ((row.sum() - 1.0).abs(), (raw.sum() - 1.0).abs());
             assert!(
-                got <= was + 2e-3,
+                got <= was + 5e-3,
                 "row {i}: {} against {}",
                 row.sum(),
                 raw.sum()
@@ -1276,13 +1311,21 @@ mod tests {
         // is clipped; the walls, seen whole, are not.
         let near = NearField::new(mesh.clone(), NearFieldParams::default()).unwrap();
         let plan = &plans(&near, &mesh)[floor as usize];
+        // (Or, within one radius of the floor patch, exact whatever lies
+        // between: this room's walls are big against their distances.)
         for c in &ceiling {
             let seen = plan.clipped.iter().find(|p| p.0 == *c);
             assert!(
-                seen.is_some_and(|p| p.1 < SEEN_WHOLE),
+                seen.is_some_and(|p| p.1 < SEEN_WHOLE) || plan.adjacent.contains(c),
                 "ceiling patch {c}: {plan:?}"
             );
         }
-        assert!(!plan.open.is_empty(), "{plan:?}");
+        assert!(
+            !plan.open.is_empty() || !plan.adjacent.is_empty(),
+            "{plan:?}"
+        );
+        for &j in &plan.adjacent {
+            assert!(near.within_one_radius(floor as usize, j as usize));
+        }
     }
 }
