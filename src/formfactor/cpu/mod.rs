@@ -424,9 +424,10 @@ impl CpuReferenceEngine {
     /// F_ij for `receiver` and each of `senders` as [`Self::factors`]
     /// computes them, but with every pair taken as wholly visible: the
     /// same quadrature over the receiver of the unoccluded point factor,
-    /// no occluder collected and no shadow clipped. The near-field
-    /// correction asks for it where the receiver's hemicube saw the sender
-    /// whole from its point ([`super::near_field`]).
+    /// no occluder collected and no shadow clipped: an upper bound on
+    /// [`Self::factors`]. (The near-field correction once took it where
+    /// the hemicube's eye saw a sender whole; on a large receiver that
+    /// summed rows past 1, see [`super::near_field`].)
     pub fn unoccluded_factors(&self, receiver: PatchId, senders: &[u32]) -> Vec<f64> {
         self.factors_with(receiver, senders, true)
     }
@@ -442,15 +443,38 @@ impl CpuReferenceEngine {
         senders: &[u32],
         max_occluders: usize,
     ) -> Vec<Option<f64>> {
+        let scratch = PairScratch {
+            max_occluders,
+            ..PairScratch::default()
+        };
+        self.pair_factors(receiver, senders, scratch)
+    }
+
+    fn factors_with(&self, receiver: PatchId, senders: &[u32], assume_visible: bool) -> Vec<f64> {
+        let scratch = PairScratch {
+            assume_visible,
+            ..PairScratch::default()
+        };
+        self.pair_factors(receiver, senders, scratch)
+            .into_iter()
+            .map(|f| f.unwrap_or(0.0))
+            .collect()
+    }
+
+    /// The factors of `senders` towards `receiver` with the switches of
+    /// `scratch` (its receiver part is filled here); `None` for a pair
+    /// with more occluder candidates than `scratch.max_occluders`.
+    fn pair_factors(
+        &self,
+        receiver: PatchId,
+        senders: &[u32],
+        mut scratch: PairScratch,
+    ) -> Vec<Option<f64>> {
         let index = receiver.index();
         if index >= self.geometry.len() || !self.geometry[index].usable {
             return vec![Some(0.0); senders.len()];
         }
-        let mut scratch = PairScratch {
-            exposed_part: self.exposed_part(index),
-            max_occluders,
-            ..PairScratch::default()
-        };
+        scratch.exposed_part = self.exposed_part(index);
         senders
             .iter()
             .map(|&j| {
@@ -461,29 +485,6 @@ impl CpuReferenceEngine {
                 scratch.too_many_occluders = false;
                 let f = self.pair_factor(index, j, &mut scratch);
                 (!scratch.too_many_occluders).then_some(f)
-            })
-            .collect()
-    }
-
-    fn factors_with(&self, receiver: PatchId, senders: &[u32], assume_visible: bool) -> Vec<f64> {
-        let receiver = receiver.index();
-        if receiver >= self.geometry.len() || !self.geometry[receiver].usable {
-            return vec![0.0; senders.len()];
-        }
-        let mut scratch = PairScratch {
-            exposed_part: self.exposed_part(receiver),
-            assume_visible,
-            ..PairScratch::default()
-        };
-        senders
-            .iter()
-            .map(|&j| {
-                let j = j as usize;
-                if j < self.geometry.len() {
-                    self.pair_factor(receiver, j, &mut scratch)
-                } else {
-                    0.0
-                }
             })
             .collect()
     }
