@@ -72,6 +72,20 @@ impl Scalar {
     fn is_integer(self) -> bool {
         !matches!(self, Scalar::F32 | Scalar::F64)
     }
+
+    /// The values the type holds, and its name in the header.
+    fn range(self) -> (f64, f64, &'static str) {
+        match self {
+            Scalar::I8 => (i8::MIN.into(), i8::MAX.into(), "char"),
+            Scalar::U8 => (0.0, u8::MAX.into(), "uchar"),
+            Scalar::I16 => (i16::MIN.into(), i16::MAX.into(), "short"),
+            Scalar::U16 => (0.0, u16::MAX.into(), "ushort"),
+            Scalar::I32 => (i32::MIN.into(), i32::MAX.into(), "int"),
+            Scalar::U32 => (0.0, u32::MAX.into(), "uint"),
+            Scalar::F32 => (f32::MIN.into(), f32::MAX.into(), "float"),
+            Scalar::F64 => (f64::MIN, f64::MAX, "double"),
+        }
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -168,6 +182,16 @@ impl<'b> Data<'b> {
             })?;
             if scalar.is_integer() && value.fract() != 0.0 {
                 return Err(self.malformed(format!("\"{token}\" is not an integer")));
+            }
+            // What a binary file of the same header could not hold is an
+            // error, not a value clamped or wrapped (a uchar colour of 300
+            // was taken as 255).
+            let (lo, hi, name) = scalar.range();
+            if value.is_finite() && !(lo..=hi).contains(&value) {
+                return Err(self.malformed(format!(
+                    "\"{}\" is out of range for {name} ({lo} to {hi})",
+                    crate::scene::error::shown(token)
+                )));
             }
             return Ok(value);
         }
@@ -646,6 +670,22 @@ mod tests {
             (
                 format!("{HEADER}{}", body.replace("0 0 0 255", "0 0 0 25.5")),
                 "t.ply:17: \"25.5\" is not an integer",
+            ),
+            (
+                format!("{HEADER}{}", body.replace("0 0 0 255", "0 0 0 300")),
+                "t.ply:17: \"300\" is out of range for uchar (0 to 255)",
+            ),
+            (
+                format!("{HEADER}{}", body.replace("1 0 0 255", "1 0 0 -5")),
+                "t.ply:18: \"-5\" is out of range for uchar (0 to 255)",
+            ),
+            (
+                format!("{HEADER}{}", body.replace("1 0 0 255", "1 0 0 1e308")),
+                "t.ply:18: \"1e308\" is out of range for uchar (0 to 255)",
+            ),
+            (
+                format!("{HEADER}{body}3 0 1 4294967296 0 0 0\n"),
+                "t.ply:21: \"4294967296\" is out of range for int",
             ),
         ];
         for (text, expected) in cases {
