@@ -492,11 +492,18 @@ fn summary(
                     near.pairs,
                     near.rows,
                     near.clipped,
-                    near.scaled,
+                    near.crowded,
                     near.dropped,
                     ff.near_field.as_ref().map_or(0, |n| n.budget()),
                     near.seconds
                 );
+                if near.refused > 0 {
+                    let _ = writeln!(
+                        out,
+                        "             {} rows kept as the hemicube computed them: their correction summed past 1 or was not finite",
+                        near.refused
+                    );
+                }
             }
             let computed = stats.distinct_rows;
             let _ = writeln!(

@@ -114,16 +114,16 @@ pub struct NearFieldParams {
 }
 
 /// What a near pair the hemicube did not see whole costs in the budget
-/// ([`NearFieldParams::budget`]), against 1 for one it saw whole: its
-/// factor is integrated with shadow clipping against the occluders
-/// between the two, the unoccluded one without.
+/// ([`NearFieldParams::budget`]), against 1 for one it saw whole: both
+/// have their shadows clipped, and a pair with occluders between the two
+/// costs that much more.
 pub const CLIPPED_PAIR_COST: usize = 4;
 
 /// A near pair the hemicube did not see whole has its shadows clipped
 /// while at most this many triangles may come between the two (each
 /// sample point on the receiver clips the sender against every one);
-/// past it, the pair's unoccluded factor is scaled by the fraction of it
-/// the hemicube saw. Emitters are clipped whatever lies between.
+/// past it, the pair keeps the hemicube's factor. Emitters and pairs
+/// within one radius are clipped whatever lies between.
 pub const MAX_CLIPPED_OCCLUDERS: usize = 32;
 
 /// The default [`NearFieldParams::min_priority`]. On room3 at divide 1,
@@ -139,10 +139,9 @@ pub const DEFAULT_MIN_PRIORITY: f64 = 1e-3;
 pub const DEFAULT_BUDGET: usize = 96;
 
 /// The hemicube saw a near sender whole when its factor is at least this
-/// fraction of the unoccluded point factor from the hemicube's eye: then
-/// the pair's area-integrated factor is taken unoccluded. Below it, the
-/// hemicube saw the sender partly or wholly hidden and the pair's shadows
-/// are clipped.
+/// fraction of the unoccluded point factor from the hemicube's eye (it
+/// then costs 1 in the budget); below it, the hemicube saw the sender
+/// partly or wholly hidden ([`CLIPPED_PAIR_COST`]).
 pub const SEEN_WHOLE: f64 = 0.9;
 
 /// The most emitting patches whose factors are all exact by default.
@@ -219,14 +218,18 @@ pub struct NearFieldInfo {
     /// Pairs whose factor the CPU engine computed (near pairs and
     /// emitters).
     pub pairs: u64,
-    /// Of those, the pairs integrated with shadow clipping (the hemicube
-    /// did not see the sender whole, and every emitter); the others were
-    /// integrated unoccluded.
+    /// Of those, the pairs budgeted as partly hidden (the hemicube did not
+    /// see the sender whole) and the emitters; every pair's shadows are
+    /// clipped, these cost [`CLIPPED_PAIR_COST`] in the budget.
     pub clipped: u64,
     /// Near pairs (not within one radius) with more than
     /// [`MAX_CLIPPED_OCCLUDERS`] triangles between the two: left as the
     /// hemicube computed them.
-    pub scaled: u64,
+    pub crowded: u64,
+    /// Rows whose correction came out impossible (summing past 1 by more
+    /// than [`IMPOSSIBLE_EXCESS`] where the hemicube row did not, or not
+    /// finite): kept as the hemicube computed them.
+    pub refused: u64,
     /// Near pairs above the priority threshold that a row's budget left
     /// as hemicube factors.
     pub dropped: u64,
@@ -258,7 +261,8 @@ pub struct NearField {
     rows: AtomicU64,
     pairs: AtomicU64,
     clipped: AtomicU64,
-    scaled: AtomicU64,
+    crowded: AtomicU64,
+    refused: AtomicU64,
     dropped: AtomicU64,
     nanos: AtomicU64,
     /// `moved` in units of 1e-9, summed without a lock.
@@ -269,13 +273,11 @@ pub struct NearField {
 /// ([`NearField::plan`]).
 #[derive(Clone, Debug, Default, PartialEq)]
 struct Plan {
-    /// Integrated unoccluded: the hemicube saw them whole (sorted).
+    /// Budgeted at 1: the hemicube saw them whole (sorted).
     open: Vec<u32>,
-    /// Integrated with shadow clipping (sorted): the near senders the
+    /// Budgeted at [`CLIPPED_PAIR_COST`] (sorted): the near senders the
     /// hemicube did not see whole, each with the fraction of its
-    /// unoccluded point factor the hemicube saw (what the pair's
-    /// unoccluded factor is scaled by where more than
-    /// [`MAX_CLIPPED_OCCLUDERS`] triangles may come between the two).
+    /// unoccluded point factor the hemicube saw.
     clipped: Vec<(u32, f64)>,
     /// The exact emitters, clipped whatever lies between (sorted).
     emitters: Vec<u32>,
@@ -341,7 +343,8 @@ impl NearField {
             rows: AtomicU64::new(0),
             pairs: AtomicU64::new(0),
             clipped: AtomicU64::new(0),
-            scaled: AtomicU64::new(0),
+            crowded: AtomicU64::new(0),
+            refused: AtomicU64::new(0),
             dropped: AtomicU64::new(0),
             nanos: AtomicU64::new(0),
             moved_nanos: AtomicU64::new(0),
@@ -369,7 +372,8 @@ impl NearField {
             rows: self.rows.load(Ordering::Relaxed),
             pairs: self.pairs.load(Ordering::Relaxed),
             clipped: self.clipped.load(Ordering::Relaxed),
-            scaled: self.scaled.load(Ordering::Relaxed),
+            crowded: self.crowded.load(Ordering::Relaxed),
+            refused: self.refused.load(Ordering::Relaxed),
             dropped: self.dropped.load(Ordering::Relaxed),
             seconds: self.nanos.load(Ordering::Relaxed) as f64 * 1e-9,
             moved: self.moved_nanos.load(Ordering::Relaxed) as f64 * 1e-9,
@@ -450,27 +454,46 @@ impl NearField {
     /// factor's relative error against the mean over the receiver grows
     /// like (r / d)^2, so this estimates the hemicube's absolute error on
     /// the factor, up to a constant.
-    fn priority(&self, i: usize, j: usize) -> f64 {
-        let one_way = |from: usize, to: usize| {
+    ///
+    /// `distances` are d_ij and d_ji ([`NearField::distances`]), found once
+    /// per pair for this and [`NearField::within_one_radius_at`].
+    fn priority_at(&self, i: usize, j: usize, distances: (f64, f64)) -> f64 {
+        let one_way = |from: usize, to: usize, distance: f64| {
             let (centroid, radius) = self.spheres[from];
             let factor = self.point_factor(centroid, from, to);
             if factor <= 0.0 {
                 return 0.0;
             }
-            let distance = point_triangle_distance(centroid, &self.mesh.patches()[to].vertices);
             factor * (radius / distance.max(1e-12 * radius)).powi(2)
         };
-        one_way(i, j).max(one_way(j, i))
+        one_way(i, j, distances.0).max(one_way(j, i, distances.1))
+    }
+
+    /// The distances from i's centroid to j's triangle and from j's
+    /// centroid to i's.
+    fn distances(&self, i: usize, j: usize) -> (f64, f64) {
+        let patches = self.mesh.patches();
+        (
+            point_triangle_distance(self.spheres[i].0, &patches[j].vertices),
+            point_triangle_distance(self.spheres[j].0, &patches[i].vertices),
+        )
     }
 
     /// Whether sender j comes within receiver i's radius of its centroid,
-    /// or i within j's (symmetric, as the near set is).
+    /// or i within j's (symmetric, as the near set is), from the pair's
+    /// [`NearField::distances`].
+    fn within_one_radius_at(&self, i: usize, j: usize, distances: (f64, f64)) -> bool {
+        distances.0 < self.spheres[i].1 || distances.1 < self.spheres[j].1
+    }
+
+    #[cfg(test)]
+    fn priority(&self, i: usize, j: usize) -> f64 {
+        self.priority_at(i, j, self.distances(i, j))
+    }
+
+    #[cfg(test)]
     fn within_one_radius(&self, i: usize, j: usize) -> bool {
-        let patches = self.mesh.patches();
-        let (ci, ri) = self.spheres[i];
-        let (cj, rj) = self.spheres[j];
-        point_triangle_distance(ci, &patches[j].vertices) < ri
-            || point_triangle_distance(cj, &patches[i].vertices) < rj
+        self.within_one_radius_at(i, j, self.distances(i, j))
     }
 
     /// Which senders of `receiver`'s hemicube row `row` get the CPU
@@ -479,8 +502,8 @@ impl NearField {
     /// priority reaches the threshold, those of highest priority first
     /// while they fit the budget. A near sender the hemicube saw whole
     /// (its factor at least [`SEEN_WHOLE`] of the unoccluded one from the
-    /// hemicube's eye) is integrated unoccluded at a cost of 1, another
-    /// with shadow clipping at [`CLIPPED_PAIR_COST`].
+    /// hemicube's eye) costs 1, another [`CLIPPED_PAIR_COST`]; every one
+    /// has its shadows clipped ([`NearField::correct`]).
     fn plan(&self, receiver: PatchId, row: &FormFactorRow) -> Plan {
         let i = receiver.index();
         if i >= self.mesh.patch_count() || self.mesh.is_hidden(receiver) {
@@ -503,15 +526,18 @@ impl NearField {
         let eye = self.mesh.exposure(receiver).point;
         // (priority, sender, the fraction the hemicube saw) of every near
         // sender over the threshold.
-        let (adjacent, near): (Vec<u32>, Vec<u32>) = self
+        let mut adjacent = Vec::new();
+        let mut chosen: Vec<(f64, u32, f64)> = self
             .near_senders(receiver)
             .into_iter()
             .filter(|j| self.emitters.binary_search(j).is_err())
-            .partition(|&j| self.within_one_radius(i, j as usize));
-        let mut chosen: Vec<(f64, u32, f64)> = near
-            .into_iter()
             .filter_map(|j| {
-                let priority = self.priority(i, j as usize);
+                let distances = self.distances(i, j as usize);
+                if self.within_one_radius_at(i, j as usize, distances) {
+                    adjacent.push(j);
+                    return None;
+                }
+                let priority = self.priority_at(i, j as usize, distances);
                 if priority < self.min_priority || priority <= 0.0 {
                     return None;
                 }
@@ -618,43 +644,26 @@ impl NearField {
             .chain(plan.adjacent.iter().copied().zip(adjacent))
             .collect();
         exact.sort_unstable_by_key(|p| p.0);
-        let is_near = |s: &u32| exact.binary_search_by_key(s, |p| p.0).is_ok();
-        let near_hemicube: f64 = row
-            .senders
-            .iter()
-            .zip(&row.factors)
-            .filter(|(s, _)| is_near(s))
-            .map(|(_, &f)| f as f64)
-            .sum();
-        let near_exact: f64 = exact.iter().map(|p| p.1).sum();
-        // The far part covers what the near senders leave of the
-        // hemisphere; when the near senders fill it at the hemicube's
-        // point (a patch in a narrow slot), the far part is kept as it is.
-        let scale = if 1.0 - near_hemicube > 1e-6 {
-            ((1.0 - near_exact) / (1.0 - near_hemicube)).max(0.0)
-        } else {
-            1.0
+        let Some(Combined {
+            pairs,
+            near_hemicube,
+            near_exact,
+        }) = combine(&row, &exact)
+        else {
+            self.refused.fetch_add(1, Ordering::Relaxed);
+            self.dropped
+                .fetch_add(plan.dropped as u64, Ordering::Relaxed);
+            self.nanos
+                .fetch_add(start.elapsed().as_nanos() as u64, Ordering::Relaxed);
+            return row;
         };
-        let mut pairs: Vec<(u32, f32)> = row
-            .senders
-            .iter()
-            .zip(&row.factors)
-            .filter(|(s, _)| !is_near(s))
-            .map(|(&s, &f)| (s, (f as f64 * scale) as f32))
-            .collect();
-        pairs.extend(
-            exact
-                .iter()
-                .filter(|(_, f)| *f > 0.0 && f.is_finite())
-                .map(|&(s, f)| (s, f as f32)),
-        );
         self.rows.fetch_add(1, Ordering::Relaxed);
         self.pairs.fetch_add(exact.len() as u64, Ordering::Relaxed);
         self.clipped.fetch_add(
             (plan.clipped.len() + plan.emitters.len()).saturating_sub(crowded) as u64,
             Ordering::Relaxed,
         );
-        self.scaled.fetch_add(crowded as u64, Ordering::Relaxed);
+        self.crowded.fetch_add(crowded as u64, Ordering::Relaxed);
         self.dropped
             .fetch_add(plan.dropped as u64, Ordering::Relaxed);
         self.moved_nanos.fetch_add(
@@ -665,6 +674,68 @@ impl NearField {
             .fetch_add(start.elapsed().as_nanos() as u64, Ordering::Relaxed);
         FormFactorRow::from_pairs(pairs)
     }
+}
+
+/// How far past 1 a corrected row may sum (where its hemicube row did not)
+/// before the correction is refused as impossible: the CPU engine's own
+/// rows are refined past 1 + 1e-4, and a near part summing past 1 is a
+/// visibility the pairs' samples missed, not light.
+pub const IMPOSSIBLE_EXCESS: f64 = 1e-3;
+
+/// A corrected row and what its near part summed to before and after.
+struct Combined {
+    pairs: Vec<(u32, f32)>,
+    near_hemicube: f64,
+    near_exact: f64,
+}
+
+/// `row` with the senders of `exact` (sorted) taking its factors and the
+/// rest rescaled to cover what they leave (see the module's notes); `None`
+/// when the result is impossible: a factor not finite, or a sum past 1 by
+/// more than [`IMPOSSIBLE_EXCESS`] where `row`'s own sum was not.
+fn combine(row: &FormFactorRow, exact: &[(u32, f64)]) -> Option<Combined> {
+    if exact.iter().any(|(_, f)| !f.is_finite() || *f < 0.0) {
+        return None;
+    }
+    let is_near = |s: &u32| exact.binary_search_by_key(s, |p| p.0).is_ok();
+    let near_hemicube: f64 = row
+        .senders
+        .iter()
+        .zip(&row.factors)
+        .filter(|(s, _)| is_near(s))
+        .map(|(_, &f)| f as f64)
+        .sum();
+    let near_exact: f64 = exact.iter().map(|p| p.1).sum();
+    // The far part covers what the near senders leave of the hemisphere;
+    // when the near senders fill it at the hemicube's point (a patch in a
+    // narrow slot), the far part is kept as it is.
+    let scale = if 1.0 - near_hemicube > 1e-6 {
+        ((1.0 - near_exact) / (1.0 - near_hemicube)).max(0.0)
+    } else {
+        1.0
+    };
+    let mut pairs: Vec<(u32, f32)> = row
+        .senders
+        .iter()
+        .zip(&row.factors)
+        .filter(|(s, _)| !is_near(s))
+        .map(|(&s, &f)| (s, (f as f64 * scale) as f32))
+        .collect();
+    pairs.extend(
+        exact
+            .iter()
+            .filter(|(_, f)| *f > 0.0)
+            .map(|&(s, f)| (s, f as f32)),
+    );
+    let sum: f64 = pairs.iter().map(|p| p.1 as f64).sum();
+    if sum > row.sum().max(1.0) + IMPOSSIBLE_EXCESS {
+        return None;
+    }
+    Some(Combined {
+        pairs,
+        near_hemicube,
+        near_exact,
+    })
 }
 
 /// An engine whose rows are another engine's with the near field
@@ -1195,10 +1266,10 @@ mod tests {
         engine.compute_rows(&all_patches(&mesh)).unwrap();
         let info = engine.near_field().info();
         assert_eq!(info.dropped, dropped as u64);
-        // The box's 192 triangles lie between many pairs: those are
-        // scaled by what the hemicube saw, not clipped.
+        // The box's 192 triangles lie between many pairs: those keep the
+        // hemicube's factor, not clipped.
         assert!(
-            info.scaled > 0 && info.clipped + info.scaled < info.pairs,
+            info.crowded > 0 && info.clipped + info.crowded < info.pairs,
             "{info:?}"
         );
         assert!(info.seconds > 0.0);
@@ -1327,5 +1398,29 @@ mod tests {
         for &j in &plan.adjacent {
             assert!(near.within_one_radius(floor as usize, j as usize));
         }
+    }
+
+    /// The combination of a hemicube row with exact near factors: the far
+    /// part rescaled so that a closed row stays closed, and an impossible
+    /// near part (summing past 1, or not finite) refused so that the row
+    /// stays as computed.
+    #[test]
+    fn an_impossible_correction_is_refused_and_a_possible_one_stays_closed() {
+        let row = FormFactorRow::from_pairs(vec![(0, 0.2), (1, 0.3), (2, 0.5)]);
+        let closed = combine(&row, &[(1, 0.4)]).expect("a possible correction");
+        let sum: f64 = closed.pairs.iter().map(|p| p.1 as f64).sum();
+        assert!((sum - 1.0).abs() < 1e-6, "{sum}");
+        assert!((closed.near_hemicube - 0.3).abs() < 1e-6);
+        assert!((closed.near_exact - 0.4).abs() < 1e-12);
+        // The far part shrinks to what the near sender leaves: 0.6 / 0.7.
+        let far0 = closed.pairs.iter().find(|p| p.0 == 0).unwrap().1 as f64;
+        assert!((far0 - 0.2 * 0.6 / 0.7).abs() < 1e-6, "{far0}");
+        // A near part past 1 (visibility the samples missed) or a factor
+        // that is not finite leaves the row as the hemicube computed it.
+        assert!(combine(&row, &[(1, 0.7), (2, 0.5)]).is_none());
+        assert!(combine(&row, &[(1, f64::NAN)]).is_none());
+        assert!(combine(&row, &[(1, f64::INFINITY)]).is_none());
+        // Within the excess allowed, it is kept.
+        assert!(combine(&row, &[(1, 0.3), (2, 0.5 + IMPOSSIBLE_EXCESS / 2.0)]).is_some());
     }
 }

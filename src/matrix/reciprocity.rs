@@ -539,45 +539,58 @@ fn insert_missing(
 struct Coupling<'a> {
     parts: Parts<'a>,
     chunks: Vec<(usize, usize)>,
+    /// Whether each patch has a row (read once per factor and product).
+    has_row: Vec<bool>,
+    /// One scatter vector per row range, allocated once for every
+    /// product of the balancing (a Newton step takes tens).
+    scratch: std::sync::Mutex<Vec<Vec<f64>>>,
 }
 
-impl Coupling<'_> {
+impl<'a> Coupling<'a> {
+    fn new(parts: Parts<'a>) -> Coupling<'a> {
+        let n = parts.offsets.len() - 1;
+        let chunks = row_chunks(parts.offsets, 4 * rayon::current_num_threads());
+        let has_row = (0..n).map(|i| parts.has_row(i)).collect();
+        let scratch = std::sync::Mutex::new(vec![vec![0.0; n]; chunks.len()]);
+        Coupling {
+            parts,
+            chunks,
+            has_row,
+            scratch,
+        }
+    }
+
     /// out = S v, on every core (each row range scatters into its own
     /// vector; the vectors are then summed).
     fn multiply(&self, v: &[f64], out: &mut [f64]) {
-        let n = out.len();
         let p = &self.parts;
-        let partial = self
-            .chunks
-            .par_iter()
-            .fold(
-                || vec![0.0f64; n],
-                |mut acc, &(lo, hi)| {
-                    for a in lo..hi {
-                        let mut own = 0.0;
-                        for k in p.offsets[a]..p.offsets[a + 1] {
-                            let b = p.columns[k] as usize;
-                            let g = p.coupling(a, k);
-                            if p.has_row(b) {
-                                own += 0.5 * g * v[b];
-                                acc[b] += 0.5 * g * v[a];
-                            } else {
-                                own += g * v[b];
-                            }
+        let has_row = &self.has_row;
+        let mut scratch = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
+        scratch
+            .par_iter_mut()
+            .zip(&self.chunks)
+            .for_each(|(acc, &(lo, hi))| {
+                acc.iter_mut().for_each(|x| *x = 0.0);
+                for a in lo..hi {
+                    let mut own = 0.0;
+                    for k in p.offsets[a]..p.offsets[a + 1] {
+                        let b = p.columns[k] as usize;
+                        let g = p.coupling(a, k);
+                        if has_row[b] {
+                            own += 0.5 * g * v[b];
+                            acc[b] += 0.5 * g * v[a];
+                        } else {
+                            own += g * v[b];
                         }
-                        acc[a] += own;
                     }
-                    acc
-                },
-            )
-            .reduce_with(|mut a, b| {
-                a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
-                a
+                    acc[a] += own;
+                }
             });
-        match partial {
-            Some(sum) => out.copy_from_slice(&sum),
-            None => out.iter_mut().for_each(|x| *x = 0.0),
-        }
+        let scratch = &*scratch;
+        out.par_iter_mut()
+            .enumerate()
+            .with_min_len(1024)
+            .for_each(|(i, o)| *o = scratch.iter().map(|acc| acc[i]).sum());
     }
 
     /// S_ii.
@@ -810,16 +823,13 @@ pub fn into_reciprocal(
     insert_missing(&mut offsets, &mut columns, &mut values, &walk.missing);
     drop(walk);
 
-    let coupling = Coupling {
-        parts: Parts {
-            offsets: &offsets,
-            columns: &columns,
-            values: &values,
-            scales: &scales,
-            areas,
-        },
-        chunks: row_chunks(&offsets, 4 * rayon::current_num_threads()),
-    };
+    let coupling = Coupling::new(Parts {
+        offsets: &offsets,
+        columns: &columns,
+        values: &values,
+        scales: &scales,
+        areas,
+    });
     let balanced = if report.closed_rows > 0 {
         balance(&coupling, areas, &free, options)
     } else {
@@ -893,22 +903,20 @@ pub fn into_reciprocal(
         }
     }
     // Drop factors that rounded to zero (a pass only when there are any).
-    let mut kept = 0usize;
-    let mut start = 0usize;
-    let has_zeros = values.par_iter().any(|&v| v <= 0.0);
-    for i in (0..n).filter(|_| has_zeros) {
-        let end = offsets[i + 1];
-        for k in start..end {
-            if values[k] > 0.0 {
-                values[kept] = values[k];
-                columns[kept] = columns[k];
-                kept += 1;
+    if values.par_iter().any(|&v| v <= 0.0) {
+        let (mut kept, mut start) = (0usize, 0usize);
+        for i in 0..n {
+            let end = offsets[i + 1];
+            for k in start..end {
+                if values[k] > 0.0 {
+                    values[kept] = values[k];
+                    columns[kept] = columns[k];
+                    kept += 1;
+                }
             }
+            start = end;
+            offsets[i + 1] = kept;
         }
-        start = end;
-        offsets[i + 1] = kept;
-    }
-    if has_zeros {
         values.truncate(kept);
         columns.truncate(kept);
     }
