@@ -138,7 +138,9 @@ pub struct CutArgs {
     #[arg(long, value_parser = parse_divide)]
     divide: Option<f64>,
     /// Without --divide: the finest cut with at most N patches (default
-    /// 3000), or `triangles` for one patch per triangle.
+    /// 3000; a scene of N triangles or more: at most N more than its
+    /// triangles, the largest cut first), or `triangles` for one patch
+    /// per triangle.
     #[arg(long, value_name = "N|triangles", value_parser = parse_patches, conflicts_with = "divide")]
     patches: Option<rrv::pipeline::PatchTarget>,
 }

@@ -198,11 +198,26 @@ impl Cut {
     pub fn describe(&self) -> String {
         match self {
             Cut::Given(divide) => format!("divide {divide} (given)"),
-            Cut::Chosen(ChosenDivide {
-                divide: Some(divide),
-                target,
-                ..
-            }) => format!("divide {divide} (chosen: the finest cut with at most {target} patches)"),
+            Cut::Chosen(
+                chosen @ ChosenDivide {
+                    divide: Some(divide),
+                    target,
+                    triangles,
+                    ..
+                },
+            ) => {
+                if chosen.budget() == *target {
+                    format!(
+                        "divide {divide} (chosen: the finest cut with at most {target} patches)"
+                    )
+                } else {
+                    format!(
+                        "divide {divide} (chosen: the scene's {triangles} triangles pass the \
+                         target of {target} patches, so the finest cut with at most {target} \
+                         more, the largest triangles first)"
+                    )
+                }
+            }
             Cut::Chosen(ChosenDivide { target, .. }) => format!(
                 "none (chosen: the scene's triangles alone reach the target of {target} patches)"
             ),
