@@ -3,6 +3,7 @@
 //! and building the engine (and the GPU to CPU fallback) is the library's
 //! ([`rrv::pipeline::make_engine`]).
 
+use clap::builder::TypedValueParser as _;
 use clap::{Args, ValueEnum};
 use rrv::pipeline::{default_resolution, EngineChoice as Choice, EngineOptions};
 
@@ -41,6 +42,17 @@ pub struct EngineArgs {
     /// factor (0: hemicube rows as they are).
     #[arg(long, value_name = "RADII", default_value_t = rrv::formfactor::near_field::DEFAULT_REACH)]
     pub near_field: f64,
+    /// GPU engine: the most a row's near pairs may cost, in pairs the
+    /// hemicube saw whole (4 for one it saw partly hidden); the pairs of
+    /// highest priority are kept.
+    #[arg(long, value_name = "PAIRS", default_value_t = rrv::formfactor::near_field::DEFAULT_BUDGET,
+          value_parser = clap::value_parser!(u64).range(1..=1_000_000).map(|v| v as usize))]
+    pub near_field_budget: usize,
+    /// GPU engine: a near pair is corrected when its priority (unoccluded
+    /// factor times (radius / distance)^2, an estimate of the hemicube's
+    /// error on it) reaches this; 0 corrects every near pair.
+    #[arg(long, value_name = "P", default_value_t = rrv::formfactor::near_field::DEFAULT_MIN_PRIORITY)]
+    pub near_field_min_priority: f64,
     /// CPU engine: the accuracy tests' reference settings (every partly
     /// hidden and near pair refined to 1e-7 on its factor; rows of closed
     /// scenes sum to 1 within 1e-5) at many times the default's cost.
@@ -60,6 +72,8 @@ impl EngineArgs {
         options.resolution = self.resolution;
         options.normalize = !self.no_normalize;
         options.near_field = self.near_field;
+        options.near_field_budget = self.near_field_budget;
+        options.near_field_min_priority = self.near_field_min_priority;
         options.cpu_reference = self.cpu_reference;
         options
     }

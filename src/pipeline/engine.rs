@@ -7,7 +7,9 @@
 use super::{Observer, PipelineError};
 use crate::formfactor::cpu::{CpuParams, CpuReferenceEngine};
 use crate::formfactor::gpu::{GpuHemicubeEngine, HemicubeParams};
-use crate::formfactor::near_field::{NearFieldEngine, NearFieldParams, DEFAULT_REACH};
+use crate::formfactor::near_field::{
+    NearFieldEngine, NearFieldParams, DEFAULT_BUDGET, DEFAULT_MIN_PRIORITY, DEFAULT_REACH,
+};
 use crate::formfactor::FormFactorEngine;
 use crate::gpu::GpuContext;
 use crate::mesh::Mesh;
@@ -40,6 +42,12 @@ pub struct EngineOptions {
     /// GPU engine: senders nearer than this many receiver radii get the
     /// CPU engine's area-integrated factor (0: hemicube rows as they are).
     pub near_field: f64,
+    /// GPU engine: the most a row's near pairs may cost
+    /// ([`NearFieldParams::budget`]).
+    pub near_field_budget: usize,
+    /// GPU engine: the least priority of a corrected near pair
+    /// ([`NearFieldParams::min_priority`]).
+    pub near_field_min_priority: f64,
     /// CPU engine: [`CpuParams::reference`] (partly hidden and near pairs
     /// refined to an absolute tolerance, rows closed within 1e-5) instead
     /// of the defaults, at many times the cost where much is partly
@@ -54,6 +62,8 @@ impl Default for EngineOptions {
             resolution: None,
             normalize: true,
             near_field: DEFAULT_REACH,
+            near_field_budget: DEFAULT_BUDGET,
+            near_field_min_priority: DEFAULT_MIN_PRIORITY,
             cpu_reference: false,
         }
     }
@@ -64,6 +74,8 @@ with_setters!(EngineOptions {
     with_resolution => resolution: Option<u32>,
     with_normalize => normalize: bool,
     with_near_field => near_field: f64,
+    with_near_field_budget => near_field_budget: usize,
+    with_near_field_min_priority => near_field_min_priority: f64,
     with_cpu_reference => cpu_reference: bool,
 });
 
@@ -117,7 +129,10 @@ pub fn make_engine(
             ""
         }
     ));
-    let near = NearFieldParams::default().with_reach(options.near_field);
+    let near = NearFieldParams::default()
+        .with_reach(options.near_field)
+        .with_budget(options.near_field_budget)
+        .with_min_priority(options.near_field_min_priority);
     near.validate().map_err(PipelineError::Engine)?;
     let engine =
         GpuHemicubeEngine::new(context, mesh.clone(), params).map_err(PipelineError::Engine)?;
@@ -144,8 +159,11 @@ fn cpu_engine(
     if !options.normalize {
         observer.notice("--no-normalize applies to the GPU engine only; ignored");
     }
-    if options.near_field != DEFAULT_REACH {
-        observer.notice("--near-field applies to the GPU engine only; ignored");
+    if options.near_field != DEFAULT_REACH
+        || options.near_field_budget != DEFAULT_BUDGET
+        || options.near_field_min_priority != DEFAULT_MIN_PRIORITY
+    {
+        observer.notice("--near-field and its budget apply to the GPU engine only; ignored");
     }
     let params = if options.cpu_reference {
         observer.notice("CPU engine at its reference settings (CpuParams::reference)");
