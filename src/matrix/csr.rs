@@ -7,6 +7,7 @@
 
 use super::{InvalidMatrix, MatrixError, RowSource, RowView};
 use crate::formfactor::FormFactorRow;
+use rayon::prelude::*;
 
 /// The form-factor matrix F, row i holding F_i*.
 #[derive(Clone, Debug, PartialEq)]
@@ -60,33 +61,34 @@ impl CompactCsr {
         if let Some(row) = (0..patch_count).find(|&i| offsets[i + 1] < offsets[i]) {
             return Err(InvalidMatrix::DecreasingOffsets { row }.into());
         }
-        for i in 0..patch_count {
+        // Rows checked on every core; the first broken row is reported,
+        // whatever the thread count.
+        let broken = (0..patch_count).into_par_iter().find_map_first(|i| {
             let (start, end) = (offsets[i], offsets[i + 1]);
             let cols = &columns[start..end];
             for k in 0..cols.len() {
                 if cols[k] as usize >= patch_count {
-                    return Err(InvalidMatrix::ColumnOutOfRange {
+                    return Some(InvalidMatrix::ColumnOutOfRange {
                         row: i,
                         column: cols[k],
                         patches: patch_count,
-                    }
-                    .into());
+                    });
                 }
                 if k > 0 && cols[k] <= cols[k - 1] {
-                    return Err(InvalidMatrix::ColumnOrder {
+                    return Some(InvalidMatrix::ColumnOrder {
                         row: i,
                         column: cols[k],
                         previous: cols[k - 1],
-                    }
-                    .into());
+                    });
                 }
             }
-            if let Some(v) = values[start..end]
+            values[start..end]
                 .iter()
                 .find(|v| !v.is_finite() || **v < 0.0)
-            {
-                return Err(InvalidMatrix::Factor { row: i, value: *v }.into());
-            }
+                .map(|v| InvalidMatrix::Factor { row: i, value: *v })
+        });
+        if let Some(e) = broken {
+            return Err(e.into());
         }
         Ok(CompactCsr {
             patch_count,

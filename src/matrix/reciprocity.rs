@@ -852,49 +852,18 @@ pub fn into_reciprocal(
     // pair (both halves of a pair at once), with what changed measured on
     // the way; the row scale then puts each f32 row sum back to its f64
     // value (exactly 1 when closed).
-    let mut change = Change::default();
-    let mut exact = vec![0.0f64; n];
-    let mut stored = vec![0.0f64; n];
-    let segments = Segments::new(&offsets, &columns);
-    for (b, block) in blocks(n) {
-        let mut cursor = BlockCursor::new(&offsets, &columns, block);
-        for i in 0..n {
-            for k in segments.of(&offsets, i, b) {
-                let j = columns[k] as usize;
-                let old_ij = values[k] as f64 * scales[i];
-                let gij = areas[i] * old_ij;
-                if j < i && has_row[j] {
-                    // Written from row j's side.
-                    continue;
-                }
-                if j > i && has_row[j] {
-                    let q = cursor
-                        .find(j, i)
-                        .expect("the union pattern holds (j, i) wherever it holds (i, j)");
-                    let old_ji = values[q] as f64 * scales[j];
-                    let s = 0.5 * (gij + areas[j] * old_ji);
-                    let (new_ij, new_ji) = (d[i] * s * d[j] / areas[i], d[i] * s * d[j] / areas[j]);
-                    change.add(areas[i], old_ij, new_ij);
-                    change.add(areas[j], old_ji, new_ji);
-                    values[k] = new_ij as f32;
-                    values[q] = new_ji as f32;
-                    exact[i] += new_ij;
-                    exact[j] += new_ji;
-                    stored[i] += values[k] as f64;
-                    stored[j] += values[q] as f64;
-                } else {
-                    // The diagonal, or a factor towards a patch without a
-                    // row (d_j = 1: it keeps the engine's value up to d_i).
-                    let new_ij = d[i] * gij * d[j] / areas[i];
-                    change.add(areas[i], old_ij, new_ij);
-                    values[k] = new_ij as f32;
-                    exact[i] += new_ij;
-                    stored[i] += values[k] as f64;
-                }
-            }
-        }
-    }
-    drop(segments);
+    let Written {
+        exact,
+        stored,
+        change,
+    } = write_reciprocal(
+        (&offsets, &columns),
+        &mut values,
+        &scales,
+        areas,
+        &d,
+        &has_row,
+    );
     let mut out_scales = vec![1.0f64; n];
     for i in 0..n {
         let target = if free[i] { 1.0 } else { exact[i] };
@@ -954,6 +923,167 @@ pub fn into_reciprocal(
     Ok(ReciprocalMatrix { matrix, report })
 }
 
+/// The row sums and the change of [`write_reciprocal`].
+struct Written {
+    /// Each row's sum of the new factors in f64.
+    exact: Vec<f64>,
+    /// The same of the factors as stored (rounded to f32).
+    stored: Vec<f64>,
+    change: Change,
+}
+
+/// The entries one block of [`blocks`] writes in [`write_reciprocal`]:
+/// every pair (i, j) with i < j and j in the block is written by it, both
+/// halves, so the blocks own disjoint entries: row i's entries above the
+/// diagonal whose column lies in the block, and the block's rows' entries
+/// on and below the diagonal.
+#[derive(Default)]
+struct BlockEntries<'v> {
+    /// (row i, the position of its first entry here, the entries): row
+    /// i's entries above the diagonal with a column in the block, rows in
+    /// increasing order.
+    upper: Vec<(usize, usize, &'v mut [f32])>,
+    /// (the position of the first entry, the entries) of each row of the
+    /// block, on and below the diagonal, in order.
+    lower: Vec<(usize, &'v mut [f32])>,
+}
+
+/// Groups of blocks [`write_reciprocal`] runs apart, each summing its rows
+/// on its own: a fixed number, so that the sums (added in group order) do
+/// not depend on the number of threads.
+const WRITE_GROUPS: usize = 16;
+
+/// F'_ij = d_i S_ij d_j / A_i over the union pattern, S_ij the mean of
+/// the pair's two couplings (a factor towards a patch without a row keeps
+/// its coupling), written into `values` in place on every core: each
+/// block of rows j writes its pairs (i < j) through the entries it owns
+/// ([`BlockEntries`]), finding (j, i) with one forward position per row
+/// of the block as [`BlockCursor`] does. `pattern` is (offsets, columns).
+fn write_reciprocal(
+    pattern: (&[usize], &[u32]),
+    values: &mut [f32],
+    scales: &[f64],
+    areas: &[f64],
+    d: &[f64],
+    has_row: &[bool],
+) -> Written {
+    let (offsets, columns) = pattern;
+    let n = offsets.len() - 1;
+    let all = blocks(n);
+    let mut owned: Vec<BlockEntries<'_>> = all.iter().map(|_| BlockEntries::default()).collect();
+    let mut rest: &mut [f32] = values;
+    for i in 0..n {
+        let (row, tail) = std::mem::take(&mut rest).split_at_mut(offsets[i + 1] - offsets[i]);
+        rest = tail;
+        let cols = &columns[offsets[i]..offsets[i + 1]];
+        let diagonal_end = cols.partition_point(|&c| c as usize <= i);
+        let (lower, mut upper) = row.split_at_mut(diagonal_end);
+        owned[i / BLOCK_ROWS].lower.push((offsets[i], lower));
+        let (mut at, mut upper_cols) = (offsets[i] + diagonal_end, &cols[diagonal_end..]);
+        while let Some(&first) = upper_cols.first() {
+            let b = first as usize / BLOCK_ROWS;
+            let len = upper_cols.partition_point(|&c| (c as usize) < (b + 1) * BLOCK_ROWS);
+            let (segment, tail) = std::mem::take(&mut upper).split_at_mut(len);
+            owned[b].upper.push((i, at, segment));
+            upper = tail;
+            upper_cols = &upper_cols[len..];
+            at += len;
+        }
+    }
+    let groups = WRITE_GROUPS.min(all.len()).max(1);
+    let mut grouped: Vec<Vec<(usize, BlockEntries<'_>)>> =
+        (0..groups).map(|_| Vec::new()).collect();
+    for ((b, block), entries) in all.into_iter().zip(owned) {
+        grouped[b % groups].push((block.0, entries));
+    }
+    let sums: Vec<Written> = grouped
+        .into_par_iter()
+        .map(|group| {
+            let mut out = Written {
+                exact: vec![0.0; n],
+                stored: vec![0.0; n],
+                change: Change::default(),
+            };
+            for (first_row, entries) in group {
+                let BlockEntries { upper, mut lower } = entries;
+                let mut cursor = vec![0usize; lower.len()];
+                for (i, at, segment) in upper {
+                    let cols = &columns[at..at + segment.len()];
+                    for (slot, &j) in segment.iter_mut().zip(cols) {
+                        let j = j as usize;
+                        let old_ij = *slot as f64 * scales[i];
+                        let gij = areas[i] * old_ij;
+                        if !has_row[j] {
+                            // A factor towards a patch without a row (d_j
+                            // = 1): it keeps the engine's value up to d_i.
+                            let new_ij = d[i] * gij * d[j] / areas[i];
+                            out.change.add(areas[i], old_ij, new_ij);
+                            *slot = new_ij as f32;
+                            out.exact[i] += new_ij;
+                            out.stored[i] += *slot as f64;
+                            continue;
+                        }
+                        let (start, row_j) = &mut lower[j - first_row];
+                        let cols_j = &columns[*start..*start + row_j.len()];
+                        let q = &mut cursor[j - first_row];
+                        while *q < cols_j.len() && (cols_j[*q] as usize) < i {
+                            *q += 1;
+                        }
+                        assert!(
+                            *q < cols_j.len() && cols_j[*q] as usize == i,
+                            "the union pattern holds (j, i) wherever it holds (i, j)"
+                        );
+                        let old_ji = row_j[*q] as f64 * scales[j];
+                        let s = 0.5 * (gij + areas[j] * old_ji);
+                        let (new_ij, new_ji) =
+                            (d[i] * s * d[j] / areas[i], d[i] * s * d[j] / areas[j]);
+                        out.change.add(areas[i], old_ij, new_ij);
+                        out.change.add(areas[j], old_ji, new_ji);
+                        *slot = new_ij as f32;
+                        row_j[*q] = new_ji as f32;
+                        out.exact[i] += new_ij;
+                        out.exact[j] += new_ji;
+                        out.stored[i] += *slot as f64;
+                        out.stored[j] += row_j[*q] as f64;
+                    }
+                }
+                // The diagonal, and factors towards patches without a row;
+                // the rest below the diagonal were written as pairs above.
+                for (offset, (start, row_j)) in lower.iter_mut().enumerate() {
+                    let j = first_row + offset;
+                    let cols_j = &columns[*start..*start + row_j.len()];
+                    for (slot, &i) in row_j.iter_mut().zip(cols_j) {
+                        let i = i as usize;
+                        if i != j && has_row[i] {
+                            continue;
+                        }
+                        let old_ji = *slot as f64 * scales[j];
+                        let new_ji = d[j] * areas[j] * old_ji * d[i] / areas[j];
+                        out.change.add(areas[j], old_ji, new_ji);
+                        *slot = new_ji as f32;
+                        out.exact[j] += new_ji;
+                        out.stored[j] += *slot as f64;
+                    }
+                }
+            }
+            out
+        })
+        .collect();
+    let mut total = Written {
+        exact: vec![0.0; n],
+        stored: vec![0.0; n],
+        change: Change::default(),
+    };
+    for group in sums {
+        for i in 0..n {
+            total.exact[i] += group.exact[i];
+            total.stored[i] += group.stored[i];
+        }
+        total.change.merge(&group.change);
+    }
+    total
+}
+
 /// What moved between the factors as computed and the reciprocal ones.
 #[derive(Default)]
 struct Change {
@@ -977,6 +1107,15 @@ impl Change {
         }
         self.moved += area * (new - old).abs();
         self.total += area * old;
+    }
+
+    fn merge(&mut self, other: &Change) {
+        self.max = self.max.max(other.max);
+        self.sum_sq += other.sum_sq;
+        self.changed += other.changed;
+        self.added += other.added;
+        self.moved += other.moved;
+        self.total += other.total;
     }
 }
 
