@@ -186,7 +186,7 @@ pub enum SceneError {
         chain: String,
     },
     /// A `file=` target that cannot be read.
-    #[error("{at}: file= target {} cannot be read", target.display())]
+    #[error("{at}: file= target {} cannot be read", path_shown(target))]
     MissingFile {
         /// Where the reference is.
         at: Location,
@@ -195,6 +195,23 @@ pub enum SceneError {
         /// Why it could not be read.
         source: std::io::Error,
     },
+    /// A file a scene names that the rules of [`super::files`] refuse:
+    /// outside the scene's folder, not a regular file, too large, or a
+    /// URI with a scheme. Nothing of the file is quoted.
+    #[error("{at}: {what} \"{}\" is not read: {source}", shown(reference))]
+    Refused {
+        /// Where the reference is.
+        at: Location,
+        /// What the reference is ("file= target").
+        what: &'static str,
+        /// The name as written in the file.
+        reference: String,
+        /// The rule it breaks.
+        source: Box<super::files::FileError>,
+    },
+    /// The scene file itself is not a regular file or is too large.
+    #[error(transparent)]
+    File(Box<super::files::FileError>),
     /// A `trianglenext` with no `triangle` before it in its set.
     #[error("{at}: trianglenext has no triangle before it to continue")]
     StripWithoutTriangle {
@@ -269,6 +286,13 @@ pub(crate) const SHOWN_DETAIL_CHARS: usize = 240;
 /// went whole into the message).
 pub(crate) fn shown(text: &str) -> String {
     cut_to(text, SHOWN_CHARS)
+}
+
+/// A path as an error message shows it: whole up to
+/// [`SHOWN_DETAIL_CHARS`] characters, else cut (a path made from a name in
+/// a scene file is as long as that name).
+pub(crate) fn path_shown(path: &std::path::Path) -> String {
+    cut_to(&path.display().to_string(), SHOWN_DETAIL_CHARS)
 }
 
 /// `text` whole up to `chars` characters, else cut there with its length said.

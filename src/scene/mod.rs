@@ -6,10 +6,13 @@
 //!
 //! The model knows nothing of patches or GPUs: a [`Scene`] is what the file
 //! says once every `object` reference, transform and primitive has been
-//! expanded, in the order the 2007 program expanded them.
+//! expanded, in the order the 2007 program expanded them. Every reader
+//! opens files through [`files`], which admits only regular files of
+//! bounded size under the scene's folder (or a folder the user admits).
 
 pub mod builder;
 pub mod error;
+pub mod files;
 pub mod import;
 pub mod primitives;
 pub mod reader;
@@ -24,8 +27,9 @@ use std::ops::{Add, Index, IndexMut, Mul};
 
 pub use builder::SceneBuilder;
 pub use error::SceneError;
-pub use import::{load, Imported, SceneFormat};
-pub use reader::{load_scene, parse_scene};
+pub use files::FileAccess;
+pub use import::{load, load_with, Imported, SceneFormat};
+pub use reader::{load_scene, load_scene_with, parse_scene};
 pub use writer::{write_computed, write_computed_to};
 
 /// A colour triple (red, green, blue) of emission, reflectivity or radiosity.

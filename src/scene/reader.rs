@@ -42,7 +42,9 @@
 //!   to this file's folder: either a file whose root is `<objectdef>` (its
 //!   children are the definition) or a whole `<scene>` (its entities, in its
 //!   own world space, are the definition). A cycle of `file` references is
-//!   an error, as is a missing target.
+//!   an error, as is a missing target. Targets are read only from the
+//!   scene file's folder (or one the caller admits, [`FileAccess`]) and
+//!   only if they are regular files ([`super::files`]).
 //! - A UTF-8 byte-order mark, the XML declaration, comments and a
 //!   `<!DOCTYPE ... SYSTEM "http://...">` are accepted; the DTD is never
 //!   fetched. Unknown attributes (such as `spec`, `refl`, `refr` in the
@@ -61,11 +63,14 @@ use super::error::shown;
 pub use super::error::{Location, SceneError};
 
 use super::builder::{Part, Primitive, SceneBuilder};
+use super::files::{self, FileAccess, FileError, Resolved, Scope};
 use super::transform::Transform;
 use super::xml_tree::{parse_tree, strip_bom, SourceText, XmlElement};
 use super::{Camera, Material, Rgb, Scene, Triangle};
 use glam::DVec3;
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
 
 /// The bytes of file `path` as text, or where they stop being UTF-8.
 fn decode(bytes: Vec<u8>, path: &Path) -> Result<String, SceneError> {
@@ -82,19 +87,44 @@ fn decode(bytes: Vec<u8>, path: &Path) -> Result<String, SceneError> {
     })
 }
 
-/// Loads a scene file.
+/// Loads a scene file; its `file=` targets are read only from its folder
+/// ([`super::files`]).
 pub fn load_scene(path: &Path) -> Result<Scene, SceneError> {
-    let bytes = std::fs::read(path).map_err(|source| SceneError::Io {
-        path: path.to_owned(),
-        source,
-    })?;
-    parse_scene(&decode(bytes, path)?, path)
+    load_scene_with(path, &FileAccess::default())
 }
 
-/// Parses scene text; `origin` names the file in errors and resolves `file=`.
+/// [`load_scene`] with `file=` targets also admitted from the folders of
+/// `access`.
+pub fn load_scene_with(path: &Path, access: &FileAccess) -> Result<Scene, SceneError> {
+    let bytes = read_scene_file(path)?;
+    parse_scene_in(&decode(bytes, path)?, path, access.scope(path))
+}
+
+/// The bytes of the scene file at `path` (a regular file of bounded size,
+/// [`files::read_scene_file`]), for every reader.
+pub(crate) fn read_scene_file(path: &Path) -> Result<Vec<u8>, SceneError> {
+    files::read_scene_file(path).map_err(|e| match e {
+        FileError::Io { source, .. } => SceneError::Io {
+            path: path.to_owned(),
+            source,
+        },
+        other => SceneError::File(Box::new(other)),
+    })
+}
+
+/// Parses scene text; `origin` names the file in errors and resolves
+/// `file=` (read only from its folder).
 pub fn parse_scene(text: &str, origin: &Path) -> Result<Scene, SceneError> {
-    let mut loading = vec![canonical(origin)];
-    parse_scene_nested(text, origin, &mut loading)
+    parse_scene_in(text, origin, FileAccess::default().scope(origin))
+}
+
+fn parse_scene_in(text: &str, origin: &Path, scope: Scope) -> Result<Scene, SceneError> {
+    let mut load = Load {
+        scope,
+        loading: vec![canonical(origin)],
+        texts: HashMap::new(),
+    };
+    parse_scene_nested(text, origin, &mut load)
 }
 
 /// The absolute form of a path, for cycle detection.
@@ -106,11 +136,58 @@ fn canonical(path: &Path) -> PathBuf {
     })
 }
 
-fn parse_scene_nested(
-    text: &str,
-    origin: &Path,
-    loading: &mut Vec<PathBuf>,
-) -> Result<Scene, SceneError> {
+/// One scene being loaded, through all its `file=` targets.
+struct Load {
+    /// The folders its files may come from.
+    scope: Scope,
+    /// The files being read, outermost first (resolved), for cycles.
+    loading: Vec<PathBuf>,
+    /// The text of every `file=` target read, by resolved path (each is
+    /// read once however often it is named).
+    texts: HashMap<PathBuf, Rc<str>>,
+}
+
+impl Load {
+    /// Resolves and reads the `file=` target `name` named in the file at
+    /// `from`; `at` is where the reference is.
+    fn target(
+        &mut self,
+        from: &Path,
+        name: &str,
+        at: impl Fn() -> Location,
+    ) -> Result<(Resolved, Rc<str>), SceneError> {
+        let folder = files::parent_of(from);
+        let refused = |e: FileError, target: PathBuf| match e {
+            FileError::Io { source, .. } => SceneError::MissingFile {
+                at: at(),
+                target,
+                source,
+            },
+            other => SceneError::Refused {
+                at: at(),
+                what: "file= target",
+                reference: name.to_owned(),
+                source: Box::new(other),
+            },
+        };
+        let resolved = self
+            .scope
+            .resolve(folder, name)
+            .map_err(|e| refused(e, folder.join(name)))?;
+        if let Some(text) = self.texts.get(&resolved.real) {
+            return Ok((resolved, text.clone()));
+        }
+        let bytes = self
+            .scope
+            .read(&resolved)
+            .map_err(|e| refused(e, resolved.path.clone()))?;
+        let text: Rc<str> = decode(bytes, &resolved.path)?.into();
+        self.texts.insert(resolved.real.clone(), text.clone());
+        Ok((resolved, text))
+    }
+}
+
+fn parse_scene_nested(text: &str, origin: &Path, load: &mut Load) -> Result<Scene, SceneError> {
     let source = SourceText {
         text: strip_bom(text),
         path: origin,
@@ -118,7 +195,7 @@ fn parse_scene_nested(
     let root = parse_tree(&source)?;
     let mut file = FileReader {
         source: &source,
-        loading,
+        load,
     };
     if root.name != "scene" {
         return Err(file.unknown(&root, "the document (expected <scene>)"));
@@ -137,7 +214,7 @@ fn parse_scene_nested(
 /// Reads the elements of one file.
 struct FileReader<'s, 'l> {
     source: &'s SourceText<'s>,
-    loading: &'l mut Vec<PathBuf>,
+    load: &'l mut Load,
 }
 
 /// Which colour attribute is being read.
@@ -346,17 +423,13 @@ impl FileReader<'_, '_> {
     /// Reads a definition from another file (relative to this file's
     /// folder), named by the `file=` attribute at `offset`.
     fn read_definition_file(&mut self, file: &str, offset: usize) -> Result<Vec<Part>, SceneError> {
-        let folder = self.source.path.parent().unwrap_or(Path::new(""));
-        let target = folder.join(file);
-        let bytes = std::fs::read(&target).map_err(|source| SceneError::MissingFile {
-            at: self.at(offset),
-            target: target.clone(),
-            source,
-        })?;
-        let text = decode(bytes, &target)?;
-        let key = canonical(&target);
-        if let Some(first) = self.loading.iter().position(|p| *p == key) {
-            let mut chain: Vec<String> = self.loading[first..]
+        let source = self.source;
+        let (target, text) = self
+            .load
+            .target(source.path, file, || source.locate(offset))?;
+        let key = target.real;
+        if let Some(first) = self.load.loading.iter().position(|p| *p == key) {
+            let mut chain: Vec<String> = self.load.loading[first..]
                 .iter()
                 .map(|p| p.display().to_string())
                 .collect();
@@ -366,9 +439,9 @@ impl FileReader<'_, '_> {
                 chain: chain.join(" -> "),
             });
         }
-        self.loading.push(key);
-        let result = read_definition_text(&text, &target, self.loading);
-        self.loading.pop();
+        self.load.loading.push(key);
+        let result = read_definition_text(&text, &target.path, self.load);
+        self.load.loading.pop();
         result
     }
 
@@ -506,11 +579,7 @@ impl FileReader<'_, '_> {
 }
 
 /// The parts defined by the text of a `file=` target at `path`.
-fn read_definition_text(
-    text: &str,
-    path: &Path,
-    loading: &mut Vec<PathBuf>,
-) -> Result<Vec<Part>, SceneError> {
+fn read_definition_text(text: &str, path: &Path, load: &mut Load) -> Result<Vec<Part>, SceneError> {
     let source = SourceText {
         text: strip_bom(text),
         path,
@@ -520,12 +589,12 @@ fn read_definition_text(
         "objectdef" => {
             let mut file = FileReader {
                 source: &source,
-                loading,
+                load,
             };
             file.read_objectdef(&root)
         }
         "scene" => {
-            let scene = parse_scene_nested(text, path, loading)?;
+            let scene = parse_scene_nested(text, path, load)?;
             Ok(scene
                 .entities
                 .into_iter()
@@ -538,7 +607,7 @@ fn read_definition_text(
         _ => {
             let file = FileReader {
                 source: &source,
-                loading,
+                load,
             };
             Err(file.unknown(&root, "the document (expected <objectdef> or <scene>)"))
         }

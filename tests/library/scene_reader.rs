@@ -6,10 +6,11 @@
 use glam::DVec3;
 use rrv::mesh::divide;
 use rrv::scene::builder::{Part, Primitive};
+use rrv::scene::files::FileError;
 use rrv::scene::transform::Transform;
 use rrv::scene::{
-    load_scene, parse_scene, write_computed, write_computed_to, Entity, Material, Rgb, Scene,
-    SceneBuilder, Triangle,
+    load_scene, load_scene_with, parse_scene, write_computed, write_computed_to, Entity,
+    FileAccess, Material, Rgb, Scene, SceneBuilder, SceneError, Triangle,
 };
 use std::path::Path;
 
@@ -151,7 +152,7 @@ fn the_code_builder_makes_the_same_scene_as_the_xml() {
 }
 
 #[test]
-fn file_definitions_are_read_relative_to_the_scene_folder() {
+fn file_definitions_are_read_relative_to_their_file_from_admitted_folders() {
     let dir = tempfile::tempdir().unwrap();
     std::fs::create_dir(dir.path().join("parts")).unwrap();
     std::fs::create_dir(dir.path().join("scenes")).unwrap();
@@ -173,7 +174,20 @@ fn file_definitions_are_read_relative_to_the_scene_folder() {
         <body><object name="lamp"/><translate dx="3"><object name="lamp"/></translate></body></scene>"#,
     )
     .unwrap();
-    let scene = load_scene(&dir.path().join("scenes/room.xml")).unwrap();
+    // parts/ is beside the scene's folder, not under it: refused unless
+    // admitted (`--allow-path`).
+    let room = dir.path().join("scenes/room.xml");
+    match load_scene(&room) {
+        Err(SceneError::Refused {
+            reference, source, ..
+        }) => {
+            assert_eq!(reference, "../parts/lamp.xml");
+            assert!(matches!(*source, FileError::Outside { .. }), "{source}");
+        }
+        other => panic!("expected a refusal, got {other:?}"),
+    }
+    let access = FileAccess::new().allowing(dir.path()).unwrap();
+    let scene = load_scene_with(&room, &access).unwrap();
     let names: Vec<&str> = scene.entities.iter().map(|e| e.name.as_str()).collect();
     assert_eq!(names, ["barrel", "globe", "barrel", "globe"]);
     // The shade scene's own transform is kept inside the definition.

@@ -5,8 +5,16 @@
 //! [`SceneError::Import`](crate::scene::SceneError::Import), so that every
 //! scene error, whatever the format, has one type and the input's kind.
 
+use crate::scene::error::{cut_to, path_shown, shown, SHOWN_DETAIL_CHARS};
 use std::fmt;
 use std::path::PathBuf;
+
+/// A reader's detail as a message shows it: whole up to
+/// [`SHOWN_DETAIL_CHARS`] characters, else cut (a detail that quotes the
+/// file, such as a JSON parser's, once printed a megabyte).
+fn detail_shown(detail: &str) -> String {
+    cut_to(detail, SHOWN_DETAIL_CHARS)
+}
 
 /// Where in an imported file a problem is.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -48,7 +56,7 @@ impl fmt::Display for Place {
 #[non_exhaustive]
 pub enum ImportError {
     /// A statement or value that is not what the format allows there.
-    #[error("{at}: {detail}")]
+    #[error("{at}: {}", detail_shown(detail))]
     Malformed {
         /// Where.
         at: Place,
@@ -68,7 +76,7 @@ pub enum ImportError {
         scope: &'static str,
     },
     /// A coordinate that is NaN or infinite.
-    #[error("{at}: {what} is not finite: {value}")]
+    #[error("{at}: {} is not finite: {}", shown(what), shown(value))]
     NotFinite {
         /// Where.
         at: Place,
@@ -78,7 +86,7 @@ pub enum ImportError {
         value: String,
     },
     /// A material library (`mtllib`) or buffer file that cannot be read.
-    #[error("{at}: {what} {} cannot be read", file.display())]
+    #[error("{at}: {what} {} cannot be read", path_shown(file))]
     MissingFile {
         /// Where it is named.
         at: Place,
@@ -89,8 +97,23 @@ pub enum ImportError {
         /// Why it cannot be read.
         source: std::io::Error,
     },
+    /// A file the scene names that the rules of
+    /// [`crate::scene::files`] refuse: outside the scene's folder, not a
+    /// regular file, too large, or a URI with a scheme. Nothing of the
+    /// file is quoted.
+    #[error("{at}: {what} \"{}\" is not read: {source}", shown(reference))]
+    Refused {
+        /// Where it is named.
+        at: Place,
+        /// "material library", "texture", "buffer", "image".
+        what: &'static str,
+        /// The name or URI as written.
+        reference: String,
+        /// The rule it breaks.
+        source: Box<crate::scene::files::FileError>,
+    },
     /// A material whose reflectivity is above 1.
-    #[error("{at}: reflectivity of material \"{material}\" is above 1: {value} (the surface would reflect more light than it receives)")]
+    #[error("{at}: reflectivity of material \"{}\" is above 1: {value} (the surface would reflect more light than it receives)", shown(material))]
     ReflectivityAboveOne {
         /// Where the value is.
         at: Place,
@@ -100,7 +123,10 @@ pub enum ImportError {
         value: String,
     },
     /// A colour with a negative channel.
-    #[error("{at}: {what} of material \"{material}\" must not be negative: {value}")]
+    #[error(
+        "{at}: {what} of material \"{}\" must not be negative: {value}",
+        shown(material)
+    )]
     NegativeColour {
         /// Where the value is.
         at: Place,
@@ -112,7 +138,7 @@ pub enum ImportError {
         value: String,
     },
     /// A `.glb` container whose header or chunks are wrong.
-    #[error("{at}: not a valid binary glTF (.glb): {detail}")]
+    #[error("{at}: not a valid binary glTF (.glb): {}", detail_shown(detail))]
     BadGlb {
         /// The file.
         at: Place,
@@ -121,7 +147,7 @@ pub enum ImportError {
     },
     /// Something valid that rrv does not read (a line primitive, a sparse
     /// accessor, a required extension).
-    #[error("{at}: {detail} is not supported")]
+    #[error("{at}: {} is not supported", detail_shown(detail))]
     Unsupported {
         /// Where.
         at: Place,
@@ -130,7 +156,10 @@ pub enum ImportError {
     },
     /// A buffer declaring more bytes than its source holds, refused before
     /// anything of that size is allocated.
-    #[error("{at}: declares {declared} bytes, but its {source_name} holds only {available}")]
+    #[error(
+        "{at}: declares {declared} bytes, but its {} holds only {available}",
+        detail_shown(source_name)
+    )]
     BufferTooShort {
         /// The buffer (`buffers[0]`) or buffer view.
         at: Place,

@@ -26,12 +26,16 @@
 //!   own default, white with reflectivity 1, would make a closed scene
 //!   reflect all its light forever).
 //! - Buffers: the `.glb` BIN chunk, base64 data URIs, or files relative to
-//!   the document; a buffer declaring more bytes than its source holds is
+//!   the document (read through [`crate::scene::files`]: under the
+//!   scene's folder, regular, bounded; a URI with a scheme other than
+//!   `data:` is refused by name, as for images); a buffer declaring more bytes than its source holds is
 //!   refused before anything is allocated, and so is an accessor reaching
 //!   past its view or a view past its buffer.
 
 use super::error::{ImportError, Place};
 use super::{check_material, read_file, Imported, DEFAULT_MATERIAL, MAX_TRIANGLES};
+use crate::scene::error::{cut_to, path_shown, shown, SHOWN_DETAIL_CHARS};
+use crate::scene::files::{FileAccess, FileError, Resolved, Scope};
 use crate::scene::{Entity, Material, Rgb, SceneBuilder, SceneError, Triangle};
 use base64::Engine as _;
 use glam::{DMat4, DVec3};
@@ -46,15 +50,55 @@ const MAX_NODE_VISITS: usize = 1_000_000;
 /// The deepest node hierarchy read (deeper is taken for a cycle).
 const MAX_NODE_DEPTH: usize = 1000;
 
-/// Reads the glTF or GLB file at `path`.
+/// Reads the glTF or GLB file at `path` (its buffer and image files from
+/// its folder only, [`crate::scene::files`]).
 pub fn load_gltf(path: &Path) -> Result<Imported, SceneError> {
+    load_gltf_with(path, &FileAccess::default())
+}
+
+/// [`load_gltf`] with buffer and image files also admitted from the
+/// folders of `access`.
+pub fn load_gltf_with(path: &Path, access: &FileAccess) -> Result<Imported, SceneError> {
     let bytes = read_file(path)?;
-    parse_gltf(&bytes, path)
+    parse_gltf_in(&bytes, path, &access.scope(path))
 }
 
 /// Parses a glTF document (JSON or GLB bytes); `origin` names the file in
-/// errors and resolves buffer files.
+/// errors and resolves buffer files (read only from its folder).
 pub fn parse_gltf(bytes: &[u8], origin: &Path) -> Result<Imported, SceneError> {
+    parse_gltf_in(bytes, origin, &FileAccess::default().scope(origin))
+}
+
+/// Resolves the URI `uri` that `at` names under the rules of `scope`
+/// (`what` says what it is in errors): `Ok(Err(_))` when the file cannot
+/// be found, an error when the rules refuse it.
+fn resolve_uri(
+    scope: &Scope,
+    origin: &Path,
+    uri: &str,
+    at: &Place,
+    what: &'static str,
+) -> Result<Result<Resolved, std::io::Error>, SceneError> {
+    let folder = crate::scene::files::parent_of(origin);
+    match scope.resolve_uri(folder, uri) {
+        Ok(resolved) => Ok(Ok(resolved)),
+        Err(FileError::Io { source, .. }) => Ok(Err(source)),
+        Err(other) => Err(refused(at, what, uri, other)),
+    }
+}
+
+fn refused(at: &Place, what: &'static str, uri: &str, source: FileError) -> SceneError {
+    ImportError::Refused {
+        at: at.clone(),
+        what,
+        reference: uri.to_owned(),
+        source: Box::new(source),
+    }
+    .into()
+}
+
+/// [`parse_gltf`] reading the files it names under the rules of `scope`.
+fn parse_gltf_in(bytes: &[u8], origin: &Path, scope: &Scope) -> Result<Imported, SceneError> {
     let file = Place::File {
         path: origin.to_owned(),
     };
@@ -66,13 +110,17 @@ pub fn parse_gltf(bytes: &[u8], origin: &Path) -> Result<Imported, SceneError> {
     let root: gltf::json::Root =
         gltf::json::deserialize::from_slice(json).map_err(|e| ImportError::Malformed {
             at: file.clone(),
-            detail: format!("not glTF JSON: {e}"),
+            detail: format!(
+                "not glTF JSON: {}",
+                cut_to(&e.to_string(), SHOWN_DETAIL_CHARS)
+            ),
         })?;
     check_position_indices(&root, origin)?;
     let document = gltf::Document::from_json(root).map_err(|e| validation_error(e, origin))?;
-    let buffers = load_buffers(&document, blob, origin)?;
+    let buffers = load_buffers(&document, blob, origin, scope)?;
     Reader {
         origin,
+        scope,
         buffers: &buffers,
         notices: Vec::new(),
         image_averages: std::collections::HashMap::new(),
@@ -225,8 +273,9 @@ fn load_buffers<'b>(
     document: &gltf::Document,
     blob: Option<&'b [u8]>,
     origin: &Path,
+    scope: &Scope,
 ) -> Result<Vec<Cow<'b, [u8]>>, SceneError> {
-    let folder = origin.parent().unwrap_or(Path::new(""));
+    let folder = crate::scene::files::parent_of(origin);
     let mut buffers = Vec::new();
     for buffer in document.buffers() {
         let at = at_json(origin, format!("buffers[{}]", buffer.index()));
@@ -272,26 +321,36 @@ fn load_buffers<'b>(
                 Cow::Owned(decoded)
             }
             gltf::buffer::Source::Uri(uri) => {
-                let file = folder.join(uri.replace("%20", " "));
-                let missing = |source| -> SceneError {
+                let missing = |file: std::path::PathBuf, source| -> SceneError {
                     ImportError::MissingFile {
                         at: at.clone(),
                         what: "buffer file",
-                        file: file.clone(),
+                        file,
                         source,
                     }
                     .into()
                 };
-                let length = std::fs::metadata(&file).map_err(missing)?.len();
+                let resolved = resolve_uri(scope, origin, uri, &at, "buffer")?
+                    .map_err(|source| missing(folder.join(shown(uri)), source))?;
+                let file = resolved.path.clone();
+                let length = match scope.file_len(&resolved) {
+                    Ok(length) => length,
+                    Err(FileError::Io { source, .. }) => return Err(missing(file, source)),
+                    Err(other) => return Err(refused(&at, "buffer", uri, other)),
+                };
                 if length < declared as u64 {
                     return Err(too_short(
                         length as usize,
-                        format!("file {}", file.display()),
+                        format!("file {}", path_shown(&file)),
                     ));
                 }
-                let mut data = std::fs::read(&file).map_err(missing)?;
+                let mut data = match scope.read(&resolved) {
+                    Ok(data) => data,
+                    Err(FileError::Io { source, .. }) => return Err(missing(file, source)),
+                    Err(other) => return Err(refused(&at, "buffer", uri, other)),
+                };
                 if data.len() < declared {
-                    return Err(too_short(data.len(), format!("file {}", file.display())));
+                    return Err(too_short(data.len(), format!("file {}", path_shown(&file))));
                 }
                 data.truncate(declared);
                 Cow::Owned(data)
@@ -325,6 +384,7 @@ type LocalTriangles = Vec<([DVec3; 3], Material)>;
 
 struct Reader<'r, 'b> {
     origin: &'r Path,
+    scope: &'r Scope,
     buffers: &'r [Cow<'b, [u8]>],
     notices: Vec<String>,
     /// The average colour of each image read so far, by image index.
@@ -482,10 +542,11 @@ impl Reader<'_, '_> {
         if !noticed[index] && averaged {
             noticed[index] = true;
             self.notices.push(format!(
-                "{}: material \"{name}\" is textured; each factor is multiplied by the mean \
+                "{}: material \"{}\" is textured; each factor is multiplied by the mean \
                  colour of its texture (over the image, not over the surface's UV mapping): \
                  reflectivity {:.4},{:.4},{:.4}, emission {:.4},{:.4},{:.4}",
                 self.at(format!("materials[{index}]")),
+                shown(&name),
                 reflectivity[0],
                 reflectivity[1],
                 reflectivity[2],
@@ -616,14 +677,23 @@ impl Reader<'_, '_> {
                 Ok((Cow::Owned(decode_data_uri(uri, &at)?), mime_type))
             }
             gltf::image::Source::Uri { uri, mime_type } => {
-                let file = self
-                    .origin
-                    .parent()
-                    .unwrap_or(Path::new(""))
-                    .join(uri.replace("%20", " "));
-                std::fs::read(&file)
-                    .map(|bytes| (Cow::Owned(bytes), mime_type))
-                    .map_err(|e| format!("image file {} cannot be read: {e}", file.display()))
+                // Not found or unreadable: a notice; refused by the file
+                // rules: an error.
+                let folder = crate::scene::files::parent_of(self.origin);
+                match resolve_uri(self.scope, self.origin, uri, &at, "image")? {
+                    Err(e) => Err(format!(
+                        "image file {} cannot be read: {e}",
+                        path_shown(&folder.join(shown(uri)))
+                    )),
+                    Ok(resolved) => match self.scope.read(&resolved) {
+                        Ok(bytes) => Ok((Cow::Owned(bytes), mime_type)),
+                        Err(FileError::Io { source, .. }) => Err(format!(
+                            "image file {} cannot be read: {source}",
+                            path_shown(&resolved.path)
+                        )),
+                        Err(other) => return Err(refused(&at, "image", uri, other)),
+                    },
+                }
             }
         };
         let average = read.and_then(|(bytes, mime_type)| {

@@ -28,8 +28,12 @@
 //!   is y up like rrv scenes, and so is an OBJ from Blender's exporter with
 //!   its default axes.
 //! - Errors name the file and the line (OBJ, MTL) or the JSON path (glTF),
-//!   and what is wrong; no input makes a reader panic or allocate more than
-//!   the file could hold.
+//!   and what is wrong, quoting at most a short cut of any value; no input
+//!   makes a reader panic or allocate more than the file could hold.
+//! - The files a scene names (material libraries, textures, buffers,
+//!   images) are read through [`crate::scene::files`]: regular files of
+//!   bounded size under the scene's folder (or one the caller admits), a
+//!   URI only when it is `data:` or a relative name.
 
 pub mod error;
 pub mod gltf;
@@ -39,7 +43,7 @@ pub mod texture;
 
 pub use error::{ImportError, Place};
 
-use super::{Material, Rgb, Scene, SceneError};
+use super::{FileAccess, Material, Rgb, Scene, SceneError};
 use std::path::Path;
 
 /// The scene file formats rrv reads.
@@ -121,25 +125,33 @@ pub struct Imported {
 }
 
 /// Reads the scene at `path` in `format`, or in the format its extension
-/// names ([`SceneFormat::from_path`]) when `format` is `None`.
+/// names ([`SceneFormat::from_path`]) when `format` is `None`. The files
+/// it names are read only from its folder ([`crate::scene::files`]).
 pub fn load(path: &Path, format: Option<SceneFormat>) -> Result<Imported, SceneError> {
+    load_with(path, format, &FileAccess::default())
+}
+
+/// [`load`] with the files the scene names also admitted from the
+/// folders of `access` (the `--allow-path` option).
+pub fn load_with(
+    path: &Path,
+    format: Option<SceneFormat>,
+    access: &FileAccess,
+) -> Result<Imported, SceneError> {
     match format.unwrap_or_else(|| SceneFormat::from_path(path)) {
         SceneFormat::Xml => Ok(Imported {
-            scene: super::reader::load_scene(path)?,
+            scene: super::reader::load_scene_with(path, access)?,
             notices: Vec::new(),
         }),
-        SceneFormat::Obj => obj::load_obj(path),
-        SceneFormat::Gltf => gltf::load_gltf(path),
+        SceneFormat::Obj => obj::load_obj_with(path, access),
+        SceneFormat::Gltf => gltf::load_gltf_with(path, access),
         SceneFormat::Ply => ply::load_ply(path),
     }
 }
 
-/// Reads the whole file at `path`.
+/// Reads the whole scene file at `path` (a regular file of bounded size).
 fn read_file(path: &Path) -> Result<Vec<u8>, SceneError> {
-    std::fs::read(path).map_err(|source| SceneError::Io {
-        path: path.to_owned(),
-        source,
-    })
+    super::reader::read_scene_file(path)
 }
 
 /// "r,g,b" of a colour for messages.
@@ -157,7 +169,7 @@ fn check_material(material: &Material, name: &str, at: &Place) -> Result<(), Imp
         if colour.0.iter().any(|c| !c.is_finite()) {
             return Err(ImportError::NotFinite {
                 at: at.clone(),
-                what: format!("{what} of material \"{name}\""),
+                what: format!("{what} of material \"{}\"", super::error::shown(name)),
                 value: colour_text(colour),
             });
         }

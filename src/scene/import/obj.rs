@@ -24,15 +24,59 @@
 
 use super::error::{ImportError, Place};
 use super::{check_material, read_file, Imported, DEFAULT_MATERIAL};
+use crate::scene::error::{path_shown, shown};
+use crate::scene::files::{FileAccess, FileError, Scope};
 use crate::scene::{Entity, Material, Rgb, SceneBuilder, SceneError, Triangle};
 use glam::DVec3;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-/// Reads the OBJ file at `path` and the material libraries it names.
+/// Reads the OBJ file at `path` and the material libraries it names
+/// (from its folder only, [`crate::scene::files`]).
 pub fn load_obj(path: &Path) -> Result<Imported, SceneError> {
+    load_obj_with(path, &FileAccess::default())
+}
+
+/// [`load_obj`] with material libraries and textures also admitted from
+/// the folders of `access`.
+pub fn load_obj_with(path: &Path, access: &FileAccess) -> Result<Imported, SceneError> {
     let bytes = read_file(path)?;
-    parse_obj(&String::from_utf8_lossy(&bytes), path)
+    parse_obj_in(&String::from_utf8_lossy(&bytes), path, &access.scope(path))
+}
+
+/// Reads the file `name` that line `at` names, relative to `folder`,
+/// under the rules of `scope`; `what` says what it is in errors.
+fn read_named(
+    scope: &Scope,
+    folder: &Path,
+    name: &str,
+    at: &Place,
+    what: &'static str,
+) -> Result<(PathBuf, Vec<u8>), SceneError> {
+    let error = |e: FileError, file: PathBuf| -> SceneError {
+        match e {
+            FileError::Io { source, .. } => ImportError::MissingFile {
+                at: at.clone(),
+                what,
+                file,
+                source,
+            },
+            other => ImportError::Refused {
+                at: at.clone(),
+                what,
+                reference: name.to_owned(),
+                source: Box::new(other),
+            },
+        }
+        .into()
+    };
+    let resolved = scope
+        .resolve(folder, name)
+        .map_err(|e| error(e, folder.join(name)))?;
+    let bytes = scope
+        .read(&resolved)
+        .map_err(|e| error(e, resolved.path.clone()))?;
+    Ok((resolved.path, bytes))
 }
 
 /// A material defined in a library, and where.
@@ -53,8 +97,13 @@ struct Slot {
 }
 
 /// Parses OBJ text; `origin` names the file in errors, and material
-/// libraries are looked for in its folder.
+/// libraries are looked for in its folder (and read only from there).
 pub fn parse_obj(text: &str, origin: &Path) -> Result<Imported, SceneError> {
+    parse_obj_in(text, origin, &FileAccess::default().scope(origin))
+}
+
+/// [`parse_obj`] reading the files it names under the rules of `scope`.
+fn parse_obj_in(text: &str, origin: &Path, scope: &Scope) -> Result<Imported, SceneError> {
     let at = |line: usize| Place::Line {
         path: origin.to_owned(),
         line,
@@ -95,7 +144,10 @@ pub fn parse_obj(text: &str, origin: &Path) -> Result<Imported, SceneError> {
                     let Some(token) = tokens.next() else {
                         return Err(malformed(
                             at(line),
-                            format!("v needs three coordinates x y z, found {k}: \"{rest}\""),
+                            format!(
+                                "v needs three coordinates x y z, found {k}: \"{}\"",
+                                shown(rest)
+                            ),
                         ));
                     };
                     *c = number(token, at(line), "vertex coordinate")?;
@@ -111,8 +163,9 @@ pub fn parse_obj(text: &str, origin: &Path) -> Result<Imported, SceneError> {
                     return Err(malformed(
                         at(line),
                         format!(
-                            "f needs at least three vertices, found {}: \"{rest}\"",
-                            corners.len()
+                            "f needs at least three vertices, found {}: \"{}\"",
+                            corners.len(),
+                            shown(rest)
                         ),
                     ));
                 }
@@ -167,26 +220,21 @@ pub fn parse_obj(text: &str, origin: &Path) -> Result<Imported, SceneError> {
                 }
                 // A name with spaces is taken whole when such a file exists,
                 // else the names are split at the spaces.
-                let whole = folder.join(rest);
-                let files: Vec<PathBuf> = if whole.is_file() || !rest.contains(char::is_whitespace)
-                {
-                    vec![whole]
-                } else {
-                    rest.split_whitespace().map(|n| folder.join(n)).collect()
-                };
-                for file in files {
-                    let bytes =
-                        std::fs::read(&file).map_err(|source| ImportError::MissingFile {
-                            at: at(line),
-                            what: "material library",
-                            file: file.clone(),
-                            source,
-                        })?;
+                let names: Vec<&str> =
+                    if !rest.contains(char::is_whitespace) || scope.is_file(folder, rest) {
+                        vec![rest]
+                    } else {
+                        rest.split_whitespace().collect()
+                    };
+                for name in names {
+                    let (file, bytes) =
+                        read_named(scope, folder, name, &at(line), "material library")?;
                     parse_mtl(
                         &String::from_utf8_lossy(&bytes),
                         &file,
                         &mut materials,
                         &mut notices,
+                        scope,
                     )?;
                 }
             }
@@ -201,9 +249,10 @@ pub fn parse_obj(text: &str, origin: &Path) -> Result<Imported, SceneError> {
                 Some(defined) => defined.material,
                 None => {
                     notices.push(format!(
-                        "{}: material \"{name}\" is not defined in any material library; \
+                        "{}: material \"{}\" is not defined in any material library; \
                          its faces get the default (grey, reflectivity 0.5)",
-                        at(slot.line)
+                        at(slot.line),
+                        shown(name)
                     ));
                     DEFAULT_MATERIAL
                 }
@@ -317,6 +366,7 @@ fn parse_mtl(
     origin: &Path,
     materials: &mut HashMap<String, Defined>,
     notices: &mut Vec<String>,
+    scope: &Scope,
 ) -> Result<(), SceneError> {
     let at = |line: usize| Place::Line {
         path: origin.to_owned(),
@@ -367,7 +417,10 @@ fn parse_mtl(
                 {
                     return Err(ImportError::Unsupported {
                         at: at(line),
-                        detail: format!("{keyword} {} (only r g b colours are read)", values[0]),
+                        detail: format!(
+                            "{keyword} {} (only r g b colours are read)",
+                            shown(values[0])
+                        ),
                     }
                     .into());
                 }
@@ -381,7 +434,10 @@ fn parse_mtl(
                     _ => {
                         return Err(malformed(
                             at(line),
-                            format!("{keyword} needs r g b (or one value), found \"{rest}\""),
+                            format!(
+                                "{keyword} needs r g b (or one value), found \"{}\"",
+                                shown(rest)
+                            ),
                         ))
                     }
                 };
@@ -401,36 +457,52 @@ fn parse_mtl(
                 };
                 // Options (-s 1 1 1, -bm 0.5, ...) come before the file
                 // name; a name with spaces is taken whole when it exists.
-                let whole = folder.join(rest);
-                let file = if whole.is_file() {
-                    whole
+                let texture = if scope.is_file(folder, rest) {
+                    rest
                 } else {
-                    folder.join(rest.split_whitespace().last().unwrap_or(rest))
+                    rest.split_whitespace().last().unwrap_or(rest)
                 };
-                let mean = std::fs::read(&file)
-                    .map_err(|e| format!("cannot be read: {e}"))
-                    .and_then(|bytes| {
-                        super::texture::mean_colour(&bytes, None).map_err(|e| e.to_string())
-                    });
+                let file = folder.join(texture);
+                // A texture that cannot be read is a notice; one the file
+                // rules refuse (outside the folder, a FIFO, too large) is
+                // an error.
+                let bytes = match scope.resolve(folder, texture).and_then(|r| scope.read(&r)) {
+                    Ok(bytes) => Ok(bytes),
+                    Err(FileError::Io { source, .. }) => Err(format!("cannot be read: {source}")),
+                    Err(other) => {
+                        return Err(ImportError::Refused {
+                            at: at(line),
+                            what: "texture",
+                            reference: texture.to_owned(),
+                            source: Box::new(other),
+                        }
+                        .into())
+                    }
+                };
+                let mean = bytes.and_then(|bytes| {
+                    super::texture::mean_colour(&bytes, None).map_err(|e| e.to_string())
+                });
                 match mean {
                     Ok(mean) => {
                         texture_mean = Some(mean);
                         notices.push(format!(
-                            "{}: material \"{name}\" is textured; its Kd is multiplied by the \
+                            "{}: material \"{}\" is textured; its Kd is multiplied by the \
                              mean colour of {} (over the image, not over the surface's UV \
                              mapping): {:.4},{:.4},{:.4}",
                             at(line),
-                            file.display(),
+                            shown(name),
+                            path_shown(&file),
                             mean[0],
                             mean[1],
                             mean[2]
                         ));
                     }
                     Err(why) => notices.push(format!(
-                        "{}: texture {} of material \"{name}\" {why}; its Kd alone is the \
+                        "{}: texture {} of material \"{}\" {why}; its Kd alone is the \
                          reflectivity",
                         at(line),
-                        file.display()
+                        path_shown(&file),
+                        shown(name)
                     )),
                 }
             }
