@@ -8,7 +8,9 @@
 //! innermost transform applies first, as in OpenGL: pushing `A` then `B`
 //! maps a vertex `v` to `A * B * v`). Triangles whose world-space area is
 //! zero (relative to their size) are dropped and counted, parts left with
-//! no triangles make no entity.
+//! no triangles make no entity. Instances may make at most
+//! [`MAX_TRIANGLES`](super::MAX_TRIANGLES) triangles in all; the instance
+//! that would pass it is refused before its triangles are made.
 //!
 //! ```
 //! use rrv::scene::{Material, Rgb, SceneBuilder};
@@ -31,7 +33,7 @@
 
 use super::error::{shown, Location, SceneError};
 use super::transform::Transform;
-use super::{primitives, teapot, Camera, Entity, Material, Scene, Triangle};
+use super::{primitives, teapot, Camera, Entity, Material, Scene, Triangle, MAX_TRIANGLES};
 use glam::{DMat4, DVec3};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -82,6 +84,22 @@ impl Primitive {
         }
     }
 
+    /// How many triangles [`Primitive::triangles`] makes (computed once;
+    /// the reader counts a scene's triangles before making them).
+    pub fn triangle_count(self) -> usize {
+        static COUNTS: std::sync::OnceLock<[usize; 4]> = std::sync::OnceLock::new();
+        let counts = COUNTS.get_or_init(|| {
+            [
+                Primitive::Cuboid,
+                Primitive::Barrel,
+                Primitive::Globe,
+                Primitive::Teapot,
+            ]
+            .map(|p| p.triangles().len())
+        });
+        counts[self as usize]
+    }
+
     /// This primitive as an object part with one material.
     pub fn part(self, material: Material) -> Part {
         Part::uniform(self.element_name(), self.triangles(), material)
@@ -119,6 +137,9 @@ pub struct SceneBuilder {
     /// World matrices: the last is the current one; the first is identity.
     matrices: Vec<DMat4>,
     entities: Vec<Entity>,
+    /// Triangles instanced so far (degenerate ones included), held to
+    /// [`MAX_TRIANGLES`].
+    instanced: u64,
     degenerate_dropped: usize,
     camera: Option<Camera>,
 }
@@ -164,6 +185,7 @@ impl SceneBuilder {
             definitions: HashMap::new(),
             matrices: vec![DMat4::IDENTITY],
             entities: Vec::new(),
+            instanced: 0,
             degenerate_dropped: 0,
             camera: None,
         }
@@ -280,6 +302,16 @@ impl SceneBuilder {
                 name: shown(name),
             });
         };
+        let count: u64 = parts.iter().map(|p| p.triangles.len() as u64).sum();
+        let instanced = self.instanced.saturating_add(count);
+        if instanced > MAX_TRIANGLES as u64 {
+            return Err(SceneError::TooManyTriangles {
+                at: at(),
+                count: instanced,
+                limit: MAX_TRIANGLES,
+            });
+        }
+        self.instanced = instanced;
         let matrix = *self.matrices.last().unwrap_or(&DMat4::IDENTITY);
         let mut dropped = 0;
         let mut new_entities = Vec::with_capacity(parts.len());

@@ -212,6 +212,21 @@ pub enum SceneError {
     /// The scene file itself is not a regular file or is too large.
     #[error(transparent)]
     File(Box<super::files::FileError>),
+    /// A scene whose objects, instanced, would make more triangles than
+    /// rrv takes: counted before any is made.
+    #[error(
+        "{at}: the scene would make {count} triangles, more than the limit of {limit} \
+         (each instance of an object copies its triangles, and a file instancing a file \
+         multiplies them again)"
+    )]
+    TooManyTriangles {
+        /// Where the count passes the limit (an `object`, an `objectdef`).
+        at: Location,
+        /// The triangles counted so far.
+        count: u64,
+        /// The limit, [`super::MAX_TRIANGLES`].
+        limit: usize,
+    },
     /// A `trianglenext` with no `triangle` before it in its set.
     #[error("{at}: trianglenext has no triangle before it to continue")]
     StripWithoutTriangle {

@@ -32,6 +32,13 @@ pub use import::{load, load_with, Imported, SceneFormat};
 pub use reader::{load_scene, load_scene_with, parse_scene};
 pub use writer::{write_computed, write_computed_to};
 
+/// The most triangles a scene may have, whatever its format: an RRV XML
+/// scene's instances (counted, through every `file=` target, before any
+/// is made) and its object definitions each, and a glTF scene's node
+/// instances. A 271-byte file instancing a file ten times over can ask
+/// for billions; refused past this, with the file and this limit named.
+pub const MAX_TRIANGLES: usize = 50_000_000;
+
 /// A colour triple (red, green, blue) of emission, reflectivity or radiosity.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Rgb(pub [f64; 3]);

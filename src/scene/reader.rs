@@ -45,6 +45,11 @@
 //!   an error, as is a missing target. Targets are read only from the
 //!   scene file's folder (or one the caller admits, [`FileAccess`]) and
 //!   only if they are regular files ([`super::files`]).
+//! - Before anything is instanced, the triangles the whole instance tree
+//!   would make (through every `file=` target) are counted from the
+//!   elements alone; past [`MAX_TRIANGLES`] instanced, or as many made
+//!   in object definitions, the scene is refused where the count passes
+//!   the limit.
 //! - A UTF-8 byte-order mark, the XML declaration, comments and a
 //!   `<!DOCTYPE ... SYSTEM "http://...">` are accepted; the DTD is never
 //!   fetched. Unknown attributes (such as `spec`, `refl`, `refr` in the
@@ -66,7 +71,7 @@ use super::builder::{Part, Primitive, SceneBuilder};
 use super::files::{self, FileAccess, FileError, Resolved, Scope};
 use super::transform::Transform;
 use super::xml_tree::{parse_tree, strip_bom, SourceText, XmlElement};
-use super::{Camera, Material, Rgb, Scene, Triangle};
+use super::{Camera, Material, Rgb, Scene, Triangle, MAX_TRIANGLES};
 use glam::DVec3;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -123,8 +128,9 @@ fn parse_scene_in(text: &str, origin: &Path, scope: Scope) -> Result<Scene, Scen
         scope,
         loading: vec![canonical(origin)],
         texts: HashMap::new(),
+        counts: HashMap::new(),
     };
-    parse_scene_nested(text, origin, &mut load)
+    parse_scene_nested(text, origin, &mut load, true)
 }
 
 /// The absolute form of a path, for cycle detection.
@@ -142,9 +148,22 @@ struct Load {
     scope: Scope,
     /// The files being read, outermost first (resolved), for cycles.
     loading: Vec<PathBuf>,
-    /// The text of every `file=` target read, by resolved path (each is
-    /// read once however often it is named).
+    /// The text of every `file=` target read, by resolved path: the
+    /// expansion reads what the count read.
     texts: HashMap<PathBuf, Rc<str>>,
+    /// The triangles each target makes, by resolved path.
+    counts: HashMap<PathBuf, Count>,
+}
+
+/// The triangles a file makes when it is read as a definition.
+#[derive(Clone, Copy, Debug, Default)]
+struct Count {
+    /// Those it hands to the definition naming it (a scene's instances,
+    /// an objectdef's parts).
+    yields: u64,
+    /// Those its own definitions make on the way, every target's
+    /// included.
+    defined: u64,
 }
 
 impl Load {
@@ -185,14 +204,160 @@ impl Load {
         self.texts.insert(resolved.real.clone(), text.clone());
         Ok((resolved, text))
     }
+
+    /// The error for a count past [`MAX_TRIANGLES`] at `offset` of `source`.
+    fn check(source: &SourceText, count: u64, offset: usize) -> Result<(), SceneError> {
+        if count > MAX_TRIANGLES as u64 {
+            return Err(SceneError::TooManyTriangles {
+                at: source.locate(offset),
+                count,
+                limit: MAX_TRIANGLES,
+            });
+        }
+        Ok(())
+    }
+
+    /// Counts the triangles of a file's tree before any is made: a
+    /// scene's instances and definitions may each make at most
+    /// [`MAX_TRIANGLES`]. Problems other than the count (a target
+    /// missing, a cycle, a bad element) count nothing here and are
+    /// reported by the expansion, in document order.
+    fn count_tree(&mut self, source: &SourceText, root: &XmlElement) -> Result<Count, SceneError> {
+        match root.name.as_str() {
+            "scene" => {
+                let mut defs: HashMap<&str, u64> = HashMap::new();
+                let mut count = Count::default();
+                for child in &root.children {
+                    match child.name.as_str() {
+                        "head" => {
+                            for def in child.children.iter().filter(|d| d.name == "objectdef") {
+                                let (own, defined) = self.count_objectdef(source, def)?;
+                                count.defined = count.defined.saturating_add(defined);
+                                Load::check(source, count.defined, def.offset)?;
+                                if let Some(name) = def.attribute("name") {
+                                    defs.entry(name.value.as_str()).or_insert(own);
+                                }
+                            }
+                        }
+                        "body" => {
+                            count.yields = count_body(source, child, &defs, count.yields)?;
+                        }
+                        _ => {}
+                    }
+                }
+                Ok(count)
+            }
+            "objectdef" => {
+                let (own, defined) = self.count_objectdef(source, root)?;
+                Load::check(source, defined, root.offset)?;
+                Ok(Count {
+                    yields: own,
+                    defined: defined - own,
+                })
+            }
+            _ => Ok(Count::default()),
+        }
+    }
+
+    /// The triangles of an objectdef's parts, and those made in all to
+    /// define it (its target's definitions included).
+    fn count_objectdef(
+        &mut self,
+        source: &SourceText,
+        def: &XmlElement,
+    ) -> Result<(u64, u64), SceneError> {
+        let mut own: u64 = 0;
+        let mut nested: u64 = 0;
+        if let Some(file) = def.attribute("file") {
+            let target = self.count_target(source.path, &file.value)?;
+            own = target.yields;
+            nested = target.defined;
+        }
+        for child in &def.children {
+            let n = if child.name == "triangleset" {
+                child
+                    .children
+                    .iter()
+                    .filter(|c| c.name == "triangle" || c.name == "trianglenext")
+                    .count()
+            } else {
+                Primitive::from_element_name(&child.name).map_or(0, Primitive::triangle_count)
+            };
+            own = own.saturating_add(n as u64);
+        }
+        Ok((own, own.saturating_add(nested)))
+    }
+
+    /// The count of the `file=` target `name` of the file at `from`.
+    fn count_target(&mut self, from: &Path, name: &str) -> Result<Count, SceneError> {
+        let no_place = || Location {
+            path: from.to_owned(),
+            line: 0,
+            column: 0,
+        };
+        let Ok((resolved, text)) = self.target(from, name, no_place) else {
+            return Ok(Count::default());
+        };
+        if self.loading.contains(&resolved.real) {
+            return Ok(Count::default());
+        }
+        if let Some(count) = self.counts.get(&resolved.real) {
+            return Ok(*count);
+        }
+        let source = SourceText {
+            text: strip_bom(&text),
+            path: &resolved.path,
+        };
+        let Ok(root) = parse_tree(&source) else {
+            return Ok(Count::default());
+        };
+        self.loading.push(resolved.real.clone());
+        let count = self.count_tree(&source, &root);
+        self.loading.pop();
+        let count = count?;
+        self.counts.insert(resolved.real, count);
+        Ok(count)
+    }
 }
 
-fn parse_scene_nested(text: &str, origin: &Path, load: &mut Load) -> Result<Scene, SceneError> {
+/// `so_far` plus the triangles the `object`s under `element` make, each
+/// checked against [`MAX_TRIANGLES`].
+fn count_body(
+    source: &SourceText,
+    element: &XmlElement,
+    defs: &HashMap<&str, u64>,
+    mut so_far: u64,
+) -> Result<u64, SceneError> {
+    for child in &element.children {
+        if child.name == "object" {
+            let n = child
+                .attribute("name")
+                .and_then(|a| defs.get(a.value.as_str()))
+                .copied()
+                .unwrap_or(0);
+            so_far = so_far.saturating_add(n);
+            Load::check(source, so_far, child.offset)?;
+        } else {
+            so_far = count_body(source, child, defs, so_far)?;
+        }
+    }
+    Ok(so_far)
+}
+
+fn parse_scene_nested(
+    text: &str,
+    origin: &Path,
+    load: &mut Load,
+    outermost: bool,
+) -> Result<Scene, SceneError> {
     let source = SourceText {
         text: strip_bom(text),
         path: origin,
     };
     let root = parse_tree(&source)?;
+    if outermost {
+        load.count_tree(&source, &root)?;
+    }
     let mut file = FileReader {
         source: &source,
         load,
@@ -594,7 +759,7 @@ fn read_definition_text(text: &str, path: &Path, load: &mut Load) -> Result<Vec<
             file.read_objectdef(&root)
         }
         "scene" => {
-            let scene = parse_scene_nested(text, path, load)?;
+            let scene = parse_scene_nested(text, path, load, false)?;
             Ok(scene
                 .entities
                 .into_iter()

@@ -193,8 +193,9 @@ fn check_material(material: &Material, name: &str, at: &Place) -> Result<(), Imp
 }
 
 /// The most triangles an imported scene may have (instancing in glTF can
-/// multiply a small file into more than any machine solves).
-pub const MAX_TRIANGLES: usize = 50_000_000;
+/// multiply a small file into more than any machine solves): the one
+/// limit of every reader.
+pub use crate::scene::MAX_TRIANGLES;
 
 #[cfg(test)]
 mod tests {
