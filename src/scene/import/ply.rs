@@ -181,7 +181,10 @@ impl<'b> Data<'b> {
                 ))
             })?;
             if scalar.is_integer() && value.fract() != 0.0 {
-                return Err(self.malformed(format!("\"{token}\" is not an integer")));
+                return Err(self.malformed(format!(
+                    "\"{}\" is not an integer",
+                    crate::scene::error::shown(token)
+                )));
             }
             // What a binary file of the same header could not hold is an
             // error, not a value clamped or wrapped (a uchar colour of 300
@@ -344,7 +347,8 @@ pub fn parse_ply(bytes: &[u8], origin: &Path) -> Result<Imported, SceneError> {
                     bad_header(
                         line,
                         format!(
-                            "element {name} has no count: \"{}\"",
+                            "element {} has no count: \"{}\"",
+                            crate::scene::error::shown(name),
                             crate::scene::error::shown(count)
                         ),
                     )
@@ -355,7 +359,11 @@ pub fn parse_ply(bytes: &[u8], origin: &Path) -> Result<Imported, SceneError> {
                 if count > bytes.len() {
                     return Err(bad_header(
                         line,
-                        format!("element {name} declares {count} items, more than the file's {} bytes can hold", bytes.len()),
+                        format!(
+                            "element {} declares {count} items, more than the file's {} bytes can hold",
+                            crate::scene::error::shown(name),
+                            bytes.len()
+                        ),
                     ));
                 }
                 elements.push(Element {
@@ -368,7 +376,10 @@ pub fn parse_ply(bytes: &[u8], origin: &Path) -> Result<Imported, SceneError> {
                 let (Some(count_type), Some(item_type)) =
                     (Scalar::parse(count_type), Scalar::parse(item_type))
                 else {
-                    return Err(bad_header(line, format!("unknown type in \"{text}\"")));
+                    return Err(bad_header(
+                        line,
+                        format!("unknown type in \"{}\"", crate::scene::error::shown(&text)),
+                    ));
                 };
                 let Some(element) = elements.last_mut() else {
                     return Err(bad_header(line, "property before any element".to_owned()));
@@ -381,7 +392,10 @@ pub fn parse_ply(bytes: &[u8], origin: &Path) -> Result<Imported, SceneError> {
             }
             ["property", scalar, name] => {
                 let Some(scalar) = Scalar::parse(scalar) else {
-                    return Err(bad_header(line, format!("unknown type in \"{text}\"")));
+                    return Err(bad_header(
+                        line,
+                        format!("unknown type in \"{}\"", crate::scene::error::shown(&text)),
+                    ));
                 };
                 let Some(element) = elements.last_mut() else {
                     return Err(bad_header(line, "property before any element".to_owned()));
@@ -467,8 +481,10 @@ pub fn parse_ply(bytes: &[u8], origin: &Path) -> Result<Imported, SceneError> {
                     Some(count_type) => {
                         let n = data.value(count_type)?;
                         if !(0.0..=1e9).contains(&n) {
-                            return Err(data
-                                .malformed(format!("list {} has a count of {n}", property.name)));
+                            return Err(data.malformed(format!(
+                                "list {} has a count of {n}",
+                                crate::scene::error::shown(&property.name)
+                            )));
                         }
                         let keep = Some(k) == roles.indices;
                         if keep {
