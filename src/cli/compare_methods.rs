@@ -52,6 +52,7 @@ pub fn run(args: &CompareArgs) -> Result<(), Failure> {
     let mut options = Options::default();
     args.cut.apply(&mut options);
     options.scene_format = super::scene_format();
+    options.file_access = super::file_access();
     options.engine = args.engine.options();
     options.matrix = args.matrix.clone();
     options.method = Method::from_name(&solver)?;

@@ -183,6 +183,7 @@ impl ComputeArgs {
         let mut options = Options::default();
         self.cut.apply(&mut options);
         options.scene_format = super::scene_format();
+        options.file_access = super::file_access();
         options.engine = self.engine.options();
         options.cache_bytes = self.cache.saturating_mul(1 << 20);
         options.row_encoding = if self.exact_rows {

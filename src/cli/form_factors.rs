@@ -145,6 +145,7 @@ pub fn run(args: &FormFactorArgs) -> Result<(), Failure> {
     let mut options = Options::default();
     args.cut.apply(&mut options);
     options.scene_format = super::scene_format();
+    options.file_access = super::file_access();
     options.engine = args.engine.options();
     options.threshold = args.threshold;
     options.rows = Rows::AsComputed;

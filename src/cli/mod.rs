@@ -28,6 +28,19 @@ pub struct Cli {
     /// anything else is RRV XML).
     #[arg(long, global = true, value_name = "FORMAT")]
     format: Option<rrv::scene::SceneFormat>,
+    /// Also read files a scene names (objectdef file=, mtllib, map_Kd,
+    /// glTF buffers and images) from DIR; without it only files under
+    /// the scene file's own folder are read. Repeatable.
+    #[arg(long = "allow-path", global = true, value_name = "DIR")]
+    allow_path: Vec<std::path::PathBuf>,
+}
+
+/// The folders `--allow-path` admits, set once by [`run`].
+static FILE_ACCESS: std::sync::OnceLock<rrv::scene::FileAccess> = std::sync::OnceLock::new();
+
+/// The files a scene may name beyond its own folder (`--allow-path`).
+pub fn file_access() -> rrv::scene::FileAccess {
+    FILE_ACCESS.get().cloned().unwrap_or_default()
 }
 
 /// The `--format` of this run, set once by [`run`].
@@ -191,7 +204,7 @@ pub fn parse_tolerance(s: &str) -> Result<f64, String> {
 /// extension), printing the reader's notices and the degenerate-triangle
 /// warning once.
 pub fn load(path: &std::path::Path) -> Result<rrv::scene::Scene, Failure> {
-    let imported = rrv::scene::load(path, scene_format())?;
+    let imported = rrv::scene::load_with(path, scene_format(), &file_access())?;
     for notice in &imported.notices {
         eprintln!("rrv: warning: {notice}");
     }
@@ -337,6 +350,14 @@ pub fn run() -> i32 {
         }
     };
     let _ = SCENE_FORMAT.set(cli.format);
+    let mut access = rrv::scene::FileAccess::new();
+    for folder in &cli.allow_path {
+        if let Err(e) = access.allow(folder) {
+            eprintln!("rrv: error: --allow-path {}: {e}", folder.display());
+            return 2;
+        }
+    }
+    let _ = FILE_ACCESS.set(access);
     let result = match cli.command {
         Command::Info(args) => info::run(&args),
         Command::Compute(args) => compute::run(&args),

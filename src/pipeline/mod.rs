@@ -38,7 +38,7 @@ use crate::matrix::{
 use crate::mesh::{
     divide_for_patches, enclosure_report, ChosenDivide, DivideError, Mesh, DEFAULT_TARGET_PATCHES,
 };
-use crate::scene::{load_scene, write_computed, Rgb, Scene, SceneError, SceneFormat};
+use crate::scene::{load_scene, write_computed, FileAccess, Rgb, Scene, SceneError, SceneFormat};
 use crate::solve::{
     ConjugateGradient, Direct, GaussSeidel, IterationRecord, Jacobi, Progressive, RadiositySystem,
     Solution, SolveError, SolveParams, Solver, Sor,
@@ -222,6 +222,9 @@ pub struct Options {
     pub patches: PatchTarget,
     /// The scene file's format; `None`: from its extension.
     pub scene_format: Option<SceneFormat>,
+    /// The folders, besides the scene's own, that the files the scene
+    /// names may come from (`--allow-path`).
+    pub file_access: FileAccess,
     /// The form-factor engine.
     pub engine: EngineOptions,
     /// Memory budget of the patch cache, bytes.
@@ -257,6 +260,7 @@ impl Default for Options {
             divide: None,
             patches: PatchTarget::Count(DEFAULT_TARGET_PATCHES),
             scene_format: None,
+            file_access: FileAccess::default(),
             engine: EngineOptions::default(),
             cache_bytes: 1024 << 20,
             row_encoding: RowEncoding::Compact,
@@ -277,6 +281,7 @@ with_setters!(Options {
     with_divide => divide: Option<f64>,
     with_patches => patches: PatchTarget,
     with_scene_format => scene_format: Option<SceneFormat>,
+    with_file_access => file_access: FileAccess,
     with_engine => engine: EngineOptions,
     with_cache_bytes => cache_bytes: usize,
     with_row_encoding => row_encoding: RowEncoding,
@@ -539,7 +544,7 @@ pub fn prepare(
     options: &Options,
     observer: &mut dyn Observer,
 ) -> Result<Prepared, PipelineError> {
-    let imported = crate::scene::load(path, options.scene_format)?;
+    let imported = crate::scene::load_with(path, options.scene_format, &options.file_access)?;
     for notice in &imported.notices {
         observer.notice(&format!("warning: {notice}"));
     }
