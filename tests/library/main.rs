@@ -1,7 +1,8 @@
-//! The library without a GPU: the scene reader and its errors, the CPU
-//! reference engine, the form-factor row's constructor, the patch cache,
-//! the solvers, hierarchical radiosity, vertex colours, the exporters'
-//! round trips and the OBJ and glTF importers.
+//! The library without a GPU: the scene reader and its errors, the files
+//! a scene may read (and the instancing bound), the CPU reference engine,
+//! the form-factor row's constructor, the patch cache, the solvers,
+//! hierarchical radiosity, vertex colours, the exporters' round trips and
+//! the OBJ and glTF importers.
 
 #[path = "../common/mod.rs"]
 mod common;
@@ -14,6 +15,7 @@ mod hierarchical;
 mod import;
 mod patch_cache;
 mod scene_errors;
+mod scene_files;
 mod scene_reader;
 mod solvers;
 mod vertex_colors;
