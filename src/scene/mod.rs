@@ -6,10 +6,13 @@
 //!
 //! The model knows nothing of patches or GPUs: a [`Scene`] is what the file
 //! says once every `object` reference, transform and primitive has been
-//! expanded, in the order the 2007 program expanded them.
+//! expanded, in the order the 2007 program expanded them. Every reader
+//! opens files through [`files`], which admits only regular files of
+//! bounded size under the scene's folder (or a folder the user admits).
 
 pub mod builder;
 pub mod error;
+pub mod files;
 pub mod import;
 pub mod primitives;
 pub mod reader;
@@ -24,9 +27,17 @@ use std::ops::{Add, Index, IndexMut, Mul};
 
 pub use builder::SceneBuilder;
 pub use error::SceneError;
-pub use import::{load, Imported, SceneFormat};
-pub use reader::{load_scene, parse_scene};
+pub use files::FileAccess;
+pub use import::{load, load_with, Imported, SceneFormat};
+pub use reader::{load_scene, load_scene_with, parse_scene};
 pub use writer::{write_computed, write_computed_to};
+
+/// The most triangles a scene may have, whatever its format: an RRV XML
+/// scene's instances (counted, through every `file=` target, before any
+/// is made) and its object definitions each, and a glTF scene's node
+/// instances. A 271-byte file instancing a file ten times over can ask
+/// for billions; refused past this, with the file and this limit named.
+pub const MAX_TRIANGLES: usize = 50_000_000;
 
 /// A colour triple (red, green, blue) of emission, reflectivity or radiosity.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]

@@ -42,7 +42,14 @@
 //!   to this file's folder: either a file whose root is `<objectdef>` (its
 //!   children are the definition) or a whole `<scene>` (its entities, in its
 //!   own world space, are the definition). A cycle of `file` references is
-//!   an error, as is a missing target.
+//!   an error, as is a missing target. Targets are read only from the
+//!   scene file's folder (or one the caller admits, [`FileAccess`]) and
+//!   only if they are regular files ([`super::files`]).
+//! - Before anything is instanced, the triangles the whole instance tree
+//!   would make (through every `file=` target) are counted from the
+//!   elements alone; past [`MAX_TRIANGLES`] instanced, or as many made
+//!   in object definitions, the scene is refused where the count passes
+//!   the limit.
 //! - A UTF-8 byte-order mark, the XML declaration, comments and a
 //!   `<!DOCTYPE ... SYSTEM "http://...">` are accepted; the DTD is never
 //!   fetched. Unknown attributes (such as `spec`, `refl`, `refr` in the
@@ -61,11 +68,14 @@ use super::error::shown;
 pub use super::error::{Location, SceneError};
 
 use super::builder::{Part, Primitive, SceneBuilder};
+use super::files::{self, FileAccess, FileError, Resolved, Scope};
 use super::transform::Transform;
 use super::xml_tree::{parse_tree, strip_bom, SourceText, XmlElement};
-use super::{Camera, Material, Rgb, Scene, Triangle};
+use super::{Camera, Material, Rgb, Scene, Triangle, MAX_TRIANGLES};
 use glam::DVec3;
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
 
 /// The bytes of file `path` as text, or where they stop being UTF-8.
 fn decode(bytes: Vec<u8>, path: &Path) -> Result<String, SceneError> {
@@ -82,19 +92,45 @@ fn decode(bytes: Vec<u8>, path: &Path) -> Result<String, SceneError> {
     })
 }
 
-/// Loads a scene file.
+/// Loads a scene file; its `file=` targets are read only from its folder
+/// ([`super::files`]).
 pub fn load_scene(path: &Path) -> Result<Scene, SceneError> {
-    let bytes = std::fs::read(path).map_err(|source| SceneError::Io {
-        path: path.to_owned(),
-        source,
-    })?;
-    parse_scene(&decode(bytes, path)?, path)
+    load_scene_with(path, &FileAccess::default())
 }
 
-/// Parses scene text; `origin` names the file in errors and resolves `file=`.
+/// [`load_scene`] with `file=` targets also admitted from the folders of
+/// `access`.
+pub fn load_scene_with(path: &Path, access: &FileAccess) -> Result<Scene, SceneError> {
+    let bytes = read_scene_file(path)?;
+    parse_scene_in(&decode(bytes, path)?, path, access.scope(path))
+}
+
+/// The bytes of the scene file at `path` (a regular file of bounded size,
+/// [`files::read_scene_file`]), for every reader.
+pub(crate) fn read_scene_file(path: &Path) -> Result<Vec<u8>, SceneError> {
+    files::read_scene_file(path).map_err(|e| match e {
+        FileError::Io { source, .. } => SceneError::Io {
+            path: path.to_owned(),
+            source,
+        },
+        other => SceneError::File(Box::new(other)),
+    })
+}
+
+/// Parses scene text; `origin` names the file in errors and resolves
+/// `file=` (read only from its folder).
 pub fn parse_scene(text: &str, origin: &Path) -> Result<Scene, SceneError> {
-    let mut loading = vec![canonical(origin)];
-    parse_scene_nested(text, origin, &mut loading)
+    parse_scene_in(text, origin, FileAccess::default().scope(origin))
+}
+
+fn parse_scene_in(text: &str, origin: &Path, scope: Scope) -> Result<Scene, SceneError> {
+    let mut load = Load {
+        scope,
+        loading: vec![canonical(origin)],
+        texts: HashMap::new(),
+        counts: HashMap::new(),
+    };
+    parse_scene_nested(text, origin, &mut load, true)
 }
 
 /// The absolute form of a path, for cycle detection.
@@ -106,19 +142,225 @@ fn canonical(path: &Path) -> PathBuf {
     })
 }
 
+/// One scene being loaded, through all its `file=` targets.
+struct Load {
+    /// The folders its files may come from.
+    scope: Scope,
+    /// The files being read, outermost first (resolved), for cycles.
+    loading: Vec<PathBuf>,
+    /// The text of every `file=` target read, by resolved path: the
+    /// expansion reads what the count read.
+    texts: HashMap<PathBuf, Rc<str>>,
+    /// The triangles each target makes, by resolved path.
+    counts: HashMap<PathBuf, Count>,
+}
+
+/// The triangles a file makes when it is read as a definition.
+#[derive(Clone, Copy, Debug, Default)]
+struct Count {
+    /// Those it hands to the definition naming it (a scene's instances,
+    /// an objectdef's parts).
+    yields: u64,
+    /// Those its own definitions make on the way, every target's
+    /// included.
+    defined: u64,
+}
+
+impl Load {
+    /// Resolves and reads the `file=` target `name` named in the file at
+    /// `from`; `at` is where the reference is.
+    fn target(
+        &mut self,
+        from: &Path,
+        name: &str,
+        at: impl Fn() -> Location,
+    ) -> Result<(Resolved, Rc<str>), SceneError> {
+        let folder = files::parent_of(from);
+        let refused = |e: FileError, target: PathBuf| match e {
+            FileError::Io { source, .. } => SceneError::MissingFile {
+                at: at(),
+                target,
+                source,
+            },
+            other => SceneError::Refused {
+                at: at(),
+                what: "file= target",
+                reference: name.to_owned(),
+                source: Box::new(other),
+            },
+        };
+        let resolved = self
+            .scope
+            .resolve(folder, name)
+            .map_err(|e| refused(e, folder.join(name)))?;
+        if let Some(text) = self.texts.get(&resolved.real) {
+            return Ok((resolved, text.clone()));
+        }
+        let bytes = self
+            .scope
+            .read(&resolved)
+            .map_err(|e| refused(e, resolved.path.clone()))?;
+        let text: Rc<str> = decode(bytes, &resolved.path)?.into();
+        self.texts.insert(resolved.real.clone(), text.clone());
+        Ok((resolved, text))
+    }
+
+    /// The error for a count past [`MAX_TRIANGLES`] at `offset` of `source`.
+    fn check(source: &SourceText, count: u64, offset: usize) -> Result<(), SceneError> {
+        if count > MAX_TRIANGLES as u64 {
+            return Err(SceneError::TooManyTriangles {
+                at: source.locate(offset),
+                count,
+                limit: MAX_TRIANGLES,
+            });
+        }
+        Ok(())
+    }
+
+    /// Counts the triangles of a file's tree before any is made: a
+    /// scene's instances and definitions may each make at most
+    /// [`MAX_TRIANGLES`]. Problems other than the count (a target
+    /// missing, a cycle, a bad element) count nothing here and are
+    /// reported by the expansion, in document order.
+    fn count_tree(&mut self, source: &SourceText, root: &XmlElement) -> Result<Count, SceneError> {
+        match root.name.as_str() {
+            "scene" => {
+                let mut defs: HashMap<&str, u64> = HashMap::new();
+                let mut count = Count::default();
+                for child in &root.children {
+                    match child.name.as_str() {
+                        "head" => {
+                            for def in child.children.iter().filter(|d| d.name == "objectdef") {
+                                let (own, defined) = self.count_objectdef(source, def)?;
+                                count.defined = count.defined.saturating_add(defined);
+                                Load::check(source, count.defined, def.offset)?;
+                                if let Some(name) = def.attribute("name") {
+                                    defs.entry(name.value.as_str()).or_insert(own);
+                                }
+                            }
+                        }
+                        "body" => {
+                            count.yields = count_body(source, child, &defs, count.yields)?;
+                        }
+                        _ => {}
+                    }
+                }
+                Ok(count)
+            }
+            "objectdef" => {
+                let (own, defined) = self.count_objectdef(source, root)?;
+                Load::check(source, defined, root.offset)?;
+                Ok(Count {
+                    yields: own,
+                    defined: defined - own,
+                })
+            }
+            _ => Ok(Count::default()),
+        }
+    }
+
+    /// The triangles of an objectdef's parts, and those made in all to
+    /// define it (its target's definitions included).
+    fn count_objectdef(
+        &mut self,
+        source: &SourceText,
+        def: &XmlElement,
+    ) -> Result<(u64, u64), SceneError> {
+        let mut own: u64 = 0;
+        let mut nested: u64 = 0;
+        if let Some(file) = def.attribute("file") {
+            let target = self.count_target(source.path, &file.value)?;
+            own = target.yields;
+            nested = target.defined;
+        }
+        for child in &def.children {
+            let n = if child.name == "triangleset" {
+                child
+                    .children
+                    .iter()
+                    .filter(|c| c.name == "triangle" || c.name == "trianglenext")
+                    .count()
+            } else {
+                Primitive::from_element_name(&child.name).map_or(0, Primitive::triangle_count)
+            };
+            own = own.saturating_add(n as u64);
+        }
+        Ok((own, own.saturating_add(nested)))
+    }
+
+    /// The count of the `file=` target `name` of the file at `from`.
+    fn count_target(&mut self, from: &Path, name: &str) -> Result<Count, SceneError> {
+        let no_place = || Location {
+            path: from.to_owned(),
+            line: 0,
+            column: 0,
+        };
+        let Ok((resolved, text)) = self.target(from, name, no_place) else {
+            return Ok(Count::default());
+        };
+        if self.loading.contains(&resolved.real) {
+            return Ok(Count::default());
+        }
+        if let Some(count) = self.counts.get(&resolved.real) {
+            return Ok(*count);
+        }
+        let source = SourceText {
+            text: strip_bom(&text),
+            path: &resolved.path,
+        };
+        let Ok(root) = parse_tree(&source) else {
+            return Ok(Count::default());
+        };
+        self.loading.push(resolved.real.clone());
+        let count = self.count_tree(&source, &root);
+        self.loading.pop();
+        let count = count?;
+        self.counts.insert(resolved.real, count);
+        Ok(count)
+    }
+}
+
+/// `so_far` plus the triangles the `object`s under `element` make, each
+/// checked against [`MAX_TRIANGLES`].
+fn count_body(
+    source: &SourceText,
+    element: &XmlElement,
+    defs: &HashMap<&str, u64>,
+    mut so_far: u64,
+) -> Result<u64, SceneError> {
+    for child in &element.children {
+        if child.name == "object" {
+            let n = child
+                .attribute("name")
+                .and_then(|a| defs.get(a.value.as_str()))
+                .copied()
+                .unwrap_or(0);
+            so_far = so_far.saturating_add(n);
+            Load::check(source, so_far, child.offset)?;
+        } else {
+            so_far = count_body(source, child, defs, so_far)?;
+        }
+    }
+    Ok(so_far)
+}
+
 fn parse_scene_nested(
     text: &str,
     origin: &Path,
-    loading: &mut Vec<PathBuf>,
+    load: &mut Load,
+    outermost: bool,
 ) -> Result<Scene, SceneError> {
     let source = SourceText {
         text: strip_bom(text),
         path: origin,
     };
     let root = parse_tree(&source)?;
+    if outermost {
+        load.count_tree(&source, &root)?;
+    }
     let mut file = FileReader {
         source: &source,
-        loading,
+        load,
     };
     if root.name != "scene" {
         return Err(file.unknown(&root, "the document (expected <scene>)"));
@@ -137,7 +379,7 @@ fn parse_scene_nested(
 /// Reads the elements of one file.
 struct FileReader<'s, 'l> {
     source: &'s SourceText<'s>,
-    loading: &'l mut Vec<PathBuf>,
+    load: &'l mut Load,
 }
 
 /// Which colour attribute is being read.
@@ -346,17 +588,13 @@ impl FileReader<'_, '_> {
     /// Reads a definition from another file (relative to this file's
     /// folder), named by the `file=` attribute at `offset`.
     fn read_definition_file(&mut self, file: &str, offset: usize) -> Result<Vec<Part>, SceneError> {
-        let folder = self.source.path.parent().unwrap_or(Path::new(""));
-        let target = folder.join(file);
-        let bytes = std::fs::read(&target).map_err(|source| SceneError::MissingFile {
-            at: self.at(offset),
-            target: target.clone(),
-            source,
-        })?;
-        let text = decode(bytes, &target)?;
-        let key = canonical(&target);
-        if let Some(first) = self.loading.iter().position(|p| *p == key) {
-            let mut chain: Vec<String> = self.loading[first..]
+        let source = self.source;
+        let (target, text) = self
+            .load
+            .target(source.path, file, || source.locate(offset))?;
+        let key = target.real;
+        if let Some(first) = self.load.loading.iter().position(|p| *p == key) {
+            let mut chain: Vec<String> = self.load.loading[first..]
                 .iter()
                 .map(|p| p.display().to_string())
                 .collect();
@@ -366,9 +604,9 @@ impl FileReader<'_, '_> {
                 chain: chain.join(" -> "),
             });
         }
-        self.loading.push(key);
-        let result = read_definition_text(&text, &target, self.loading);
-        self.loading.pop();
+        self.load.loading.push(key);
+        let result = read_definition_text(&text, &target.path, self.load);
+        self.load.loading.pop();
         result
     }
 
@@ -506,11 +744,7 @@ impl FileReader<'_, '_> {
 }
 
 /// The parts defined by the text of a `file=` target at `path`.
-fn read_definition_text(
-    text: &str,
-    path: &Path,
-    loading: &mut Vec<PathBuf>,
-) -> Result<Vec<Part>, SceneError> {
+fn read_definition_text(text: &str, path: &Path, load: &mut Load) -> Result<Vec<Part>, SceneError> {
     let source = SourceText {
         text: strip_bom(text),
         path,
@@ -520,12 +754,12 @@ fn read_definition_text(
         "objectdef" => {
             let mut file = FileReader {
                 source: &source,
-                loading,
+                load,
             };
             file.read_objectdef(&root)
         }
         "scene" => {
-            let scene = parse_scene_nested(text, path, loading)?;
+            let scene = parse_scene_nested(text, path, load, false)?;
             Ok(scene
                 .entities
                 .into_iter()
@@ -538,7 +772,7 @@ fn read_definition_text(
         _ => {
             let file = FileReader {
                 source: &source,
-                loading,
+                load,
             };
             Err(file.unknown(&root, "the document (expected <objectdef> or <scene>)"))
         }
