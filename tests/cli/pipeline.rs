@@ -161,7 +161,7 @@ fn one_matrix_format_is_written_and_read_by_every_command() {
         "compare",
         path_str(&scene),
         "--divide",
-        "0.01",
+        "0.05",
         "--matrix",
         path_str(&matrix),
         "--quiet",
