@@ -9,7 +9,9 @@
 //! What the destination is decides how it is written ([`Destination`]):
 //! a symbolic link is followed to its final target, which is replaced (the
 //! link stays a link); a device, a FIFO or a socket is written through,
-//! never replaced by a rename (`-o /dev/null` stays the null device).
+//! never replaced by a rename (`-o /dev/null` stays the null device), and
+//! so is one reached through a link to a name that does not exist (the
+//! kernel's `/dev/stdout -> /proc/self/fd/1 -> pipe:[N]`).
 //! [`same_file`] tells the CLI whether an output is one of its inputs.
 
 use std::io::{self, BufWriter, Write};
@@ -40,16 +42,18 @@ impl Destination {
     /// Finds what `path` names.
     pub fn of(path: &Path) -> io::Result<Destination> {
         let mut file = path.to_path_buf();
-        let mut through_link = false;
+        // The last link followed, if any.
+        let mut last_link = None;
         for _ in 0..MAX_LINKS {
+            let through_link = last_link.is_some();
             match std::fs::symlink_metadata(&file) {
                 Ok(meta) if meta.file_type().is_symlink() => {
-                    through_link = true;
                     let target = std::fs::read_link(&file)?;
-                    file = match file.parent() {
+                    let next = match file.parent() {
                         Some(folder) => folder.join(target),
                         None => target,
                     };
+                    last_link = Some(std::mem::replace(&mut file, next));
                 }
                 Ok(meta) => {
                     return Ok(Destination {
@@ -59,11 +63,31 @@ impl Destination {
                     })
                 }
                 Err(e) if e.kind() == io::ErrorKind::NotFound => {
-                    return Ok(Destination {
-                        file,
-                        through_link,
-                        special: None,
-                    })
+                    // A link to a name that does not exist may be one of
+                    // the kernel's magic links (`/proc/self/fd/1 ->
+                    // pipe:[51177]`), which opens what its name does not
+                    // say: the kernel, asked about the path (`metadata`
+                    // follows such links), tells. A device, FIFO or socket
+                    // is written through that last link; anything else is
+                    // a dangling link, whose target is created.
+                    let opened = match last_link {
+                        Some(_) => std::fs::metadata(path)
+                            .ok()
+                            .and_then(|meta| special_kind(&meta.file_type())),
+                        None => None,
+                    };
+                    return Ok(match (last_link, opened) {
+                        (Some(link), Some(kind)) => Destination {
+                            file: link,
+                            through_link,
+                            special: Some(kind),
+                        },
+                        _ => Destination {
+                            file,
+                            through_link,
+                            special: None,
+                        },
+                    });
                 }
                 Err(e) => return Err(e),
             }
@@ -320,6 +344,33 @@ mod tests {
         for kept in [fresh, other_output, other_pattern] {
             assert!(kept.exists(), "{}", kept.display());
         }
+    }
+
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn a_magic_link_to_a_pipe_is_written_through() {
+        use std::io::Read;
+        use std::os::fd::AsRawFd;
+        let (mut reader, writer) = io::pipe().unwrap();
+        // /proc/self/fd/N -> "pipe:[INODE]", a name that does not exist.
+        let path = PathBuf::from(format!("/proc/self/fd/{}", writer.as_raw_fd()));
+        let destination = Destination::of(&path).unwrap();
+        assert_eq!(destination.special, Some("FIFO"));
+        assert_eq!(destination.file, path);
+        assert!(destination.describe().contains("written through"));
+        let reading = std::thread::spawn(move || {
+            let mut got = Vec::new();
+            reader.read_to_end(&mut got).unwrap();
+            got
+        });
+        write_atomically(&path, |w| w.write_all(b"through the pipe")).unwrap();
+        drop(writer);
+        assert_eq!(reading.join().unwrap(), b"through the pipe");
+        // A dangling link of the ordinary kind still creates its target.
+        let dir = tempfile::tempdir().unwrap();
+        let dangling = dir.path().join("dangling.xml");
+        std::os::unix::fs::symlink("pipe:[12345]", &dangling).unwrap();
+        assert_eq!(Destination::of(&dangling).unwrap().special, None);
     }
 
     #[test]

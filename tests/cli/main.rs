@@ -11,5 +11,6 @@ mod cache;
 mod compare;
 mod compute;
 mod import;
+mod outputs;
 mod pipeline;
 mod scene_files;
