@@ -11,7 +11,10 @@
 //! link stays a link); a device, a FIFO or a socket is written through,
 //! never replaced by a rename (`-o /dev/null` stays the null device), and
 //! so is one reached through a link to a name that does not exist (the
-//! kernel's `/dev/stdout -> /proc/self/fd/1 -> pipe:[N]`).
+//! kernel's `/dev/stdout -> /proc/self/fd/1 -> pipe:[N]`). A file that is
+//! replaced keeps its permission bits and, where the process may set
+//! them, its owner and group; a read-only one (no write bit for anyone)
+//! is refused, not replaced ([`Destination::ensure_replaceable`]).
 //! [`same_file`] tells the CLI whether an output is one of its inputs.
 
 use std::io::{self, BufWriter, Write};
@@ -97,6 +100,45 @@ impl Destination {
         )))
     }
 
+    /// Refuses a destination that exists and is read-only: a regular file
+    /// with no write bit for anyone (decided by the mode, not by an access
+    /// check, which always passes for root). A missing file, a device, a
+    /// FIFO or a socket passes. The error says why and names a link's
+    /// target; the caller names the path.
+    pub fn ensure_replaceable(&self) -> io::Result<()> {
+        if self.special.is_some() {
+            return Ok(());
+        }
+        let meta = match std::fs::metadata(&self.file) {
+            Ok(meta) if meta.is_file() => meta,
+            _ => return Ok(()),
+        };
+        #[cfg(unix)]
+        let (read_only, mode) = {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = meta.permissions().mode() & 0o7777;
+            (mode & 0o222 == 0, format!("mode {mode:04o}, "))
+        };
+        #[cfg(not(unix))]
+        let (read_only, mode) = (meta.permissions().readonly(), String::new());
+        if !read_only {
+            return Ok(());
+        }
+        // The caller names the path; a link's target is named here.
+        let what = if self.through_link {
+            format!("its link target {}", self.file.display())
+        } else {
+            "the file".to_owned()
+        };
+        Err(io::Error::new(
+            io::ErrorKind::PermissionDenied,
+            format!(
+                "{what} is read-only ({mode}no write bit for anyone) and is not replaced; \
+                 give it a write bit (chmod u+w) or name another output"
+            ),
+        ))
+    }
+
     /// How the write went, for a "written" line: empty for a plain file.
     pub fn describe(&self) -> String {
         match (self.through_link, self.special) {
@@ -139,9 +181,12 @@ fn special_kind(file_type: &std::fs::FileType) -> Option<&'static str> {
 }
 
 /// Writes `path` atomically with the bytes `write` produces (see the
-/// module notes for links and special files). The new file gets the
-/// permissions of any new file (0666 less the umask), not the private ones
-/// of a temporary file.
+/// module notes for links and special files). A file that is replaced
+/// keeps its permission bits and, as far as the process may set them, its
+/// owner and group (the owner with the group, else the group alone); a
+/// read-only one is refused ([`Destination::ensure_replaceable`]). A new
+/// file gets the permissions of any new file (0666 less the umask), not
+/// the private ones of a temporary file.
 pub fn write_atomically(
     path: &Path,
     write: impl FnOnce(&mut dyn Write) -> io::Result<()>,
@@ -155,6 +200,8 @@ pub fn write_atomically(
         write(&mut out)?;
         return out.flush();
     }
+    destination.ensure_replaceable()?;
+    let replaced = std::fs::metadata(file).ok().filter(|meta| meta.is_file());
     let folder = match file.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
@@ -182,8 +229,37 @@ pub fn write_atomically(
     let mut out = BufWriter::new(temporary);
     write(&mut out)?;
     let temporary = out.into_inner().map_err(|e| e.into_error())?;
+    if let Some(meta) = &replaced {
+        keep_owner_and_mode(temporary.as_file(), meta)?;
+    }
     temporary.as_file().sync_all()?;
     temporary.persist(file).map_err(|e| e.error)?;
+    Ok(())
+}
+
+/// Gives the temporary `file` the owner, group and permission bits of
+/// the file it replaces (`meta`). The owner and group are best effort
+/// (only root may give a file away; an owner may give it a group it is
+/// in): first both, else the group alone, else neither. The permission
+/// bits are set after, since a change of owner clears the set-id bits;
+/// those are not carried over (the content is new).
+#[cfg(unix)]
+fn keep_owner_and_mode(file: &std::fs::File, meta: &std::fs::Metadata) -> io::Result<()> {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let mine = file.metadata()?;
+    if (mine.uid(), mine.gid()) != (meta.uid(), meta.gid())
+        && std::os::unix::fs::fchown(file, Some(meta.uid()), Some(meta.gid())).is_err()
+        && mine.gid() != meta.gid()
+    {
+        let _ = std::os::unix::fs::fchown(file, None, Some(meta.gid()));
+    }
+    file.set_permissions(std::fs::Permissions::from_mode(meta.mode() & 0o777))
+}
+
+/// Off Unix only the read-only flag exists, and a read-only file is
+/// refused before: nothing to carry over.
+#[cfg(not(unix))]
+fn keep_owner_and_mode(_file: &std::fs::File, _meta: &std::fs::Metadata) -> io::Result<()> {
     Ok(())
 }
 
@@ -344,6 +420,106 @@ mod tests {
         for kept in [fresh, other_output, other_pattern] {
             assert!(kept.exists(), "{}", kept.display());
         }
+    }
+
+    #[cfg(unix)]
+    fn mode_of(path: &Path) -> u32 {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::metadata(path).unwrap().permissions().mode() & 0o7777
+    }
+
+    #[cfg(unix)]
+    fn set_mode(path: &Path, mode: u32) {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode)).unwrap();
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_replaced_file_keeps_its_mode_and_a_new_one_gets_the_usual_mode() {
+        let dir = tempfile::tempdir().unwrap();
+        for mode in [0o600, 0o640, 0o755, 0o200] {
+            let path = dir.path().join(format!("out-{mode:o}.xml"));
+            std::fs::write(&path, b"old").unwrap();
+            set_mode(&path, mode);
+            write_atomically(&path, |w| w.write_all(b"new")).unwrap();
+            assert_eq!(mode_of(&path), mode, "{}", path.display());
+            set_mode(&path, 0o600);
+            assert_eq!(std::fs::read(&path).unwrap(), b"new");
+        }
+        // A new file: 0666 less the umask, which no test can know, but
+        // never the 0600 of a temporary unless the umask says so: the
+        // same mode as a file made the ordinary way beside it.
+        let ordinary = dir.path().join("ordinary");
+        std::fs::write(&ordinary, b"").unwrap();
+        let made = dir.path().join("made.xml");
+        write_atomically(&made, |w| w.write_all(b"x")).unwrap();
+        assert_eq!(mode_of(&made), mode_of(&ordinary));
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_replaced_file_keeps_its_owner_and_group_where_the_runner_may() {
+        use std::os::unix::fs::MetadataExt;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("theirs.xml");
+        std::fs::write(&path, b"old").unwrap();
+        set_mode(&path, 0o600);
+        // Only root may give a file away; anyone else checks that the
+        // owner and group of their own file are kept (a new temporary is
+        // theirs anyway), and says what was not checked.
+        let given = std::os::unix::fs::chown(&path, Some(65534), Some(65534)).is_ok();
+        if !given {
+            eprintln!(
+                "not root: a file of another owner cannot be made, owner kept as the runner's"
+            );
+        }
+        let before = std::fs::metadata(&path).unwrap();
+        write_atomically(&path, |w| w.write_all(b"new")).unwrap();
+        let after = std::fs::metadata(&path).unwrap();
+        assert_eq!((after.uid(), after.gid()), (before.uid(), before.gid()));
+        if given {
+            assert_eq!((after.uid(), after.gid()), (65534, 65534));
+        }
+        assert_eq!(mode_of(&path), 0o600);
+        assert_eq!(std::fs::read(&path).unwrap(), b"new");
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_read_only_file_is_refused_directly_or_through_a_link() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("frozen.xml");
+        std::fs::write(&path, b"old").unwrap();
+        set_mode(&path, 0o444);
+        let e = write_atomically(&path, |w| w.write_all(b"new")).unwrap_err();
+        assert_eq!(e.kind(), io::ErrorKind::PermissionDenied);
+        let said = e.to_string();
+        assert!(
+            said.contains("read-only") && said.contains("0444"),
+            "{said}"
+        );
+        assert_eq!(std::fs::read(&path).unwrap(), b"old");
+        assert_eq!(mode_of(&path), 0o444);
+        // Through a link into another folder: the target is named.
+        let elsewhere = tempfile::tempdir().unwrap();
+        let link = elsewhere.path().join("link.xml");
+        std::os::unix::fs::symlink(&path, &link).unwrap();
+        let e = write_atomically(&link, |w| w.write_all(b"new")).unwrap_err();
+        assert!(e.to_string().contains(&path.display().to_string()), "{e}");
+        assert_eq!(std::fs::read(&path).unwrap(), b"old");
+        // No temporary left in either folder.
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+        assert_eq!(std::fs::read_dir(elsewhere.path()).unwrap().count(), 1);
+        // A link to a writable target keeps that target's mode.
+        set_mode(&path, 0o640);
+        write_atomically(&link, |w| w.write_all(b"new")).unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"new");
+        assert_eq!(mode_of(&path), 0o640);
+        assert!(std::fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink());
     }
 
     #[cfg(target_os = "linux")]

@@ -222,16 +222,22 @@ pub fn warn_degenerate(path: &std::path::Path, scene: &rrv::scene::Scene) {
 }
 
 /// Refuses an output path that cannot be written before any work is done:
-/// its folder must exist and it must not name a folder itself.
+/// its folder must exist and it must not name a folder itself (exit 2),
+/// and a file it would replace must not be read-only (exit 1, as for a
+/// write that fails: the file is the environment's).
 pub fn check_output_path(path: &std::path::Path) -> Result<(), Failure> {
     if path.is_dir() {
         refuse!("{}: is a folder, not a file", path.display());
     }
     // A link is written at its final target: that file's folder must exist.
-    let file = match rrv::atomic_file::Destination::of(path) {
-        Ok(destination) => destination.file,
+    let destination = match rrv::atomic_file::Destination::of(path) {
+        Ok(destination) => destination,
         Err(e) => refuse!("{}: {e}", path.display()),
     };
+    destination
+        .ensure_replaceable()
+        .map_err(|e| anyhow::Error::new(e).context(format!("cannot write {}", path.display())))?;
+    let file = destination.file;
     let parent = match file.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => std::path::Path::new("."),
