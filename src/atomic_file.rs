@@ -15,11 +15,17 @@
 //! replaced keeps its permission bits and, where the process may set
 //! them, its owner and group; a read-only one (no write bit for anyone)
 //! is refused, not replaced ([`Destination::ensure_replaceable`]).
-//! [`same_file`] tells the CLI whether an output is one of its inputs.
+//!
+//! The temporaries being written are kept in a registry, so that a
+//! process interrupted by a signal can remove them before it exits
+//! ([`abandon_temporaries`], which the `rrv` binary calls on SIGINT and
+//! SIGTERM). [`same_file`] tells the CLI whether an output is one of its
+//! inputs.
 
+use std::collections::BTreeSet;
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
+use std::sync::{Mutex, MutexGuard, OnceLock};
 use std::time::SystemTime;
 
 /// Random characters in a temporary file's name (`.NAME.XXXXXX.tmp`).
@@ -225,16 +231,15 @@ pub fn write_atomically(
         use std::os::unix::fs::PermissionsExt;
         builder.permissions(std::fs::Permissions::from_mode(0o666));
     }
-    let temporary = builder.tempfile_in(folder)?;
-    let mut out = BufWriter::new(temporary);
+    let mut temporary = Registered::create(&builder, folder)?;
+    let mut out = BufWriter::new(temporary.file());
     write(&mut out)?;
-    let temporary = out.into_inner().map_err(|e| e.into_error())?;
+    out.into_inner().map_err(|e| e.into_error())?;
     if let Some(meta) = &replaced {
-        keep_owner_and_mode(temporary.as_file(), meta)?;
+        keep_owner_and_mode(temporary.file(), meta)?;
     }
-    temporary.as_file().sync_all()?;
-    temporary.persist(file).map_err(|e| e.error)?;
-    Ok(())
+    temporary.file().sync_all()?;
+    temporary.persist(file)
 }
 
 /// Gives the temporary `file` the owner, group and permission bits of
@@ -261,6 +266,105 @@ fn keep_owner_and_mode(file: &std::fs::File, meta: &std::fs::Metadata) -> io::Re
 #[cfg(not(unix))]
 fn keep_owner_and_mode(_file: &std::fs::File, _meta: &std::fs::Metadata) -> io::Result<()> {
     Ok(())
+}
+
+/// The temporaries being written now, by path: made and registered, or
+/// renamed or removed and unregistered, under this lock, so that
+/// [`abandon_temporaries`] sees every one that exists.
+static OPEN_TEMPORARIES: Mutex<BTreeSet<PathBuf>> = Mutex::new(BTreeSet::new());
+
+fn open_temporaries() -> MutexGuard<'static, BTreeSet<PathBuf>> {
+    // A panic elsewhere while holding the lock leaves a usable set.
+    OPEN_TEMPORARIES.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// A temporary file in the registry: made, renamed into place or removed
+/// (when dropped) under its lock.
+struct Registered {
+    temporary: Option<tempfile::NamedTempFile>,
+    path: PathBuf,
+}
+
+impl Registered {
+    /// Makes a temporary in `folder` as `builder` says and registers it.
+    fn create(builder: &tempfile::Builder, folder: &Path) -> io::Result<Registered> {
+        let mut open = open_temporaries();
+        let temporary = builder.tempfile_in(folder)?;
+        let path = temporary.path().to_path_buf();
+        open.insert(path.clone());
+        Ok(Registered {
+            temporary: Some(temporary),
+            path,
+        })
+    }
+
+    fn file(&mut self) -> &mut std::fs::File {
+        self.temporary
+            .as_mut()
+            .expect("a registered temporary is there until persisted")
+            .as_file_mut()
+    }
+
+    /// Renames the temporary to `file` and unregisters it; on failure it
+    /// is removed.
+    fn persist(mut self, file: &Path) -> io::Result<()> {
+        let mut open = open_temporaries();
+        let temporary = self.temporary.take().expect("persisted once");
+        let result = temporary.persist(file).map(|_| ()).map_err(|e| {
+            // Dropping the returned temporary removes it, under the lock.
+            let tempfile::PersistError { error, file } = e;
+            drop(file);
+            error
+        });
+        open.remove(&self.path);
+        result
+    }
+}
+
+impl Drop for Registered {
+    fn drop(&mut self) {
+        if let Some(temporary) = self.temporary.take() {
+            let mut open = open_temporaries();
+            drop(temporary);
+            open.remove(&self.path);
+        }
+    }
+}
+
+/// What [`abandon_temporaries`] did, holding the registry's lock for as
+/// long as it lives.
+pub struct Abandoned {
+    /// The temporaries removed: writes that had not finished.
+    pub removed: Vec<PathBuf>,
+    _lock: MutexGuard<'static, BTreeSet<PathBuf>>,
+}
+
+/// Removes every temporary being written now, for a process that is about
+/// to exit on a signal (the `rrv` binary calls it on SIGINT and SIGTERM):
+/// its outputs then stay as they were or are complete, and no temporary is
+/// left. While the returned [`Abandoned`] lives no write makes or renames
+/// a temporary (they wait for the lock), so it is held until the process
+/// exits. Programs that never call it keep the writes as they are.
+pub fn abandon_temporaries() -> Abandoned {
+    abandon_where(|_| true)
+}
+
+/// [`abandon_temporaries`] for the temporaries `which` accepts (a test
+/// abandons only its own, beside other tests writing).
+fn abandon_where(which: impl Fn(&Path) -> bool) -> Abandoned {
+    let mut open = open_temporaries();
+    let chosen: Vec<PathBuf> = open.iter().filter(|path| which(path)).cloned().collect();
+    let removed = chosen
+        .into_iter()
+        .filter(|path| {
+            open.remove(path);
+            std::fs::remove_file(path).is_ok()
+        })
+        .collect();
+    Abandoned {
+        removed,
+        _lock: open,
+    }
 }
 
 /// When this run started, once [`mark_run_start`] was called.
@@ -547,6 +651,31 @@ mod tests {
         let dangling = dir.path().join("dangling.xml");
         std::os::unix::fs::symlink("pipe:[12345]", &dangling).unwrap();
         assert_eq!(Destination::of(&dangling).unwrap().special, None);
+    }
+
+    #[test]
+    fn abandoned_temporaries_are_removed_and_the_output_left_as_it_was() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("out.xml");
+        write_atomically(&path, |w| w.write_all(b"first")).unwrap();
+        let mine = |p: &Path| p.starts_with(dir.path());
+        let result = write_atomically(&path, |w| {
+            w.write_all(b"half")?;
+            w.flush()?;
+            // A signal comes in the middle of the write.
+            let abandoned = abandon_where(mine);
+            assert_eq!(abandoned.removed.len(), 1, "{:?}", abandoned.removed);
+            let name = abandoned.removed[0].file_name().unwrap().to_string_lossy();
+            assert!(is_temporary_of(&name, "out.xml"), "{name}");
+            assert!(!abandoned.removed[0].exists());
+            Ok(())
+        });
+        // Here the process would have exited; going on, the rename fails.
+        assert!(result.is_err());
+        assert_eq!(std::fs::read(&path).unwrap(), b"first");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+        // Nothing of this folder is registered any more.
+        assert!(abandon_where(mine).removed.is_empty());
     }
 
     #[test]

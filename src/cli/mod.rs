@@ -10,6 +10,7 @@ mod engine;
 mod export;
 mod form_factors;
 mod info;
+mod interrupt;
 mod progress;
 mod render;
 mod view;
@@ -349,6 +350,8 @@ pub fn print_stdout(text: &str) -> Result<(), Failure> {
 pub fn run() -> i32 {
     // Temporaries older than this, left by a killed run, are removed.
     rrv::atomic_file::mark_run_start();
+    // SIGINT and SIGTERM remove unfinished temporaries and exit 130 / 143.
+    interrupt::handle_interrupts();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {

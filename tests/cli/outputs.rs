@@ -1,11 +1,13 @@
 //! What becomes of outputs through the binary when they are not plain new
-//! files: a replaced output
-//! keeps its mode and owner, a read-only one is refused, and `-o /dev/stdout`
-//! into a pipe is written through.
+//! files, and of a run that does not end by itself: a replaced output
+//! keeps its mode and owner, a read-only one is refused, `-o /dev/stdout`
+//! into a pipe is written through, and SIGINT and SIGTERM leave no
+//! temporary and only whole outputs (exit 130 / 143).
 
 use rrv::scene::load_scene;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
 
 fn rrv() -> Command {
     Command::new(env!("CARGO_BIN_EXE_rrv"))
@@ -153,4 +155,118 @@ fn temporaries(folder: &Path) -> Vec<String> {
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .filter(|name| name.ends_with(".tmp"))
         .collect()
+}
+
+/// The complete snapshots beside `out.xml` in `folder`, sorted by name.
+fn snapshots(folder: &Path) -> Vec<PathBuf> {
+    let mut found: Vec<PathBuf> = std::fs::read_dir(folder)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| {
+            let name = p.file_name().unwrap().to_string_lossy().into_owned();
+            name.starts_with("out.snapshot-") && name.ends_with(".xml")
+        })
+        .collect();
+    found.sort();
+    found
+}
+
+/// A closed inward sphere with a bright material: Jacobi needs about two
+/// thousand sweeps to 1e-10, a few seconds with a snapshot after each.
+fn bright_sphere(dir: &Path) -> PathBuf {
+    let path = dir.join("bright-sphere.xml");
+    std::fs::write(
+        &path,
+        r#"<scene><head><objectdef name="ball">
+             <globe emission="1,0.5,0.25" reflectivity=".99,.99,.99"/>
+           </objectdef></head>
+           <body><scale dx="-2" dy="2" dz="2"><object name="ball"/></scale></body></scene>"#,
+    )
+    .unwrap();
+    path
+}
+
+/// Starts `rrv compute` of the bright sphere writing `out.xml`, its
+/// matrix and a snapshot after every iteration into `folder`, sends it
+/// `signal` (by `kill`) once three snapshots are written, and checks that
+/// it exits 128 + `number`, leaves no temporary and only whole outputs:
+/// `out.xml` as it was (`old`) or complete.
+#[cfg(unix)]
+fn interrupted_with(signal: &str, number: i32, old: Option<&str>) {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = bright_sphere(dir.path());
+    let out = dir.path().join("out.xml");
+    if let Some(old) = old {
+        std::fs::write(&out, old).unwrap();
+    }
+    let matrix = dir.path().join("sphere.mtx");
+    let mut child = rrv()
+        .args([
+            "compute",
+            scene.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+        ])
+        .args(["--solver", "jacobi", "--tolerance", "1e-10", "--quiet"])
+        .args(["--patches", "triangles", "--snapshot-every", "1"])
+        .args(["--save-matrix", matrix.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while snapshots(dir.path()).len() < 3 {
+        if let Some(status) = child.try_wait().unwrap() {
+            panic!("the solve ended ({status}) before the signal: make it longer");
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "no snapshot appeared"
+        );
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let sent = Command::new("kill")
+        .args([&format!("-{signal}"), &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success(), "kill -{signal} failed");
+    let result = child.wait_with_output().unwrap();
+    let said = String::from_utf8_lossy(&result.stderr).into_owned();
+    assert_eq!(
+        result.status.code(),
+        Some(128 + number),
+        "{signal}: {:?} {said}",
+        result.status
+    );
+    assert!(
+        said.contains(&format!("interrupted by SIG{signal}")),
+        "{said}"
+    );
+    assert_eq!(temporaries(dir.path()), Vec::<String>::new(), "{said}");
+    // Every output is whole: the snapshots and the matrix were written
+    // before the signal; the final output was not reached, or is complete.
+    let taken = snapshots(dir.path());
+    assert!(taken.len() >= 3);
+    for snapshot in &taken {
+        let scene = load_scene(snapshot).unwrap_or_else(|e| panic!("{}: {e}", snapshot.display()));
+        assert_eq!(scene.triangle_count(), 360, "{}", snapshot.display());
+    }
+    rrv::matrix::market::load_matrix_market(&matrix, 360).unwrap();
+    match old {
+        Some(old) if std::fs::read_to_string(&out).is_ok_and(|now| now == old) => {}
+        _ if !out.exists() => assert!(old.is_none(), "the old output was removed"),
+        _ => assert_eq!(load_scene(&out).unwrap().triangle_count(), 360),
+    }
+}
+
+#[cfg(unix)]
+#[test]
+fn sigint_removes_the_temporaries_and_exits_130() {
+    interrupted_with("INT", 2, None);
+}
+
+#[cfg(unix)]
+#[test]
+fn sigterm_keeps_the_old_output_and_exits_143() {
+    interrupted_with("TERM", 15, Some("<scene/>"));
 }
