@@ -379,20 +379,18 @@ pub fn mark_run_start() {
     RUN_START.get_or_init(SystemTime::now);
 }
 
-/// True when `name` is a temporary this module makes for `file_name`:
-/// `.FILE_NAME.` then [`TEMPORARY_RANDOM_CHARS`] letters or digits, then `.tmp`.
-fn is_temporary_of(name: &str, file_name: &str) -> bool {
-    name.strip_prefix('.')
-        .and_then(|rest| rest.strip_prefix(file_name))
-        .and_then(|rest| rest.strip_prefix('.'))
-        .and_then(|rest| rest.strip_suffix(".tmp"))
-        .is_some_and(|random| {
-            random.len() == TEMPORARY_RANDOM_CHARS
-                && random.bytes().all(|b| b.is_ascii_alphanumeric())
-        })
+/// The name of the file `name` is a temporary of, when it is one this
+/// module makes: `.FILE_NAME.` then [`TEMPORARY_RANDOM_CHARS`] letters or
+/// digits, then `.tmp`.
+fn temporary_of(name: &str) -> Option<&str> {
+    let rest = name.strip_prefix('.')?.strip_suffix(".tmp")?;
+    let (file_name, random) = rest.rsplit_once('.')?;
+    let random_ok =
+        random.len() == TEMPORARY_RANDOM_CHARS && random.bytes().all(|b| b.is_ascii_alphanumeric());
+    (random_ok && !file_name.is_empty()).then_some(file_name)
 }
 
-/// Removes the temporaries of `file` (see [`is_temporary_of`]) in its
+/// Removes the temporaries of `file` (see [`temporary_of`]) in its
 /// folder last modified before `older_than`; returns those removed. Only
 /// regular files of exactly that pattern are touched.
 fn remove_stale_temporaries(file: &Path, older_than: SystemTime) -> io::Result<Vec<PathBuf>> {
@@ -403,11 +401,43 @@ fn remove_stale_temporaries(file: &Path, older_than: SystemTime) -> io::Result<V
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
     };
+    remove_stale_in(folder, &|name| name == file_name, older_than)
+}
+
+/// Once the run's start is marked ([`mark_run_start`]; nothing before),
+/// removes the stale temporaries in `folder` of every file whose name
+/// `is_output` accepts, as a write removes those of its own destination:
+/// for the files of a family a run may not write again, such as the
+/// snapshots of a killed run (`rrv compute` removes those of its output's
+/// snapshots). Returns those removed.
+pub fn remove_stale_temporaries_of(
+    folder: &Path,
+    is_output: impl Fn(&str) -> bool,
+) -> io::Result<Vec<PathBuf>> {
+    match RUN_START.get() {
+        Some(&started) => remove_stale_in(folder, &is_output, started),
+        None => Ok(Vec::new()),
+    }
+}
+
+/// Removes the temporaries in `folder` of the files `is_output` accepts,
+/// last modified before `older_than`: regular files of exactly the
+/// pattern of [`temporary_of`], nothing else.
+fn remove_stale_in(
+    folder: &Path,
+    is_output: &dyn Fn(&str) -> bool,
+    older_than: SystemTime,
+) -> io::Result<Vec<PathBuf>> {
+    let folder = if folder.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        folder
+    };
     let mut removed = Vec::new();
     for entry in std::fs::read_dir(folder)? {
         let entry = entry?;
         let name = entry.file_name().to_string_lossy().into_owned();
-        if !is_temporary_of(&name, &file_name) {
+        if !temporary_of(&name).is_some_and(is_output) {
             continue;
         }
         let Ok(meta) = entry.metadata() else { continue };
@@ -666,7 +696,7 @@ mod tests {
             let abandoned = abandon_where(mine);
             assert_eq!(abandoned.removed.len(), 1, "{:?}", abandoned.removed);
             let name = abandoned.removed[0].file_name().unwrap().to_string_lossy();
-            assert!(is_temporary_of(&name, "out.xml"), "{name}");
+            assert_eq!(temporary_of(&name), Some("out.xml"));
             assert!(!abandoned.removed[0].exists());
             Ok(())
         });
@@ -676,6 +706,45 @@ mod tests {
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
         // Nothing of this folder is registered any more.
         assert!(abandon_where(mine).removed.is_empty());
+    }
+
+    #[test]
+    fn the_temporaries_of_a_family_of_files_are_found_by_name() {
+        assert_eq!(temporary_of(".out.xml.Ab3xYz.tmp"), Some("out.xml"));
+        assert_eq!(
+            temporary_of(".lit.snapshot-000031.xml.k3Jd9Q.tmp"),
+            Some("lit.snapshot-000031.xml")
+        );
+        for not_one in [
+            "out.xml.Ab3xYz.tmp",
+            ".out.xml.keep.tmp",
+            ".out.xml.Ab3x-z.tmp",
+            "..Ab3xYz.tmp",
+            ".out.xml.Ab3xYz",
+        ] {
+            assert_eq!(temporary_of(not_one), None, "{not_one}");
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let old = SystemTime::now() - std::time::Duration::from_secs(3600);
+        let make = |name: &str| {
+            let path = dir.path().join(name);
+            std::fs::File::create(&path)
+                .unwrap()
+                .set_modified(old)
+                .unwrap();
+            path
+        };
+        let snapshot = make(".lit.snapshot-000031.xml.k3Jd9Q.tmp");
+        let other = make(".other.snapshot-000031.xml.k3Jd9Q.tmp");
+        let cutoff = SystemTime::now() - std::time::Duration::from_secs(60);
+        let removed = remove_stale_in(
+            dir.path(),
+            &|name| name.starts_with("lit.snapshot-"),
+            cutoff,
+        )
+        .unwrap();
+        assert_eq!(removed, vec![snapshot.clone()]);
+        assert!(!snapshot.exists() && other.exists());
     }
 
     #[test]

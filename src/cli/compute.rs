@@ -136,7 +136,8 @@ pub struct ComputeArgs {
     /// Write an intermediate result every K iterations (OUT.snapshot-NNNNNN.xml), K >= 1.
     #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
     snapshot_every: Option<u64>,
-    /// Start from the radiosity of a computed file (a snapshot or an earlier output).
+    /// Start from the radiosity of a computed file (a snapshot or an earlier
+    /// output); snapshots go on numbering from a snapshot's iteration.
     #[arg(long, value_name = "FILE")]
     resume: Option<PathBuf>,
     /// Keep the form factors on disk (Matrix Market, with F.patches.xml
@@ -218,6 +219,65 @@ pub fn snapshot_path(output: &Path, iteration: usize) -> PathBuf {
     output.with_file_name(format!("{stem}.snapshot-{iteration:06}.xml"))
 }
 
+/// True when `name` is the name of a snapshot of output `output` (see
+/// [`snapshot_path`]): `STEM.snapshot-`, six digits or more, `.xml`.
+fn is_snapshot_name(output: &Path, name: &str) -> bool {
+    let stem = output
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    name.strip_prefix(stem.as_str())
+        .and_then(|rest| rest.strip_prefix(".snapshot-"))
+        .and_then(|rest| rest.strip_suffix(".xml"))
+        .is_some_and(|digits| digits.len() >= 6 && digits.bytes().all(|b| b.is_ascii_digit()))
+}
+
+/// What a snapshot's comment ends with before its iteration (see
+/// [`SnapshotSource::write`]).
+const SNAPSHOT_AFTER: &str = "; snapshot after iteration ";
+
+/// The iteration a computed file was written after, when it is a snapshot
+/// (its comment, the first thing after the XML declaration, ends with
+/// "snapshot after iteration N"); `None` for an earlier output or any
+/// other file. Only the start of a regular file is read.
+fn snapshot_iteration(path: &Path) -> Option<usize> {
+    use std::io::Read;
+    /// The comment is on the second line; a cut's description is short.
+    const HEAD: u64 = 16 << 10;
+    // Asked before opening: opening a FIFO would wait for a writer.
+    if !std::fs::metadata(path).ok()?.is_file() {
+        return None;
+    }
+    let file = std::fs::File::open(path).ok()?;
+    let mut head = Vec::new();
+    file.take(HEAD).read_to_end(&mut head).ok()?;
+    let head = String::from_utf8_lossy(&head);
+    let rest = head.trim_start_matches('\u{feff}').trim_start();
+    let rest = match rest.strip_prefix("<?xml") {
+        Some(declared) => &declared[declared.find("?>")? + 2..],
+        None => rest,
+    };
+    let comment = rest.trim_start().strip_prefix("<!--")?;
+    let comment = comment[..comment.find("-->")?].trim();
+    let (_, iteration) = comment.rsplit_once(SNAPSHOT_AFTER)?;
+    iteration.parse().ok()
+}
+
+/// Before any snapshot, removes the temporaries of this output's snapshots
+/// that an earlier, killed run left (older than this run), as a write
+/// removes those of its own file: a resumed run does not write every
+/// snapshot name again. Best effort; none beside a device or FIFO.
+fn remove_stale_snapshot_temporaries(output: &Path) {
+    let beside_a_file = rrv::atomic_file::Destination::of(output)
+        .is_ok_and(|destination| destination.special.is_none());
+    if beside_a_file {
+        let folder = output.parent().unwrap_or(Path::new(""));
+        let _ = rrv::atomic_file::remove_stale_temporaries_of(folder, |name| {
+            is_snapshot_name(output, name)
+        });
+    }
+}
+
 /// Refuses `path` as an output when it is a device or FIFO and `what`
 /// ("--snapshot-every writes snapshots") needs files beside it.
 fn refuse_special_with_files_beside(path: &Path, what: &str) -> Result<(), Failure> {
@@ -243,6 +303,29 @@ struct Watch<'a> {
     solve: Option<Progress>,
     snapshots: usize,
     snapshot_error: Option<SceneError>,
+    /// The iterations before this run's first: those of the snapshot it
+    /// resumes from, so that its snapshots go on numbering from there.
+    iterations_before: usize,
+}
+
+impl<'a> Watch<'a> {
+    /// The watch of a run with `args`, its progress bars as `rows` says.
+    fn new(args: &'a ComputeArgs, rows: RowsWatch) -> Watch<'a> {
+        remove_stale_snapshot_temporaries(&args.output);
+        Watch {
+            args,
+            lit: None,
+            rows,
+            solve: None,
+            snapshots: 0,
+            snapshot_error: None,
+            iterations_before: args
+                .resume
+                .as_deref()
+                .and_then(snapshot_iteration)
+                .unwrap_or(0),
+        }
+    }
 }
 
 impl Observer for Watch<'_> {
@@ -282,9 +365,12 @@ impl Observer for Watch<'_> {
             &format!("residual {:.3e}", record.residual),
         );
         if let (Some(k), Some(lit)) = (args.snapshot_every, &self.lit) {
-            if (record.iteration as u64).is_multiple_of(k) {
-                let path = snapshot_path(&args.output, record.iteration);
-                if let Err(e) = lit.write(&path, record.iteration, radiosity) {
+            // Counted from the resumed snapshot's iteration, so that the
+            // numbering goes on as in one uninterrupted run.
+            let iteration = self.iterations_before + record.iteration;
+            if (iteration as u64).is_multiple_of(k) {
+                let path = snapshot_path(&args.output, iteration);
+                if let Err(e) = lit.write(&path, iteration, radiosity) {
                     self.snapshot_error = Some(e);
                     return ControlFlow::Break(());
                 }
@@ -304,11 +390,12 @@ struct SnapshotSource {
 
 impl SnapshotSource {
     /// Writes the patches with `radiosity` after `iteration` to `path`
-    /// (atomically), the cut and the iteration in a comment.
+    /// (atomically), the cut and the iteration in a comment (which
+    /// [`snapshot_iteration`] reads back).
     fn write(&self, path: &Path, iteration: usize, radiosity: &[Rgb]) -> Result<(), SceneError> {
         let mut lit = self.mesh.to_scene(Some(radiosity));
         lit.camera = self.camera;
-        let note = format!("{}; snapshot after iteration {iteration}", self.note);
+        let note = format!("{}{SNAPSHOT_AFTER}{iteration}", self.note);
         rrv::scene::writer::write_computed_noted(path, &lit, Some(&note))
     }
 }
@@ -349,14 +436,7 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
     if let Some(path) = &args.save_matrix {
         refuse_special_with_files_beside(path, "--save-matrix writes the patch table")?;
     }
-    let mut watch = Watch {
-        args,
-        lit: None,
-        rows: RowsWatch::bar_only(args.quiet),
-        solve: None,
-        snapshots: 0,
-        snapshot_error: None,
-    };
+    let mut watch = Watch::new(args, RowsWatch::bar_only(args.quiet));
     let computed = rrv::pipeline::compute(&args.scene, &options, &mut watch);
     if let Some(bar) = &mut watch.solve {
         bar.finish();
@@ -810,14 +890,7 @@ fn run_hierarchical(args: &ComputeArgs, start: Instant) -> Result<(), Failure> {
     if args.snapshot_every.is_some() {
         refuse_special_with_files_beside(&args.output, "--snapshot-every writes snapshots")?;
     }
-    let mut watch = Watch {
-        args,
-        lit: None,
-        rows: RowsWatch::new(args.quiet),
-        solve: None,
-        snapshots: 0,
-        snapshot_error: None,
-    };
+    let mut watch = Watch::new(args, RowsWatch::new(args.quiet));
     let computed = rrv::pipeline::compute_hierarchical(&args.scene, &options, &params, &mut watch);
     if let Some(bar) = &mut watch.solve {
         bar.finish();
@@ -942,11 +1015,81 @@ fn energy_line(out: &mut String, balance: &rrv::pipeline::EnergyBalance) -> usiz
 /// The summary's last lines (both methods): snapshots and the output.
 fn written_lines(out: &mut String, args: &ComputeArgs, snapshots: usize) {
     if snapshots > 0 {
+        // A resumed snapshot's iterations come first in the numbering.
+        let numbering = match args.resume.as_deref().and_then(snapshot_iteration) {
+            Some(before) => format!(" (numbered on from the resumed iteration {before})"),
+            None => String::new(),
+        };
         let _ = writeln!(
             out,
-            "snapshots    {snapshots} written beside {}",
+            "snapshots    {snapshots} written beside {}{numbering}",
             args.output.display()
         );
     }
     let _ = writeln!(out, "written      {}", written(&args.output));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{is_snapshot_name, snapshot_iteration, snapshot_path};
+    use std::path::Path;
+
+    #[test]
+    fn a_snapshot_says_its_iteration_and_other_files_none() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = |name: &str, text: &str| {
+            let path = dir.path().join(name);
+            std::fs::write(&path, text).unwrap();
+            path
+        };
+        let snapshot = file(
+            "a.xml",
+            "<?xml version=\"1.0\" encoding=\"utf-8\"?>\n<!-- rrv compute: divide 0.5 \
+             (given); snapshot after iteration 40 -->\n<scene/>",
+        );
+        assert_eq!(snapshot_iteration(&snapshot), Some(40));
+        let bom = file(
+            "b.xml",
+            "\u{feff}<!-- rrv compute: x; snapshot after iteration 7 --><scene/>",
+        );
+        assert_eq!(snapshot_iteration(&bom), Some(7));
+        for (name, text) in [
+            (
+                "output.xml",
+                "<?xml version=\"1.0\"?>\n<!-- rrv compute: divide 0.5 -->\n<scene/>",
+            ),
+            (
+                "plain.xml",
+                "<scene><!-- snapshot after iteration 3 --></scene>",
+            ),
+            (
+                "late.xml",
+                "<scene/>\n<!-- x; snapshot after iteration 3 -->",
+            ),
+            ("junk.xml", "<!-- x; snapshot after iteration 3a -->"),
+        ] {
+            assert_eq!(snapshot_iteration(&file(name, text)), None, "{name}");
+        }
+        assert_eq!(snapshot_iteration(&dir.path().join("missing.xml")), None);
+        assert_eq!(snapshot_iteration(dir.path()), None);
+    }
+
+    #[test]
+    fn snapshot_names_are_recognized_by_their_output() {
+        let out = Path::new("runs/lit.xml");
+        let name = snapshot_path(out, 31);
+        let name = name.file_name().unwrap().to_str().unwrap();
+        assert_eq!(name, "lit.snapshot-000031.xml");
+        assert!(is_snapshot_name(out, name));
+        assert!(is_snapshot_name(out, "lit.snapshot-1234567.xml"));
+        for other in [
+            "lit.xml",
+            "lit.snapshot-31.xml",
+            "other.snapshot-000031.xml",
+            "lit.snapshot-00003x.xml",
+            "lit.snapshot-000031.xml.tmp",
+        ] {
+            assert!(!is_snapshot_name(out, other), "{other}");
+        }
+    }
 }

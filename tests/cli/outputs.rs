@@ -1,13 +1,14 @@
 //! What becomes of outputs through the binary when they are not plain new
 //! files, and of a run that does not end by itself: a replaced output
 //! keeps its mode and owner, a read-only one is refused, `-o /dev/stdout`
-//! into a pipe is written through, and SIGINT and SIGTERM leave no
-//! temporary and only whole outputs (exit 130 / 143).
+//! into a pipe is written through, SIGINT and SIGTERM leave no temporary
+//! and only whole outputs (exit 130 / 143), and a resumed run goes on
+//! numbering its snapshots from the one it resumes.
 
 use rrv::scene::load_scene;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 
 fn rrv() -> Command {
     Command::new(env!("CARGO_BIN_EXE_rrv"))
@@ -269,4 +270,146 @@ fn sigint_removes_the_temporaries_and_exits_130() {
 #[test]
 fn sigterm_keeps_the_old_output_and_exits_143() {
     interrupted_with("TERM", 15, Some("<scene/>"));
+}
+
+/// The iteration a snapshot's comment says it was written after.
+fn iteration_said(snapshot: &Path) -> usize {
+    let text = std::fs::read_to_string(snapshot).unwrap();
+    let (_, after) = text
+        .split_once("snapshot after iteration ")
+        .unwrap_or_else(|| panic!("{}: no iteration", snapshot.display()));
+    after[..after.find(' ').unwrap()].parse().unwrap()
+}
+
+fn radiosity(path: &Path) -> Vec<[f64; 3]> {
+    load_scene(path)
+        .unwrap()
+        .triangles()
+        .map(|t| t.material.radiosity.0)
+        .collect()
+}
+
+#[test]
+fn a_resumed_run_goes_on_numbering_its_snapshots() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = bright_sphere(dir.path());
+    let matrix = dir.path().join("sphere.mtx");
+    let out = dir.path().join("out.xml");
+    let compute = |iterations: &str, extra: &[&str]| {
+        let mut args = vec![
+            "compute",
+            scene.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--solver",
+            "jacobi",
+            "--tolerance",
+            "1e-10",
+            "--quiet",
+            "--patches",
+            "triangles",
+            "--snapshot-every",
+            "10",
+            "--max-iterations",
+            iterations,
+        ];
+        args.extend_from_slice(extra);
+        run(&args)
+    };
+    // The first run stops after 35 iterations (unconverged: exit 1), with
+    // snapshots 10, 20 and 30, as a run killed after its third.
+    let first = compute("35", &["--save-matrix", matrix.to_str().unwrap()]);
+    assert_eq!(first.status.code(), Some(1), "{}", text(&first));
+    let names = |folder: &Path| -> Vec<String> {
+        snapshots(folder)
+            .iter()
+            .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+            .collect()
+    };
+    assert_eq!(
+        names(dir.path()),
+        [
+            "out.snapshot-000010.xml",
+            "out.snapshot-000020.xml",
+            "out.snapshot-000030.xml"
+        ]
+    );
+    // What a kill while writing a snapshot leaves, one the resumed run
+    // does not write again, and a temporary of another output.
+    let old = SystemTime::now() - Duration::from_secs(3600);
+    let make = |name: &str| {
+        let path = dir.path().join(name);
+        std::fs::File::create(&path)
+            .unwrap()
+            .set_modified(old)
+            .unwrap();
+        path
+    };
+    let stale = make(".out.snapshot-000035.xml.k3Jd9Q.tmp");
+    let other = make(".other.snapshot-000035.xml.k3Jd9Q.tmp");
+    // Resumed as the guide says: from the last snapshot by name.
+    let newest = snapshots(dir.path()).pop().unwrap();
+    let resumed = compute(
+        "25",
+        &[
+            "--matrix",
+            matrix.to_str().unwrap(),
+            "--resume",
+            newest.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(resumed.status.code(), Some(1), "{}", text(&resumed));
+    assert!(
+        text(&resumed).contains("numbered on from the resumed iteration 30"),
+        "{}",
+        text(&resumed)
+    );
+    assert_eq!(
+        names(dir.path()),
+        [
+            "out.snapshot-000010.xml",
+            "out.snapshot-000020.xml",
+            "out.snapshot-000030.xml",
+            "out.snapshot-000040.xml",
+            "out.snapshot-000050.xml"
+        ]
+    );
+    // The last by name is the newest, and says so.
+    let last = snapshots(dir.path()).pop().unwrap();
+    assert_eq!(iteration_said(&last), 50);
+    assert!(!stale.exists(), "the killed run's snapshot temporary stays");
+    assert!(other.exists());
+    // Snapshot 50 of the resumed run is iteration 50 of one run.
+    let straight_dir = dir.path().join("straight");
+    std::fs::create_dir(&straight_dir).unwrap();
+    let straight_out = straight_dir.join("out.xml");
+    let straight = run(&[
+        "compute",
+        scene.to_str().unwrap(),
+        "-o",
+        straight_out.to_str().unwrap(),
+        "--solver",
+        "jacobi",
+        "--quiet",
+        "--patches",
+        "triangles",
+        "--matrix",
+        matrix.to_str().unwrap(),
+        "--steps",
+        "50",
+    ]);
+    assert!(straight.status.success(), "{}", text(&straight));
+    let (a, b) = (radiosity(&last), radiosity(&straight_out));
+    assert_eq!(a.len(), b.len());
+    let scale = b.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+    let worst = a
+        .iter()
+        .flatten()
+        .zip(b.iter().flatten())
+        .map(|(x, y)| (x - y).abs() / scale)
+        .fold(0.0f64, f64::max);
+    assert!(
+        worst < 1e-9,
+        "snapshot 50 differs from iteration 50 by {worst:e}"
+    );
 }
