@@ -1,7 +1,8 @@
 //! The `rrv` command: parses arguments, runs one command, prints an error
 //! chain once and exits 0 on success, 2 on bad input or usage, 1 on other
-//! failures. Everything it does is in [`cli`]; algorithms live in the
-//! library.
+//! failures, 130 / 143 when SIGINT / SIGTERM stops it (the unfinished
+//! temporaries removed first). Everything it does is in [`cli`];
+//! algorithms live in the library.
 
 mod cli;
 
