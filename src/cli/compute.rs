@@ -578,14 +578,6 @@ fn summary(
                     ff.near_field.as_ref().map_or(0, |n| n.budget()),
                     near.seconds
                 );
-                if near.capped > 0 {
-                    let _ = writeln!(
-                        out,
-                        "             {} rows' far part scaled up by at most {} (their point saw less of the room than their area does)",
-                        near.capped,
-                        rrv::formfactor::near_field::MAX_FAR_SCALE
-                    );
-                }
                 if near.refused > 0 {
                     let _ = writeln!(
                         out,

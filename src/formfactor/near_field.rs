@@ -52,10 +52,7 @@
 //! the corrected senders leave: `far' = far * (1 - N_cpu) / (1 -
 //! N_hemicube)`, with N the corrected senders' sum. A row of a closed
 //! scene, whose hemicube sum is 1, stays closed; in an open one the sky's
-//! share is rescaled with the far senders. The scale goes up by at most
-//! [`MAX_FAR_SCALE`]: past it the far part the hemicube's point saw is no
-//! estimate of what the rest of the receiver sees (a ceiling patch over
-//! the edge of a lamp just below it), and that row stays short of 1.
+//! share is rescaled with the far senders.
 //!
 //! [`NearFieldEngine`] wraps any engine (the GPU hemicube engine in
 //! practice) and corrects its rows on worker threads while the wrapped
@@ -233,10 +230,6 @@ pub struct NearFieldInfo {
     /// than [`IMPOSSIBLE_EXCESS`] where the hemicube row did not, or not
     /// finite): kept as the hemicube computed them.
     pub refused: u64,
-    /// Rows whose far part would have been scaled up by more than
-    /// [`MAX_FAR_SCALE`] to cover what the corrected senders leave: scaled
-    /// by that much only, the rest left uncovered.
-    pub capped: u64,
     /// Near pairs above the priority threshold that a row's budget left
     /// as hemicube factors.
     pub dropped: u64,
@@ -270,7 +263,6 @@ pub struct NearField {
     clipped: AtomicU64,
     crowded: AtomicU64,
     refused: AtomicU64,
-    capped: AtomicU64,
     dropped: AtomicU64,
     nanos: AtomicU64,
     /// `moved` in units of 1e-9, summed without a lock.
@@ -353,7 +345,6 @@ impl NearField {
             clipped: AtomicU64::new(0),
             crowded: AtomicU64::new(0),
             refused: AtomicU64::new(0),
-            capped: AtomicU64::new(0),
             dropped: AtomicU64::new(0),
             nanos: AtomicU64::new(0),
             moved_nanos: AtomicU64::new(0),
@@ -383,7 +374,6 @@ impl NearField {
             clipped: self.clipped.load(Ordering::Relaxed),
             crowded: self.crowded.load(Ordering::Relaxed),
             refused: self.refused.load(Ordering::Relaxed),
-            capped: self.capped.load(Ordering::Relaxed),
             dropped: self.dropped.load(Ordering::Relaxed),
             seconds: self.nanos.load(Ordering::Relaxed) as f64 * 1e-9,
             moved: self.moved_nanos.load(Ordering::Relaxed) as f64 * 1e-9,
@@ -658,7 +648,6 @@ impl NearField {
             pairs,
             near_hemicube,
             near_exact,
-            capped,
         }) = combine(&row, &exact)
         else {
             self.refused.fetch_add(1, Ordering::Relaxed);
@@ -669,7 +658,6 @@ impl NearField {
             return row;
         };
         self.rows.fetch_add(1, Ordering::Relaxed);
-        self.capped.fetch_add(capped as u64, Ordering::Relaxed);
         self.pairs.fetch_add(exact.len() as u64, Ordering::Relaxed);
         self.clipped.fetch_add(
             (plan.clipped.len() + plan.emitters.len()).saturating_sub(crowded) as u64,
@@ -694,25 +682,11 @@ impl NearField {
 /// visibility the pairs' samples missed, not light.
 pub const IMPOSSIBLE_EXCESS: f64 = 1e-3;
 
-/// The most the far part of a corrected row is scaled up to cover what
-/// its corrected senders leave. A receiver whose hemicube point sees
-/// nearly nothing but near senders while its area sees more (a ceiling
-/// patch over the edge of a lamp 5 mm below it: 1 - N_hemicube = 5e-5,
-/// 1 - N_cpu = 0.01) would otherwise scale the few far senders its point
-/// sees through the gap by 200, and the averaging carries that into
-/// their rows: lounge's back wall came out 82% too bright under the
-/// lamp. The hemicube's far part says which far senders the point sees,
-/// not which ones the rest of the area sees; past this scale it is no
-/// estimate of them, and the part it cannot cover stays uncovered.
-pub const MAX_FAR_SCALE: f64 = 2.0;
-
 /// A corrected row and what its near part summed to before and after.
 struct Combined {
     pairs: Vec<(u32, f32)>,
     near_hemicube: f64,
     near_exact: f64,
-    /// Whether the far part's scale was capped at [`MAX_FAR_SCALE`].
-    capped: bool,
 }
 
 /// `row` with the senders of `exact` (sorted) taking its factors and the
@@ -740,8 +714,6 @@ fn combine(row: &FormFactorRow, exact: &[(u32, f64)]) -> Option<Combined> {
     } else {
         1.0
     };
-    let capped = scale > MAX_FAR_SCALE;
-    let scale = scale.min(MAX_FAR_SCALE);
     let mut pairs: Vec<(u32, f32)> = row
         .senders
         .iter()
@@ -763,7 +735,6 @@ fn combine(row: &FormFactorRow, exact: &[(u32, f64)]) -> Option<Combined> {
         pairs,
         near_hemicube,
         near_exact,
-        capped,
     })
 }
 
@@ -1451,27 +1422,5 @@ mod tests {
         assert!(combine(&row, &[(1, f64::INFINITY)]).is_none());
         // Within the excess allowed, it is kept.
         assert!(combine(&row, &[(1, 0.3), (2, 0.5 + IMPOSSIBLE_EXCESS / 2.0)]).is_some());
-    }
-
-    /// A receiver whose hemicube point sees nearly only its near sender
-    /// (a ceiling patch over a lamp 5 mm below it) while its area sees
-    /// more: the few far senders the point saw are scaled up by at most
-    /// MAX_FAR_SCALE, not by (1 - 0.99) / (1 - 0.99995) = 200, and the
-    /// row stays short of 1 by what they cannot cover. A small correction
-    /// is scaled as before, uncapped.
-    #[test]
-    fn the_far_part_is_scaled_up_by_at_most_the_cap() {
-        let row = FormFactorRow::from_pairs(vec![(0, 0.99995), (1, 0.00005)]);
-        let lamp = combine(&row, &[(0, 0.99)]).expect("a possible correction");
-        assert!(lamp.capped);
-        let far = lamp.pairs.iter().find(|p| p.0 == 1).unwrap().1 as f64;
-        assert!((far - 0.00005 * MAX_FAR_SCALE).abs() < 1e-9, "{far}");
-        let sum: f64 = lamp.pairs.iter().map(|p| p.1 as f64).sum();
-        assert!((sum - (0.99 + 0.0001)).abs() < 1e-6, "{sum}");
-        let row = FormFactorRow::from_pairs(vec![(0, 0.5), (1, 0.5)]);
-        let small = combine(&row, &[(0, 0.4)]).expect("a possible correction");
-        assert!(!small.capped);
-        let far = small.pairs.iter().find(|p| p.0 == 1).unwrap().1 as f64;
-        assert!((far - 0.6).abs() < 1e-6, "{far}");
     }
 }
