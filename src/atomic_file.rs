@@ -162,8 +162,19 @@ impl Destination {
     }
 }
 
-/// The name of a file type that is neither a regular file nor a folder.
-fn special_kind(file_type: &std::fs::FileType) -> Option<&'static str> {
+/// A file type that is neither a regular file nor a folder, named for
+/// messages: alone ("FIFO", as [`Destination::special`] holds it) and with
+/// its article ("a FIFO", as the scene readers' refusals say it).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct SpecialKind {
+    pub(crate) name: &'static str,
+    pub(crate) with_article: &'static str,
+}
+
+/// The [`SpecialKind`] of `file_type`; `None` for a regular file or a
+/// folder. The one table of special files both writers and readers use.
+pub(crate) fn special_file_kind(file_type: &std::fs::FileType) -> Option<SpecialKind> {
+    let kind = |name, with_article| Some(SpecialKind { name, with_article });
     if file_type.is_file() || file_type.is_dir() {
         return None;
     }
@@ -171,19 +182,24 @@ fn special_kind(file_type: &std::fs::FileType) -> Option<&'static str> {
     {
         use std::os::unix::fs::FileTypeExt;
         if file_type.is_char_device() {
-            return Some("character device");
+            return kind("character device", "a character device");
         }
         if file_type.is_block_device() {
-            return Some("block device");
+            return kind("block device", "a block device");
         }
         if file_type.is_fifo() {
-            return Some("FIFO");
+            return kind("FIFO", "a FIFO");
         }
         if file_type.is_socket() {
-            return Some("socket");
+            return kind("socket", "a socket");
         }
     }
-    Some("special file")
+    kind("special file", "a special file")
+}
+
+/// The name of a file type that is neither a regular file nor a folder.
+fn special_kind(file_type: &std::fs::FileType) -> Option<&'static str> {
+    special_file_kind(file_type).map(|k| k.name)
 }
 
 /// Writes `path` atomically with the bytes `write` produces (see the

@@ -328,29 +328,10 @@ fn percent_decoded(uri: &str) -> Option<String> {
 
 /// What a file that is not regular is, for messages.
 fn kind_of(file_type: std::fs::FileType) -> Option<&'static str> {
-    if file_type.is_file() {
-        return None;
-    }
     if file_type.is_dir() {
         return Some("a folder");
     }
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::FileTypeExt;
-        if file_type.is_fifo() {
-            return Some("a FIFO");
-        }
-        if file_type.is_char_device() {
-            return Some("a character device");
-        }
-        if file_type.is_block_device() {
-            return Some("a block device");
-        }
-        if file_type.is_socket() {
-            return Some("a socket");
-        }
-    }
-    Some("a special file")
+    crate::atomic_file::special_file_kind(&file_type).map(|k| k.with_article)
 }
 
 /// Refuses what is not a regular file of at most [`MAX_FILE_BYTES`]
