@@ -16,8 +16,8 @@ use clap::{Args, ValueEnum};
 use rrv::matrix::{CacheReporter, RowEncoding};
 use rrv::pipeline::error_estimate::ErrorEstimate;
 use rrv::pipeline::{
-    human_bytes, patch_table_path, Method, Observer, Options, Origin, Prepared, Report, Rows,
-    SpillOptions,
+    human_bytes, patch_table_path, Method, Observer, Options, Origin, Phase, Prepared, Report,
+    Rows, SpillOptions,
 };
 use rrv::scene::{Rgb, SceneError};
 use rrv::solve::IterationRecord;
@@ -329,6 +329,10 @@ impl<'a> Watch<'a> {
 }
 
 impl Observer for Watch<'_> {
+    fn phase(&mut self, phase: Phase) {
+        self.rows.phase(phase);
+    }
+
     fn notice(&mut self, line: &str) {
         self.rows.notice(line);
     }
@@ -448,12 +452,16 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
     // The output was checked before any work: failing now is the
     // environment's doing (a full disk, /dev/full).
     let writing = Instant::now();
+    watch.phase(Phase::Writing);
     report.write(&args.output)?;
     let writing = writing.elapsed();
     let estimating = Instant::now();
     let estimate = args.estimate_error.map(|count| {
+        watch.phase(Phase::EstimatingError);
         if !args.quiet {
-            eprintln!("rrv: estimating the error from {count} CPU reference rows");
+            super::progress::line(&format!(
+                "estimating the error from {count} CPU reference rows"
+            ));
         }
         // Kept as its message: the answer is written either way.
         let params = if args.engine.cpu_reference {
@@ -463,20 +471,17 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
         };
         // A line at least every 5 s without a terminal, as in every phase.
         let started = Instant::now();
-        let last = std::sync::Mutex::new(started);
         let quiet = args.quiet;
         let progress = |done: usize, total: usize| {
-            let mut last = last.lock().unwrap_or_else(|e| e.into_inner());
-            if quiet || last.elapsed() < std::time::Duration::from_secs(5) {
+            if quiet || !super::progress::line_due() {
                 return;
             }
-            *last = Instant::now();
             let elapsed = started.elapsed().as_secs_f64();
             let left = elapsed / done.max(1) as f64 * total.saturating_sub(done) as f64;
-            eprintln!(
-                "rrv: error estimate: {done}/{total} reference rows and columns, {elapsed:.0} s, \
+            super::progress::line(&format!(
+                "error estimate: {done}/{total} reference rows and columns, {elapsed:.0} s, \
                  about {left:.0} s left"
-            );
+            ));
         };
         rrv::pipeline::error_estimate::estimate_error_observed(
             &mut report,
@@ -486,6 +491,7 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
         )
         .map_err(|e| rrv::error::chain(&e))
     });
+    watch.phase(Phase::Done);
     let phases = Phases {
         writing,
         estimating: estimating.elapsed(),

@@ -56,6 +56,8 @@ pub struct RowsWatch {
     plain_lines: bool,
     bar: Option<super::progress::Progress>,
     started: std::time::Instant,
+    /// Names the running phase when nothing else has said anything.
+    ticker: super::progress::PhaseTicker,
 }
 
 impl RowsWatch {
@@ -66,6 +68,7 @@ impl RowsWatch {
             plain_lines: true,
             bar: None,
             started: std::time::Instant::now(),
+            ticker: super::progress::PhaseTicker::new(quiet),
         }
     }
 
@@ -85,6 +88,10 @@ impl RowsWatch {
 }
 
 impl Observer for RowsWatch {
+    fn phase(&mut self, phase: rrv::pipeline::Phase) {
+        self.ticker.begin(phase);
+    }
+
     fn notice(&mut self, line: &str) {
         if !self.quiet || line.starts_with("warning:") {
             eprintln!("rrv: {line}");

@@ -1,13 +1,61 @@
 //! Progress reporting for long phases: an indicatif bar on a terminal,
 //! plain lines (at most one every few seconds) otherwise, nothing with
-//! `--quiet`; and the patch cache's own lines (rows, re-encoding, each
-//! pass of a solve over rows that do not fit) for runs without a terminal.
+//! `--quiet`; the patch cache's own lines (rows, re-encoding, each pass of
+//! a solve over rows that do not fit) for runs without a terminal; and a
+//! [`PhaseTicker`] that names the running phase when nothing else has
+//! written a line for 5 s, so that no phase runs silent.
 
 use indicatif::{ProgressBar, ProgressStyle};
 use rrv::matrix::{CachePhase, CacheProgress};
-use rrv::pipeline::human_bytes;
+use rrv::pipeline::{human_bytes, Phase};
 use std::io::IsTerminal;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{self, RecvTimeoutError};
+use std::sync::{Arc, Mutex, OnceLock};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
+
+/// The longest a run goes without a progress line (without a terminal).
+pub const LINE_EVERY: Duration = Duration::from_secs(5);
+
+/// When this process started counting, for [`LAST_LINE_MS`].
+fn process_clock() -> Instant {
+    static START: OnceLock<Instant> = OnceLock::new();
+    *START.get_or_init(Instant::now)
+}
+
+/// When the last progress line was written, in ms of [`process_clock`]
+/// (`u64::MAX`: none yet).
+static LAST_LINE_MS: AtomicU64 = AtomicU64::new(u64::MAX);
+
+/// Writes `rrv: {text}` to stderr as a progress line, noting when.
+pub fn line(text: &str) {
+    eprintln!("rrv: {text}");
+    mark_line();
+}
+
+/// Notes that a progress line was written now.
+fn mark_line() {
+    let ms = process_clock().elapsed().as_millis() as u64;
+    LAST_LINE_MS.store(ms, Ordering::Relaxed);
+}
+
+/// Whether a progress line is due: none written for [`LINE_EVERY`] (the
+/// one throttle of the plain lines, so that two reporters never write
+/// more than a line per interval between them).
+pub fn line_due() -> bool {
+    since_last_line() >= LINE_EVERY
+}
+
+/// How long since the last progress line (since the process started when
+/// there was none).
+fn since_last_line() -> Duration {
+    let now = process_clock().elapsed();
+    match LAST_LINE_MS.load(Ordering::Relaxed) {
+        u64::MAX => now,
+        ms => now.saturating_sub(Duration::from_millis(ms)),
+    }
+}
 
 /// A progress reporter for one phase of known length.
 pub struct Progress {
@@ -15,7 +63,7 @@ pub struct Progress {
     plain: bool,
     label: String,
     total: u64,
-    last_line: Instant,
+    started: Instant,
 }
 
 impl Progress {
@@ -38,7 +86,7 @@ impl Progress {
             plain: !quiet && !terminal,
             label: label.to_owned(),
             total,
-            last_line: Instant::now(),
+            started: Instant::now(),
         }
     }
 
@@ -52,12 +100,11 @@ impl Progress {
         if let Some(bar) = &self.bar {
             bar.set_position(position);
             bar.set_message(message.to_owned());
-        } else if self.plain && self.last_line.elapsed() >= Duration::from_secs(5) {
-            eprintln!(
-                "rrv: {} {}/{} {}",
+        } else if self.plain && self.started.elapsed() >= LINE_EVERY && line_due() {
+            line(&format!(
+                "{} {}/{} {}",
                 self.label, position, self.total, message
-            );
-            self.last_line = Instant::now();
+            ));
         }
     }
 
@@ -102,7 +149,7 @@ pub fn cache_reporter() -> Box<dyn FnMut(&CacheProgress) + Send> {
     let mut last_line: Option<Duration> = None;
     let mut last = (Duration::ZERO, 0u64, 0u64); // elapsed, misses, requests
     Box::new(move |p: &CacheProgress| {
-        if !plain || last_line.is_some_and(|t| p.elapsed < t + Duration::from_secs(5)) {
+        if !plain || last_line.is_some_and(|t| p.elapsed < t + LINE_EVERY) {
             return;
         }
         // The first line (and its ETA) only once there is a rate to tell:
@@ -151,10 +198,125 @@ pub fn cache_reporter() -> Box<dyn FnMut(&CacheProgress) + Send> {
                 )
             }
         };
-        eprintln!("rrv: {line}");
+        self::line(&line);
         last_line = Some(p.elapsed);
         last = (p.elapsed, s.misses, s.requests);
     })
+}
+
+/// Says which phase is running: without a terminal, a line
+/// `rrv: PHASE: 12s so far` whenever no progress line has been written
+/// for [`LINE_EVERY`] (from a thread of its own, so that a phase with no
+/// progress to report, such as the averaging, is not silent); on a
+/// terminal a spinner for the phases that have no bar of their own.
+pub struct PhaseTicker {
+    quiet: bool,
+    terminal: bool,
+    every: Duration,
+    /// The running phase's label, when it began, and how long it may
+    /// run without a line before the ticker writes one.
+    current: Arc<Mutex<Option<(&'static str, Instant, Duration)>>>,
+    worker: Option<(mpsc::Sender<()>, JoinHandle<()>)>,
+    spinner: Option<ProgressBar>,
+    write: Option<Box<dyn FnMut(&str) + Send>>,
+}
+
+impl PhaseTicker {
+    /// A ticker writing to stderr, silent with `quiet`.
+    pub fn new(quiet: bool) -> PhaseTicker {
+        PhaseTicker::writing_to(quiet, std::io::stderr().is_terminal(), LINE_EVERY, line)
+    }
+
+    /// A ticker that hands its lines (without the `rrv: `) to `write`
+    /// once no line was written for `every`.
+    fn writing_to(
+        quiet: bool,
+        terminal: bool,
+        every: Duration,
+        write: impl FnMut(&str) + Send + 'static,
+    ) -> PhaseTicker {
+        PhaseTicker {
+            quiet,
+            terminal,
+            every,
+            current: Arc::new(Mutex::new(None)),
+            worker: None,
+            spinner: None,
+            write: Some(Box::new(write)),
+        }
+    }
+
+    /// `phase` begins; the one before it has ended.
+    pub fn begin(&mut self, phase: Phase) {
+        if self.quiet {
+            return;
+        }
+        let label = phase.describe();
+        // Rows and the solve have bars and lines, the estimate lines: the
+        // ticker only fills in when their own reporters fall silent.
+        let has_own = matches!(phase, Phase::Rows | Phase::Solving | Phase::EstimatingError);
+        let silence = if has_own { 2 * self.every } else { self.every };
+        *self.current.lock().unwrap_or_else(|e| e.into_inner()) =
+            label.map(|l| (l, Instant::now(), silence));
+        if self.terminal {
+            if let Some(spinner) = self.spinner.take() {
+                spinner.finish_and_clear();
+            }
+            if let (Some(label), false) = (label, has_own) {
+                let spinner = ProgressBar::new_spinner();
+                spinner.set_style(
+                    ProgressStyle::with_template("{spinner} {msg} [{elapsed_precise}]")
+                        .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+                );
+                spinner.set_message(label);
+                spinner.enable_steady_tick(Duration::from_millis(200));
+                self.spinner = Some(spinner);
+            }
+        } else if label.is_some() && self.worker.is_none() {
+            self.start_worker();
+        }
+    }
+
+    /// The thread that writes a line when the phase has run for its
+    /// silence with no line written, checking five times in each `every`.
+    fn start_worker(&mut self) {
+        let Some(mut write) = self.write.take() else {
+            return;
+        };
+        let (stop, stopped) = mpsc::channel::<()>();
+        let current = Arc::clone(&self.current);
+        let every = self.every;
+        let handle = std::thread::spawn(move || loop {
+            match stopped.recv_timeout(every / 5) {
+                Err(RecvTimeoutError::Timeout) => {}
+                _ => return,
+            }
+            let phase = *current.lock().unwrap_or_else(|e| e.into_inner());
+            if let Some((label, since, silence)) = phase {
+                let running = since.elapsed();
+                if running >= silence && since_last_line() >= silence {
+                    write(&format!(
+                        "{label}: {} so far",
+                        human_duration(running.as_secs_f64())
+                    ));
+                    mark_line();
+                }
+            }
+        });
+        self.worker = Some((stop, handle));
+    }
+}
+
+impl Drop for PhaseTicker {
+    fn drop(&mut self) {
+        if let Some(spinner) = self.spinner.take() {
+            spinner.finish_and_clear();
+        }
+        if let Some((stop, handle)) = self.worker.take() {
+            drop(stop);
+            let _ = handle.join();
+        }
+    }
 }
 
 /// A rate for a progress line or summary: two significant figures below
@@ -167,6 +329,85 @@ pub(super) fn rate(per_second: f64) -> String {
         format!("{per_second:.1}")
     } else {
         format!("{per_second:.2}")
+    }
+}
+
+#[cfg(test)]
+mod ticker_tests {
+    use super::{Phase, PhaseTicker};
+    use std::sync::{Arc, Mutex};
+    use std::time::{Duration, Instant};
+
+    /// A ticker without a terminal that collects its lines.
+    fn collecting(every: Duration) -> (PhaseTicker, Arc<Mutex<Vec<String>>>) {
+        let lines = Arc::new(Mutex::new(Vec::new()));
+        let sink = Arc::clone(&lines);
+        let ticker = PhaseTicker::writing_to(false, false, every, move |l| {
+            sink.lock().unwrap().push(l.to_owned())
+        });
+        (ticker, lines)
+    }
+
+    /// Waits (up to 10 s) until `lines` holds at least `n` lines.
+    fn wait_for(lines: &Mutex<Vec<String>>, n: usize) -> Vec<String> {
+        let start = Instant::now();
+        while lines.lock().unwrap().len() < n && start.elapsed() < Duration::from_secs(10) {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        lines.lock().unwrap().clone()
+    }
+
+    #[test]
+    fn a_silent_phase_is_named_while_it_runs_and_not_after() {
+        let (mut ticker, lines) = collecting(Duration::from_millis(40));
+        ticker.begin(Phase::Averaging);
+        let seen = wait_for(&lines, 2);
+        assert!(
+            seen.len() >= 2,
+            "two lines in 10 s at one per 40 ms: {seen:?}"
+        );
+        assert!(
+            seen.iter()
+                .all(|l| l.starts_with("averaging A_i F_ij with A_j F_ji: ")
+                    && l.ends_with(" so far")),
+            "{seen:?}"
+        );
+        ticker.begin(Phase::Writing);
+        let seen = wait_for(&lines, seen.len() + 1);
+        assert!(
+            seen.last().unwrap().starts_with("writing the lit scene: "),
+            "{seen:?}"
+        );
+        ticker.begin(Phase::Done);
+        std::thread::sleep(Duration::from_millis(20));
+        let at_done = lines.lock().unwrap().len();
+        std::thread::sleep(Duration::from_millis(200));
+        assert_eq!(lines.lock().unwrap().len(), at_done, "no line once done");
+    }
+
+    #[test]
+    fn a_phase_with_its_own_lines_waits_twice_as_long() {
+        let (mut ticker, lines) = collecting(Duration::from_millis(100));
+        let start = Instant::now();
+        ticker.begin(Phase::Rows);
+        let seen = wait_for(&lines, 1);
+        assert!(start.elapsed() >= Duration::from_millis(200), "{seen:?}");
+        assert!(
+            seen[0].starts_with("computing form-factor rows: "),
+            "{seen:?}"
+        );
+    }
+
+    #[test]
+    fn a_quiet_ticker_writes_nothing() {
+        let lines = Arc::new(Mutex::new(Vec::<String>::new()));
+        let sink = Arc::clone(&lines);
+        let mut ticker = PhaseTicker::writing_to(true, false, Duration::from_millis(5), move |l| {
+            sink.lock().unwrap().push(l.to_owned())
+        });
+        ticker.begin(Phase::Averaging);
+        std::thread::sleep(Duration::from_millis(100));
+        assert!(lines.lock().unwrap().is_empty());
     }
 }
 

@@ -341,8 +341,63 @@ with_setters!(SpillOptions {
     with_limit_bytes => limit_bytes: u64,
 });
 
+/// A phase of a run, as [`Observer::phase`] is told it begins: what a
+/// caller that shows progress names while the phase runs (rows, the solve
+/// and the error estimate also report their own progress; the others
+/// have none to report).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Phase {
+    /// Reading the scene, cutting it into patches, finding hidden ones.
+    Loading,
+    /// Reading a form-factor matrix (`--matrix`).
+    ReadingMatrix,
+    /// Computing form-factor rows.
+    Rows,
+    /// Gathering the rows of the cache into one matrix.
+    Assembling,
+    /// Making the factors reciprocal (and rows closed).
+    Averaging,
+    /// Writing the matrix (`--save-matrix`).
+    SavingMatrix,
+    /// The solver's iterations.
+    Solving,
+    /// The energy balance of the solution.
+    Checking,
+    /// Writing the lit scene.
+    Writing,
+    /// Estimating the error from reference rows.
+    EstimatingError,
+    /// Nothing more to report.
+    Done,
+}
+
+impl Phase {
+    /// What the phase does, as a progress line names it; `None` for
+    /// [`Phase::Done`].
+    pub fn describe(self) -> Option<&'static str> {
+        Some(match self {
+            Phase::Loading => "loading and cutting the scene",
+            Phase::ReadingMatrix => "reading the form-factor matrix",
+            Phase::Rows => "computing form-factor rows",
+            Phase::Assembling => "assembling the rows into one matrix",
+            Phase::Averaging => "averaging A_i F_ij with A_j F_ji",
+            Phase::SavingMatrix => "saving the form-factor matrix",
+            Phase::Solving => "solving",
+            Phase::Checking => "checking the energy balance",
+            Phase::Writing => "writing the lit scene",
+            Phase::EstimatingError => "estimating the error",
+            Phase::Done => return None,
+        })
+    }
+}
+
 /// What the pipeline tells its caller while it works.
 pub trait Observer {
+    /// A phase begins (and the one before it has ended).
+    fn phase(&mut self, phase: Phase) {
+        let _ = phase;
+    }
     /// A line for the user (engine chosen, a fallback, an ignored option,
     /// degenerate triangles dropped).
     fn notice(&mut self, line: &str) {
@@ -559,6 +614,7 @@ pub fn prepare(
     options: &Options,
     observer: &mut dyn Observer,
 ) -> Result<Prepared, PipelineError> {
+    observer.phase(Phase::Loading);
     let imported = crate::scene::load_with(path, options.scene_format, &options.file_access)?;
     for notice in &imported.notices {
         observer.notice(&format!("warning: {notice}"));
@@ -826,6 +882,7 @@ pub fn form_factors(
             });
         }
         patches_of_file(&table, &prepared.mesh, "patch table of the matrix")?;
+        observer.phase(Phase::ReadingMatrix);
         let csr = load_matrix_market(path, prepared.mesh.patch_count())?;
         (Storage::Matrix(csr), Origin::Loaded(path.clone()))
     } else {
@@ -852,8 +909,10 @@ pub fn form_factors(
             cache.set_budget_past_arena(options.cache_bytes / 4);
         }
         let total = needed.iter().filter(|&&x| x).count();
+        observer.phase(Phase::Rows);
         let fits = cache.fill_with_progress(&mut |done, _| observer.rows(done, total))?;
         if fits {
+            observer.phase(Phase::Assembling);
             let (csr, stats) = cache.into_csr().map_err(|e| match e {
                 IntoCsrError::Matrix(e) => PipelineError::Matrix(e),
                 IntoCsrError::DoesNotFit(_) => unreachable!("fill said every row fits"),
@@ -903,6 +962,7 @@ pub fn form_factors(
                 budget_bytes: options.cache_bytes,
             });
         };
+        observer.phase(Phase::SavingMatrix);
         save_matrix(path, csr, &prepared.mesh)?;
         saved = Some(path.clone());
     }
@@ -913,6 +973,7 @@ pub fn form_factors(
                 close_tolerance: prepared.closed.then_some(CLOSE_TOLERANCE),
                 ..ReciprocityOptions::default()
             };
+            observer.phase(Phase::Averaging);
             let out = into_reciprocal(csr, &system.area, &close).map_err(|e| match e {
                 crate::matrix::reciprocity::ReciprocityError::Matrix(e) => PipelineError::Matrix(e),
                 other => PipelineError::Option(other.to_string()),
@@ -971,6 +1032,7 @@ fn average_out_of_core(
     observer.notice(
         "rows past the cache budget: averaging A_i F_ij with A_j F_ji out of core, as in memory",
     );
+    observer.phase(Phase::Averaging);
     raw.set_budget(budget / 4);
     let raw = RawRows::new(Box::new(raw));
     let engine = ReciprocalRowsEngine::new(
@@ -1046,6 +1108,7 @@ pub fn solve(
         max_iterations: options.max_iterations,
         reference: None,
     };
+    observer.phase(Phase::Solving);
     let solution = solver
         .solve(
             &prepared.system,
@@ -1055,6 +1118,7 @@ pub fn solve(
         )
         .map_err(PipelineError::Solve)?;
     let needed = form_factors.needed.clone();
+    observer.phase(Phase::Checking);
     let balance = energy_balance(
         &prepared.system,
         form_factors.rows(),
@@ -1128,6 +1192,7 @@ pub fn compute_scene(
 ) -> Result<Report, PipelineError> {
     options.method.solver()?;
     let start = Instant::now();
+    observer.phase(Phase::Loading);
     let prepared = prepare_scene(name, scene, options)?;
     observer.prepared(&prepared);
     finish(prepared, start, options, observer)
