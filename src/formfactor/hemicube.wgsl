@@ -12,12 +12,20 @@
 // the near distance and clip w the distance along the face's axis, so depth
 // = near / distance, compared with GREATER against a clear of 0.
 
-// World-to-clip matrix of the face being drawn: one uniform block per face
-// of the batch, chosen per draw by a dynamic offset. (Read from a storage
-// array indexed by instance, the matrix cost llvmpipe a gather per vertex
-// and lane, two thirds of the front-end's time; a uniform at a constant
-// offset is one broadcast load.)
-@group(0) @binding(0) var<uniform> clip_from_world: mat4x4<f32>;
+// The face being drawn: one uniform block per face of the batch, chosen per
+// draw by a dynamic offset. (Read from a storage array indexed by
+// instance, the matrix cost llvmpipe a gather per vertex and lane, two
+// thirds of the front-end's time; a uniform at a constant offset is one
+// broadcast load.) The eye-to-clip matrix has no translation: positions
+// reach it relative to the eye, from the corner and the eye each split
+// into an f32 and its rounding (high + low), so the difference is rounded
+// relative to the corner's distance from the eye, not to the scene's size.
+struct Face {
+    clip_from_eye: mat4x4<f32>,
+    eye_high: vec4<f32>,
+    eye_low: vec4<f32>,
+};
+@group(0) @binding(0) var<uniform> face: Face;
 
 // Written for a back face: it occludes but delivers nothing.
 const BACK_FACE: u32 = 0xfffffffeu;
@@ -28,6 +36,8 @@ struct VertexInput {
     @location(1) cell_offset: u32,
     // Subdivision depth of the source (low 8 bits) and corner 0, 1, 2 (bits 8..9).
     @location(2) depth_and_corner: u32,
+    // What rounding the corner to `position` left.
+    @location(3) position_low: vec3<f32>,
 };
 
 struct VertexOutput {
@@ -41,7 +51,8 @@ struct VertexOutput {
 @vertex
 fn vs_main(input: VertexInput) -> VertexOutput {
     var out: VertexOutput;
-    out.clip = clip_from_world * vec4<f32>(input.position, 1.0);
+    let from_eye = (input.position - face.eye_high.xyz) + (input.position_low - face.eye_low.xyz);
+    out.clip = face.clip_from_eye * vec4<f32>(from_eye, 1.0);
     let depth = input.depth_and_corner & 0xffu;
     let corner = input.depth_and_corner >> 8u;
     let k = 1u << depth;

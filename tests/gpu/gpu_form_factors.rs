@@ -786,3 +786,119 @@ fn no_drawn_patch_comes_out_black_at_contacts() {
         eprintln!("{name}: {hidden} hidden patches undrawn, {partial} sampled on their exposed part, none drawn black");
     }
 }
+
+/// Five tiny triangles far below the room, outside it: no receiver in the
+/// room can see them.
+fn with_unseen_triangles(scene: &Scene) -> Scene {
+    let mut far = scene.clone();
+    let triangles = (0..5)
+        .map(|k| {
+            let o = DVec3::new(0.1 * k as f64, -50.0, 0.3);
+            rrv::scene::Triangle {
+                vertices: [
+                    o,
+                    o + DVec3::new(0.01, 0.0, 0.0),
+                    o + DVec3::new(0.0, 0.0, 0.01),
+                ],
+                material: Material::default(),
+            }
+        })
+        .collect();
+    far.entities.push(Entity {
+        name: "unseen".into(),
+        triangles,
+    });
+    far
+}
+
+/// The largest L1 difference between rows of the same receivers.
+fn worst_l1(a: &[FormFactorRow], b: &[FormFactorRow]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| {
+            let mut l1 = 0.0;
+            let (mut i, mut j) = (0, 0);
+            let (xs, ys) = (x.senders(), y.senders());
+            while i < xs.len() || j < ys.len() {
+                match (xs.get(i), ys.get(j)) {
+                    (Some(s), Some(t)) if s == t => {
+                        l1 += (x.factors()[i] as f64 - y.factors()[j] as f64).abs();
+                        i += 1;
+                        j += 1;
+                    }
+                    (Some(s), t) if t.is_none_or(|t| s < t) => {
+                        l1 += x.factors()[i] as f64;
+                        i += 1;
+                    }
+                    _ => {
+                        l1 += y.factors()[j] as f64;
+                        j += 1;
+                    }
+                }
+            }
+            l1
+        })
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn a_row_does_not_change_when_unseen_geometry_is_added() {
+    let scene = cube_with_box();
+    let far = with_unseen_triangles(&scene);
+    let max_area = divide_for(32);
+    let near_mesh = Arc::new(divide(&scene, max_area).unwrap());
+    let far_mesh = Arc::new(divide(&far, max_area).unwrap());
+    let n = near_mesh.patch_count();
+    assert_eq!(
+        far_mesh.patch_count(),
+        n + 5,
+        "the five triangles come last"
+    );
+    let ids: Vec<PatchId> = (0..n as u32).map(PatchId).collect();
+    let (Some(mut a), Some(mut b)) = (
+        engine(&near_mesh, DEFAULT_RESOLUTION),
+        engine(&far_mesh, DEFAULT_RESOLUTION),
+    ) else {
+        return;
+    };
+    let rows_a = a.compute_rows(&ids).unwrap();
+    let rows_b = b.compute_rows(&ids).unwrap();
+    let worst = worst_l1(&rows_a, &rows_b);
+    eprintln!("{n} rows: worst L1 change {worst:.2e} with unseen triangles added");
+    assert!(worst <= 1e-6, "a row changed by {worst:.2e} in L1");
+}
+
+#[test]
+fn a_default_row_does_not_change_when_unseen_geometry_is_added() {
+    // The default engine: hemicubes with the CPU near field, on a room
+    // with a floating box and on one with contacts (a panel under the
+    // ceiling, a box on the floor, a ball sunk into it).
+    if context().is_none() {
+        return;
+    }
+    for (name, scene, max_area) in [
+        ("cube with a box", cube_with_box(), divide_for(32)),
+        ("contacts", contacts_scene(), 0.5),
+    ] {
+        let far = with_unseen_triangles(&scene);
+        let near_mesh = Arc::new(divide(&scene, max_area).unwrap());
+        let far_mesh = Arc::new(divide(&far, max_area).unwrap());
+        let n = near_mesh.patch_count();
+        assert_eq!(
+            far_mesh.patch_count(),
+            n + 5,
+            "the five triangles come last"
+        );
+        let ids: Vec<PatchId> = (0..n as u32).map(PatchId).collect();
+        let options = rrv::pipeline::EngineOptions::default();
+        let mut silent = rrv::pipeline::Silent;
+        let mut a = rrv::pipeline::make_engine(near_mesh, &options, &mut silent).unwrap();
+        let mut b = rrv::pipeline::make_engine(far_mesh, &options, &mut silent).unwrap();
+        assert!(a.near_field_correction().is_some(), "{}", a.describe());
+        let rows_a = a.compute_rows(&ids).unwrap();
+        let rows_b = b.compute_rows(&ids).unwrap();
+        let worst = worst_l1(&rows_a, &rows_b);
+        eprintln!("{name}, {n} default rows: worst L1 change {worst:.2e} with unseen triangles");
+        assert!(worst <= 1e-6, "{name}: a row changed by {worst:.2e} in L1");
+    }
+}

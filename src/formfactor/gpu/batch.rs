@@ -14,7 +14,7 @@ pub(super) struct Geometry {
     pub(super) params: HemicubeParams,
     pub(super) weights: HemicubeWeights,
     pub(super) layout: AtlasLayout,
-    /// Source-triangle corners relative to `origin`, three per source (the
+    /// Source-triangle corners in world coordinates, three per source (the
     /// GPU's vertices).
     pub(super) corners: Vec<DVec3>,
     /// The distinct corners, and each source's three as indices into them
@@ -23,8 +23,6 @@ pub(super) struct Geometry {
     pub(super) triangles: Vec<[u32; 3]>,
     /// The closed convex bodies among the entities (see [`ConvexBodies`]).
     pub(super) convex: ConvexBodies,
-    pub(super) origin: DVec3,
-    pub(super) scene_radius: f64,
 }
 
 impl Geometry {
@@ -55,12 +53,16 @@ impl Geometry {
         let v0 = n.cross(u0);
         let u = u0 * FRAME_ROTATION.cos() + v0 * FRAME_ROTATION.sin();
         let v = n.cross(u);
-        // Lift the eye above the receiver's plane by more than f32 rounding
-        // of scene coordinates, so coplanar geometry stays below the horizon.
-        let lift = 4.0 * f32::EPSILON as f64 * self.scene_radius;
+        // Lift the eye above the receiver's plane by more than the f32
+        // rounding of its corners relative to the eye (their distance and
+        // what splitting world coordinates leaves), so that the receiver's
+        // plane stays below the horizon. Of the receiver alone: a row may
+        // not depend on the scene's extent.
+        let eps = f32::EPSILON as f64;
+        let lift = 4.0 * eps * (patch.area.sqrt() + eps * exposure.point.abs().max_element());
         let near = (1e-3 * patch.area.sqrt()).max(4.0 * lift);
         Some(HemicubeFrame {
-            eye: exposure.point - self.origin + n * lift,
+            eye: exposure.point + n * lift,
             u,
             v,
             n,
@@ -166,11 +168,15 @@ impl Geometry {
                         .frame
                         .map(|fr| {
                             let rect = self.layout.face_rect(*face);
-                            fr.clip_from_world(*face, rect, self.layout.viewport())
-                                .as_mat4()
-                                .to_cols_array()
+                            let at_eye = HemicubeFrame {
+                                eye: DVec3::ZERO,
+                                ..fr
+                            };
+                            let clip_from_eye =
+                                at_eye.clip_from_world(*face, rect, self.layout.viewport());
+                            FaceUniform::new(clip_from_eye, fr.eye)
                         })
-                        .unwrap_or([0.0; 16]),
+                        .unwrap_or_default(),
                 );
                 let list = &hemicube.lists[f];
                 if hemicube.frame.is_some() && !list.is_empty() {
@@ -323,7 +329,7 @@ pub(super) struct CulledHemicube {
 #[derive(Default)]
 pub(super) struct PreparedBatch {
     pub(super) cells: usize,
-    pub(super) matrices: Vec<[f32; 16]>,
+    pub(super) matrices: Vec<FaceUniform>,
     pub(super) indices: Vec<u32>,
     pub(super) draws: Vec<FaceDraw>,
 }
@@ -357,10 +363,12 @@ impl BatchRenderer {
             .enumerate()
             .map(|(i, p)| {
                 let source = &mesh.sources()[i / 3];
+                let (position, position_low) = split(*p);
                 SourceVertex {
-                    position: p.as_vec3().to_array(),
+                    position,
                     cell_offset: 2 * source.local_table_offset,
                     depth_and_corner: source.depth as u32 | ((i % 3) as u32) << 8,
+                    position_low,
                 }
             })
             .collect();
@@ -413,7 +421,9 @@ impl BatchRenderer {
                 buffers: &[Some(wgpu::VertexBufferLayout {
                     array_stride: std::mem::size_of::<SourceVertex>() as u64,
                     step_mode: wgpu::VertexStepMode::Vertex,
-                    attributes: &wgpu::vertex_attr_array![0 => Float32x3, 1 => Uint32, 2 => Uint32],
+                    attributes: &wgpu::vertex_attr_array![
+                        0 => Float32x3, 1 => Uint32, 2 => Uint32, 3 => Float32x3
+                    ],
                 })],
             },
             primitive: wgpu::PrimitiveState {

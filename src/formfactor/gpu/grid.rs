@@ -9,11 +9,52 @@ use super::*;
 #[repr(C)]
 #[derive(Clone, Copy, Debug, bytemuck::Pod, bytemuck::Zeroable)]
 pub(super) struct SourceVertex {
+    /// The corner in world coordinates, rounded to f32 ...
     pub(super) position: [f32; 3],
     /// First entry of the source in the cell table (2 * local_table_offset).
     pub(super) cell_offset: u32,
     /// Subdivision depth (bits 0..8) and corner number (bits 8..10).
     pub(super) depth_and_corner: u32,
+    /// ... and what that rounding left (world minus `position`), so that
+    /// the shader subtracts the eye at nearly f64 precision (see
+    /// [`FaceUniform`]).
+    pub(super) position_low: [f32; 3],
+}
+
+/// One face's uniform block: the eye-to-clip matrix (no translation) and
+/// the eye split as the corners are (`high + low`). The shader takes
+/// `(position - eye_high) + (position_low - eye_low)`: the difference of
+/// nearby f32 values is exact, so a corner's position relative to the eye
+/// is rounded relative to its distance from the eye, not to the scene's
+/// size, and no row depends on where the scene's other geometry lies.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub(super) struct FaceUniform {
+    pub(super) clip_from_eye: [f32; 16],
+    pub(super) eye_high: [f32; 4],
+    pub(super) eye_low: [f32; 4],
+}
+
+impl FaceUniform {
+    /// The block of a face whose eye-to-clip matrix is `clip_from_eye`,
+    /// seen from `eye` (world coordinates).
+    pub(super) fn new(clip_from_eye: DMat4, eye: DVec3) -> FaceUniform {
+        let (high, low) = split(eye);
+        FaceUniform {
+            clip_from_eye: clip_from_eye.as_mat4().to_cols_array(),
+            eye_high: [high[0], high[1], high[2], 0.0],
+            eye_low: [low[0], low[1], low[2], 0.0],
+        }
+    }
+}
+
+/// `p` as an f32 triple and the f32 triple of what it rounded off.
+pub(super) fn split(p: DVec3) -> ([f32; 3], [f32; 3]) {
+    let high = p.as_vec3();
+    (
+        (high).to_array(),
+        (p - high.as_dvec3()).as_vec3().to_array(),
+    )
 }
 
 /// The number the shader writes for the point with barycentric weights

@@ -47,10 +47,14 @@
 //! Correctness choices: an `R32Uint` id target and a `Depth32Float` target
 //! with reversed Z and the far plane at infinity (depth = near / distance,
 //! precise over any scene extent, so nothing is ever clipped far away); a
-//! near plane of a thousandth of the receiver's size; a back face writes a
-//! sentinel id, so it occludes but delivers nothing; the receiver's own id
-//! is dropped, and the eye sits a hair above the receiver's plane, so its
-//! own plane is below the horizon and clipped.
+//! near plane of a thousandth of the receiver's size; corners relative to
+//! the eye at nearly f64 precision (each corner and the eye as an f32 and
+//! its rounding, [`FaceUniform`]), so that a row is a function of what its
+//! receiver sees and not of the scene's extent or of geometry it cannot
+//! see; a back face writes a sentinel id, so it occludes but delivers
+//! nothing; the receiver's own id is dropped, and the eye sits a hair
+//! above the receiver's plane, so its own plane is below the horizon and
+//! clipped.
 
 mod atlas;
 mod batch;
@@ -109,8 +113,8 @@ const EMPTY_ID: u32 = 0xffff_ffff;
 
 const SHADER: &str = include_str!("../hemicube.wgsl");
 
-/// Bytes of one face's world-to-clip matrix (a uniform block).
-const FACE_MATRIX_BYTES: u64 = 64;
+/// Bytes of one face's uniform block ([`FaceUniform`]).
+const FACE_MATRIX_BYTES: u64 = std::mem::size_of::<FaceUniform>() as u64;
 
 /// How hemicubes are rendered.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -240,17 +244,9 @@ impl GpuHemicubeEngine {
         let layout = AtlasLayout::new(n, layers, max_dim);
         let weights = HemicubeWeights::new(params.resolution, params.normalize)?;
 
-        let (origin, scene_radius) = if mesh.patch_count() == 0 {
-            (DVec3::ZERO, 1.0)
-        } else {
-            let (lo, hi) = mesh.bounding_box();
-            ((lo + hi) * 0.5, (0.5 * (hi - lo).length()).max(1e-30))
-        };
-        let corners: Vec<DVec3> = mesh
-            .sources()
-            .iter()
-            .flat_map(|s| s.vertices.map(|v| v - origin))
-            .collect();
+        // World coordinates, not relative to the scene's centre: nothing
+        // of a row may depend on geometry its receiver cannot see.
+        let corners: Vec<DVec3> = mesh.sources().iter().flat_map(|s| s.vertices).collect();
         let crate::mesh::weld::WeldedTriangles {
             vertices,
             triangles,
@@ -270,8 +266,6 @@ impl GpuHemicubeEngine {
             weights,
             layout,
             corners,
-            origin,
-            scene_radius,
         };
 
         let device = context.device.clone();
