@@ -11,6 +11,7 @@ use crate::export::ExportError;
 use crate::formfactor::hemicube::HemicubeError;
 use crate::formfactor::{FormFactorError, RowError};
 use crate::gpu::GpuError;
+use crate::hierarchical::HierarchicalError;
 use crate::matrix::reciprocity::ReciprocityError;
 use crate::matrix::{IntoCsrError, InvalidMatrix, MatrixError};
 use crate::mesh::vertex_colors::VertexColorError;
@@ -61,6 +62,7 @@ fn library_kind(e: &(dyn std::error::Error + 'static)) -> Option<Kind> {
     }
     try_types!(
         PipelineError,
+        HierarchicalError,
         SceneError,
         DivideError,
         InvalidMesh,
@@ -148,7 +150,11 @@ impl HasKind for FormFactorError {
     fn kind(&self) -> Kind {
         match self {
             FormFactorError::Gpu(e) => e.kind(),
-            FormFactorError::Rows(e) => e.kind(),
+            // The cache's error says whose fault it is; any other reading
+            // failure is the environment's.
+            FormFactorError::Rows(e) => e
+                .downcast_ref::<MatrixError>()
+                .map_or(Kind::Environment, HasKind::kind),
             FormFactorError::Hemicube(e) => e.kind(),
             FormFactorError::InvalidParameter { .. }
             | FormFactorError::RefinementLimits { .. }
@@ -220,6 +226,12 @@ impl HasKind for PlotError {
     }
 }
 
+impl HasKind for HierarchicalError {
+    fn kind(&self) -> Kind {
+        Kind::Input
+    }
+}
+
 impl HasKind for VertexColorError {
     fn kind(&self) -> Kind {
         Kind::Input
@@ -251,6 +263,27 @@ mod tests {
 
     fn io() -> std::io::Error {
         std::io::Error::other("disk full")
+    }
+
+    #[test]
+    fn a_bare_hierarchical_error_is_the_input_and_a_wrapped_matrix_error_keeps_its_kind() {
+        let bad = HierarchicalError::InvalidParameter {
+            name: "epsilon",
+            value: -1.0,
+            expected: "positive",
+        };
+        assert_eq!(kind_of(&bad), Some(Kind::Input));
+        // An engine's rows read from a cache that failed: the cache's
+        // kind (a matrix file that cannot be read is the input's), though
+        // formfactor boxes it as any error; any other cause the
+        // environment's.
+        let unreadable = FormFactorError::Rows(Box::new(MatrixError::Io {
+            path: PathBuf::from("rows.mtx"),
+            source: io(),
+        }));
+        assert_eq!(kind_of(&unreadable), Some(Kind::Input));
+        let other = FormFactorError::Rows(Box::new(io()));
+        assert_eq!(kind_of(&other), Some(Kind::Environment));
     }
 
     #[test]

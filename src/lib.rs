@@ -9,7 +9,8 @@
 //! `pipeline` runs the whole computation as one call (what `rrv compute`
 //! does), and `error` says of every error whether the input or the
 //! environment is at fault. Each module depends only on those before it
-//! in that order; `atomic_file` is the leaf every writer uses (see
+//! in that order; `atomic_file`, `srgb` and `units` are leaves below them
+//! all, and `tests/library/architecture.rs` checks the order (see
 //! `docs/ARCHITECTURE.md`).
 
 #![warn(missing_docs)]
@@ -29,4 +30,6 @@ pub mod pipeline;
 pub mod render;
 pub mod scene;
 pub mod solve;
+pub mod srgb;
 pub mod study;
+pub mod units;

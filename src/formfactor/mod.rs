@@ -263,9 +263,11 @@ pub enum FormFactorError {
     },
     /// The rows an engine derives its rows from could not be read (the
     /// averaging of rows that do not fit in memory reads the rows as
-    /// computed from their cache).
+    /// computed from their cache). The source is the cache's error (a
+    /// `matrix::MatrixError`, boxed as any error: `formfactor` stands
+    /// below `matrix` and does not name its types).
     #[error("the rows as computed could not be read")]
-    Rows(#[source] Box<crate::matrix::MatrixError>),
+    Rows(#[source] Box<dyn std::error::Error + Send + Sync>),
     /// A row derived from the rows as computed was asked for after they
     /// were released.
     #[error("an averaged row was asked for again after the rows as computed were released")]

@@ -191,12 +191,6 @@ pub enum HierarchicalError {
     },
 }
 
-impl crate::error::HasKind for HierarchicalError {
-    fn kind(&self) -> crate::error::Kind {
-        crate::error::Kind::Input
-    }
-}
-
 /// How the hierarchical solve went.
 #[derive(Clone, Debug, PartialEq)]
 #[non_exhaustive]
@@ -333,7 +327,7 @@ pub fn solve(
             link_limit = fit;
             limit_reason = Some(format!(
                 "the memory budget of {} ({} links)",
-                crate::pipeline::human_bytes(bytes as f64),
+                crate::units::human_bytes(bytes as f64),
                 fit
             ));
         }

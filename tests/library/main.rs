@@ -7,6 +7,7 @@
 #[path = "../common/mod.rs"]
 mod common;
 
+mod architecture;
 mod cache_tiers;
 mod cpu_form_factors;
 mod export_roundtrip;

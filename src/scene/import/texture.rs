@@ -60,7 +60,7 @@ pub fn mean_colour(bytes: &[u8], mime_type: Option<&str>) -> Result<Rgb, Texture
     static LINEAR: std::sync::OnceLock<Vec<f64>> = std::sync::OnceLock::new();
     let linear = LINEAR.get_or_init(|| {
         (0..=u16::MAX)
-            .map(|code| crate::render::tone::srgb_decode(f64::from(code) / f64::from(u16::MAX)))
+            .map(|code| crate::srgb::srgb_decode(f64::from(code) / f64::from(u16::MAX)))
             .collect()
     });
     let mut sum = [0.0f64; 3];
@@ -111,7 +111,7 @@ pub(crate) mod tests {
         let jpeg = encoded(8, 8, [200u8, 100, 50].repeat(64), image::ImageFormat::Jpeg);
         let mean = mean_colour(&jpeg, Some("image/jpeg")).unwrap();
         for (channel, code) in [200.0, 100.0, 50.0].into_iter().enumerate() {
-            let expected = crate::render::tone::srgb_decode(code / 255.0);
+            let expected = crate::srgb::srgb_decode(code / 255.0);
             // JPEG's quantization moves a flat colour by a code or two.
             approx::assert_relative_eq!(mean[channel], expected, max_relative = 0.03);
         }
