@@ -215,3 +215,35 @@ fn broken_files_exit_2_naming_the_file_and_line() {
     assert!(forced.status.success(), "{}", text(&forced));
     assert!(text(&forced).contains("no material"), "{}", text(&forced));
 }
+
+#[test]
+fn ply_colours_out_of_range_exit_2_naming_the_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let header = "ply\nformat ascii 1.0\nelement vertex 3\n\
+        property float x\nproperty float y\nproperty float z\n\
+        property uchar red\nproperty uchar green\nproperty uchar blue\n\
+        element face 1\nproperty list uchar int vertex_indices\nend_header\n";
+    // Line 13 is the first vertex; its blue is the value tried.
+    for value in ["300", "-5", "1e308"] {
+        let path = dir.path().join(format!("colour{value}.ply"));
+        std::fs::write(
+            &path,
+            format!("{header}0 0 0 0 0 {value}\n1 0 0 0 0 0\n0 1 0 0 0 0\n3 0 1 2\n"),
+        )
+        .unwrap();
+        let out = dir.path().join("out.xml");
+        for output in [
+            rrv(&["info", s(&path)]),
+            rrv(&["compute", s(&path), "-o", s(&out), "--quiet"]),
+        ] {
+            assert_eq!(output.status.code(), Some(2), "{value}: {}", text(&output));
+            let expected = format!(
+                "{}:13: \"{value}\" is out of range for uchar (0 to 255)",
+                path.display()
+            );
+            assert!(text(&output).contains(&expected), "{}", text(&output));
+            assert!(!text(&output).contains("panicked"), "{}", text(&output));
+        }
+        assert!(!out.exists());
+    }
+}
