@@ -516,9 +516,10 @@ fn write_files(dir: &Path, files: &[(String, Vec<u8>)]) {
     }
 }
 
-/// Runs `read` on another thread under `catch_unwind`; a panic or a case
-/// past [`CASE_LIMIT`] is an `Err`.
-fn guarded(read: Reader, dir: &Path) -> Result<Outcome, String> {
+/// Runs `read` on another thread under `catch_unwind`; a panic is an
+/// `Err`. A case past [`CASE_LIMIT`] (a hang: the thread cannot be
+/// stopped) prints `case` and aborts the test process.
+fn guarded(read: Reader, dir: &Path, case: &dyn Fn() -> String) -> Result<Outcome, String> {
     std::thread::scope(|scope| {
         let (send, receive) = mpsc::channel();
         scope.spawn(move || {
@@ -534,9 +535,11 @@ fn guarded(read: Reader, dir: &Path) -> Result<Outcome, String> {
         });
         match receive.recv_timeout(CASE_LIMIT) {
             Ok(outcome) => outcome,
-            // The reader still runs: the test fails rather than waiting.
             Err(_) => {
-                eprintln!("a case ran past {CASE_LIMIT:?}: hang; aborting the test process");
+                eprintln!(
+                    "{} ran past {CASE_LIMIT:?}: a hang; aborting the test process",
+                    case()
+                );
                 std::process::abort();
             }
         }
@@ -545,7 +548,8 @@ fn guarded(read: Reader, dir: &Path) -> Result<Outcome, String> {
 
 /// Reads the valid case (it must pass), then `count` mutants of it.
 fn fuzz(target: Target, count: usize) {
-    let seed = base_seed()
+    let base = base_seed();
+    let seed = base
         ^ target
             .name
             .bytes()
@@ -554,7 +558,9 @@ fn fuzz(target: Target, count: usize) {
     let start = Instant::now();
     let folder = Folder::new();
     write_files(&folder.dir, &target.files);
-    let unmutated = guarded(target.read, &folder.dir);
+    let unmutated = guarded(target.read, &folder.dir, &|| {
+        format!("{}: the unmutated case", target.name)
+    });
     assert!(
         unmutated == Ok(Outcome::Read),
         "{}: the unmutated case gives {unmutated:?}",
@@ -568,24 +574,25 @@ fn fuzz(target: Target, count: usize) {
         files[which].1 = bytes;
         let folder = Folder::new();
         write_files(&folder.dir, &files);
-        match guarded(target.read, &folder.dir) {
+        // Where a failing mutant is kept, and what it was.
+        let keep = || {
+            let kept = std::env::temp_dir().join(format!(
+                "rrv-fuzz-{}-{seed}-{case}-{}",
+                target.name, files[which].0
+            ));
+            let _ = std::fs::write(&kept, &files[which].1);
+            format!(
+                "{}: mutant {case} (RRV_FUZZ_SEED={base}) ({}: {}), kept at {}",
+                target.name,
+                files[which].0,
+                ops.join("; "),
+                kept.display()
+            )
+        };
+        match guarded(target.read, &folder.dir, &keep) {
             Ok(Outcome::Read) => scenes += 1,
             Ok(Outcome::Refused) => errors += 1,
-            Err(e) => {
-                let kept = std::env::temp_dir().join(format!(
-                    "rrv-fuzz-{}-{seed}-{case}-{}",
-                    target.name, files[which].0
-                ));
-                let _ = std::fs::write(&kept, &files[which].1);
-                panic!(
-                    "{}: mutant {case} of seed {seed} ({}: {}): {}\nthe mutant is kept at {}",
-                    target.name,
-                    files[which].0,
-                    ops.join("; "),
-                    cut(&e, 3000),
-                    kept.display()
-                );
-            }
+            Err(e) => panic!("{}: {}", keep(), cut(&e, 3000)),
         }
     }
     eprintln!(
