@@ -11,8 +11,9 @@
 //! and names the file. Nothing outside the scene's folder may be read: the
 //! folder's parent holds sentinel files the mutants name by `../`.
 //!
-//! Each reader gets [`DEFAULT_MUTANTS`] mutants, the same ones every run;
-//! `RRV_FUZZ_MUTANTS=N` asks for N per reader and `RRV_FUZZ_SEED=S` for
+//! Each reader gets [`DEFAULT_MUTANTS`] mutants (shared among its seed
+//! files; a variant of a seed gets a half or a third), the same ones
+//! every run; `RRV_FUZZ_MUTANTS=N` asks for N per reader and `RRV_FUZZ_SEED=S` for
 //! another series (a failure prints the seed, the case and the mutations,
 //! and keeps the mutant under the system's temporary folder).
 
@@ -391,7 +392,7 @@ fn mutate_once(bytes: &mut Vec<u8>, rng: &mut SplitMix) -> String {
         }
         10 => {
             let n = *rng.pick(&[300, 5000, 70_000]);
-            let fill = *rng.pick(&[b'x', b'9', b' ', b'%']);
+            let fill = *rng.pick(b"x9 %");
             bytes.splice(at..at, std::iter::repeat_n(fill, n));
             format!("insert {n} x {:?} at {at}", fill as char)
         }
@@ -634,7 +635,7 @@ fn judge_message(message: &str, names: &[&str]) -> Result<Outcome, String> {
         return Err(format!(
             "a message of {} bytes: {}...",
             message.len(),
-            cut(&message, 300)
+            cut(message, 300)
         ));
     }
     if !names.iter().any(|n| message.contains(n)) {
@@ -646,10 +647,6 @@ fn judge_message(message: &str, names: &[&str]) -> Result<Outcome, String> {
         ));
     }
     Ok(Outcome::Refused)
-}
-
-fn finite(v: glam::DVec3) -> bool {
-    v.is_finite()
 }
 
 /// Judges a scene read: finite vertices and areas, colours finite, not
@@ -664,7 +661,7 @@ fn judge_scene(scene: &Scene, notices: &[String]) -> Result<Outcome, String> {
         return Err("an entity with no triangles".into());
     }
     for (i, t) in scene.triangles().enumerate() {
-        if !t.vertices.iter().all(|&v| finite(v)) {
+        if !t.vertices.iter().all(|v| v.is_finite()) {
             return Err(format!("triangle {i} has a vertex {:?}", t.vertices));
         }
         let area = t.area();
@@ -700,7 +697,11 @@ fn judge_scene(scene: &Scene, notices: &[String]) -> Result<Outcome, String> {
         return Err("an entity named from a file outside the scene's folder".into());
     }
     if let Some(c) = scene.camera {
-        if !(finite(c.eye) && finite(c.target) && finite(c.up) && c.fov_y_degrees.is_finite()) {
+        if !(c.eye.is_finite()
+            && c.target.is_finite()
+            && c.up.is_finite()
+            && c.fov_y_degrees.is_finite())
+        {
             return Err(format!("camera {c:?}"));
         }
     }
@@ -1049,6 +1050,78 @@ fn fuzz_png_and_jpeg_textures() {
     }
 }
 
+/// A glTF triangle (its buffer a data URI) whose material's base colour
+/// texture is the image file `image`.
+fn gltf_with_image(image: &str) -> String {
+    let positions: Vec<u8> = [0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
+    let data = base64::engine::general_purpose::STANDARD.encode(&positions);
+    format!(
+        r#"{{"asset":{{"version":"2.0"}},"scene":0,"scenes":[{{"nodes":[0]}}],"nodes":[{{"mesh":0}}],
+"meshes":[{{"primitives":[{{"attributes":{{"POSITION":0}},"material":0}}]}}],
+"materials":[{{"pbrMetallicRoughness":{{"baseColorFactor":[0.5,0.5,0.5,1],"baseColorTexture":{{"index":0}}}}}}],
+"textures":[{{"source":0}}],"images":[{{"uri":"{image}"}}],
+"accessors":[{{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[0,0,0],"max":[1,1,0]}}],
+"bufferViews":[{{"buffer":0,"byteLength":36}}],
+"buffers":[{{"byteLength":36,"uri":"data:application/octet-stream;base64,{data}"}}]}}"#
+    )
+}
+
+#[test]
+fn fuzz_a_gltf_texture_file() {
+    let read = scene_reader("s.gltf", &["s.gltf", "t.png"]);
+    fuzz(
+        Target {
+            name: "png-gltf",
+            files: vec![
+                file("s.gltf", gltf_with_image("t.png")),
+                file("t.png", image_bytes(image::ImageFormat::Png)),
+            ],
+            mutated: vec![0, 1],
+            read: &read,
+        },
+        mutant_count() / 2,
+    );
+    // The image in a buffer view of the one buffer, after the positions.
+    let png = image_bytes(image::ImageFormat::Png);
+    let mut data: Vec<u8> = [0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+        .iter()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
+    data.extend_from_slice(&png);
+    let encoded = base64::engine::general_purpose::STANDARD.encode(&data);
+    let json = gltf_with_image("t.png")
+        .replace(
+            r#""images":[{"uri":"t.png"}]"#,
+            r#""images":[{"bufferView":1,"mimeType":"image/png"}]"#,
+        )
+        .replace(
+            r#""bufferViews":[{"buffer":0,"byteLength":36}]"#,
+            &format!(
+                r#""bufferViews":[{{"buffer":0,"byteLength":36}},{{"buffer":0,"byteOffset":36,"byteLength":{}}}]"#,
+                png.len()
+            ),
+        );
+    let start = json.find(r#""buffers":"#).unwrap();
+    let json = format!(
+        r#"{}"buffers":[{{"byteLength":{},"uri":"data:application/octet-stream;base64,{encoded}"}}]}}"#,
+        &json[..start],
+        data.len()
+    );
+    let read = scene_reader("s.gltf", &["s.gltf"]);
+    fuzz(
+        Target {
+            name: "png-view-gltf",
+            files: vec![file("s.gltf", json)],
+            mutated: vec![0],
+            read: &read,
+        },
+        mutant_count() / 2,
+    );
+}
+
 /// A 12-patch cube and options that cut it one patch per triangle.
 fn cube_case() -> (Scene, Options) {
     let scene = cube_inward(
@@ -1197,4 +1270,36 @@ fn fuzz_snapshots_read_for_resume() {
         },
         mutant_count(),
     );
+}
+
+/// Regression (the fuzz, seed 4, png-gltf mutant 2291: `"uri"` renamed):
+/// an image with neither a uri nor a bufferView made the `gltf` crate
+/// panic when its texture was read; and one with a bufferView but no
+/// mimeType would have. Both are refused naming the image.
+#[test]
+fn regression_gltf_images_without_a_source_or_mime_type_are_refused() {
+    let folder = Folder::new();
+    let path = folder.dir.join("s.gltf");
+    let base = gltf_with_image("t.png");
+    let images = r#""images":[{"uri":"t.png"}]"#;
+    assert!(base.contains(images));
+    for (image, expected) in [
+        (
+            r#""images":[{"uri999":"t.png"}]"#,
+            "s.gltf: images[0]: has neither a uri nor a bufferView",
+        ),
+        (
+            r#""images":[{"bufferView":0}]"#,
+            "s.gltf: images[0]: has a bufferView but no mimeType",
+        ),
+    ] {
+        std::fs::write(&path, base.replace(images, image)).unwrap();
+        let outcome = catch_unwind(|| load_with(&path, None, &FileAccess::default()));
+        let message = match outcome {
+            Ok(Err(e)) => chain(&e),
+            Ok(Ok(_)) => panic!("{image}: read"),
+            Err(_) => panic!("{image}: the reader panicked"),
+        };
+        assert!(message.contains(expected), "{image}: {message}");
+    }
 }

@@ -116,6 +116,7 @@ fn parse_gltf_in(bytes: &[u8], origin: &Path, scope: &Scope) -> Result<Imported,
             ),
         })?;
     check_position_indices(&root, origin)?;
+    check_image_sources(&root, origin)?;
     let document = gltf::Document::from_json(root).map_err(|e| validation_error(e, origin))?;
     let buffers = load_buffers(&document, blob, origin, scope)?;
     Reader {
@@ -152,6 +153,26 @@ fn check_position_indices(root: &gltf::json::Root, origin: &Path) -> Result<(), 
                 }
             }
         }
+    }
+    Ok(())
+}
+
+/// Refuses an image with neither a `uri` nor a `bufferView`, or with a
+/// `bufferView` but no `mimeType` (glTF requires both rules): the `gltf`
+/// crate's `Image::source` unwraps them unchecked (the reader fuzz found
+/// the panic).
+fn check_image_sources(root: &gltf::json::Root, origin: &Path) -> Result<(), SceneError> {
+    for (i, image) in root.images.iter().enumerate() {
+        let detail = match (&image.uri, &image.buffer_view, &image.mime_type) {
+            (None, None, _) => "has neither a uri nor a bufferView",
+            (_, Some(_), None) => "has a bufferView but no mimeType (glTF requires one)",
+            _ => continue,
+        };
+        return Err(ImportError::Malformed {
+            at: at_json(origin, format!("images[{i}]")),
+            detail: detail.to_owned(),
+        }
+        .into());
     }
     Ok(())
 }
