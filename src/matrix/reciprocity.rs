@@ -265,16 +265,27 @@ fn blocks(n: usize) -> Vec<(usize, (usize, usize))> {
 /// Where each row's entries of each block of columns start: one streaming
 /// pass over the columns, so that a pass by blocks finds a row's segment
 /// without a search (a binary search per row and block cost 15% of the
-/// averaging in cache misses).
-struct Segments {
-    stride: usize,
-    starts: Vec<u32>,
+/// averaging in cache misses). The table has an entry per row and block,
+/// n^2 / 1024 of them (4 GiB at a million patches, whatever the
+/// non-zeros), so it is made only when it is no larger than the columns
+/// themselves or [`SEGMENT_TABLE_BYTES`]; past both a row's segment is
+/// found by a binary search, and rows without entries cost nothing.
+enum Segments {
+    Table { stride: usize, starts: Vec<u32> },
+    Search,
 }
+
+/// The most bytes a [`Segments`] table takes where the matrix's columns
+/// take fewer.
+const SEGMENT_TABLE_BYTES: u64 = 64 << 20;
 
 impl Segments {
     fn new(offsets: &[usize], columns: &[u32]) -> Segments {
         let n = offsets.len() - 1;
         let stride = n.div_ceil(BLOCK_ROWS) + 1;
+        if Segments::table_bytes(n, columns.len()).is_none() {
+            return Segments::Search;
+        }
         let mut starts = vec![0u32; n * stride];
         starts
             .par_chunks_mut(stride.max(1))
@@ -290,14 +301,36 @@ impl Segments {
                     *start = k as u32;
                 }
             });
-        Segments { stride, starts }
+        Segments::Table { stride, starts }
+    }
+
+    /// The bytes of the table for `n` rows and `nnz` entries, when it is
+    /// made (see [`Segments`]).
+    fn table_bytes(n: usize, nnz: usize) -> Option<u64> {
+        let stride = n.div_ceil(BLOCK_ROWS) as u64 + 1;
+        let bytes = (n as u64).saturating_mul(stride).saturating_mul(4);
+        (bytes <= SEGMENT_TABLE_BYTES.max(4 * nnz as u64)).then_some(bytes)
     }
 
     /// The positions of row i's entries whose column lies in block `b`.
     #[inline]
-    fn of(&self, offsets: &[usize], i: usize, b: usize) -> std::ops::Range<usize> {
-        let at = i * self.stride + b;
-        offsets[i] + self.starts[at] as usize..offsets[i] + self.starts[at + 1] as usize
+    fn of(&self, offsets: &[usize], columns: &[u32], i: usize, b: usize) -> std::ops::Range<usize> {
+        match self {
+            Segments::Table { stride, starts } => {
+                let at = i * stride + b;
+                offsets[i] + starts[at] as usize..offsets[i] + starts[at + 1] as usize
+            }
+            Segments::Search => {
+                let (start, end) = (offsets[i], offsets[i + 1]);
+                if start == end {
+                    return start..start;
+                }
+                let row = &columns[start..end];
+                let lo = row.partition_point(|&c| (c as usize) < b * BLOCK_ROWS);
+                let hi = lo + row[lo..].partition_point(|&c| (c as usize) < (b + 1) * BLOCK_ROWS);
+                start + lo..start + hi
+            }
+        }
     }
 }
 
@@ -378,7 +411,7 @@ impl Parts<'_> {
             .map(|((b, block), mut state)| {
                 let mut cursor = BlockCursor::new(self.offsets, self.columns, block);
                 for i in 0..n {
-                    for k in segments.of(self.offsets, i, b) {
+                    for k in segments.of(self.offsets, self.columns, i, b) {
                         let j = self.columns[k] as usize;
                         if j != i && has_row[j] {
                             visit(&mut state, i, k, j, cursor.find(j, i));
@@ -1139,6 +1172,48 @@ mod tests {
             offsets.push(columns.len());
         }
         CompactCsr::try_from_parts(n, offsets, columns, values).unwrap()
+    }
+
+    /// The segment table and the binary search find the same entries, and
+    /// the table is not made where it would pass the columns and the
+    /// fixed bound (a million patches of which one has a row: 4 GiB).
+    #[test]
+    fn segments_by_search_are_those_of_the_table_and_the_table_is_bounded() {
+        let n: usize = 3000;
+        let mut rng = SplitMix64(7);
+        let mut offsets = vec![0usize];
+        let mut columns = Vec::new();
+        for i in 0..n {
+            if i % 3 != 0 {
+                let mut row: Vec<u32> = (0..40)
+                    .map(|_| (rng.next_u64() % n as u64) as u32)
+                    .collect();
+                row.sort_unstable();
+                row.dedup();
+                columns.extend(row);
+            }
+            offsets.push(columns.len());
+        }
+        let table = Segments::new(&offsets, &columns);
+        assert!(matches!(table, Segments::Table { .. }));
+        for i in 0..n {
+            for b in 0..n.div_ceil(BLOCK_ROWS) {
+                let by_table = table.of(&offsets, &columns, i, b);
+                assert_eq!(
+                    by_table,
+                    Segments::Search.of(&offsets, &columns, i, b),
+                    "{i} {b}"
+                );
+                for k in by_table {
+                    assert_eq!(columns[k] as usize / BLOCK_ROWS, b);
+                }
+            }
+        }
+        assert_eq!(Segments::table_bytes(1_000_000, 12_000), None);
+        assert_eq!(
+            Segments::table_bytes(1_000_000, 1_000_000_000),
+            Some(1_000_000 * 978 * 4)
+        );
     }
 
     fn effective(f: &CompactCsr, i: usize, j: usize) -> f64 {
