@@ -13,6 +13,7 @@ use crate::formfactor::{FormFactorError, RowError};
 use crate::gpu::GpuError;
 use crate::matrix::reciprocity::ReciprocityError;
 use crate::matrix::{IntoCsrError, InvalidMatrix, MatrixError};
+use crate::memory::OutOfMemory;
 use crate::mesh::vertex_colors::VertexColorError;
 use crate::mesh::{DivideError, InvalidMesh};
 use crate::pipeline::PipelineError;
@@ -61,6 +62,7 @@ fn library_kind(e: &(dyn std::error::Error + 'static)) -> Option<Kind> {
     }
     try_types!(
         PipelineError,
+        OutOfMemory,
         SceneError,
         DivideError,
         InvalidMesh,
@@ -98,7 +100,16 @@ impl HasKind for InvalidMesh {
 
 impl HasKind for DivideError {
     fn kind(&self) -> Kind {
-        Kind::Input
+        match self {
+            DivideError::OutOfMemory(e) => e.kind(),
+            _ => Kind::Input,
+        }
+    }
+}
+
+impl HasKind for OutOfMemory {
+    fn kind(&self) -> Kind {
+        Kind::Environment
     }
 }
 
@@ -266,6 +277,26 @@ mod tests {
             kind_of(&GpuError::MapNeverCompleted),
             Some(Kind::Environment)
         );
+    }
+
+    #[test]
+    fn out_of_memory_is_the_environment_and_a_cut_too_large_the_input() {
+        let oom = OutOfMemory {
+            what: "the patches",
+            bytes: 1 << 40,
+        };
+        assert_eq!(kind_of(&oom), Some(Kind::Environment));
+        assert_eq!(
+            kind_of(&DivideError::from(oom.clone())),
+            Some(Kind::Environment)
+        );
+        let divide = PipelineError::Divide {
+            path: "a.xml".into(),
+            source: DivideError::from(oom.clone()),
+        };
+        assert_eq!(kind_of(&divide), Some(Kind::Environment));
+        assert_eq!(kind_of(&PipelineError::from(oom)), Some(Kind::Environment));
+        assert_eq!(kind_of(&DivideError::NotPositive(0.0)), Some(Kind::Input));
     }
 
     #[test]

@@ -9,7 +9,9 @@
 //! `pipeline` runs the whole computation as one call (what `rrv compute`
 //! does), and `error` says of every error whether the input or the
 //! environment is at fault. Each module depends only on those before it
-//! in that order; `atomic_file` is the leaf every writer uses (see
+//! in that order; `atomic_file` is the leaf every writer uses, and `memory`
+//! (what a run may allocate, and allocation that fails as an error) the
+//! leaf every layer that sizes a vector from input uses (see
 //! `docs/ARCHITECTURE.md`).
 
 #![warn(missing_docs)]
@@ -24,6 +26,7 @@ pub mod formfactor;
 pub mod gpu;
 pub mod hierarchical;
 pub mod matrix;
+pub mod memory;
 pub mod mesh;
 pub mod pipeline;
 pub mod render;

@@ -425,6 +425,11 @@ mod tests {
         assert_eq!(exit_status(&unwritable), 1);
         let gpu = anyhow::Error::new(rrv::gpu::GpuError::MapNeverCompleted);
         assert_eq!(exit_status(&gpu), 1);
+        let oom = anyhow::Error::new(rrv::memory::OutOfMemory {
+            what: "the patches",
+            bytes: 1 << 40,
+        });
+        assert_eq!(exit_status(&oom), 1);
         // An error of no known kind (a bare I/O error) is the environment's.
         assert_eq!(exit_status(&anyhow::Error::new(io())), 1);
     }

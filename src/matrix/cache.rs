@@ -194,6 +194,19 @@ pub enum CachePhase {
 /// How often a reporter is called at most.
 const REPORT_EVERY: Duration = Duration::from_millis(250);
 
+/// The bytes a cache keeps per patch besides the rows themselves: the
+/// needed and computed-before flags, the areas and row scales, where each
+/// row lies (arena span, block, spill slot), and a kept row's entry in the
+/// by-size order (16 bytes in a B-tree, counted at three times that for
+/// its nodes). The memory guard counts it for every patch
+/// ([`crate::pipeline::MemoryEstimate`]).
+pub const CACHE_BYTES_PER_PATCH: usize = 2 * std::mem::size_of::<bool>()
+    + 2 * std::mem::size_of::<f64>()
+    + std::mem::size_of::<Option<Span>>()
+    + std::mem::size_of::<Option<Box<[u8]>>>()
+    + std::mem::size_of::<Option<SpillSlot>>()
+    + 3 * std::mem::size_of::<(usize, u32)>();
+
 /// Where a row in memory lies in the arena.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 struct Span {

@@ -33,7 +33,7 @@ pub mod synthetic;
 
 pub use cache::{
     CacheConfig, CachePhase, CacheProgress, CacheReporter, CacheStats, IntoCsrError, LostMass,
-    PatchCache,
+    PatchCache, CACHE_BYTES_PER_PATCH,
 };
 pub use csr::CompactCsr;
 pub use encoding::RowEncoding;

@@ -6,7 +6,9 @@
 //! counted on a sample of pairs so that it costs about what the
 //! subdivision costs, whatever the patch count.
 
-use super::{DivideError, Mesh, Patch, PatchId, QueuedPiece, SourceTriangle, MAX_DEPTH};
+use super::{
+    DivideError, Mesh, Patch, PatchExposure, PatchId, QueuedPiece, SourceTriangle, MAX_DEPTH,
+};
 use crate::scene::Scene;
 
 /// The cost of cutting a scene at one area limit.
@@ -15,7 +17,8 @@ pub struct SubdivisionEstimate {
     /// Patches the mesh will have.
     pub patches: u64,
     /// Bytes the subdivision allocates at most: the patches, the table
-    /// from local index to patch, the source triangles (twice: their list
+    /// from local index to patch, the patches' exposures, the source
+    /// triangles (twice: their list
     /// grows by doubling), and the queue of pieces (at most twice the
     /// largest entity's patches, as a deque grows by doubling).
     pub bytes: u64,
@@ -56,7 +59,9 @@ pub fn estimate_subdivision(
             return Err(too_many);
         }
     }
-    let per_patch = (std::mem::size_of::<Patch>() + std::mem::size_of::<PatchId>()) as u64;
+    let per_patch = (std::mem::size_of::<Patch>()
+        + std::mem::size_of::<PatchId>()
+        + std::mem::size_of::<PatchExposure>()) as u64;
     let bytes = total * per_patch
         + 2 * sources * std::mem::size_of::<SourceTriangle>() as u64
         + 2 * largest_entity * std::mem::size_of::<QueuedPiece>() as u64;

@@ -875,13 +875,17 @@ pub enum PieceExposure {
     },
 }
 
-/// The exposure of every patch of `mesh` (see the module documentation).
-pub fn exposure(mesh: &Mesh) -> Vec<PatchExposure> {
-    exposure_by(mesh, &ExposureTest::new(mesh))
+/// The exposure of every patch of `mesh` (see the module documentation);
+/// fails only when the vector of them cannot be allocated.
+pub fn exposure(mesh: &Mesh) -> Result<Vec<PatchExposure>, crate::memory::OutOfMemory> {
+    let mut out = crate::memory::try_vec(mesh.patches.len(), "the patch exposures")?;
+    exposure_by(mesh, &ExposureTest::new(mesh), &mut out);
+    Ok(out)
 }
 
-/// The exposure of every patch of `mesh`, by `test`.
-fn exposure_by(mesh: &Mesh, test: &ExposureTest) -> Vec<PatchExposure> {
+/// The exposure of every patch of `mesh`, by `test`, into `out` (which has
+/// room for them).
+fn exposure_by(mesh: &Mesh, test: &ExposureTest, out: &mut Vec<PatchExposure>) {
     mesh.patches
         .par_iter()
         .map_init(ExposureScratch::default, |scratch, patch| {
@@ -950,7 +954,7 @@ fn exposure_by(mesh: &Mesh, test: &ExposureTest) -> Vec<PatchExposure> {
                 .expect("at least one exposed sample");
             PatchExposure { fraction, point }
         })
-        .collect()
+        .collect_into_vec(out);
 }
 
 #[cfg(test)]
@@ -987,7 +991,7 @@ mod tests {
         ]);
         // Its top and bottom are cut once more than its sides: T-junctions.
         let mesh = divide(&s, 0.07).unwrap();
-        let exposure = exposure(&mesh);
+        let exposure = exposure(&mesh).unwrap();
         let mut hidden_area = [0.0; 2];
         let mut partial = 0;
         for (p, e) in mesh.patches.iter().zip(&exposure) {
@@ -1019,7 +1023,7 @@ mod tests {
         // same bodies and the same hidden patches.
         let computed = divide(&mesh.to_scene(None), f64::INFINITY).unwrap();
         assert_eq!(computed.patch_count(), mesh.patch_count());
-        let again = super::exposure(&computed);
+        let again = super::exposure(&computed).unwrap();
         let differing = again
             .iter()
             .zip(&exposure)
@@ -1044,7 +1048,7 @@ mod tests {
                 .collect(),
         });
         let mesh = divide(&s, 0.01).unwrap();
-        let exposure = exposure(&mesh);
+        let exposure = exposure(&mesh).unwrap();
         let (mut ball_area, mut ball_exposed) = (0.0, 0.0);
         for (p, e) in mesh.patches.iter().zip(&exposure) {
             if p.entity.0 == 1 {
@@ -1091,7 +1095,7 @@ mod tests {
             triangles: floor.to_vec(),
         });
         let mesh = divide(&s, 0.05).unwrap();
-        let exposure = exposure(&mesh);
+        let exposure = exposure(&mesh).unwrap();
         let hidden_floor: f64 = mesh
             .patches
             .iter()
@@ -1143,7 +1147,7 @@ mod tests {
             ..Scene::default()
         };
         let mesh = divide(&s, 2000.0).unwrap();
-        let exposure = exposure(&mesh);
+        let exposure = exposure(&mesh).unwrap();
         let hidden: f64 = mesh
             .patches
             .iter()
@@ -1166,9 +1170,11 @@ mod tests {
     fn tree_against_every_body(s: &Scene, size: f64) -> (usize, usize) {
         let mesh = divide(s, size).unwrap();
         let mut test = ExposureTest::new(&mesh);
-        let by_tree = exposure_by(&mesh, &test);
+        let mut by_tree = Vec::new();
+        exposure_by(&mesh, &test, &mut by_tree);
         test.every_body = true;
-        let by_every_body = exposure_by(&mesh, &test);
+        let mut by_every_body = Vec::new();
+        exposure_by(&mesh, &test, &mut by_every_body);
         for (k, (a, b)) in by_tree.iter().zip(&by_every_body).enumerate() {
             assert_eq!(a, b, "patch {k} at {:?}", mesh.patches[k].centroid);
         }
@@ -1250,11 +1256,11 @@ mod tests {
             (DVec3::splat(1.0), DVec3::splat(2.0), false),
         ]);
         let mesh = divide(&s, 0.1).unwrap();
-        assert!(exposure(&mesh).iter().all(|e| e.fraction == 1.0));
+        assert!(exposure(&mesh).unwrap().iter().all(|e| e.fraction == 1.0));
         // An open surface (one face of a box) is no body.
         let mut open = scene(&[(DVec3::ZERO, DVec3::splat(1.0), false)]);
         open.entities[0].triangles.truncate(10);
         let mesh = divide(&open, 0.1).unwrap();
-        assert!(exposure(&mesh).iter().all(|e| e.fraction == 1.0));
+        assert!(exposure(&mesh).unwrap().iter().all(|e| e.fraction == 1.0));
     }
 }

@@ -228,6 +228,10 @@ pub enum DivideError {
         /// The most patches a mesh may hold.
         limit: u64,
     },
+    /// The allocator refused the patches (an environment failure: the
+    /// estimate said they fit).
+    #[error(transparent)]
+    OutOfMemory(#[from] crate::memory::OutOfMemory),
 }
 
 /// The largest number of splits one triangle may get (4^15 patches).
@@ -289,10 +293,14 @@ pub fn divide(scene: &Scene, max_area: f64) -> Result<Mesh, DivideError> {
     // Count first, so that an absurd limit is refused before any allocation.
     let total = estimate_subdivision(scene, max_area)?.patches;
 
+    let total = usize::try_from(total).map_err(|_| DivideError::TooManyPatches {
+        max_area,
+        limit: usize::MAX as u64,
+    })?;
     let mut mesh = Mesh {
         max_area,
-        patches: Vec::with_capacity(total as usize),
-        patch_of_local: vec![PatchId(0); total as usize],
+        patches: crate::memory::try_vec(total, "the patches")?,
+        patch_of_local: crate::memory::try_filled(PatchId(0), total, "the patch table")?,
         ..Mesh::default()
     };
     let mut queue: VecDeque<QueuedPiece> = VecDeque::new();
@@ -351,7 +359,7 @@ pub fn divide(scene: &Scene, max_area: f64) -> Result<Mesh, DivideError> {
         mesh.entity_patch_ranges
             .push(first..mesh.patches.len() as u32);
     }
-    mesh.exposure = exposure::exposure(&mesh);
+    mesh.exposure = exposure::exposure(&mesh)?;
     debug_assert_eq!(mesh.check(), Ok(()));
     Ok(mesh)
 }
@@ -595,32 +603,41 @@ impl Mesh {
     /// triangle whose radiosity is `radiosity[patch]` (or the material's own
     /// radiosity when `None`). This is what the writers write.
     pub fn to_scene(&self, radiosity: Option<&[crate::scene::Rgb]>) -> Scene {
-        let entities = self
-            .entity_names
-            .iter()
-            .zip(&self.entity_patch_ranges)
-            .map(|(name, range)| crate::scene::Entity {
+        self.try_to_scene(radiosity)
+            .unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// [`Mesh::to_scene`], or [`crate::memory::OutOfMemory`] when the
+    /// triangles cannot be allocated.
+    pub fn try_to_scene(
+        &self,
+        radiosity: Option<&[crate::scene::Rgb]>,
+    ) -> Result<Scene, crate::memory::OutOfMemory> {
+        let mut entities = Vec::with_capacity(self.entity_names.len());
+        for (name, range) in self.entity_names.iter().zip(&self.entity_patch_ranges) {
+            let triangles = crate::memory::try_collect(
+                range.clone().map(|i| {
+                    let p = &self.patches[i as usize];
+                    let mut material = p.material;
+                    if let Some(b) = radiosity {
+                        material.radiosity = b[i as usize];
+                    }
+                    Triangle {
+                        vertices: p.vertices,
+                        material,
+                    }
+                }),
+                "the lit scene's triangles",
+            )?;
+            entities.push(crate::scene::Entity {
                 name: name.clone(),
-                triangles: range
-                    .clone()
-                    .map(|i| {
-                        let p = &self.patches[i as usize];
-                        let mut material = p.material;
-                        if let Some(b) = radiosity {
-                            material.radiosity = b[i as usize];
-                        }
-                        Triangle {
-                            vertices: p.vertices,
-                            material,
-                        }
-                    })
-                    .collect(),
-            })
-            .collect();
-        Scene {
+                triangles,
+            });
+        }
+        Ok(Scene {
             entities,
             ..Scene::default()
-        }
+        })
     }
 }
 

@@ -98,6 +98,15 @@ pub(crate) struct Occluders {
     triangles: Vec<[DVec3; 3]>,
 }
 
+/// The bytes an [`Occluders`] holds per triangle: the triangle, its leaf
+/// shape, two hierarchy nodes (a tree of n leaves has 2n - 1) and the
+/// builder's two index lists. The memory guard counts it for every
+/// hierarchy an engine builds over the patches.
+pub(crate) const OCCLUDER_BYTES_PER_TRIANGLE: usize = std::mem::size_of::<[DVec3; 3]>()
+    + std::mem::size_of::<OccluderShape>()
+    + 2 * std::mem::size_of::<BvhNode<f64, 3>>()
+    + 2 * std::mem::size_of::<usize>();
+
 /// Segment parameters closer than this to either end do not block: the
 /// ends lie on the receiving and sending patches themselves.
 const END_CLEARANCE: f64 = 1e-7;

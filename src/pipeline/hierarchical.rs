@@ -6,8 +6,8 @@
 //! `export` and `view` read it as they read the matrix method's output.
 
 use super::{
-    available_memory, prepare, prepare_scene, EnergyBalance, Observer, Options, PipelineError,
-    Prepared,
+    available_memory, prepare_for, prepare_scene_for, EnergyBalance, Observer, Options,
+    PipelineError, Prepared, Workload,
 };
 use crate::hierarchical::{HierarchicalParams, HierarchicalSolution};
 use crate::scene::Scene;
@@ -66,7 +66,7 @@ pub fn compute_hierarchical(
 ) -> Result<HierarchicalReport, PipelineError> {
     let params = checked(options, params)?;
     let start = Instant::now();
-    let prepared = prepare(path, options, observer)?;
+    let prepared = prepare_for(path, options, observer, Workload::Hierarchical)?;
     finish(prepared, start, &params, observer)
 }
 
@@ -81,7 +81,7 @@ pub fn compute_hierarchical_scene(
 ) -> Result<HierarchicalReport, PipelineError> {
     let params = checked(options, params)?;
     let start = Instant::now();
-    let prepared = prepare_scene(name, scene, options)?;
+    let prepared = prepare_scene_for(name, scene, options, Workload::Hierarchical)?;
     observer.prepared(&prepared);
     finish(prepared, start, &params, observer)
 }

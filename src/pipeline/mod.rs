@@ -15,11 +15,14 @@
 mod balance;
 mod engine;
 pub mod error_estimate;
+mod footprint;
 mod hierarchical;
 mod methods;
 
+pub use crate::memory::human_bytes;
 pub use balance::{energy_balance, EnergyBalance};
 pub use engine::{default_resolution, make_engine, EngineChoice, EngineOptions};
+pub use footprint::{matrix_per_patch, MemoryEstimate, Workload, BASE_BYTES, PER_THREAD_BYTES};
 pub use hierarchical::{
     compute_hierarchical, compute_hierarchical_scene, Algorithm, HierarchicalReport,
 };
@@ -35,6 +38,7 @@ use crate::matrix::{
     load_matrix_market, needed_rows, save_matrix_market, CacheConfig, CacheReporter, CacheStats,
     CompactCsr, IntoCsrError, MatrixError, PatchCache, RowEncoding, RowSource, RowUse,
 };
+use crate::memory::{Available, OutOfMemory};
 use crate::mesh::{
     divide_for_patches, enclosure_report, ChosenDivide, DivideError, Mesh, DEFAULT_TARGET_PATCHES,
 };
@@ -390,27 +394,33 @@ pub enum PipelineError {
         /// Why.
         source: DivideError,
     },
-    /// The cut would need more memory than the machine has available.
+    /// The cut would need more memory than the process may allocate.
     #[error(
-        "{}: divide {divide} would make {patches} patches, and cutting them needs about {} of \
-         memory, more than the {} available on this machine; a larger --divide makes fewer \
-         patches",
+        "{}: {} would make {patches} patches, and {what} them needs about {} of memory ({}), \
+         more than the {}; a larger --divide or a smaller --patches makes fewer patches",
         path.display(),
-        human_bytes(*needed as f64),
-        human_bytes(*available as f64)
+        describe_divide(*divide),
+        human_bytes(estimate.total as f64),
+        estimate.describe(),
+        available.describe(),
+        what = if estimate.per_patch > 0 { "computing with" } else { "cutting" }
     )]
     TooLarge {
         /// The scene.
         path: PathBuf,
-        /// The divide asked for.
+        /// The divide asked for or chosen (infinity: none).
         divide: f64,
         /// Patches it would make.
         patches: u64,
-        /// Bytes it would need.
-        needed: u64,
-        /// Bytes available.
-        available: u64,
+        /// What they would need.
+        estimate: MemoryEstimate,
+        /// What the process may allocate.
+        available: Available,
     },
+    /// An allocation failed although the estimate fitted (an environment
+    /// failure).
+    #[error(transparent)]
+    OutOfMemory(#[from] OutOfMemory),
     /// A computed file (resumed file, patch table) has other patches than
     /// the scene at this divide.
     #[error("{}: {what} {detail}", path.display())]
@@ -480,6 +490,8 @@ impl HasKind for PipelineError {
             PipelineError::Matrix(e) => e.kind(),
             PipelineError::Solve(e) => e.kind(),
             PipelineError::Hierarchical(e) => e.kind(),
+            PipelineError::OutOfMemory(e) => e.kind(),
+            PipelineError::Divide { source, .. } => source.kind(),
             // An input that does not fit the machine is the input's: a
             // larger divide fixes it.
             _ => Kind::Input,
@@ -487,19 +499,12 @@ impl HasKind for PipelineError {
     }
 }
 
-/// A byte count with a binary unit ("512 B", "1.5 GiB").
-pub fn human_bytes(bytes: impl Into<f64>) -> String {
-    const UNITS: [&str; 5] = ["B", "KiB", "MiB", "GiB", "TiB"];
-    let mut value = bytes.into();
-    let mut unit = 0;
-    while value >= 1024.0 && unit + 1 < UNITS.len() {
-        value /= 1024.0;
-        unit += 1;
-    }
-    if unit == 0 {
-        format!("{value:.0} {}", UNITS[unit])
+/// "divide 0.5", or "one patch per triangle" for no divide.
+fn describe_divide(divide: f64) -> String {
+    if divide.is_finite() {
+        format!("divide {divide}")
     } else {
-        format!("{value:.1} {}", UNITS[unit])
+        "one patch per triangle".to_owned()
     }
 }
 
@@ -541,12 +546,14 @@ impl Prepared {
 
     /// Writes the patches with `radiosity` to `path` (atomically), with
     /// [`Prepared::note`] in a comment.
-    pub fn write_lit(&self, path: &Path, radiosity: &[Rgb]) -> Result<(), SceneError> {
-        crate::scene::writer::write_computed_noted(
+    pub fn write_lit(&self, path: &Path, radiosity: &[Rgb]) -> Result<(), PipelineError> {
+        let mut lit = self.mesh.try_to_scene(Some(radiosity))?;
+        lit.camera = self.scene.camera;
+        Ok(crate::scene::writer::write_computed_noted(
             path,
-            &self.lit_scene(radiosity),
+            &lit,
             Some(&self.note()),
-        )
+        )?)
     }
 }
 
@@ -559,6 +566,19 @@ pub fn prepare(
     options: &Options,
     observer: &mut dyn Observer,
 ) -> Result<Prepared, PipelineError> {
+    let workload = Workload::Matrix {
+        cache_bytes: options.cache_bytes as u64,
+    };
+    prepare_for(path, options, observer, workload)
+}
+
+/// [`prepare`] for a run that goes on to `workload`.
+fn prepare_for(
+    path: &Path,
+    options: &Options,
+    observer: &mut dyn Observer,
+    workload: Workload,
+) -> Result<Prepared, PipelineError> {
     let imported = crate::scene::load_with(path, options.scene_format, &options.file_access)?;
     for notice in &imported.notices {
         observer.notice(&format!("warning: {notice}"));
@@ -567,7 +587,7 @@ pub fn prepare(
     if let Some(warning) = degenerate_warning(path, &scene) {
         observer.notice(&warning);
     }
-    let prepared = prepare_scene(path, scene, options)?;
+    let prepared = prepare_scene_for(path, scene, options, workload)?;
     observer.prepared(&prepared);
     Ok(prepared)
 }
@@ -578,10 +598,24 @@ pub fn prepare_scene(
     scene: Scene,
     options: &Options,
 ) -> Result<Prepared, PipelineError> {
+    let workload = Workload::Matrix {
+        cache_bytes: options.cache_bytes as u64,
+    };
+    prepare_scene_for(path, scene, options, workload)
+}
+
+/// [`prepare_scene`] for a run that goes on to `workload`, whose memory is
+/// checked before the cut.
+fn prepare_scene_for(
+    path: &Path,
+    scene: Scene,
+    options: &Options,
+    workload: Workload,
+) -> Result<Prepared, PipelineError> {
     let closed = enclosure_report(&scene).is_closed();
     let cut = Cut::for_scene(&scene, options, path)?;
-    let mesh = Arc::new(divide_checked(path, &scene, cut.divide())?);
-    let mut system = RadiositySystem::from_mesh(&mesh);
+    let mesh = Arc::new(divide_for(path, &scene, cut.divide(), workload)?);
+    let mut system = RadiositySystem::try_from_mesh(&mesh)?;
     let invalid = |path: &Path| {
         let path = path.to_owned();
         move |source| PipelineError::System { path, source }
@@ -615,44 +649,57 @@ pub fn degenerate_warning(path: &Path, scene: &Scene) -> Option<String> {
 
 /// Cuts `scene` (read from `path`) at `divide` (`None`: one patch per
 /// triangle), first refusing a cut that needs more patches than ids can
-/// number or more memory than the machine has available.
+/// number or more memory than the process may allocate
+/// ([`crate::memory::available_memory`]) for the cut alone.
 pub fn divide_checked(
     path: &Path,
     scene: &Scene,
     divide: Option<f64>,
+) -> Result<Mesh, PipelineError> {
+    divide_for(path, scene, divide, Workload::Mesh)
+}
+
+/// [`divide_checked`] for a run that goes on to `workload`: the memory
+/// the whole run needs ([`MemoryEstimate`]) is checked before the cut.
+pub fn divide_for(
+    path: &Path,
+    scene: &Scene,
+    divide: Option<f64>,
+    workload: Workload,
 ) -> Result<Mesh, PipelineError> {
     let divide = divide.unwrap_or(f64::INFINITY);
     let named = |source| PipelineError::Divide {
         path: path.to_owned(),
         source,
     };
-    let estimate = crate::mesh::estimate_subdivision(scene, divide).map_err(named)?;
-    if let Some(available) = available_memory() {
-        if estimate.bytes > available {
+    let subdivision = crate::mesh::estimate_subdivision(scene, divide).map_err(named)?;
+    let threads = rayon::current_num_threads();
+    let estimate = MemoryEstimate::new(&subdivision, workload, threads);
+    if let Some(available) = crate::memory::available_memory() {
+        let estimate = match available.limit {
+            crate::memory::Limit::AddressSpace => estimate.under_address_space_limit(threads),
+            crate::memory::Limit::Machine => estimate,
+        };
+        if estimate.total > available.bytes {
             return Err(PipelineError::TooLarge {
                 path: path.to_owned(),
                 divide,
                 patches: estimate.patches,
-                needed: estimate.bytes,
+                estimate,
                 available,
             });
         }
     }
-    crate::mesh::divide(scene, divide).map_err(named)
+    crate::mesh::divide(scene, divide).map_err(|source| match source {
+        DivideError::OutOfMemory(e) => PipelineError::OutOfMemory(e),
+        other => named(other),
+    })
 }
 
-/// The memory available on this machine, from /proc/meminfo where there
-/// is one.
+/// The bytes the process may still allocate (see
+/// [`crate::memory::available_memory`]).
 fn available_memory() -> Option<u64> {
-    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
-    let kib: u64 = line["MemAvailable:".len()..]
-        .trim()
-        .trim_end_matches("kB")
-        .trim()
-        .parse()
-        .ok()?;
-    Some(kib * 1024)
+    crate::memory::available_memory().map(|a| a.bytes)
 }
 
 /// Checks that the patches of the computed file at `path` are the patches
@@ -1100,7 +1147,7 @@ impl Report {
     /// Writes the lit scene to `path` (atomically), with the cut it was
     /// computed at in a comment.
     pub fn write(&self, path: &Path) -> Result<(), PipelineError> {
-        Ok(self.prepared.write_lit(path, &self.solution.radiosity)?)
+        self.prepared.write_lit(path, &self.solution.radiosity)
     }
 }
 

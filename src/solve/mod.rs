@@ -38,6 +38,7 @@ pub use jacobi::Jacobi;
 pub use progressive::Progressive;
 
 use crate::matrix::{MatrixError, RowBlock, RowSource, RowUse, RowView};
+use crate::memory::{try_collect, OutOfMemory};
 use crate::mesh::Mesh;
 use crate::scene::Rgb;
 use rayon::prelude::*;
@@ -79,29 +80,41 @@ impl RadiositySystem {
     /// balance; its area stays, unused). A patch partly inside one counts
     /// with its exposed area ([`Mesh::exposed_area`]).
     pub fn from_mesh(mesh: &Mesh) -> RadiositySystem {
+        RadiositySystem::try_from_mesh(mesh).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// [`RadiositySystem::from_mesh`], or [`OutOfMemory`] when its vectors
+    /// cannot be allocated (the memory guard counts them, so only a
+    /// machine that lost memory since gets here).
+    pub fn try_from_mesh(mesh: &Mesh) -> Result<RadiositySystem, OutOfMemory> {
         let p = mesh.patches();
         let hidden = |i: usize| mesh.is_hidden(crate::mesh::PatchId(i as u32));
         let unless_hidden = |i: usize, c: Rgb| if hidden(i) { Rgb::default() } else { c };
-        RadiositySystem {
-            area: (0..p.len())
-                .map(|i| {
+        Ok(RadiositySystem {
+            area: try_collect(
+                (0..p.len()).map(|i| {
                     if hidden(i) {
                         p[i].area
                     } else {
                         mesh.exposed_area(crate::mesh::PatchId(i as u32))
                     }
-                })
-                .collect(),
-            emission: (0..p.len())
-                .map(|i| unless_hidden(i, p[i].material.emission))
-                .collect(),
-            reflectivity: (0..p.len())
-                .map(|i| unless_hidden(i, p[i].material.reflectivity))
-                .collect(),
-            initial: (0..p.len())
-                .map(|i| unless_hidden(i, p[i].material.radiosity.max(p[i].material.emission)))
-                .collect(),
-        }
+                }),
+                "the patch areas",
+            )?,
+            emission: try_collect(
+                (0..p.len()).map(|i| unless_hidden(i, p[i].material.emission)),
+                "the emission",
+            )?,
+            reflectivity: try_collect(
+                (0..p.len()).map(|i| unless_hidden(i, p[i].material.reflectivity)),
+                "the reflectivity",
+            )?,
+            initial: try_collect(
+                (0..p.len())
+                    .map(|i| unless_hidden(i, p[i].material.radiosity.max(p[i].material.emission))),
+                "the starting radiosity",
+            )?,
+        })
     }
 
     /// Number of patches.

@@ -12,6 +12,7 @@ mod cache;
 mod compare;
 mod compute;
 mod import;
+mod memory;
 mod outputs;
 mod pipeline;
 mod scene_files;

@@ -275,6 +275,12 @@ impl CpuParams {
     }
 }
 
+/// The bytes the CPU reference engine holds per patch: its geometry and
+/// the hierarchy of occluders over the patches (counted by the memory
+/// guard, [`crate::pipeline::MemoryEstimate`]).
+pub(crate) const CPU_ENGINE_BYTES_PER_PATCH: usize =
+    std::mem::size_of::<PatchGeometry>() + crate::mesh::occluders::OCCLUDER_BYTES_PER_TRIANGLE;
+
 /// What the engine needs of one patch, precomputed.
 #[derive(Clone, Copy, Debug)]
 struct PatchGeometry {
