@@ -141,7 +141,10 @@ fn address_space_limit() -> Option<u64> {
     };
     // SAFETY: getrlimit writes one rlimit through a valid pointer.
     let status = unsafe { libc::getrlimit(libc::RLIMIT_AS, &mut limit) };
-    (status == 0 && limit.rlim_cur != libc::RLIM_INFINITY).then_some(limit.rlim_cur as u64)
+    // rlim_t is u64 on Linux, not on every unix.
+    #[allow(clippy::unnecessary_cast)]
+    let bytes = limit.rlim_cur as u64;
+    (status == 0 && limit.rlim_cur != libc::RLIM_INFINITY).then_some(bytes)
 }
 
 #[cfg(not(unix))]

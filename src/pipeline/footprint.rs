@@ -202,7 +202,7 @@ impl MemoryEstimate {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mesh::{estimate_subdivision, Patch, PatchExposure, PatchId, SourceTriangle};
+    use crate::mesh::{estimate_subdivision, Patch, PatchExposure, PatchId};
     use crate::scene::{shapes, Material};
     use crate::solve::RadiositySystem;
 
@@ -219,7 +219,7 @@ mod tests {
         assert_eq!(subdivision.patches, n as u64);
         let mesh_bytes = n
             * (size_of::<Patch>() + size_of::<PatchId>() + size_of::<PatchExposure>())
-            + mesh.sources().len() * size_of::<SourceTriangle>();
+            + std::mem::size_of_val(mesh.sources());
         assert!(
             subdivision.bytes >= mesh_bytes as u64,
             "{subdivision:?} < {mesh_bytes}"

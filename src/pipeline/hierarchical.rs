@@ -49,7 +49,7 @@ impl HierarchicalReport {
     /// Writes the lit scene to `path` (atomically), with the cut it was
     /// computed at in a comment.
     pub fn write(&self, path: &Path) -> Result<(), PipelineError> {
-        Ok(self.prepared.write_lit(path, &self.solution.radiosity)?)
+        self.prepared.write_lit(path, &self.solution.radiosity)
     }
 }
 
