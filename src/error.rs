@@ -14,6 +14,7 @@ use crate::gpu::GpuError;
 use crate::hierarchical::HierarchicalError;
 use crate::matrix::reciprocity::ReciprocityError;
 use crate::matrix::{IntoCsrError, InvalidMatrix, MatrixError};
+use crate::memory::OutOfMemory;
 use crate::mesh::vertex_colors::VertexColorError;
 use crate::mesh::{DivideError, InvalidMesh};
 use crate::pipeline::PipelineError;
@@ -63,6 +64,7 @@ fn library_kind(e: &(dyn std::error::Error + 'static)) -> Option<Kind> {
     try_types!(
         PipelineError,
         HierarchicalError,
+        OutOfMemory,
         SceneError,
         DivideError,
         InvalidMesh,
@@ -100,7 +102,16 @@ impl HasKind for InvalidMesh {
 
 impl HasKind for DivideError {
     fn kind(&self) -> Kind {
-        Kind::Input
+        match self {
+            DivideError::OutOfMemory(e) => e.kind(),
+            _ => Kind::Input,
+        }
+    }
+}
+
+impl HasKind for OutOfMemory {
+    fn kind(&self) -> Kind {
+        Kind::Environment
     }
 }
 
@@ -226,6 +237,23 @@ impl HasKind for PlotError {
     }
 }
 
+impl HasKind for PipelineError {
+    fn kind(&self) -> Kind {
+        match self {
+            PipelineError::Scene(e) => e.kind(),
+            PipelineError::Engine(e) => e.kind(),
+            PipelineError::Matrix(e) => e.kind(),
+            PipelineError::Solve(e) => e.kind(),
+            PipelineError::Hierarchical(e) => e.kind(),
+            PipelineError::OutOfMemory(e) => e.kind(),
+            PipelineError::Divide { source, .. } => source.kind(),
+            // An input that does not fit the machine is the input's: a
+            // larger divide fixes it.
+            _ => Kind::Input,
+        }
+    }
+}
+
 impl HasKind for HierarchicalError {
     fn kind(&self) -> Kind {
         Kind::Input
@@ -299,6 +327,26 @@ mod tests {
             kind_of(&GpuError::MapNeverCompleted),
             Some(Kind::Environment)
         );
+    }
+
+    #[test]
+    fn out_of_memory_is_the_environment_and_a_cut_too_large_the_input() {
+        let oom = OutOfMemory {
+            what: "the patches",
+            bytes: 1 << 40,
+        };
+        assert_eq!(kind_of(&oom), Some(Kind::Environment));
+        assert_eq!(
+            kind_of(&DivideError::from(oom.clone())),
+            Some(Kind::Environment)
+        );
+        let divide = PipelineError::Divide {
+            path: "a.xml".into(),
+            source: DivideError::from(oom.clone()),
+        };
+        assert_eq!(kind_of(&divide), Some(Kind::Environment));
+        assert_eq!(kind_of(&PipelineError::from(oom)), Some(Kind::Environment));
+        assert_eq!(kind_of(&DivideError::NotPositive(0.0)), Some(Kind::Input));
     }
 
     #[test]

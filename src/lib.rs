@@ -9,8 +9,9 @@
 //! `pipeline` runs the whole computation as one call (what `rrv compute`
 //! does), and `error` says of every error whether the input or the
 //! environment is at fault. Each module depends only on those before it
-//! in that order; `atomic_file`, `srgb` and `units` are leaves below them
-//! all, and `tests/library/architecture.rs` checks the order (see
+//! in that order; `atomic_file`, `srgb`, `units` and `memory` (what a run
+//! may allocate, and allocation that fails as an error) are leaves below
+//! them all, and `tests/library/architecture.rs` checks the order (see
 //! `docs/ARCHITECTURE.md`).
 
 #![warn(missing_docs)]
@@ -25,6 +26,7 @@ pub mod formfactor;
 pub mod gpu;
 pub mod hierarchical;
 pub mod matrix;
+pub mod memory;
 pub mod mesh;
 pub mod pipeline;
 pub mod render;

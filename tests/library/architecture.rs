@@ -12,6 +12,7 @@ use std::path::{Path, PathBuf};
 /// binary use it.
 const LAYERS: &[&[&str]] = &[
     &["atomic_file", "srgb", "units", "builder"],
+    &["memory"],
     &["scene"],
     &["mesh"],
     &["gpu"],
