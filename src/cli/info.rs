@@ -90,6 +90,11 @@ pub fn run(args: &InfoArgs) -> Result<(), Failure> {
         "degenerate {} triangles dropped",
         scene.degenerate_dropped
     );
+    outln!(
+        out,
+        "duplicate  {} triangles dropped",
+        scene.duplicate_dropped
+    );
     let dense = n * n * 4.0;
     let facing = facing_pairs(&mesh);
     let sparse = facing.pairs * 8.0 + (n + 1.0) * 8.0;

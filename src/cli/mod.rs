@@ -215,9 +215,14 @@ pub fn load(path: &std::path::Path) -> Result<rrv::scene::Scene, Failure> {
     Ok(imported.scene)
 }
 
-/// The warning for degenerate triangles a scene's reader dropped.
+/// The warnings for the degenerate and duplicate triangles a scene's
+/// reader dropped.
 pub fn warn_degenerate(path: &std::path::Path, scene: &rrv::scene::Scene) {
-    if let Some(warning) = rrv::pipeline::degenerate_warning(path, scene) {
+    let degenerate = rrv::pipeline::degenerate_warning(path, scene);
+    for warning in degenerate
+        .into_iter()
+        .chain(rrv::pipeline::duplicate_warning(path, scene))
+    {
         eprintln!("rrv: {warning}");
     }
 }

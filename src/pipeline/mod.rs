@@ -564,7 +564,10 @@ pub fn prepare(
         observer.notice(&format!("warning: {notice}"));
     }
     let scene = imported.scene;
-    if let Some(warning) = degenerate_warning(path, &scene) {
+    for warning in degenerate_warning(path, &scene)
+        .into_iter()
+        .chain(duplicate_warning(path, &scene))
+    {
         observer.notice(&warning);
     }
     let prepared = prepare_scene(path, scene, options)?;
@@ -607,6 +610,19 @@ pub fn degenerate_warning(path: &Path, scene: &Scene) -> Option<String> {
     (n > 0).then(|| {
         format!(
             "warning: {}: dropped {n} degenerate (zero-area) triangle{}",
+            path.display(),
+            if n == 1 { "" } else { "s" }
+        )
+    })
+}
+
+/// "warning: PATH: dropped N duplicate triangles (the same corners as an
+/// earlier one)", when the reader dropped any ([`Scene::duplicate_dropped`]).
+pub fn duplicate_warning(path: &Path, scene: &Scene) -> Option<String> {
+    let n = scene.duplicate_dropped;
+    (n > 0).then(|| {
+        format!(
+            "warning: {}: dropped {n} duplicate triangle{} (the same corners as an earlier one)",
             path.display(),
             if n == 1 { "" } else { "s" }
         )

@@ -8,7 +8,13 @@
 //! innermost transform applies first, as in OpenGL: pushing `A` then `B`
 //! maps a vertex `v` to `A * B * v`). Triangles whose world-space area is
 //! zero (relative to their size) are dropped and counted, parts left with
-//! no triangles make no entity. Instances may make at most
+//! no triangles make no entity. A triangle with the same three corners as
+//! an earlier one of the scene, in the same turning order (any of its
+//! three rotations: the same surface facing the same way), is dropped when
+//! the scene is built and counted ([`Scene::duplicate_dropped`]): the
+//! first one is kept, with its entity and material. The same corners in the
+//! other order are the back of the first (a two-sided panel) and are kept.
+//! Instances may make at most
 //! [`MAX_TRIANGLES`](super::MAX_TRIANGLES) triangles in all; the instance
 //! that would pass it is refused before its triangles are made.
 //!
@@ -370,12 +376,86 @@ impl SceneBuilder {
                 degenerate_dropped: self.degenerate_dropped,
             });
         }
+        let mut entities = self.entities;
+        let duplicate_dropped = drop_duplicates(&mut entities);
         Ok(Scene {
-            entities: self.entities,
+            entities,
             camera: self.camera,
             degenerate_dropped: self.degenerate_dropped,
+            duplicate_dropped,
         })
     }
+}
+
+/// The corners of a triangle as bits, rotated to start at the least (the
+/// same key for the three rotations of one turning order, another for the
+/// reverse order); -0 is 0.
+fn duplicate_key(vertices: &[DVec3; 3]) -> [[u64; 3]; 3] {
+    let bits = vertices.map(|v| (v + DVec3::ZERO).to_array().map(f64::to_bits));
+    let first = (0..3).min_by_key(|&k| bits[k]).unwrap_or(0);
+    [0, 1, 2].map(|k| bits[(first + k) % 3])
+}
+
+/// Drops every triangle of `entities` whose [`duplicate_key`] an earlier
+/// one has (in entity order, then file order), and the entities left
+/// empty; returns how many were dropped. The keys are hashed to 64 bits
+/// and sorted with the triangles' places (16 bytes a triangle, not the
+/// 72 of a key): n log n, and triangles of one hash are compared by their
+/// keys, each with the distinct triangles of that hash before it.
+fn drop_duplicates(entities: &mut Vec<Entity>) -> usize {
+    use std::hash::{DefaultHasher, Hash, Hasher};
+    let hash = |t: &Triangle| {
+        let mut hasher = DefaultHasher::new();
+        duplicate_key(&t.vertices).hash(&mut hasher);
+        hasher.finish()
+    };
+    let mut order: Vec<(u64, u32, u32)> =
+        Vec::with_capacity(entities.iter().map(|e| e.triangles.len()).sum());
+    for (e, entity) in entities.iter().enumerate() {
+        for (t, triangle) in entity.triangles.iter().enumerate() {
+            order.push((hash(triangle), e as u32, t as u32));
+        }
+    }
+    order.sort_unstable();
+    let key = |&(_, e, t): &(u64, u32, u32)| {
+        duplicate_key(&entities[e as usize].triangles[t as usize].vertices)
+    };
+    let mut dropped: Vec<(u32, u32)> = Vec::new();
+    let mut distinct: Vec<[[u64; 3]; 3]> = Vec::new();
+    for run in order.chunk_by(|a, b| a.0 == b.0) {
+        if run.len() == 1 {
+            continue;
+        }
+        distinct.clear();
+        for place in run {
+            let k = key(place);
+            if distinct.contains(&k) {
+                dropped.push((place.1, place.2));
+            } else {
+                distinct.push(k);
+            }
+        }
+    }
+    if dropped.is_empty() {
+        return 0;
+    }
+    dropped.sort_unstable();
+    let mut next = dropped.iter().peekable();
+    for (e, entity) in entities.iter_mut().enumerate() {
+        let mut t = 0u32;
+        entity.triangles.retain(|_| {
+            let here = (e as u32, t);
+            t += 1;
+            if next.peek() == Some(&&here) {
+                next.next();
+                false
+            } else {
+                true
+            }
+        });
+    }
+    entities.retain(|e| !e.triangles.is_empty());
+    dropped.len()
 }
 
 #[cfg(test)]
@@ -439,6 +519,62 @@ mod tests {
         assert_eq!(scene.entities.len(), 2);
         assert_eq!(scene.entities[1].triangles.len(), 4);
         assert_eq!(scene.degenerate_dropped, 8);
+    }
+
+    #[test]
+    fn repeated_triangles_are_dropped_after_the_first_and_their_backs_kept() {
+        let (a, b, c, d) = (DVec3::ZERO, DVec3::X, DVec3::Y, DVec3::new(1.0, 1.0, 0.0));
+        let red = Material {
+            reflectivity: Rgb::new(0.8, 0.1, 0.1),
+            ..Material::default()
+        };
+        let tri = |vertices, material| Triangle { vertices, material };
+        let mut b_ = SceneBuilder::new();
+        b_.add_entity(Entity {
+            name: "first".into(),
+            triangles: vec![
+                tri([a, b, c], white()),
+                tri([b, d, c], white()),
+                // A rotation of the first: the same triangle.
+                tri([c, a, b], red),
+                // Its back: another surface.
+                tri([a, c, b], white()),
+            ],
+        });
+        b_.add_entity(Entity {
+            name: "copy".into(),
+            triangles: vec![
+                tri([b, c, a], red),
+                tri([DVec3::new(-0.0, 0.0, 0.0), b, c], white()),
+            ],
+        });
+        b_.add_entity(Entity {
+            name: "third".into(),
+            // The back of the second, then that back again.
+            triangles: vec![tri([b, c, d], white()), tri([d, b, c], red)],
+        });
+        let scene = b_.build().unwrap();
+        assert_eq!(scene.duplicate_dropped, 4);
+        // The entity left empty is gone; the first of each kept, with its
+        // material.
+        let names: Vec<&str> = scene.entities.iter().map(|e| e.name.as_str()).collect();
+        assert_eq!(names, ["first", "third"]);
+        let first: Vec<[DVec3; 3]> = scene.entities[0]
+            .triangles
+            .iter()
+            .map(|t| t.vertices)
+            .collect();
+        assert_eq!(first, [[a, b, c], [b, d, c], [a, c, b]]);
+        assert_eq!(scene.entities[0].triangles[0].material, white());
+        assert_eq!(scene.entities[1].triangles.len(), 1);
+        assert_eq!(scene.entities[1].triangles[0].vertices, [b, c, d]);
+        // Nothing repeated, nothing dropped.
+        let mut b_ = SceneBuilder::new();
+        b_.define_primitive("g", Primitive::Globe, white()).unwrap();
+        b_.instance("g").unwrap();
+        let globe = b_.build().unwrap();
+        assert_eq!(globe.duplicate_dropped, 0);
+        assert_eq!(globe.triangle_count(), 360);
     }
 
     #[test]

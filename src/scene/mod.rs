@@ -175,6 +175,10 @@ pub struct Scene {
     pub camera: Option<Camera>,
     /// How many zero-area triangles were dropped on loading.
     pub degenerate_dropped: usize,
+    /// How many triangles were dropped on loading for repeating an earlier
+    /// one: the same corners in the same turning order
+    /// ([`builder`](SceneBuilder) says the rule).
+    pub duplicate_dropped: usize,
 }
 
 impl Scene {

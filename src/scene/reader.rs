@@ -62,7 +62,8 @@
 //!   [`Scene::camera`].
 //! - Zero-area triangles are dropped and counted in
 //!   [`Scene::degenerate_dropped`]; a scene left with no triangle is an
-//!   error.
+//!   error. A triangle repeating an earlier one is dropped and counted in
+//!   [`Scene::duplicate_dropped`] ([`super::builder`]).
 
 use super::error::shown;
 pub use super::error::{Location, SceneError};

@@ -215,3 +215,33 @@ fn broken_files_exit_2_naming_the_file_and_line() {
     assert!(forced.status.success(), "{}", text(&forced));
     assert!(text(&forced).contains("no material"), "{}", text(&forced));
 }
+
+#[test]
+fn info_drops_repeated_faces_with_a_warning() {
+    let dir = tempfile::tempdir().unwrap();
+    let obj = dir.path().join("twice.obj");
+    // A unit square twice, the second time from another corner, and its
+    // back once (kept: the other side of a two-sided panel).
+    std::fs::write(
+        &obj,
+        "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\nf 2 3 4 1\nf 1 2 3 4\nf 4 3 2 1\n",
+    )
+    .unwrap();
+    let out = rrv(&["info", s(&obj)]);
+    assert!(out.status.success(), "{}", text(&out));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains(&format!(
+            "rrv: warning: {}: dropped 2 duplicate triangles (the same corners as an earlier one)",
+            obj.display()
+        )),
+        "{stderr}"
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    // `f 2 3 4 1` cuts the square along the other diagonal: new triangles.
+    assert!(stdout.contains("triangles  6\n"), "{stdout}");
+    assert!(
+        stdout.contains("duplicate  2 triangles dropped"),
+        "{stdout}"
+    );
+}

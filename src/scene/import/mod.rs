@@ -23,7 +23,9 @@
 //!   notice names the missing material.
 //! - Polygons are cut into triangle fans from their first vertex (convex
 //!   polygons, as exporters write them, are cut exactly); zero-area
-//!   triangles are dropped and counted in [`Scene::degenerate_dropped`].
+//!   triangles are dropped and counted in [`Scene::degenerate_dropped`],
+//!   a triangle repeating an earlier one (the same corners, turning the
+//!   same way) in [`Scene::duplicate_dropped`] ([`super::builder`]).
 //! - Coordinates are kept as written (no axis change, no unit scale): glTF
 //!   is y up like rrv scenes, and so is an OBJ from Blender's exporter with
 //!   its default axes.
