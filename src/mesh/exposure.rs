@@ -759,8 +759,16 @@ impl ExposureTest {
             }
         }
         let ExposureScratch { stack, found } = scratch;
-        self.surfaces.overlapping(slab_lo, slab_hi, stack, found);
         let plane = piece[0];
+        // Only a surface above the lift and down to the slab's top can
+        // count (below): nodes of the hierarchy with none are skipped.
+        self.surfaces.overlapping_in_slab(
+            (slab_lo, slab_hi),
+            (n, plane),
+            (self.lift, contact + self.lift),
+            stack,
+            found,
+        );
         found.iter().any(|&t| {
             if t == patch.source.0 {
                 return false;

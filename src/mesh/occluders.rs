@@ -206,6 +206,31 @@ impl Occluders {
     }
 }
 
+/// Whether `aabb` overlaps the box `lo..hi` and reaches above `above` and
+/// down to `at_most` in height over the plane through `point` of unit
+/// normal `normal` ([`Occluders::overlapping_in_slab`]).
+fn box_meets_slab(
+    aabb: &Aabb<f64, 3>,
+    (lo, hi): (DVec3, DVec3),
+    (normal, point): (DVec3, DVec3),
+    (above, at_most): (f64, f64),
+) -> bool {
+    if !(0..3).all(|k| aabb.min[k] <= hi[k] && aabb.max[k] >= lo[k]) {
+        return false;
+    }
+    // The box's highest and lowest corners over the plane.
+    let (mut top, mut bottom) = (0.0, 0.0);
+    for k in 0..3 {
+        let (a, b) = (
+            normal[k] * (aabb.min[k] - point[k]),
+            normal[k] * (aabb.max[k] - point[k]),
+        );
+        top += a.max(b);
+        bottom += a.min(b);
+    }
+    top > above && bottom <= at_most
+}
+
 /// Two patches and the space between them: the triangles that may come
 /// between them are those (but the two) whose box overlaps the pair's box
 /// `lo..hi` with positive volume (shrunk by `tol`) and that reach in front
@@ -295,6 +320,35 @@ impl Occluders {
         out.sort_unstable();
     }
 
+    /// Every triangle whose padded box overlaps the box `lo..hi` and
+    /// reaches above `above` and down to `at_most` in height over the
+    /// plane through `point` of unit normal `normal`, into `out` (cleared
+    /// first, sorted). The heights are tested on the boxes of the
+    /// hierarchy's nodes, so that a node whose triangles all lie below the
+    /// plane (or in it, as the rest of a flat fan lies in the plane of one
+    /// of its slivers) is skipped whole: a sliver's box overlaps the boxes
+    /// of most of the others, and [`Occluders::overlapping`] walked into
+    /// every one of them. Every triangle a vertex of which lies above
+    /// `above` and one at or below `at_most` is found (and others: the
+    /// caller tests its vertices).
+    pub(crate) fn overlapping_in_slab(
+        &self,
+        (lo, hi): (DVec3, DVec3),
+        (normal, point): (DVec3, DVec3),
+        (above, at_most): (f64, f64),
+        stack: &mut Vec<usize>,
+        out: &mut Vec<u32>,
+    ) {
+        out.clear();
+        let enter =
+            |aabb: &Aabb<f64, 3>| box_meets_slab(aabb, (lo, hi), (normal, point), (above, at_most));
+        self.walk(stack, enter, |patch| {
+            out.push(patch);
+            ControlFlow::Continue(())
+        });
+        out.sort_unstable();
+    }
+
     /// How many of the triangles whose box the segment from `from` to
     /// `to` meets `crosses` accepts (the parity test of
     /// [`super::exposure`] passes its exact ray test). `stack` is scratch.
@@ -368,6 +422,70 @@ mod tests {
             [p(0., 0.), p(1., 0.), p(1., 1.)],
             [p(0., 0.), p(1., 1.), p(0., 1.)],
         ]
+    }
+
+    /// A flat fan of `n` slivers from the origin over a half circle of
+    /// radius 100 in the plane z = 0, wound towards +z.
+    fn flat_fan(n: usize) -> Vec<[DVec3; 3]> {
+        let rim = |k: usize| {
+            let a = std::f64::consts::PI * k as f64 / n as f64;
+            DVec3::new(100.0 * a.cos(), 100.0 * a.sin(), 0.0)
+        };
+        (0..n).map(|k| [DVec3::ZERO, rim(k), rim(k + 1)]).collect()
+    }
+
+    #[test]
+    fn a_slab_over_a_flat_fan_skips_the_fan_at_its_root() {
+        let n = 4000;
+        let fan = flat_fan(n);
+        let occluders = Occluders::new(fan.clone(), 200.0);
+        let lift = 200.0 * 1e-7;
+        let mut stack = Vec::new();
+        let mut found = Vec::new();
+        // A sliver at 45 degrees: its box overlaps the boxes of about half
+        // the fan, every one of which a box query walked into.
+        let t = fan[n / 4];
+        let lo = t[0].min(t[1]).min(t[2]) + DVec3::new(1.0, 1.0, 0.0);
+        let hi = t[0].max(t[1]).max(t[2]) + DVec3::new(0.0, 0.0, 0.1);
+        occluders.overlapping(lo, hi, &mut stack, &mut found);
+        assert!(found.len() > n / 3, "{}", found.len());
+        // Over its plane nothing rises: the slab query enters no node but
+        // the root.
+        let visits = std::cell::Cell::new(0);
+        occluders.walk(
+            &mut stack,
+            |aabb| {
+                visits.set(visits.get() + 1);
+                box_meets_slab(aabb, (lo, hi), (DVec3::Z, t[0]), (lift, 0.1 + lift))
+            },
+            |_| ControlFlow::Continue(()),
+        );
+        assert!(visits.get() <= 2, "{} boxes tested", visits.get());
+        occluders.overlapping_in_slab(
+            (lo, hi),
+            (DVec3::Z, t[0]),
+            (lift, 0.1 + lift),
+            &mut stack,
+            &mut found,
+        );
+        assert!(found.is_empty(), "{found:?}");
+        // A panel standing into the slab is found, and only it.
+        let mut with_panel = fan;
+        let c = (t[0] + t[1] + t[2]) / 3.0;
+        with_panel.push([
+            c + DVec3::new(-1.0, 0.0, 0.05),
+            c + DVec3::new(1.0, 0.0, 0.05),
+            c + DVec3::new(0.0, 1.0, 0.05),
+        ]);
+        let occluders = Occluders::new(with_panel, 200.0);
+        occluders.overlapping_in_slab(
+            (lo, hi),
+            (DVec3::Z, t[0]),
+            (lift, 0.1 + lift),
+            &mut stack,
+            &mut found,
+        );
+        assert_eq!(found, [n as u32]);
     }
 
     #[test]

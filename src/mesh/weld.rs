@@ -10,6 +10,14 @@
 //! is by distance (a hash grid finds the candidates), not by rounding to a
 //! grid, so two corners a hair apart are welded even when a grid line
 //! runs between them. The first corner welded to a point is its position.
+//!
+//! The candidates come from a grid of cells a few tolerances wide, so that
+//! a query looks at the points within a few tolerances only, whatever the
+//! shape of the mesh: a grid as coarse as the mean edge held every rim
+//! point of a fan (20,000 slivers from one hub, 100 long, 0.03 apart at
+//! the rim) in a handful of cells, and welding was quadratic. A second
+//! grid, as coarse as the mean edge, serves neighbour queries along edges
+//! ([`Welder::grid`]).
 
 use glam::DVec3;
 use std::collections::HashMap;
@@ -65,6 +73,10 @@ impl PointGrid {
     }
 }
 
+/// The side of a cell of the welding grid, in tolerances: a query of
+/// `p ± tolerance` meets at most eight cells.
+const WELD_CELLS: f64 = 4.0;
+
 /// Points welded within a distance: [`Welder::point`] gives the id of the
 /// point a position welds to, adding one when none is near. Ids count
 /// from [`Welder::with_first_id`] (0 by default), so that welders of
@@ -72,6 +84,9 @@ impl PointGrid {
 #[derive(Clone, Debug)]
 pub(crate) struct Welder {
     grid: PointGrid,
+    /// The grid the welding queries use, of cells [`WELD_CELLS`]
+    /// tolerances wide.
+    fine: PointGrid,
     tolerance: f64,
     first: u32,
     /// The points, each the first position welded to it; point `id` is
@@ -92,6 +107,7 @@ impl Welder {
         };
         Welder {
             grid: PointGrid::new(cell),
+            fine: PointGrid::new(tolerance * WELD_CELLS),
             tolerance,
             first: 0,
             points: Vec::new(),
@@ -114,12 +130,13 @@ impl Welder {
         &self.grid
     }
 
-    /// The point within the tolerance of `position`, if any.
+    /// The point within the tolerance of `position`, if any (the first
+    /// made, when there are several).
     pub(crate) fn find(&self, position: DVec3) -> Option<u32> {
-        let mut found = None;
-        self.grid.for_each_near(position, self.tolerance, |id| {
+        let mut found: Option<u32> = None;
+        self.fine.for_each_near(position, self.tolerance, |id| {
             let point = self.points[(id - self.first) as usize];
-            if found.is_none() && point.distance(position) <= self.tolerance {
+            if found.is_none_or(|f| id < f) && point.distance(position) <= self.tolerance {
                 found = Some(id);
             }
         });
@@ -135,6 +152,7 @@ impl Welder {
         let id = self.first + self.points.len() as u32;
         self.points.push(position);
         self.grid.insert(position, id);
+        self.fine.insert(position, id);
         (id, true)
     }
 }
@@ -287,6 +305,42 @@ mod tests {
         let apart = WeldedTriangles::new(&triangles);
         assert_eq!(apart.vertices.len(), 9);
         assert!(!apart.edges(None).is_closed());
+    }
+
+    #[test]
+    fn a_fan_welds_looking_at_a_few_points_a_corner() {
+        // 20,000 slivers 100 long from one hub, their rim corners 0.016
+        // apart: the mean edge is 67, and a grid of that cell held the
+        // whole rim in a few cells.
+        let n = 20_000;
+        let rim = |k: usize| {
+            let a = std::f64::consts::PI * k as f64 / n as f64;
+            DVec3::new(100.0 * a.cos(), 100.0 * a.sin(), 0.0)
+        };
+        let fan: Vec<[DVec3; 3]> = (0..n).map(|k| [DVec3::ZERO, rim(k), rim(k + 1)]).collect();
+        let welded = WeldedTriangles::new(&fan);
+        assert_eq!(welded.vertices.len(), n + 2);
+        assert_eq!(
+            welded.edges(None),
+            EdgeCounts {
+                edges: 2 * n + 1,
+                open: n + 2
+            }
+        );
+        let mut welder = Welder::new(200.0, 67.0);
+        let mut most = 0;
+        for t in &fan {
+            for &v in t {
+                let mut candidates = 0;
+                welder
+                    .fine
+                    .for_each_near(v, welder.tolerance(), |_| candidates += 1);
+                most = most.max(candidates);
+                welder.point(v);
+            }
+        }
+        assert_eq!(welder.points.len(), n + 2);
+        assert!(most <= 2, "{most} candidates for one corner");
     }
 
     #[test]

@@ -360,3 +360,133 @@ proptest! {
         no_panic(parse_ply(&splice(&bytes, at, len, &with), Path::new("t.ply")), "t.ply")?;
     }
 }
+
+/// OBJ text of a fan: a hub at the origin and `n` slivers over a half
+/// circle of radius 100 in the plane z = 0 (`f 1 k k+1`).
+fn fan_obj(n: usize) -> String {
+    let mut text = String::from("v 0 0 0\n");
+    for k in 0..=n {
+        let a = std::f64::consts::PI * k as f64 / n as f64;
+        text += &format!("v {} {} 0\n", 100.0 * a.cos(), 100.0 * a.sin());
+    }
+    for k in 0..n {
+        text += &format!("f 1 {} {}\n", k + 2, k + 3);
+    }
+    text
+}
+
+#[test]
+fn a_fan_of_slivers_loads_every_triangle_in_the_open() {
+    let n = 5000;
+    let imported = parse_obj(&fan_obj(n), Path::new("/nonexistent/fan.obj")).unwrap();
+    let scene = &imported.scene;
+    assert_eq!(scene.triangle_count(), n);
+    assert_eq!((scene.degenerate_dropped, scene.duplicate_dropped), (0, 0));
+    // One hub: n + 1 spokes and n rim edges, the rim and the two outer
+    // spokes open.
+    let report = rrv::mesh::enclosure_report(scene);
+    assert_eq!(
+        (report.edge_count, report.open_edge_count),
+        (2 * n + 1, n + 2)
+    );
+    let mesh = divide(scene, f64::INFINITY).unwrap();
+    assert_eq!(mesh.patch_count(), n);
+    // Slivers side by side in one plane press against nothing.
+    assert_eq!(mesh.hidden_and_partial_counts(), (0, 0));
+}
+
+#[test]
+fn a_long_convex_face_is_cut_into_n_minus_2_triangles_of_its_area() {
+    // One face of 2,000 corners on a circle in a tilted plane.
+    let n = 2_000;
+    let corner = |k: usize| {
+        let a = 2.0 * std::f64::consts::PI * k as f64 / n as f64;
+        let (x, y) = (a.cos(), a.sin());
+        DVec3::new(x, y, 0.25 * x + 0.5 * y + 1.0)
+    };
+    let mut text = String::new();
+    for k in 0..n {
+        let p = corner(k);
+        text += &format!("v {} {} {}\n", p.x, p.y, p.z);
+    }
+    text += "f";
+    for k in 1..=n {
+        text += &format!(" {k}");
+    }
+    text += "\n";
+    let imported = parse_obj(&text, Path::new("/nonexistent/disc.obj")).unwrap();
+    let scene = &imported.scene;
+    assert_eq!(scene.triangle_count(), n - 2);
+    assert_eq!(scene.degenerate_dropped, 0);
+    // The polygon's area (Newell) is the triangles' sum, all facing one way.
+    let newell: DVec3 = (0..n).map(|k| corner(k).cross(corner((k + 1) % n))).sum();
+    let area: f64 = scene.triangles().map(|t| t.area()).sum();
+    assert!(
+        (area - 0.5 * newell.length()).abs() <= 1e-9 * area,
+        "{area} against {}",
+        0.5 * newell.length()
+    );
+    let normal = newell.normalize();
+    assert!(scene.triangles().all(|t| {
+        let [a, b, c] = t.vertices;
+        (b - a).cross(c - a).dot(normal) > 0.0
+    }));
+    // n rim edges and n - 3 diagonals inside; the rim is open.
+    let report = rrv::mesh::enclosure_report(scene);
+    assert_eq!((report.edge_count, report.open_edge_count), (2 * n - 3, n));
+    let mesh = divide(scene, f64::INFINITY).unwrap();
+    assert_eq!(mesh.hidden_and_partial_counts(), (0, 0));
+}
+
+#[test]
+fn repeated_faces_are_dropped_with_a_warning_and_compute_as_without_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = room_in_code();
+    let (obj_text, mtl_text) = obj_with_materials(&scene, "room.mtl");
+    std::fs::write(dir.path().join("room.mtl"), mtl_text).unwrap();
+    let single = dir.path().join("room.obj");
+    std::fs::write(&single, &obj_text).unwrap();
+    // Every face twice, the second time from another corner (the same
+    // triangle turning the same way).
+    let mut doubled = String::new();
+    let mut faces = 0;
+    for line in obj_text.lines() {
+        doubled += line;
+        doubled += "\n";
+        if let Some(corners) = line.strip_prefix("f ") {
+            let mut corners: Vec<&str> = corners.split_whitespace().collect();
+            assert_eq!(corners.len(), 3, "{line}");
+            corners.rotate_left(1);
+            doubled += &format!("f {}\n", corners.join(" "));
+            faces += 1;
+        }
+    }
+    let twice = dir.path().join("twice.obj");
+    std::fs::write(&twice, doubled).unwrap();
+    let once = load(&single, None).unwrap().scene;
+    let imported = load(&twice, None).unwrap();
+    assert!(imported.notices.is_empty(), "{:?}", imported.notices);
+    assert_eq!(faces, scene.triangle_count());
+    assert_eq!(imported.scene.duplicate_dropped, faces);
+    assert_eq!(imported.scene.entities, once.entities);
+    assert_eq!(
+        rrv::pipeline::duplicate_warning(&twice, &imported.scene),
+        Some(format!(
+            "warning: {}: dropped {faces} duplicate triangles (the same corners as an earlier one)",
+            twice.display()
+        ))
+    );
+    assert_eq!(rrv::pipeline::duplicate_warning(&single, &once), None);
+    let options = cpu_options();
+    let a = compute_scene(&single, once, &options, &mut Silent).unwrap();
+    let b = compute_scene(&twice, imported.scene, &options, &mut Silent).unwrap();
+    assert_eq!(a.prepared.mesh.patches(), b.prepared.mesh.patches());
+    for (x, y) in a.solution.radiosity.iter().zip(&b.solution.radiosity) {
+        for c in 0..3 {
+            assert!(
+                (x[c] - y[c]).abs() <= 1e-9 * y[c].abs().max(1.0),
+                "{x:?} vs {y:?}"
+            );
+        }
+    }
+}
