@@ -896,7 +896,8 @@ mod tests {
             r#"<scene><head><objectdef name="o"><triangleset>
             <triangle><vertex x="0" y="0" z="0"/><vertex x="1" y="0" z="0"/><vertex x="0" y="1" z="0"/></triangle>
             <triangle><vertex x="0" y="0" z="0"/><vertex x="1" y="0" z="0"/><vertex x="2" y="0" z="0"/></triangle>
-            </triangleset></objectdef></head><body><object name="o"/><object name="o"/></body></scene>"#,
+            </triangleset></objectdef></head><body><object name="o"/>
+            <translate dx="5"><object name="o"/></translate></body></scene>"#,
         )
         .unwrap();
         assert_eq!(scene.triangle_count(), 2);

@@ -524,7 +524,7 @@ mod tests {
     #[test]
     fn quads_become_fans_and_groups_become_entities() {
         let text = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n\
-                    o floor\nf 1 2 3 4\ng left\nf -4/1 -2/2/2 -1//3\no floor\nf 1 3 4\n";
+                    o floor\nf 1 2 3 4\ng left\nf -3/1 -2/2/2 -1//3\no floor\nf 1 4 3\n";
         let scene = parse(text).unwrap().scene;
         let names: Vec<&str> = scene.entities.iter().map(|e| e.name.as_str()).collect();
         assert_eq!(names, ["floor", "left"]);
@@ -622,7 +622,7 @@ mod tests {
                    newmtl lamp\nKd 0\nKe 10 9 8\nmap_Kd lamp.png\n";
         std::fs::write(dir.path().join("s.mtl"), mtl).unwrap();
         let obj = "mtllib s.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\n\
-                   usemtl white\nf 1 2 3\nusemtl lamp\nf 1 3 2\nusemtl ghost\nf 2 3 1\n";
+                   usemtl white\nf 1 2 3\nusemtl lamp\nf 1 3 2\nusemtl ghost\nv 1 1 0\nf 2 4 3\n";
         let path = dir.path().join("s.obj");
         std::fs::write(&path, obj).unwrap();
         let imported = load_obj(&path).unwrap();
