@@ -62,7 +62,8 @@
 //!   [`Scene::camera`].
 //! - Zero-area triangles are dropped and counted in
 //!   [`Scene::degenerate_dropped`]; a scene left with no triangle is an
-//!   error.
+//!   error. A triangle repeating an earlier one is dropped and counted in
+//!   [`Scene::duplicate_dropped`] ([`super::builder`]).
 
 use super::error::shown;
 pub use super::error::{Location, SceneError};
@@ -895,7 +896,8 @@ mod tests {
             r#"<scene><head><objectdef name="o"><triangleset>
             <triangle><vertex x="0" y="0" z="0"/><vertex x="1" y="0" z="0"/><vertex x="0" y="1" z="0"/></triangle>
             <triangle><vertex x="0" y="0" z="0"/><vertex x="1" y="0" z="0"/><vertex x="2" y="0" z="0"/></triangle>
-            </triangleset></objectdef></head><body><object name="o"/><object name="o"/></body></scene>"#,
+            </triangleset></objectdef></head><body><object name="o"/>
+            <translate dx="5"><object name="o"/></translate></body></scene>"#,
         )
         .unwrap();
         assert_eq!(scene.triangle_count(), 2);
