@@ -213,13 +213,18 @@ pub struct PhaseTicker {
     quiet: bool,
     terminal: bool,
     every: Duration,
-    /// The running phase's label, when it began, and how long it may
-    /// run without a line before the ticker writes one.
-    current: Arc<Mutex<Option<(&'static str, Instant, Duration)>>>,
+    current: Arc<Mutex<Option<RunningPhase>>>,
     worker: Option<(mpsc::Sender<()>, JoinHandle<()>)>,
     spinner: Option<ProgressBar>,
-    write: Option<Box<dyn FnMut(&str) + Send>>,
+    write: Option<LineWriter>,
 }
+
+/// The running phase's label, when it began, and how long it may run
+/// without a line before the ticker writes one.
+type RunningPhase = (&'static str, Instant, Duration);
+
+/// Where a ticker's lines go (stderr, or a test's collection).
+type LineWriter = Box<dyn FnMut(&str) + Send>;
 
 impl PhaseTicker {
     /// A ticker writing to stderr, silent with `quiet`.
