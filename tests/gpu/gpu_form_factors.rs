@@ -841,20 +841,25 @@ fn worst_l1(a: &[FormFactorRow], b: &[FormFactorRow]) -> f64 {
         .fold(0.0, f64::max)
 }
 
-#[test]
-fn a_row_does_not_change_when_unseen_geometry_is_added() {
-    let scene = cube_with_box();
-    let far = with_unseen_triangles(&scene);
-    let max_area = divide_for(32);
-    let near_mesh = Arc::new(divide(&scene, max_area).unwrap());
-    let far_mesh = Arc::new(divide(&far, max_area).unwrap());
+/// `scene` cut at `max_area`, the same with [`with_unseen_triangles`],
+/// and the ids of the patches they share (the five come last).
+fn without_and_with_unseen(scene: &Scene, max_area: f64) -> (Arc<Mesh>, Arc<Mesh>, Vec<PatchId>) {
+    let near_mesh = Arc::new(divide(scene, max_area).unwrap());
+    let far_mesh = Arc::new(divide(&with_unseen_triangles(scene), max_area).unwrap());
     let n = near_mesh.patch_count();
     assert_eq!(
         far_mesh.patch_count(),
         n + 5,
         "the five triangles come last"
     );
-    let ids: Vec<PatchId> = (0..n as u32).map(PatchId).collect();
+    let ids = (0..n as u32).map(PatchId).collect();
+    (near_mesh, far_mesh, ids)
+}
+
+#[test]
+fn a_row_does_not_change_when_unseen_geometry_is_added() {
+    let (near_mesh, far_mesh, ids) = without_and_with_unseen(&cube_with_box(), divide_for(32));
+    let n = ids.len();
     let (Some(mut a), Some(mut b)) = (
         engine(&near_mesh, DEFAULT_RESOLUTION),
         engine(&far_mesh, DEFAULT_RESOLUTION),
@@ -880,16 +885,8 @@ fn a_default_row_does_not_change_when_unseen_geometry_is_added() {
         ("cube with a box", cube_with_box(), divide_for(32)),
         ("contacts", contacts_scene(), 0.5),
     ] {
-        let far = with_unseen_triangles(&scene);
-        let near_mesh = Arc::new(divide(&scene, max_area).unwrap());
-        let far_mesh = Arc::new(divide(&far, max_area).unwrap());
-        let n = near_mesh.patch_count();
-        assert_eq!(
-            far_mesh.patch_count(),
-            n + 5,
-            "the five triangles come last"
-        );
-        let ids: Vec<PatchId> = (0..n as u32).map(PatchId).collect();
+        let (near_mesh, far_mesh, ids) = without_and_with_unseen(&scene, max_area);
+        let n = ids.len();
         let options = rrv::pipeline::EngineOptions::default();
         let mut silent = rrv::pipeline::Silent;
         let mut a = rrv::pipeline::make_engine(near_mesh, &options, &mut silent).unwrap();
