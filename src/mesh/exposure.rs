@@ -667,7 +667,8 @@ impl ExposureTest {
             body_of,
             #[cfg(test)]
             every_body: false,
-            surfaces: Occluders::new(mesh.sources.iter().map(|s| s.vertices).collect(), extent),
+            surfaces: Occluders::new(mesh.sources.iter().map(|s| s.vertices).collect(), extent)
+                .with_planes(),
             lift: 1e-7 * extent,
         }
     }

@@ -96,6 +96,95 @@ pub(crate) struct Occluders {
     bvh: Bvh<f64, 3>,
     shapes: Vec<OccluderShape>,
     triangles: Vec<[DVec3; 3]>,
+    /// Per node of `bvh`, the plane its triangles all lie in, when they do
+    /// ([`Occluders::with_planes`]; empty until then).
+    planes: Vec<Option<NodePlane>>,
+}
+
+/// The plane a node's triangles all lie in: its unit normal and offset
+/// (`normal . v = offset` on it), and the farthest any of their corners
+/// may lie from it (a bound, rounding included).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct NodePlane {
+    normal: DVec3,
+    offset: f64,
+    thickness: f64,
+}
+
+/// Normals of two nodes' planes closer than this (as unit vectors) are
+/// merged into their parent's plane; farther, the parent has none.
+const SAME_PLANE_NORMAL: f64 = 1e-9;
+
+impl NodePlane {
+    /// The plane of triangle `t`, `None` for a degenerate one.
+    fn of_triangle(t: &[DVec3; 3]) -> Option<NodePlane> {
+        let normal = (t[1] - t[0]).cross(t[2] - t[0]).try_normalize()?;
+        let offset = normal.dot(t[0]);
+        let thickness = t
+            .iter()
+            .map(|v| (normal.dot(*v) - offset).abs())
+            .fold(0.0, f64::max);
+        Some(NodePlane {
+            normal,
+            offset,
+            thickness,
+        })
+    }
+
+    /// The plane facing the way `towards` does (the same plane).
+    fn facing(self, towards: DVec3) -> NodePlane {
+        if self.normal.dot(towards) < 0.0 {
+            NodePlane {
+                normal: -self.normal,
+                offset: -self.offset,
+                ..self
+            }
+        } else {
+            self
+        }
+    }
+
+    /// The plane of a node whose children lie in `self` and in `other`
+    /// (`other`'s corners inside the box `other_box`), when the two are
+    /// one plane.
+    fn merge(self, other: NodePlane, other_box: &Aabb<f64, 3>) -> Option<NodePlane> {
+        let other = other.facing(self.normal);
+        let dn = self.normal - other.normal;
+        if dn.length() > SAME_PLANE_NORMAL {
+            return None;
+        }
+        // |n . v - d| <= |n' . v - d'| + |(n - n') . v - (d - d')|, the
+        // second a linear function of v, largest at a corner of the box.
+        let dd = self.offset - other.offset;
+        let (mut top, mut bottom) = (-dd, -dd);
+        for k in 0..3 {
+            let (a, b) = (dn[k] * other_box.min[k], dn[k] * other_box.max[k]);
+            top += a.max(b);
+            bottom += a.min(b);
+        }
+        let thickness = self
+            .thickness
+            .max(other.thickness + top.abs().max(bottom.abs()));
+        Some(NodePlane { thickness, ..self })
+    }
+
+    /// The most any corner in `aabb` on this plane rises over the plane
+    /// through `point` of unit normal `normal` (a bound).
+    fn highest_over(self, aabb: &Aabb<f64, 3>, (normal, point): (DVec3, DVec3)) -> f64 {
+        let own = self.facing(normal);
+        // h(v) = n . (v - p) = (own.n . v - own.d) + (own.d - own.n . p)
+        //        + (n - own.n) . (v - p), the last largest at a corner.
+        let dn = normal - own.normal;
+        let mut tilt = 0.0;
+        for k in 0..3 {
+            let (a, b) = (
+                dn[k] * (aabb.min[k] - point[k]),
+                dn[k] * (aabb.max[k] - point[k]),
+            );
+            tilt += a.max(b);
+        }
+        own.thickness + (own.offset - own.normal.dot(point)) + tilt
+    }
 }
 
 /// The bytes an [`Occluders`] holds per triangle: the triangle, its leaf
@@ -141,7 +230,50 @@ impl Occluders {
             bvh,
             shapes,
             triangles,
+            planes: Vec::new(),
         }
+    }
+
+    /// The same hierarchy with the plane of every node whose triangles lie
+    /// in one (a fan in any plane, a wall cut into slivers), so that
+    /// [`Occluders::overlapping_in_slab`] and [`Occluders::blocked`] skip a
+    /// node lying in the query's plane, or on one side of its segment,
+    /// whatever its box. One pass, children before parents.
+    pub(crate) fn with_planes(mut self) -> Occluders {
+        let nodes = &self.bvh.nodes;
+        let mut planes: Vec<Option<NodePlane>> = vec![None; nodes.len()];
+        // Post-order with an explicit stack: (node, children done).
+        let mut stack = vec![(0usize, false)];
+        if nodes.is_empty() {
+            stack.clear();
+        }
+        while let Some((node, done)) = stack.pop() {
+            match &nodes[node] {
+                BvhNode::Leaf { shape_index, .. } => {
+                    let patch = self.shapes[*shape_index].patch as usize;
+                    planes[node] = NodePlane::of_triangle(&self.triangles[patch]);
+                }
+                BvhNode::Node {
+                    child_l_index,
+                    child_r_index,
+                    child_r_aabb,
+                    ..
+                } => {
+                    if done {
+                        planes[node] = match (planes[*child_l_index], planes[*child_r_index]) {
+                            (Some(l), Some(r)) => l.merge(r, child_r_aabb),
+                            _ => None,
+                        };
+                    } else {
+                        stack.push((node, true));
+                        stack.push((*child_l_index, false));
+                        stack.push((*child_r_index, false));
+                    }
+                }
+            }
+        }
+        self.planes = planes;
+        self
     }
 
     /// True when some patch other than `skip_a` and `skip_b` crosses the
@@ -155,9 +287,28 @@ impl Occluders {
         stack: &mut Vec<usize>,
     ) -> bool {
         let query = SegmentQuery::new(from, to);
-        self.walk(
+        // A node lying in one plane is missed when the part of the segment
+        // that may block (past the end clearances) stays on one side of it,
+        // whatever its box: a short segment along a fan's normal meets the
+        // boxes of most slivers of a fan tilted out of the axes.
+        let ends = [
+            query.origin + query.delta * END_CLEARANCE,
+            query.origin + query.delta * (1.0 - END_CLEARANCE),
+        ];
+        let margin = 1e-9 * query.delta.length();
+        let misses = |node: usize| {
+            self.planes.get(node).copied().flatten().is_some_and(|p| {
+                let [a, b] = ends.map(|e| p.normal.dot(e) - p.offset);
+                let w = p.thickness + margin;
+                (a > w && b > w) || (a < -w && b < -w)
+            })
+        };
+        if !self.bvh.nodes.is_empty() && misses(0) {
+            return false;
+        }
+        self.walk_indexed(
             stack,
-            |aabb| query.intersects_aabb(aabb),
+            |node, aabb| query.intersects_aabb(aabb) && !misses(node),
             |patch| {
                 if patch != skip_a
                     && patch != skip_b
@@ -180,6 +331,16 @@ impl Occluders {
         &self,
         stack: &mut Vec<usize>,
         enter: impl Fn(&Aabb<f64, 3>) -> bool,
+        leaf: impl FnMut(u32) -> ControlFlow<()>,
+    ) -> bool {
+        self.walk_indexed(stack, |_, aabb| enter(aabb), leaf)
+    }
+
+    /// [`Occluders::walk`] with the node's index handed to `enter` too.
+    fn walk_indexed(
+        &self,
+        stack: &mut Vec<usize>,
+        enter: impl Fn(usize, &Aabb<f64, 3>) -> bool,
         mut leaf: impl FnMut(u32) -> ControlFlow<()>,
     ) -> bool {
         if self.bvh.nodes.is_empty() {
@@ -191,7 +352,7 @@ impl Occluders {
             match &self.bvh.nodes[node] {
                 BvhNode::Leaf { shape_index, .. } => {
                     let shape = &self.shapes[*shape_index];
-                    if enter(&shape.aabb) && leaf(shape.patch).is_break() {
+                    if enter(node, &shape.aabb) && leaf(shape.patch).is_break() {
                         return true;
                     }
                 }
@@ -202,10 +363,10 @@ impl Occluders {
                     child_r_aabb,
                     ..
                 } => {
-                    if enter(child_l_aabb) {
+                    if enter(*child_l_index, child_l_aabb) {
                         stack.push(*child_l_index);
                     }
-                    if enter(child_r_aabb) {
+                    if enter(*child_r_index, child_r_aabb) {
                         stack.push(*child_r_index);
                     }
                 }
@@ -337,9 +498,12 @@ impl Occluders {
     /// plane (or in it, as the rest of a flat fan lies in the plane of one
     /// of its slivers) is skipped whole: a sliver's box overlaps the boxes
     /// of most of the others, and [`Occluders::overlapping`] walked into
-    /// every one of them. Every triangle a vertex of which lies above
-    /// `above` and one at or below `at_most` is found (and others: the
-    /// caller tests its vertices).
+    /// every one of them; with [`Occluders::with_planes`], a node whose
+    /// triangles lie in one plane is skipped when that plane keeps them
+    /// below `above`, whatever its box (a fan in a tilted plane). Every
+    /// triangle a vertex of which lies above `above` and one at or below
+    /// `at_most` is found (and others: the caller tests its vertices).
+    /// Returns how many boxes it tested (the work done).
     pub(crate) fn overlapping_in_slab(
         &self,
         (lo, hi): (DVec3, DVec3),
@@ -347,15 +511,43 @@ impl Occluders {
         (above, at_most): (f64, f64),
         stack: &mut Vec<usize>,
         out: &mut Vec<u32>,
-    ) {
+    ) -> usize {
         out.clear();
-        let enter =
-            |aabb: &Aabb<f64, 3>| box_meets_slab(aabb, (lo, hi), (normal, point), (above, at_most));
-        self.walk(stack, enter, |patch| {
+        // A node lying in one plane rises over the query's plane by at
+        // most what its plane allows, whatever its box: a fan tilted out
+        // of the axes is skipped at its root.
+        let flat_below = |node: usize, aabb: &Aabb<f64, 3>| {
+            self.planes
+                .get(node)
+                .copied()
+                .flatten()
+                .is_some_and(|p| p.highest_over(aabb, (normal, point)) <= above)
+        };
+        if let Some(root) = self.bvh.nodes.first() {
+            let root_box = match root {
+                BvhNode::Leaf { shape_index, .. } => self.shapes[*shape_index].aabb,
+                BvhNode::Node {
+                    child_l_aabb,
+                    child_r_aabb,
+                    ..
+                } => child_l_aabb.join(child_r_aabb),
+            };
+            if flat_below(0, &root_box) {
+                return 1;
+            }
+        }
+        let tested = std::cell::Cell::new(1);
+        let enter = |node: usize, aabb: &Aabb<f64, 3>| {
+            tested.set(tested.get() + 1);
+            box_meets_slab(aabb, (lo, hi), (normal, point), (above, at_most))
+                && !flat_below(node, aabb)
+        };
+        self.walk_indexed(stack, enter, |patch| {
             out.push(patch);
             ControlFlow::Continue(())
         });
         out.sort_unstable();
+        tested.get()
     }
 
     /// How many of the triangles whose box the segment from `from` to
@@ -495,6 +687,120 @@ mod tests {
             &mut found,
         );
         assert_eq!(found, [n as u32]);
+    }
+
+    #[test]
+    fn a_slab_over_a_tilted_fan_skips_the_fan_by_its_planes() {
+        // The flat fan turned into the plane z = 0.25 x + 0.5 y: every box
+        // rises over the plane, so only the nodes' planes can skip them.
+        let n = 4000;
+        let normal = DVec3::new(-0.25, -0.5, 1.0).normalize();
+        let tilt = |v: DVec3| DVec3::new(v.x, v.y, 0.25 * v.x + 0.5 * v.y);
+        let fan: Vec<[DVec3; 3]> = flat_fan(n).into_iter().map(|t| t.map(tilt)).collect();
+        let lift = 200.0 * 1e-7;
+        let (mut stack, mut found) = (Vec::new(), Vec::new());
+        let t = fan[n / 4];
+        let c = (t[0] + t[1] + t[2]) / 3.0;
+        let (lo, hi) = (
+            t[0].min(t[1]).min(t[2]).min(c + normal * 0.1),
+            t[0].max(t[1]).max(t[2]).max(c + normal * 0.1),
+        );
+        let slab = |occluders: &Occluders, stack: &mut Vec<usize>, found: &mut Vec<u32>| {
+            occluders.overlapping_in_slab(
+                (lo, hi),
+                (normal, t[0]),
+                (lift, 0.1 + lift),
+                stack,
+                found,
+            )
+        };
+        let boxes_only = Occluders::new(fan.clone(), 200.0);
+        let tested_by_boxes = slab(&boxes_only, &mut stack, &mut found);
+        assert!(found.len() > n / 10, "the boxes rise: {}", found.len());
+        assert!(tested_by_boxes > n / 5, "{tested_by_boxes}");
+        let with_planes = Occluders::new(fan.clone(), 200.0).with_planes();
+        let tested = slab(&with_planes, &mut stack, &mut found);
+        assert!(found.is_empty(), "{found:?}");
+        assert!(tested <= 2, "{tested} boxes tested");
+        // A panel standing into the slab is found, and only it; the
+        // triangles are the same either way.
+        let mut with_panel = fan;
+        with_panel.push([
+            c + normal * 0.05 + DVec3::new(-1.0, 0.0, 0.0),
+            c + normal * 0.05 + DVec3::new(1.0, 0.0, 0.0),
+            c + normal * 0.05 + DVec3::new(0.0, 1.0, 0.0),
+        ]);
+        let planes = Occluders::new(with_panel.clone(), 200.0).with_planes();
+        let tested = slab(&planes, &mut stack, &mut found);
+        assert_eq!(found, [n as u32]);
+        assert!(tested < 100, "{tested} boxes tested");
+        let boxes = Occluders::new(with_panel, 200.0);
+        let mut by_boxes = Vec::new();
+        slab(&boxes, &mut stack, &mut by_boxes);
+        by_boxes.retain(|&i| {
+            let h = boxes.triangle(i).map(|v| normal.dot(v - t[0]));
+            h.iter().any(|&x| x > lift) && h.iter().any(|&x| x <= 0.1 + lift)
+        });
+        assert_eq!(
+            by_boxes,
+            [n as u32],
+            "the same triangle rises over the plane"
+        );
+    }
+
+    #[test]
+    fn node_planes_bound_every_corner_of_their_triangles() {
+        // Random triangles, some in one plane: every node's plane (where it
+        // has one) holds its triangles' corners within its thickness.
+        let mut triangles = Vec::new();
+        let mut seed = 0x9e3779b97f4a7c15u64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for k in 0..600 {
+            let mut v = || DVec3::new(next() * 10.0, next() * 10.0, 0.0);
+            let (a, b, c) = (v(), v(), v());
+            let lift = if k % 5 == 0 { next() } else { 0.0 };
+            triangles.push([a, b, c + DVec3::Z * lift]);
+        }
+        let occluders = Occluders::new(triangles, 10.0).with_planes();
+        let mut stack = Vec::new();
+        let mut planar = 0;
+        for (node, plane) in occluders.planes.iter().enumerate() {
+            let Some(p) = plane else { continue };
+            planar += 1;
+            // The node's triangles: walk from it.
+            stack.clear();
+            stack.push(node);
+            while let Some(i) = stack.pop() {
+                match &occluders.bvh.nodes[i] {
+                    BvhNode::Leaf { shape_index, .. } => {
+                        let t = occluders.triangles[occluders.shapes[*shape_index].patch as usize];
+                        for v in t {
+                            let d = (p.normal.dot(v) - p.offset).abs();
+                            assert!(
+                                d <= p.thickness + 1e-12,
+                                "node {node}: {d} > {}",
+                                p.thickness
+                            );
+                        }
+                    }
+                    BvhNode::Node {
+                        child_l_index,
+                        child_r_index,
+                        ..
+                    } => {
+                        stack.push(*child_l_index);
+                        stack.push(*child_r_index);
+                    }
+                }
+            }
+        }
+        assert!(planar > 400, "{planar} nodes in one plane");
+        assert!(occluders.planes.iter().any(|p| p.is_none()));
     }
 
     #[test]
