@@ -411,7 +411,7 @@ pub fn run(args: &ComputeArgs) -> Result<(), Failure> {
         return run_hierarchical(args, start);
     }
     let options = args.options()?;
-    check_output_path(&args.output)?;
+    super::check_xml_output(&args.output)?;
     if let Some(path) = &args.save_matrix {
         check_output_path(path)?;
     }
@@ -879,7 +879,7 @@ fn run_hierarchical(args: &ComputeArgs, start: Instant) -> Result<(), Failure> {
     params
         .validate()
         .map_err(rrv::pipeline::PipelineError::Hierarchical)?;
-    check_output_path(&args.output)?;
+    super::check_xml_output(&args.output)?;
     let inputs: Vec<&Path> = [Some(args.scene.as_path()), args.resume.as_deref()]
         .into_iter()
         .flatten()

@@ -21,7 +21,7 @@ pub struct DivideArgs {
 
 /// Runs `rrv divide`.
 pub fn run(args: &DivideArgs) -> Result<(), Failure> {
-    super::check_output_path(&args.output)?;
+    super::check_xml_output(&args.output)?;
     refuse_inputs_as_outputs(&[&args.output], &[&args.scene], args.overwrite)?;
     let scene = load(&args.scene)?;
     let cut = args.cut.cut(&scene, &args.scene)?;

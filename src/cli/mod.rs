@@ -227,6 +227,38 @@ pub fn warn_degenerate(path: &std::path::Path, scene: &rrv::scene::Scene) {
     }
 }
 
+/// Refuses an output of a command that writes the lit scene as RRV XML
+/// (`compute`, `divide`) whose extension names another format that rrv
+/// writes or reads (`out.png` got XML with exit 0), saying which command
+/// writes that format; then [`check_output_path`]. A name without an
+/// extension, or with one rrv does not know (`/dev/stdout`, `run.rrv`),
+/// is the user's choice.
+pub fn check_xml_output(path: &std::path::Path) -> Result<(), Failure> {
+    let extension = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    let other = match extension.as_deref() {
+        Some("png" | "jpg" | "jpeg") => Some("a picture (rrv render writes PNG)"),
+        Some("obj" | "mtl" | "ply" | "gltf" | "glb") => {
+            Some("a mesh format (rrv export writes OBJ, PLY and glTF)")
+        }
+        Some("mtx") => {
+            Some("a form-factor matrix (--save-matrix or rrv form-factors -o writes it)")
+        }
+        _ => None,
+    };
+    if let Some(what) = other {
+        refuse!(
+            "output {}: this command writes the scene as RRV XML, and .{} names {what}; \
+             give the output a .xml name",
+            path.display(),
+            extension.unwrap_or_default()
+        );
+    }
+    check_output_path(path)
+}
+
 /// Refuses an output path that cannot be written before any work is done:
 /// its folder must exist and it must not name a folder itself (exit 2),
 /// and a file it would replace must not be read-only (exit 1, as for a

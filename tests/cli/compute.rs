@@ -1404,3 +1404,41 @@ fn the_factor_check_flags_are_validated_and_change_the_links() {
         "{unchecked} links unchecked, {checked} checked"
     );
 }
+
+#[test]
+fn an_output_named_as_another_format_is_refused_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = repo("scenes/furnace-cube.xml");
+    for (name, says) in [
+        ("out.png", "rrv render writes PNG"),
+        ("out.OBJ", "rrv export writes OBJ"),
+        ("out.mtx", "form-factor matrix"),
+    ] {
+        let out = dir.path().join(name);
+        for command in ["compute", "divide"] {
+            let output = run(&[
+                command,
+                scene.to_str().unwrap(),
+                "-o",
+                out.to_str().unwrap(),
+            ]);
+            let err = text(&output);
+            assert_eq!(output.status.code(), Some(2), "{command} {name}: {err}");
+            assert!(
+                err.contains(name) && err.contains(says) && err.contains(".xml"),
+                "{err}"
+            );
+            assert!(!out.exists(), "{command} wrote {name}");
+        }
+    }
+    // A name rrv does not know is the user's choice.
+    let out = dir.path().join("lit.rrv");
+    let output = run(&[
+        "divide",
+        scene.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(output.status.success(), "{}", text(&output));
+    assert!(out.exists());
+}
