@@ -17,6 +17,8 @@ pub struct DivideArgs {
     output: PathBuf,
     #[command(flatten)]
     overwrite: OverwriteArgs,
+    #[command(flatten)]
+    quiet: super::QuietArgs,
 }
 
 /// Runs `rrv divide`.
@@ -30,12 +32,12 @@ pub fn run(args: &DivideArgs) -> Result<(), Failure> {
     patches.camera = scene.camera;
     let note = format!("rrv divide: {}", cut.describe());
     rrv::scene::writer::write_computed_noted(&args.output, &patches, Some(&note))?;
-    eprintln!(
-        "rrv: wrote {} patches of {} entities to {} (cut: {})",
+    args.quiet.say(format_args!(
+        "wrote {} patches of {} entities to {} (cut: {})",
         mesh.patch_count(),
         mesh.entity_names().len(),
         written(&args.output),
         cut.describe()
-    );
+    ));
     Ok(())
 }

@@ -73,6 +73,8 @@ pub struct ExportArgs {
     materials: bool,
     #[command(flatten)]
     overwrite: OverwriteArgs,
+    #[command(flatten)]
+    quiet: super::QuietArgs,
 }
 
 /// Runs `rrv export`.
@@ -111,13 +113,13 @@ pub fn run(args: &ExportArgs) -> Result<(), Failure> {
             PlyColorType::UChar
         });
     let summary = rrv::export::export(&mesh, &radiosity, &args.output, &options)?;
-    eprintln!(
-        "rrv: wrote {} vertices and {} triangles ({} patches) to {}",
+    args.quiet.say(format_args!(
+        "wrote {} vertices and {} triangles ({} patches) to {}",
         summary.vertices,
         summary.triangles,
         mesh.patch_count(),
         written(&args.output)
-    );
+    ));
     Ok(())
 }
 
@@ -136,20 +138,20 @@ fn export_materials(args: &ExportArgs, mesh: &rrv::mesh::Mesh) -> Result<(), Fai
             let (obj, mtl) = materials::obj_with_materials(&scene, &mtl_name);
             write_atomically(&mtl_path, mtl.as_bytes())?;
             write_atomically(&args.output, obj.as_bytes())?;
-            eprintln!(
-                "rrv: wrote {} triangles with their materials to {} and {}",
+            args.quiet.say(format_args!(
+                "wrote {} triangles with their materials to {} and {}",
                 mesh.patch_count(),
                 written(&args.output),
                 written(&mtl_path)
-            );
+            ));
         }
         ExportFormat::Gltf => {
             write_atomically(&args.output, &materials::gltf_with_materials(&scene)?)?;
-            eprintln!(
-                "rrv: wrote {} triangles with their materials to {}",
+            args.quiet.say(format_args!(
+                "wrote {} triangles with their materials to {}",
                 mesh.patch_count(),
                 written(&args.output)
-            );
+            ));
         }
         _ => super::refuse!(
             "{}: --materials writes .obj (with .mtl) or .gltf",

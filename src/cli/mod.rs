@@ -290,6 +290,25 @@ pub fn check_output_path(path: &std::path::Path) -> Result<(), Failure> {
     Ok(())
 }
 
+/// `-q`, `--quiet` of the commands that write one file and say so
+/// (`divide`, `export`, `render`), as `compute` and `form-factors` have
+/// it: no "wrote" line; warnings and errors are still printed.
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct QuietArgs {
+    /// No "wrote ..." line (warnings and errors are still printed).
+    #[arg(short, long)]
+    pub quiet: bool,
+}
+
+impl QuietArgs {
+    /// Writes `rrv: {line}` to stderr unless quiet.
+    pub fn say(self, line: std::fmt::Arguments) {
+        if !self.quiet {
+            eprintln!("rrv: {line}");
+        }
+    }
+}
+
 /// `--overwrite-input`, shared by every command that writes files.
 #[derive(Debug, Clone, Copy, clap::Args)]
 pub struct OverwriteArgs {

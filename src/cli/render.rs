@@ -125,6 +125,8 @@ pub struct RenderArgs {
     /// Picture height in pixels.
     #[arg(long, default_value_t = 512, value_parser = clap::value_parser!(u32).range(1..=8192))]
     pub height: u32,
+    #[command(flatten)]
+    pub quiet: super::QuietArgs,
 }
 
 /// Parses "x,y,z" into a point.
@@ -268,12 +270,12 @@ pub fn run(args: &RenderArgs) -> Result<(), Failure> {
     let renderer = Renderer::new(&context);
     let picture = renderer.render(&loaded.mesh, &loaded.radiosity, &camera, &options)?;
     picture.save_png(&args.output)?;
-    eprintln!(
-        "rrv: wrote {}x{} picture of {} patches to {}",
+    args.quiet.say(format_args!(
+        "wrote {}x{} picture of {} patches to {}",
         args.width,
         args.height,
         loaded.mesh.patch_count(),
         written(&args.output)
-    );
+    ));
     Ok(())
 }

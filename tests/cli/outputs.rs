@@ -413,3 +413,25 @@ fn a_resumed_run_goes_on_numbering_its_snapshots() {
         "snapshot 50 differs from iteration 50 by {worst:e}"
     );
 }
+
+#[test]
+fn quiet_divide_and_export_write_their_file_and_say_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = repo("scenes/furnace-cube.xml");
+    let cut = dir.path().join("cut.xml");
+    let ply = dir.path().join("cut.ply");
+    let said = |args: &[&str]| {
+        let output = run(args);
+        assert!(output.status.success(), "{}", text(&output));
+        String::from_utf8_lossy(&output.stderr).into_owned()
+    };
+    let scene = scene.to_str().unwrap();
+    let (cut_s, ply_s) = (cut.to_str().unwrap(), ply.to_str().unwrap());
+    // Without -q each says what it wrote; with it, nothing.
+    assert!(said(&["divide", scene, "-o", cut_s]).contains("rrv: wrote "));
+    assert_eq!(said(&["divide", scene, "-o", cut_s, "-q"]), "");
+    assert!(load_scene(&cut).is_ok());
+    assert!(said(&["export", cut_s, "-o", ply_s]).contains("rrv: wrote "));
+    assert_eq!(said(&["export", cut_s, "-o", ply_s, "--quiet"]), "");
+    assert!(std::fs::metadata(&ply).unwrap().len() > 0);
+}

@@ -647,3 +647,27 @@ fn write_computed_cornell_box() {
     rrv::scene::write_computed(Path::new(&out), &scene).unwrap();
     eprintln!("wrote {} patches to {out}", c.mesh.patch_count());
 }
+
+#[test]
+fn quiet_render_writes_the_picture_and_says_nothing() {
+    if context().is_none() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/furnace-cube.xml");
+    let png = dir.path().join("cube.png");
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_rrv"))
+        .args([
+            "render",
+            scene.to_str().unwrap(),
+            "-o",
+            png.to_str().unwrap(),
+        ])
+        .args(["--width", "32", "--height", "32", "-q"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stderr}");
+    assert!(!stderr.contains("rrv: wrote"), "{stderr}");
+    assert_eq!(decode_png(&png).width, 32);
+}
