@@ -24,8 +24,8 @@
 //! the boundary runs (a panel under a twelfth of a ceiling patch is found
 //! although none of the patch's sixteen centroids lies under it). A body is
 //! a connected set of source triangles (connected through shared edges,
-//! corners welded on a grid of 1e-9 of the scene's extent, as in
-//! [`super::topology`]) whose every edge is matched by exactly one edge
+//! corners welded by distance, within 1e-9 of the scene's extent, by
+//! [`super::weld`] as in [`super::topology`]) whose every edge is matched by exactly one edge
 //! running the other way; its solid is the inside when its faces point
 //! outwards (positive volume, a box or a globe) and the outside when they
 //! point inwards (a closed room). A body open along one planar convex loop
@@ -44,6 +44,7 @@
 //! those (a scene has few) are tried for every point.
 
 use super::occluders::Occluders;
+use super::weld::RELATIVE_WELD_TOLERANCE;
 use super::{split_triangle, Mesh, Patch};
 use glam::DVec3;
 use rayon::prelude::*;
@@ -294,28 +295,12 @@ fn closed_bodies(mesh: &Mesh) -> (Vec<Body>, Vec<usize>) {
     if !extent.is_finite() || extent <= 0.0 {
         return (Vec::new(), body_of);
     }
-    let cell = extent * 1e-9;
-    let mut ids: HashMap<[i64; 3], u32> = HashMap::new();
-    let corners: Vec<[u32; 3]> = sources
-        .iter()
-        .map(|s| {
-            s.vertices.map(|v| {
-                let key = [
-                    ((v.x - lo.x) / cell).round() as i64,
-                    ((v.y - lo.y) / cell).round() as i64,
-                    ((v.z - lo.z) / cell).round() as i64,
-                ];
-                let next = ids.len() as u32;
-                *ids.entry(key).or_insert(next)
-            })
-        })
-        .collect();
-    let mut position: Vec<DVec3> = vec![DVec3::ZERO; ids.len()];
-    for (t, c) in corners.iter().enumerate() {
-        for k in 0..3 {
-            position[c[k] as usize] = sources[t].vertices[k];
-        }
-    }
+    // The project's one welding rule (by distance, `mesh::weld`), so that
+    // corners a hair apart on either side of a grid line are one point.
+    let corners_in_order: Vec<DVec3> = sources.iter().flat_map(|s| s.vertices).collect();
+    let welded = crate::mesh::weld::WeldedTriangles::from_corners(&corners_in_order);
+    let (position, corners) = (welded.vertices, welded.triangles);
+    let weld = (hi - lo).length() * RELATIVE_WELD_TOLERANCE;
     // Every triangle's directed edges, an edge that ends in T-junctions
     // (a coarse triangle beside finer ones, as in a computed file where
     // every patch is a triangle) split at the corners that lie on it.
@@ -328,7 +313,7 @@ fn closed_bodies(mesh: &Mesh) -> (Vec<Body>, Vec<usize>) {
                 .collect()
         })
         .collect();
-    split_at_t_junctions(&mut tri_edges, &position, cell);
+    split_at_t_junctions(&mut tri_edges, &position, weld);
     // Union-find over triangles sharing an edge (either direction).
     let mut parent: Vec<usize> = (0..sources.len()).collect();
     fn root(parent: &mut [usize], mut x: usize) -> usize {
@@ -1039,6 +1024,58 @@ mod tests {
             .filter(|(a, b)| a.is_hidden() != b.is_hidden())
             .count();
         assert_eq!(differing, 0, "hidden patches differ in the computed mesh");
+    }
+
+    #[test]
+    fn a_body_whose_corners_straddle_a_grid_line_is_closed() {
+        // A closed box with a small one inside it: the small one's patches
+        // lie in the big one's solid. The big box's corners at x = 4 are
+        // moved to either side of a line of the grid that rounding to
+        // 1e-9 of the extent used (0.2 of a cell apart, well within the
+        // welding distance): rounded, each corner became two points and
+        // the box was open; welded by distance it is closed.
+        // A third box, apart, sets the extent (8) whatever the moved
+        // corners do.
+        let mut s = scene(&[
+            (DVec3::ZERO, DVec3::splat(4.0), false),
+            (DVec3::splat(1.0), DVec3::splat(2.0), false),
+            (DVec3::new(6.0, 0.0, 0.0), DVec3::new(8.0, 1.0, 1.0), false),
+        ]);
+        let cell: f64 = 8.0 * 1e-9;
+        let line = ((4.0 / cell).round() - 0.5) * cell;
+        let mut moved = 0;
+        for (k, t) in s.entities[0].triangles.iter_mut().enumerate() {
+            for v in &mut t.vertices {
+                if v.x == 4.0 {
+                    v.x = line + if k % 2 == 0 { 0.1 } else { -0.1 } * cell;
+                    moved += 1;
+                }
+            }
+        }
+        assert!(moved >= 6);
+        let xs: Vec<f64> = s.entities[0]
+            .triangles
+            .iter()
+            .flat_map(|t| t.vertices)
+            .map(|v| v.x)
+            .filter(|&x| x > 3.0)
+            .collect();
+        let keys: std::collections::BTreeSet<i64> =
+            xs.iter().map(|x| (x / cell).round() as i64).collect();
+        assert_eq!(keys.len(), 2, "the corners straddle a line of the old grid");
+        let mesh = divide(&s, 0.5).unwrap();
+        let exposure = exposure(&mesh).unwrap();
+        let inner: Vec<_> = mesh
+            .patches
+            .iter()
+            .zip(&exposure)
+            .filter(|(p, _)| p.entity.0 == 1)
+            .collect();
+        assert!(!inner.is_empty());
+        assert!(
+            inner.iter().all(|(_, e)| e.is_hidden()),
+            "the small box lies in the big one's solid"
+        );
     }
 
     #[test]
