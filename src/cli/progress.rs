@@ -296,8 +296,10 @@ impl PhaseTicker {
                 Err(RecvTimeoutError::Timeout) => {}
                 _ => return,
             }
-            let phase = *current.lock().unwrap_or_else(|e| e.into_inner());
-            if let Some((label, since, silence)) = phase {
+            // Held while the line is written: once `begin` has set the
+            // next phase, no line of the one before can still appear.
+            let phase = current.lock().unwrap_or_else(|e| e.into_inner());
+            if let Some((label, since, silence)) = *phase {
                 let running = since.elapsed();
                 if running >= silence && since_last_line() >= silence {
                     write(&format!(
@@ -384,7 +386,6 @@ mod ticker_tests {
             "{seen:?}"
         );
         ticker.begin(Phase::Done);
-        std::thread::sleep(Duration::from_millis(20));
         let at_done = lines.lock().unwrap().len();
         std::thread::sleep(Duration::from_millis(200));
         assert_eq!(lines.lock().unwrap().len(), at_done, "no line once done");
