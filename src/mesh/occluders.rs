@@ -287,6 +287,21 @@ impl Occluders {
         stack: &mut Vec<usize>,
     ) -> bool {
         let query = SegmentQuery::new(from, to);
+        let hits = |patch: u32| {
+            if patch != skip_a
+                && patch != skip_b
+                && segment_hits_triangle(&query, &self.triangles[patch as usize])
+            {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        };
+        // The engines' hierarchies keep no planes: their segment queries
+        // (the CPU engine's visibility rays) pay for none.
+        if self.planes.is_empty() {
+            return self.walk(stack, |aabb| query.intersects_aabb(aabb), hits);
+        }
         // A node lying in one plane is missed when the part of the segment
         // that may block (past the end clearances) stays on one side of it,
         // whatever its box: a short segment along a fan's normal meets the
@@ -297,28 +312,19 @@ impl Occluders {
         ];
         let margin = 1e-9 * query.delta.length();
         let misses = |node: usize| {
-            self.planes.get(node).copied().flatten().is_some_and(|p| {
+            self.planes[node].is_some_and(|p| {
                 let [a, b] = ends.map(|e| p.normal.dot(e) - p.offset);
                 let w = p.thickness + margin;
                 (a > w && b > w) || (a < -w && b < -w)
             })
         };
-        if !self.bvh.nodes.is_empty() && misses(0) {
+        if misses(0) {
             return false;
         }
         self.walk_indexed(
             stack,
             |node, aabb| query.intersects_aabb(aabb) && !misses(node),
-            |patch| {
-                if patch != skip_a
-                    && patch != skip_b
-                    && segment_hits_triangle(&query, &self.triangles[patch as usize])
-                {
-                    ControlFlow::Break(())
-                } else {
-                    ControlFlow::Continue(())
-                }
-            },
+            hits,
         )
     }
 
@@ -746,6 +752,48 @@ mod tests {
             [n as u32],
             "the same triangle rises over the plane"
         );
+    }
+
+    #[test]
+    fn segments_are_blocked_alike_with_and_without_the_planes() {
+        // A tilted fan with a panel standing over it: segments from points
+        // of the fan, along its normal and slanted, short and long, through
+        // the panel or beside it, crossing the fan or not.
+        let n = 500;
+        let normal = DVec3::new(-0.25, -0.5, 1.0).normalize();
+        let tilt = |v: DVec3| DVec3::new(v.x, v.y, 0.25 * v.x + 0.5 * v.y);
+        let mut triangles: Vec<[DVec3; 3]> = flat_fan(n).into_iter().map(|t| t.map(tilt)).collect();
+        let c = tilt(DVec3::new(20.0, 30.0, 0.0));
+        triangles.push([
+            c + normal * 0.5 + DVec3::new(-3.0, -3.0, 0.0),
+            c + normal * 0.5 + DVec3::new(3.0, -3.0, 0.0),
+            c + normal * 0.5 + DVec3::new(0.0, 3.0, 0.0),
+        ]);
+        let boxes = Occluders::new(triangles.clone(), 200.0);
+        let planes = Occluders::new(triangles, 200.0).with_planes();
+        let mut stack = Vec::new();
+        let (mut blocked, mut free) = (0, 0);
+        for k in 0..400 {
+            let (x, y) = ((k % 20) as f64 * 2.5 - 5.0, (k / 20) as f64 * 2.5 + 15.0);
+            let from = tilt(DVec3::new(x, y, 0.0)) + normal * 1e-6;
+            let slant = DVec3::new((k % 7) as f64 - 3.0, (k % 5) as f64 - 2.0, 0.0);
+            let length = [0.1, 1.0, 10.0][k % 3];
+            for to in [
+                from + normal * length,
+                from + (normal + slant) * length,
+                from - normal * length,
+            ] {
+                let a = boxes.blocked(from, to, u32::MAX, u32::MAX, &mut stack);
+                let b = planes.blocked(from, to, u32::MAX, u32::MAX, &mut stack);
+                assert_eq!(a, b, "segment {k} from {from} to {to}");
+                if a {
+                    blocked += 1;
+                } else {
+                    free += 1;
+                }
+            }
+        }
+        assert!(blocked > 20 && free > 20, "{blocked} blocked, {free} free");
     }
 
     #[test]

@@ -4,7 +4,7 @@
 //! the answer against the matrix in memory. The CPU engine keeps these
 //! tests off the GPU.
 
-use rrv::scene::load_scene;
+use crate::common;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -42,14 +42,6 @@ fn text(output: &Output) -> String {
     )
 }
 
-fn radiosity(path: &Path) -> Vec<[f64; 3]> {
-    load_scene(path)
-        .unwrap()
-        .triangles()
-        .map(|t| t.material.radiosity.0)
-        .collect()
-}
-
 fn max_relative_difference(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
     assert_eq!(a.len(), b.len());
     a.iter()
@@ -80,7 +72,8 @@ fn a_budget_of_nothing_spills_every_row_and_gives_the_same_answer() {
         let out = compute(&path, &args);
         let said = text(&out);
         assert!(out.status.success(), "{name}: {said}");
-        let diff = max_relative_difference(&radiosity(&path), &radiosity(&in_memory));
+        let diff =
+            max_relative_difference(&common::radiosity(&path), &common::radiosity(&in_memory));
         assert!(diff < tolerance, "{name}: {diff:e}");
         if name == "recomputed" {
             assert!(!said.contains("disk tier"), "{said}");

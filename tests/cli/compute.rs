@@ -44,15 +44,6 @@ fn text(output: &Output) -> String {
     )
 }
 
-/// Radiosity per patch of a computed file.
-fn radiosity(path: &Path) -> Vec<[f64; 3]> {
-    load_scene(path)
-        .unwrap()
-        .triangles()
-        .map(|t| t.material.radiosity.0)
-        .collect()
-}
-
 fn max_relative_difference(a: &[[f64; 3]], b: &[[f64; 3]]) -> f64 {
     assert_eq!(a.len(), b.len());
     let scale = a.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
@@ -135,21 +126,6 @@ fn a_large_energy_imbalance_is_explained() {
     assert!(!summary.contains("the balance misses"), "{summary}");
 }
 
-/// A closed inward sphere (the furnace-sphere geometry) with a bright
-/// material, so that Jacobi needs a couple of thousand sweeps.
-fn bright_sphere(dir: &Path) -> PathBuf {
-    let path = dir.join("bright-sphere.xml");
-    std::fs::write(
-        &path,
-        r#"<scene><head><objectdef name="ball">
-             <globe emission="1,0.5,0.25" reflectivity=".99,.99,.99"/>
-           </objectdef></head>
-           <body><scale dx="-2" dy="2" dz="2"><object name="ball"/></scale></body></scene>"#,
-    )
-    .unwrap();
-    path
-}
-
 fn snapshots(dir: &Path) -> Vec<PathBuf> {
     let mut found: Vec<PathBuf> = std::fs::read_dir(dir)
         .unwrap()
@@ -168,7 +144,7 @@ fn snapshots(dir: &Path) -> Vec<PathBuf> {
 #[test]
 fn a_run_killed_mid_solve_resumes_to_the_same_result() {
     let dir = tempfile::tempdir().unwrap();
-    let scene = bright_sphere(dir.path());
+    let scene = common::bright_sphere(dir.path());
     let matrix = dir.path().join("sphere.mtx");
     let reference = dir.path().join("reference.xml");
     let common = [
@@ -267,7 +243,10 @@ fn a_run_killed_mid_solve_resumes_to_the_same_result() {
 
     // Both runs stop at a relative residual of 1e-10; with rho = 0.99 the
     // error is at most about 1e-10 / (1 - 0.99) = 1e-8 of the largest value.
-    let difference = max_relative_difference(&radiosity(&reference), &radiosity(&resumed_out));
+    let difference = max_relative_difference(
+        &common::radiosity(&reference),
+        &common::radiosity(&resumed_out),
+    );
     assert!(difference < 1e-6, "resumed run differs by {difference:e}");
     // And the resumed run started where the snapshot left off: fewer iterations.
     let iterations = |o: &Output| -> usize {
@@ -335,7 +314,7 @@ fn a_saved_matrix_of_other_patches_is_refused() {
 /// The furnace scene's answer in `path`: E = 1, rho = 0.5 everywhere
 /// gives B = 2 in every channel of every patch.
 fn assert_furnace_answer(path: &Path) {
-    for b in radiosity(path) {
+    for b in common::radiosity(path) {
         for c in b {
             assert!((c - 2.0).abs() < 2e-5, "{}: {c}", path.display());
         }
@@ -382,7 +361,7 @@ fn a_tiny_cache_recomputes_rows_and_gives_the_same_answer() {
         .unwrap();
     assert!(b.status.success(), "{}", text(&b));
     assert!(text(&b).contains("rows recomputed"), "{}", text(&b));
-    let difference = max_relative_difference(&radiosity(&full), &radiosity(&tiny));
+    let difference = max_relative_difference(&common::radiosity(&full), &common::radiosity(&tiny));
     assert!(difference < 1e-6, "{difference:e}");
     assert_furnace_answer(&full);
 }
@@ -639,7 +618,7 @@ fn outputs_that_are_devices_fifos_or_links_are_written_through_or_followed() {
         .unwrap()
         .file_type()
         .is_symlink());
-    assert_eq!(radiosity(&target).len(), 12);
+    assert_eq!(common::radiosity(&target).len(), 12);
     // A link whose target's folder does not exist is refused before any work.
     let dangling = dir.path().join("dangling.xml");
     std::os::unix::fs::symlink("/no/such/folder/out.xml", &dangling).unwrap();
@@ -725,15 +704,7 @@ fn an_output_that_is_the_input_is_refused_unless_allowed() {
 fn a_later_run_removes_only_its_own_stale_temporaries() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out.xml");
-    let old = std::time::SystemTime::now() - Duration::from_secs(3600);
-    let make = |name: &str| {
-        let path = dir.path().join(name);
-        std::fs::File::create(&path)
-            .unwrap()
-            .set_modified(old)
-            .unwrap();
-        path
-    };
+    let make = |name: &str| common::hour_old_file(dir.path(), name);
     // What a kill during the final write leaves, and look-alikes.
     let stale = make(".out.xml.k3Jd9Q.tmp");
     let kept = [
@@ -1274,7 +1245,7 @@ fn the_hierarchical_method_writes_a_balanced_answer_and_its_snapshots() {
         "{}",
         &written[..200]
     );
-    let lit = radiosity(&out);
+    let lit = common::radiosity(&out);
     assert_eq!(lit.len(), 824);
     assert!(lit.iter().flatten().all(|v| v.is_finite() && *v >= 0.0));
     assert!(lit.iter().any(|b| b[0] > 0.0));

@@ -5,10 +5,11 @@
 //! and only whole outputs (exit 130 / 143), and a resumed run goes on
 //! numbering its snapshots from the one it resumes.
 
+use crate::common;
 use rrv::scene::load_scene;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
-use std::time::{Duration, Instant, SystemTime};
+use std::time::{Duration, Instant};
 
 fn rrv() -> Command {
     Command::new(env!("CARGO_BIN_EXE_rrv"))
@@ -172,21 +173,6 @@ fn snapshots(folder: &Path) -> Vec<PathBuf> {
     found
 }
 
-/// A closed inward sphere with a bright material: Jacobi needs about two
-/// thousand sweeps to 1e-10, a few seconds with a snapshot after each.
-fn bright_sphere(dir: &Path) -> PathBuf {
-    let path = dir.join("bright-sphere.xml");
-    std::fs::write(
-        &path,
-        r#"<scene><head><objectdef name="ball">
-             <globe emission="1,0.5,0.25" reflectivity=".99,.99,.99"/>
-           </objectdef></head>
-           <body><scale dx="-2" dy="2" dz="2"><object name="ball"/></scale></body></scene>"#,
-    )
-    .unwrap();
-    path
-}
-
 /// Starts `rrv compute` of the bright sphere writing `out.xml`, its
 /// matrix and a snapshot after every iteration into `folder`, sends it
 /// `signal` (by `kill`) once three snapshots are written, and checks that
@@ -195,7 +181,7 @@ fn bright_sphere(dir: &Path) -> PathBuf {
 #[cfg(unix)]
 fn interrupted_with(signal: &str, number: i32, old: Option<&str>) {
     let dir = tempfile::tempdir().unwrap();
-    let scene = bright_sphere(dir.path());
+    let scene = common::bright_sphere(dir.path());
     let out = dir.path().join("out.xml");
     if let Some(old) = old {
         std::fs::write(&out, old).unwrap();
@@ -281,18 +267,10 @@ fn iteration_said(snapshot: &Path) -> usize {
     after[..after.find(' ').unwrap()].parse().unwrap()
 }
 
-fn radiosity(path: &Path) -> Vec<[f64; 3]> {
-    load_scene(path)
-        .unwrap()
-        .triangles()
-        .map(|t| t.material.radiosity.0)
-        .collect()
-}
-
 #[test]
 fn a_resumed_run_goes_on_numbering_its_snapshots() {
     let dir = tempfile::tempdir().unwrap();
-    let scene = bright_sphere(dir.path());
+    let scene = common::bright_sphere(dir.path());
     let matrix = dir.path().join("sphere.mtx");
     let out = dir.path().join("out.xml");
     let compute = |iterations: &str, extra: &[&str]| {
@@ -336,15 +314,7 @@ fn a_resumed_run_goes_on_numbering_its_snapshots() {
     );
     // What a kill while writing a snapshot leaves, one the resumed run
     // does not write again, and a temporary of another output.
-    let old = SystemTime::now() - Duration::from_secs(3600);
-    let make = |name: &str| {
-        let path = dir.path().join(name);
-        std::fs::File::create(&path)
-            .unwrap()
-            .set_modified(old)
-            .unwrap();
-        path
-    };
+    let make = |name: &str| common::hour_old_file(dir.path(), name);
     let stale = make(".out.snapshot-000035.xml.k3Jd9Q.tmp");
     let other = make(".other.snapshot-000035.xml.k3Jd9Q.tmp");
     // Resumed as the guide says: from the last snapshot by name.
@@ -399,7 +369,7 @@ fn a_resumed_run_goes_on_numbering_its_snapshots() {
         "50",
     ]);
     assert!(straight.status.success(), "{}", text(&straight));
-    let (a, b) = (radiosity(&last), radiosity(&straight_out));
+    let (a, b) = (common::radiosity(&last), common::radiosity(&straight_out));
     assert_eq!(a.len(), b.len());
     let scale = b.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
     let worst = a

@@ -56,3 +56,43 @@ pub const NASTY_VALUES: [&str; 20] = [
     "\u{0}",
     "\u{ff}",
 ];
+
+/// The radiosity of every patch of the computed file at `path`.
+#[allow(dead_code)]
+pub fn radiosity(path: &std::path::Path) -> Vec<[f64; 3]> {
+    rrv::scene::load_scene(path)
+        .unwrap()
+        .triangles()
+        .map(|t| t.material.radiosity.0)
+        .collect()
+}
+
+/// A closed inward sphere (the furnace-sphere geometry) with a bright
+/// material, written into `dir`: Jacobi needs a couple of thousand sweeps
+/// to 1e-10, a few seconds with a snapshot after each, long enough to
+/// interrupt.
+#[allow(dead_code)]
+pub fn bright_sphere(dir: &std::path::Path) -> std::path::PathBuf {
+    let path = dir.join("bright-sphere.xml");
+    std::fs::write(
+        &path,
+        r#"<scene><head><objectdef name="ball">
+             <globe emission="1,0.5,0.25" reflectivity=".99,.99,.99"/>
+           </objectdef></head>
+           <body><scale dx="-2" dy="2" dz="2"><object name="ball"/></scale></body></scene>"#,
+    )
+    .unwrap();
+    path
+}
+
+/// An empty file `name` in `dir`, last modified an hour ago: what a run
+/// killed long before leaves.
+#[allow(dead_code)]
+pub fn hour_old_file(dir: &std::path::Path, name: &str) -> std::path::PathBuf {
+    let path = dir.join(name);
+    std::fs::File::create(&path)
+        .unwrap()
+        .set_modified(std::time::SystemTime::now() - std::time::Duration::from_secs(3600))
+        .unwrap();
+    path
+}
